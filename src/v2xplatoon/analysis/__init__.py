@@ -1,0 +1,1 @@
+"""Value-of-information analysis: conditional mutual information estimators (eq38)."""
