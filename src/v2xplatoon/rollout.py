@@ -1,0 +1,166 @@
+"""Batched closed-loop rollouts of a platoon of controllers (coordinated order).
+
+Within step ``k`` the leader's input is taken from a pre-drawn ``(B, K)``
+array (common random numbers), then followers decide in order 1, 2, ..., N-1,
+each observing its SSDP, which may include the step-``k`` inputs of its
+predecessors (paper Sec. IV-B).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from v2xplatoon import dynamics
+from v2xplatoon.dynamics import PlatoonState
+from v2xplatoon.params import PlatoonParams
+from v2xplatoon.ssdp import SSDP
+
+__all__ = ["Controller", "fill_inputs", "rollout", "Trajectory", "check_controllers"]
+
+Array = NDArray[np.float64]
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A time-indexed, batched policy of one follower on its SSDP's observation."""
+
+    ssdp: SSDP
+    """The state space the controller observes."""
+
+    def act(self, obs: Array, k: int) -> Array:
+        """Control input ``(B,)`` [m/s^2] for observations ``(B, dim)`` at decision ``k``."""
+        ...
+
+
+def fill_inputs(
+    state: PlatoonState,
+    u: Array,
+    k: int,
+    controllers: Mapping[int, Controller],
+    vehicles: Sequence[int],
+    params: PlatoonParams,
+) -> Array:
+    """Let ``vehicles`` decide in the given order, writing clipped inputs into ``u`` (in place).
+
+    ``u`` is ``(B, N)`` and must already hold the inputs of earlier deciders.
+    """
+    for j in vehicles:
+        ctrl = controllers[j]
+        obs = ctrl.ssdp.observe(state, u, j)
+        u[:, j] = dynamics.clip_input(np.asarray(ctrl.act(obs, k), dtype=np.float64), params)
+    return u
+
+
+def check_controllers(
+    controllers: Mapping[int, Controller], params: PlatoonParams, skip: Sequence[int] = ()
+) -> None:
+    """Raise ``ValueError`` unless every follower not in ``skip`` has a valid controller."""
+    n = params.n_vehicles
+    for j in range(1, n):
+        if j in skip:
+            continue
+        if j not in controllers:
+            raise ValueError(f"controllers: follower {j} has no controller (N = {n})")
+        controllers[j].ssdp.columns(j, n)  # validates the SSDP for this vehicle
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A batched rollout. Arrays are time-major: ``(K+1, B, N)`` states, ``(K, B, N)`` inputs."""
+
+    spacing_error: Array
+    speed_error: Array
+    acc: Array
+    position: Array
+    velocity: Array
+    inputs: Array
+    """Applied (clipped) inputs u_j,k [m/s^2], ``(K, B, N)``."""
+    rewards: Array
+    """Scaled rewards (eq13 x reward_scale), ``(K, B, N)``."""
+    min_gap: Array
+    """Smallest bumper-to-bumper gap over the episode per follower [m], ``(B, N-1)``."""
+
+    def returns(self, vehicle: int) -> Array:
+        """Scaled return of ``vehicle`` per episode, ``(B,)`` (the paper's performance)."""
+        return self.rewards[:, :, vehicle].sum(axis=0)
+
+    def state_at(self, k: int) -> PlatoonState:
+        """The platoon state at step ``k`` with fields ``(B, N)``."""
+        return PlatoonState(self.spacing_error[k], self.speed_error[k], self.acc[k],
+                            self.position[k], self.velocity[k])
+
+    @property
+    def collided(self) -> NDArray[np.bool_]:
+        """``(B, N-1)``: whether the gap of each follower ever reached <= 0."""
+        return self.min_gap <= 0.0
+
+    def summary(self, vehicle: int) -> dict[str, Any]:
+        """Mean/std performance, safety and spacing-error amplification for ``vehicle``."""
+        ret = self.returns(vehicle)
+        return {
+            "mean": float(ret.mean()),
+            "std": float(ret.std(ddof=1)) if ret.size > 1 else 0.0,
+            "episodes": int(ret.size),
+            "min_gap": float(self.min_gap.min()),
+            "collisions": int(self.collided.any(axis=1).sum()),
+            "spacing_amplification": self.spacing_amplification().tolist(),
+        }
+
+    def spacing_amplification(self) -> Array:
+        """``(N-2,)``: mean over episodes of ||e_p,i||_2 / ||e_p,i-1||_2 for i = 2..N-1.
+
+        Values below 1 mean spacing errors shrink along the platoon (string
+        stability in the l2 sense on these episodes).
+        """
+        norms = np.sqrt((self.spacing_error**2).sum(axis=0))  # (B, N)
+        if norms.shape[1] < 3:
+            return np.zeros(0)
+        ratio = norms[:, 2:] / np.maximum(norms[:, 1:-1], 1e-12)
+        return ratio.mean(axis=0)
+
+
+def rollout(
+    params: PlatoonParams,
+    controllers: Mapping[int, Controller],
+    leader_inputs: Array,
+    initial: PlatoonState | None = None,
+) -> Trajectory:
+    """Simulate ``B`` episodes of ``K = leader_inputs.shape[1]`` steps.
+
+    Parameters
+    ----------
+    params : PlatoonParams
+    controllers : mapping follower index -> Controller, for every follower 1..N-1.
+    leader_inputs : (B, K) array [m/s^2], the leader's inputs (clipped on use).
+    initial : optional start state (fields ``(B, N)``); default the paper's.
+    """
+    leader_inputs = np.asarray(leader_inputs, dtype=np.float64)
+    batch, horizon = leader_inputs.shape
+    n = params.n_vehicles
+    check_controllers(controllers, params)
+    state = dynamics.initial_state(params, batch) if initial is None else initial
+    shape_s, shape_u = (horizon + 1, batch, n), (horizon, batch, n)
+    rec = {name: np.empty(shape_s) for name in PlatoonState._fields}
+    inputs, rewards = np.empty(shape_u), np.empty(shape_u)
+    min_gap = np.full((batch, n - 1), np.inf)
+    followers = range(1, n)
+    for k in range(horizon):
+        for name, arr in zip(PlatoonState._fields, state, strict=True):
+            rec[name][k] = arr
+        min_gap = np.minimum(min_gap, dynamics.gaps(state, params))
+        u = np.zeros((batch, n))
+        u[:, 0] = leader_inputs[:, k]
+        fill_inputs(state, u, k, controllers, followers, params)
+        u = dynamics.clip_input(u, params)
+        inputs[k] = u
+        rewards[k] = dynamics.reward(state, u, params)
+        state = dynamics.step(state, u, params)
+    for name, arr in zip(PlatoonState._fields, state, strict=True):
+        rec[name][horizon] = arr
+    min_gap = np.minimum(min_gap, dynamics.gaps(state, params))
+    return Trajectory(**rec, inputs=inputs, rewards=rewards, min_gap=min_gap)

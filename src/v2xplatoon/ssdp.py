@@ -1,0 +1,216 @@
+"""SSDP state spaces as data (paper Sec. IV, SPEC §3).
+
+An SSDP says which *fields* of which *vehicles* vehicle ``i`` observes. A field
+is a vehicle selector (``self``, ``pred`` = i-1, ``pred2`` = i-2, ``leader``,
+``predecessors`` = every j < i, nearest first, ``followers`` = every j > i)
+and a tuple of quantities (``e_p``, ``e_v``, ``acc``, ``u`` or ``state``, where
+``state`` is S^P1_j: ``[e_p, e_v, acc]`` for a follower and ``[acc]`` for the
+leader, whose errors are identically zero).
+
+The observation is the vehicle's own ``[e_p, e_v, acc]`` followed by the
+fields in declaration order. Control inputs ``u_j,k`` are only observable for
+predecessors ``j < i`` (coordinated decision order, paper Sec. IV-B).
+
+A user adds a topology without editing the package::
+
+    from v2xplatoon.ssdp import SSDP, Field, register_ssdp
+    register_ssdp(SSDP("PF3", "PF", (Field("pred", ("acc", "u", "e_p")),), "my variant"))
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from v2xplatoon.dynamics import PlatoonState
+
+__all__ = [
+    "Field",
+    "SSDP",
+    "SSDP_REGISTRY",
+    "register_ssdp",
+    "get_ssdp",
+    "QUANTITIES",
+    "SELECTORS",
+]
+
+QUANTITIES = ("e_p", "e_v", "acc", "u")
+"""Observable per-vehicle quantities, in the order of :func:`observe`'s stacked source."""
+SELECTORS = ("self", "pred", "pred2", "leader", "predecessors", "followers")
+"""Vehicle selectors relative to the observing vehicle ``i``."""
+
+
+@dataclass(frozen=True)
+class Field:
+    """One block of an observation: ``quantities`` of the vehicles chosen by ``vehicles``."""
+
+    vehicles: str
+    """One of :data:`SELECTORS`."""
+    quantities: tuple[str, ...]
+    """Quantities from :data:`QUANTITIES`, or ``"state"`` for S^P1_j."""
+
+    def __post_init__(self) -> None:
+        if self.vehicles not in SELECTORS:
+            raise ValueError(f"Field.vehicles: unknown selector {self.vehicles!r}; "
+                             f"allowed: {list(SELECTORS)}")
+        for q in self.quantities:
+            if q not in QUANTITIES + ("state",):
+                raise ValueError(f"Field.quantities: unknown quantity {q!r}; "
+                                 f"allowed: {list(QUANTITIES + ('state',))}")
+
+    def resolve(self, vehicle: int, n_vehicles: int) -> list[int]:
+        """Vehicle indices this field selects for observer ``vehicle``."""
+        i = vehicle
+        sel = self.vehicles
+        if sel == "self":
+            return [i]
+        if sel == "pred":
+            return [i - 1]
+        if sel == "pred2":
+            return [i - 2]
+        if sel == "leader":
+            return [0]
+        if sel == "predecessors":
+            return list(range(i - 1, -1, -1))
+        return list(range(i + 1, n_vehicles))  # followers
+
+
+@dataclass(frozen=True)
+class SSDP:
+    """A state space: the observer's own S^P1 followed by V2X ``fields``."""
+
+    name: str
+    """Registry key, e.g. ``"P4"``."""
+    topology: str
+    """Information-flow topology it belongs to (``none``, ``PF``, ``PLF``, ``TPF``, ...)."""
+    fields: tuple[Field, ...]
+    """V2X fields after the own state, in observation order."""
+    description: str = ""
+    """One-line description for ``v2xplatoon ssdp list``."""
+
+    def columns(self, vehicle: int, n_vehicles: int) -> list[tuple[int, str]]:
+        """Observation layout as ``(vehicle j, quantity)`` pairs; validates the request.
+
+        Raises ``ValueError`` when the observer is not a follower, a selected
+        vehicle does not exist (e.g. ``pred2`` for vehicle 1), a leader error
+        is requested explicitly, or ``u`` of a non-predecessor is requested.
+        """
+        return list(_columns(self, vehicle, n_vehicles))
+
+    def dim(self, vehicle: int, n_vehicles: int) -> int:
+        """Observation dimension for observer ``vehicle`` in an ``n_vehicles`` platoon."""
+        return len(_columns(self, vehicle, n_vehicles))
+
+    def labels(self, vehicle: int, n_vehicles: int) -> list[str]:
+        """Human-readable column names, e.g. ``["e_p[4]", ..., "u[3]"]``."""
+        return [f"{q}[{j}]" for j, q in _columns(self, vehicle, n_vehicles)]
+
+    def observe(
+        self, state: PlatoonState, u: NDArray[np.float64], vehicle: int
+    ) -> NDArray[np.float64]:
+        """Observation of ``vehicle``: ``(B, dim)``.
+
+        ``state`` fields are ``(B, N)``; ``u`` is ``(B, N)`` and must hold the
+        step-``k`` inputs of every predecessor ``j < vehicle`` (other columns
+        are ignored).
+        """
+        n = state.acc.shape[1]
+        q_idx, j_idx = _gather_index(self, vehicle, n)
+        source = np.stack([state.spacing_error, state.speed_error, state.acc, u], axis=1)
+        return source[:, q_idx, j_idx]
+
+
+@cache
+def _columns(ssdp: SSDP, vehicle: int, n_vehicles: int) -> tuple[tuple[int, str], ...]:
+    i, n = vehicle, n_vehicles
+    if not 1 <= i < n:
+        raise ValueError(
+            f"vehicle: must be a follower index in 1..{n - 1} for an N = {n} platoon, got {i}"
+        )
+    cols: list[tuple[int, str]] = [(i, "e_p"), (i, "e_v"), (i, "acc")]
+    for f in ssdp.fields:
+        for j in f.resolve(i, n):
+            if not 0 <= j < n:
+                raise ValueError(
+                    f"ssdp {ssdp.name}: field {f.vehicles!r} needs vehicle {j}, which does not "
+                    f"exist for vehicle = {i} (this SSDP needs vehicle >= {i - j})"
+                )
+            for q in f.quantities:
+                if q == "state":
+                    cols.extend([(j, "acc")] if j == 0 else [(j, "e_p"), (j, "e_v"), (j, "acc")])
+                    continue
+                if j == 0 and q in ("e_p", "e_v"):
+                    raise ValueError(
+                        f"ssdp {ssdp.name}: {q} of the leader is identically zero; "
+                        f"use vehicle >= 2 or the 'state' quantity"
+                    )
+                if q == "u" and j >= i:
+                    raise ValueError(
+                        f"ssdp {ssdp.name}: u of vehicle {j} is not known to vehicle {i} "
+                        f"(only predecessors' inputs are, coordinated decision order)"
+                    )
+                cols.append((j, q))
+    return tuple(cols)
+
+
+@cache
+def _gather_index(ssdp: SSDP, vehicle: int, n_vehicles: int) -> tuple[NDArray[np.intp], ...]:
+    cols = _columns(ssdp, vehicle, n_vehicles)
+    q_idx = np.array([QUANTITIES.index(q) for _, q in cols], dtype=np.intp)
+    j_idx = np.array([j for j, _ in cols], dtype=np.intp)
+    return q_idx, j_idx
+
+
+SSDP_REGISTRY: dict[str, SSDP] = {}
+"""Every registered SSDP by name."""
+
+
+def register_ssdp(ssdp: SSDP, overwrite: bool = False) -> SSDP:
+    """Add ``ssdp`` to the registry; refuses to replace an existing name unless ``overwrite``."""
+    if ssdp.name in SSDP_REGISTRY and not overwrite:
+        raise ValueError(f"ssdp: {ssdp.name!r} is already registered (pass overwrite=True)")
+    SSDP_REGISTRY[ssdp.name] = ssdp
+    return ssdp
+
+
+def get_ssdp(name: str | SSDP) -> SSDP:
+    """Look up an SSDP by name (an :class:`SSDP` passes through)."""
+    if isinstance(name, SSDP):
+        return name
+    try:
+        return SSDP_REGISTRY[name]
+    except KeyError:
+        raise ValueError(
+            f"ssdp: unknown SSDP {name!r}; registered: {sorted(SSDP_REGISTRY)}"
+        ) from None
+
+
+def _builtin(specs: Iterable[tuple[str, str, tuple[Field, ...], str]]) -> None:
+    for name, topology, fields, text in specs:
+        register_ssdp(SSDP(name, topology, fields, text))
+
+
+_PRED = Field("pred", ("acc", "u"))
+_builtin(
+    [
+        ("P1", "none", (), "no V2X: own [e_p, e_v, acc]"),
+        ("P2", "PF", (Field("pred", ("acc",)),), "predecessor's acc"),
+        ("P3", "PF", (_PRED,), "predecessor's acc and u"),
+        ("P4", "PF", (_PRED,), "platoon PF: predecessor's acc and u"),
+        ("PF2", "PF", (_PRED, Field("pred", ("e_p", "e_v"))),
+         "PF plus the predecessor's errors"),
+        ("PLF", "PLF", (_PRED, Field("leader", ("acc", "u"))), "predecessor and leader"),
+        ("TPF", "TPF", (_PRED, Field("pred2", ("state", "u"))), "two predecessors"),
+        ("TPLF", "TPLF", (_PRED, Field("pred2", ("state", "u")), Field("leader", ("acc", "u"))),
+         "two predecessors and the leader"),
+        ("P5", "all predecessors", (Field("predecessors", ("state", "u")),),
+         "state and input of every predecessor (nearest first)"),
+        ("P6", "all vehicles",
+         (Field("predecessors", ("state", "u")), Field("followers", ("state",))),
+         "P5 plus every follower's state"),
+    ]
+)
