@@ -8,7 +8,7 @@ predecessors (paper Sec. IV-B).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -20,7 +20,7 @@ from v2xplatoon.dynamics import PlatoonState
 from v2xplatoon.params import PlatoonParams
 from v2xplatoon.ssdp import SSDP
 
-__all__ = ["Controller", "fill_inputs", "rollout", "Trajectory", "check_controllers"]
+__all__ = ["Controller", "fill_inputs", "iterate", "rollout", "Trajectory", "check_controllers"]
 
 Array = NDArray[np.float64]
 
@@ -124,13 +124,38 @@ class Trajectory:
         return ratio.mean(axis=0)
 
 
+def iterate(
+    params: PlatoonParams,
+    controllers: Mapping[int, Controller],
+    leader_inputs: Array,
+    initial: PlatoonState | None = None,
+) -> Iterator[tuple[int, PlatoonState, Array, Array]]:
+    """Yield ``(k, state_k, u_k (B, N), scaled reward_k (B, N))`` for k = 0..K-1, then
+    ``(K, state_K, empty, empty)``; the closed loop without recording (for long batches).
+    """
+    leader_inputs = np.asarray(leader_inputs, dtype=np.float64)
+    batch, horizon = leader_inputs.shape
+    n = params.n_vehicles
+    check_controllers(controllers, params)
+    state = dynamics.initial_state(params, batch) if initial is None else initial
+    followers = range(1, n)
+    for k in range(horizon):
+        u = np.zeros((batch, n))
+        u[:, 0] = dynamics.clip_input(leader_inputs[:, k], params)
+        fill_inputs(state, u, k, controllers, followers, params)
+        r = dynamics.reward(state, u, params)
+        yield k, state, u, r
+        state = dynamics.step(state, u, params)
+    yield horizon, state, np.empty((batch, 0)), np.empty((batch, 0))
+
+
 def rollout(
     params: PlatoonParams,
     controllers: Mapping[int, Controller],
     leader_inputs: Array,
     initial: PlatoonState | None = None,
 ) -> Trajectory:
-    """Simulate ``B`` episodes of ``K = leader_inputs.shape[1]`` steps.
+    """Simulate and record ``B`` episodes of ``K = leader_inputs.shape[1]`` steps.
 
     Parameters
     ----------
@@ -139,28 +164,15 @@ def rollout(
     leader_inputs : (B, K) array [m/s^2], the leader's inputs (clipped on use).
     initial : optional start state (fields ``(B, N)``); default the paper's.
     """
-    leader_inputs = np.asarray(leader_inputs, dtype=np.float64)
-    batch, horizon = leader_inputs.shape
+    batch, horizon = np.shape(leader_inputs)
     n = params.n_vehicles
-    check_controllers(controllers, params)
-    state = dynamics.initial_state(params, batch) if initial is None else initial
-    shape_s, shape_u = (horizon + 1, batch, n), (horizon, batch, n)
-    rec = {name: np.empty(shape_s) for name in PlatoonState._fields}
-    inputs, rewards = np.empty(shape_u), np.empty(shape_u)
+    rec = {name: np.empty((horizon + 1, batch, n)) for name in PlatoonState._fields}
+    inputs, rewards = np.empty((horizon, batch, n)), np.empty((horizon, batch, n))
     min_gap = np.full((batch, n - 1), np.inf)
-    followers = range(1, n)
-    for k in range(horizon):
+    for k, state, u, r in iterate(params, controllers, leader_inputs, initial):
         for name, arr in zip(PlatoonState._fields, state, strict=True):
             rec[name][k] = arr
         min_gap = np.minimum(min_gap, dynamics.gaps(state, params))
-        u = np.zeros((batch, n))
-        u[:, 0] = leader_inputs[:, k]
-        fill_inputs(state, u, k, controllers, followers, params)
-        u = dynamics.clip_input(u, params)
-        inputs[k] = u
-        rewards[k] = dynamics.reward(state, u, params)
-        state = dynamics.step(state, u, params)
-    for name, arr in zip(PlatoonState._fields, state, strict=True):
-        rec[name][horizon] = arr
-    min_gap = np.minimum(min_gap, dynamics.gaps(state, params))
+        if k < horizon:
+            inputs[k], rewards[k] = u, r
     return Trajectory(**rec, inputs=inputs, rewards=rewards, min_gap=min_gap)

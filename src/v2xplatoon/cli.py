@@ -1,0 +1,164 @@
+"""Command-line interface: ``v2xplatoon <command> ...`` (see ``v2xplatoon --help``).
+
+Every command turns a ``ValueError`` (bad input) into a one-line message on
+stderr and exit status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+__all__ = ["main", "build_parser", "COMMANDS"]
+
+Handler = Callable[[argparse.Namespace], int]
+COMMANDS: dict[str, Handler] = {}
+"""Sub-command name -> handler; filled by :func:`command`."""
+
+
+def command(name: str) -> Callable[[Handler], Handler]:
+    """Register ``fn`` as the handler of sub-command ``name``."""
+
+    def deco(fn: Handler) -> Handler:
+        COMMANDS[name] = fn
+        return fn
+
+    return deco
+
+
+def _add_evaluate(sub: Any) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="roll out test episodes of a reference controller or a trained run folder",
+        description="Evaluate a controller on common test episodes and print the controlled "
+        "vehicle's performance (sum of the reward scaled by 5e-3, mean and std over episodes).",
+    )
+    p.add_argument("run_dir", nargs="?", help="a run folder written by `v2xplatoon train`")
+    p.add_argument("--controller", default="lqr",
+                   help="reference controller (see `v2xplatoon controllers list`); default lqr")
+    p.add_argument("--scenario", default="two-vehicle", choices=["two-vehicle", "platoon"])
+    p.add_argument("--ssdp", default=None, help="state space (default P3 two-vehicle, P4 platoon)")
+    p.add_argument("--vehicle", type=int, default=None,
+                   help="controlled follower (default 1 two-vehicle, 4 platoon)")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0,
+                   help="test-set seed: the same episodes for every controller and SSDP")
+    p.add_argument("--leader-std", type=float, default=1.0,
+                   help="std of the leader's Gaussian input [m/s^2]")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+@command("evaluate")
+def _evaluate(args: argparse.Namespace) -> int:
+    from v2xplatoon.controllers import make_controller
+    from v2xplatoon.envs import make_task
+    from v2xplatoon.evaluation import evaluate
+    from v2xplatoon.ssdp import get_ssdp
+
+    if args.run_dir is not None:
+        from v2xplatoon.runs import evaluate_run_dir
+
+        result = evaluate_run_dir(args.run_dir, episodes=args.episodes, seed=args.seed)
+        _emit(result, args.json)
+        return 0
+    task = make_task(args.scenario, ssdp=args.ssdp, vehicle=args.vehicle,
+                     leader_std=args.leader_std)
+    context = {"others": dict(task.controllers), "leader_std": args.leader_std}
+    ctrl = make_controller(args.controller, task.params, task.vehicle, get_ssdp(task.ssdp),
+                           context)
+    controllers = {**task.controllers, task.vehicle: ctrl}
+    res = evaluate(task.params, controllers, task.vehicle, task.leader, args.episodes, args.seed)
+    out = {"controller": args.controller, "scenario": args.scenario, "ssdp": task.ssdp.name,
+           **res.summary()}
+    _emit(out, args.json)
+    return 0
+
+
+def _emit(out: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(out))
+        return
+    label = f"{out.get('controller', 'run')} on {out.get('ssdp', '?')}"
+    print(f"{label} ({out.get('scenario', '')}, vehicle {out['vehicle']}): "
+          f"performance {out['mean']:.4f}, std {out['std']:.4f} over {out['episodes']} episodes "
+          f"(seed {out['seed']})")
+    print(f"  min gap {out['min_gap']:.2f} m, episodes with a collision: {out['collisions']}")
+    if out.get("spacing_amplification"):
+        amp = ", ".join(f"{a:.3f}" for a in out["spacing_amplification"])
+        print(f"  spacing-error amplification |e_p,i|/|e_p,i-1| for i = 2..N-1: {amp}")
+
+
+def _add_ssdp(sub: Any) -> None:
+    p = sub.add_parser("ssdp", help="list the registered state spaces (SSDPs)")
+    p.add_argument("action", choices=["list"])
+    p.add_argument("--vehicle", type=int, default=4, help="observer for the platoon dimension")
+
+
+@command("ssdp")
+def _ssdp(args: argparse.Namespace) -> int:
+    from v2xplatoon.ssdp import SSDP_REGISTRY
+
+    print(f"{'name':<6} {'topology':<17} {'dim 2-veh':>9} {'dim platoon':>11}  fields")
+    for name, s in SSDP_REGISTRY.items():
+        fields = "self[e_p,e_v,acc]" + "".join(
+            f" + {f.vehicles}[{','.join(f.quantities)}]" for f in s.fields
+        )
+        dims = []
+        for i, n in ((1, 2), (args.vehicle, 6)):
+            try:
+                dims.append(str(s.dim(i, n)))
+            except ValueError:
+                dims.append("-")
+        print(f"{name:<6} {s.topology:<17} {dims[0]:>9} {dims[1]:>11}  {fields}")
+    print(f"(platoon dimension for vehicle {args.vehicle} of the paper's 6-vehicle platoon)")
+    return 0
+
+
+def _add_controllers(sub: Any) -> None:
+    p = sub.add_parser("controllers", help="list the reference controllers")
+    p.add_argument("action", choices=["list"])
+
+
+@command("controllers")
+def _controllers(args: argparse.Namespace) -> int:
+    from v2xplatoon.controllers import CONTROLLERS
+
+    for name, (_, text) in CONTROLLERS.items():
+        print(f"{name:<15} {text}")
+    return 0
+
+
+PARSER_BUILDERS: list[Callable[[Any], None]] = [_add_evaluate, _add_ssdp, _add_controllers]
+"""Functions adding sub-parsers; other modules may append their own."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every registered sub-command."""
+    parser = argparse.ArgumentParser(
+        prog="v2xplatoon",
+        description="DRL platoon control with V2X information (Lei et al., IEEE TVT 2022).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in PARSER_BUILDERS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``v2xplatoon`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except ValueError as exc:
+        print(f"v2xplatoon {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,248 @@
+"""Gymnasium environments: one follower of a platoon under an SSDP (paper Sec. IV).
+
+``import v2xplatoon`` registers
+
+* ``v2xplatoon/TwoVehicle-v0`` - :class:`PlatoonEnv` on the two-vehicle scenario, and
+* ``v2xplatoon/Platoon-v0`` - :class:`PlatoonEnv` on the paper's 5-follower platoon;
+
+:class:`PlatoonVectorEnv` steps ``B`` episodes of either in one call (one
+batched numpy state, as Gymnasium's ``CartPoleVectorEnv``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from numpy.typing import NDArray
+
+from v2xplatoon import dynamics
+from v2xplatoon.leader import LeaderModel, make_leader
+from v2xplatoon.params import PlatoonParams, paper_platoon, two_vehicle
+from v2xplatoon.rollout import Controller
+from v2xplatoon.ssdp import SSDP
+from v2xplatoon.task import VehicleTask, default_controllers
+
+__all__ = ["PlatoonEnv", "PlatoonVectorEnv", "make_task", "register_envs"]
+
+Array = NDArray[np.float64]
+
+
+def make_task(
+    scenario: str = "two-vehicle",
+    ssdp: str | SSDP | None = None,
+    vehicle: int | None = None,
+    params: PlatoonParams | None = None,
+    controllers: Mapping[int, Controller] | None = None,
+    leader_std: float = 1.0,
+    leader: LeaderModel | None = None,
+) -> VehicleTask:
+    """Build the :class:`VehicleTask` behind the envs.
+
+    Defaults: two-vehicle -> vehicle 1 on P3; platoon -> vehicle 4 on P4, every
+    other follower on clipped LQR with P4 information.
+    """
+    if scenario not in ("two-vehicle", "platoon"):
+        raise ValueError(f"scenario: must be 'two-vehicle' or 'platoon', got {scenario!r}")
+    if params is None:
+        params = two_vehicle() if scenario == "two-vehicle" else paper_platoon()
+    if vehicle is None:
+        vehicle = 1 if scenario == "two-vehicle" else min(4, params.n_vehicles - 1)
+    if ssdp is None:
+        ssdp = "P3" if scenario == "two-vehicle" else "P4"
+    if not isinstance(vehicle, int | np.integer) or not 1 <= vehicle < params.n_vehicles:
+        raise ValueError(
+            f"vehicle: must be a follower index in 1..{params.n_vehicles - 1}, got {vehicle!r}"
+        )
+    others = dict(controllers) if controllers is not None else default_controllers(params, vehicle)
+    lead = leader if leader is not None else make_leader(params, leader_std)
+    return VehicleTask(params, int(vehicle), ssdp, others, lead)  # type: ignore[arg-type]
+
+
+def _check_action(action: Any, size: int) -> Array:
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.size != size:
+        raise ValueError(f"action: expected {size} value(s), got shape {np.shape(action)}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action: must be finite [m/s^2], got {a[~np.isfinite(a)][:3]}")
+    return a
+
+
+class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
+    """Longitudinal control of one follower of a platoon (Lei et al., TVT 2022).
+
+    ## Description
+    Follower ``vehicle`` keeps a constant time-headway gap ``r + h v`` to its
+    predecessor (eq6) while the leader accelerates randomly. The other
+    followers run fixed controllers (default: clipped LQR on P4 information).
+    Within a step the leader acts first, then followers 1, 2, ... in order, so
+    the observation may include the current inputs of predecessors.
+
+    ## Observation space
+    ``Box(-inf, inf, (dim,), float64)`` laid out by the SSDP (``v2xplatoon ssdp
+    list``): the vehicle's own ``[e_p [m], e_v [m/s], acc [m/s^2]]`` first, then
+    its V2X information, e.g. P3 = ``[e_p, e_v, acc, acc_{i-1}, u_{i-1,k}]``.
+
+    ## Action space
+    ``Box(u_min, u_max, (1,), float32)``: the control input ``u_i,k`` [m/s^2]
+    (default ±2.6). Out-of-range actions are clipped (eq44); non-finite actions
+    raise ``ValueError``.
+
+    ## Reward
+    ``-(e_p^2 + alpha e_v^2 + beta u^2) * reward_scale`` (eq13, alpha = beta = 0.1,
+    scale 5e-3), computed at step ``k`` with the applied input. ``info["reward_terms"]``
+    splits it; the episode's sum is the paper's "performance".
+
+    ## Starting state
+    The paper's: every follower at ``params.initial_error`` (two-vehicle
+    ``[2.5, 2.5, 0]``, platoon ``[1.5, -1, 0]``), leader acceleration 0, 20 m/s.
+    ``reset(seed=s)`` draws the whole episode's leader inputs, identical to
+    episode 0 of a batched evaluation with seed ``s`` (common random numbers).
+
+    ## Episode end
+    ``truncated=True`` after ``K = 100`` decisions; never ``terminated``.
+    ``info["collision"]`` flags a gap <= 0 (the paper does not stop episodes).
+
+    ## Arguments
+    ``scenario``, ``ssdp``, ``vehicle``, ``params``, ``controllers`` (other
+    followers), ``leader_std`` [m/s^2] or ``leader`` (a LeaderModel, e.g. a
+    recorded profile).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+
+    def __init__(self, scenario: str = "two-vehicle", **kwargs: Any) -> None:
+        self.task = make_task(scenario, **kwargs)
+        p = self.task.params
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self.task.obs_dim,), np.float64)
+        self.action_space = spaces.Box(
+            np.float32(p.u_min), np.float32(p.u_max), (1,), np.float32
+        )
+        self.k = 0
+        self._state: dynamics.PlatoonState | None = None
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Array, dict[str, Any]]:
+        super().reset(seed=seed)
+        p = self.task.params
+        self._leader_u = self.task.leader.sample(self.np_random, 1, p.horizon)
+        self._state = dynamics.initial_state(p, 1)
+        self.k = 0
+        self._u, obs = self.task.observe(self._state, self._leader_u[:, 0], 0)
+        return obs[0], {"k": 0}
+
+    def step(self, action: Any) -> tuple[Array, float, bool, bool, dict[str, Any]]:
+        if self._state is None:
+            raise RuntimeError("step() called before reset()")
+        p, i = self.task.params, self.task.vehicle
+        a = _check_action(action, 1)
+        state = self._state
+        nxt, r, u = self.task.advance(state, self._u, a, self.k)
+        gap = dynamics.gaps(nxt, p)[0, i - 1]
+        terms = {
+            "spacing": -float(state.spacing_error[0, i] ** 2) * p.reward_scale,
+            "speed": -p.alpha * float(state.speed_error[0, i] ** 2) * p.reward_scale,
+            "input": -p.beta * float(u[0, i] ** 2) * p.reward_scale,
+        }
+        self.k += 1
+        self._state = nxt
+        truncated = self.k >= p.horizon
+        if truncated:
+            # no decision follows the last step: predecessors' inputs read as 0
+            obs = self.task.ssdp.observe(nxt, np.zeros_like(u), i)
+        else:
+            self._u, obs = self.task.observe(nxt, self._leader_u[:, self.k], self.k)
+        info = {
+            "k": self.k,
+            "reward_terms": terms,
+            "min_gap": float(dynamics.gaps(nxt, p)[0].min()),
+            "gap": float(gap),
+            "collision": bool((dynamics.gaps(nxt, p) <= 0).any()),
+        }
+        return obs[0], float(r[0]), False, bool(truncated), info
+
+
+class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArray[np.float64]]):
+    """``num_envs`` synchronous episodes of :class:`PlatoonEnv` in one batched state.
+
+    Every episode has the same length, so all truncate together; the next
+    ``step`` after truncation resets them (``AutoresetMode.NEXT_STEP``).
+    ``reset(seed=s)`` gives episode ``b`` the same leader inputs as episode
+    ``b`` of a batched evaluation with seed ``s``.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int, scenario: str = "two-vehicle", **kwargs: Any) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs: must be >= 1, got {num_envs}")
+        self.num_envs = num_envs
+        self.task = make_task(scenario, **kwargs)
+        p = self.task.params
+        self.single_observation_space = spaces.Box(
+            -np.inf, np.inf, (self.task.obs_dim,), np.float64
+        )
+        self.single_action_space = spaces.Box(
+            np.float32(p.u_min), np.float32(p.u_max), (1,), np.float32
+        )
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._rng = np.random.default_rng()
+        self._needs_reset = True
+        self.k = 0
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Array, dict[str, Any]]:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        p = self.task.params
+        self._leader_u = self.task.leader.sample(self._rng, self.num_envs, p.horizon)
+        self._state = dynamics.initial_state(p, self.num_envs)
+        self.k = 0
+        self._needs_reset = False
+        self._u, obs = self.task.observe(self._state, self._leader_u[:, 0], 0)
+        return obs, {"k": np.zeros(self.num_envs, dtype=np.int64)}
+
+    def step(
+        self, actions: Any
+    ) -> tuple[Array, Array, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        n = self.num_envs
+        if self._needs_reset:
+            obs, info = self.reset()
+            zeros = np.zeros(n, dtype=np.bool_)
+            return obs, np.zeros(n), zeros, zeros, info
+        p, i = self.task.params, self.task.vehicle
+        a = _check_action(actions, n)
+        nxt, r, u = self.task.advance(self._state, self._u, a, self.k)
+        self.k += 1
+        self._state = nxt
+        truncated = self.k >= p.horizon
+        if truncated:
+            obs = self.task.ssdp.observe(nxt, np.zeros_like(u), i)
+            self._needs_reset = True
+        else:
+            self._u, obs = self.task.observe(nxt, self._leader_u[:, self.k], self.k)
+        gaps = dynamics.gaps(nxt, p)
+        info = {"k": np.full(n, self.k), "min_gap": gaps.min(axis=1),
+                "collision": (gaps <= 0).any(axis=1)}
+        return (obs, r, np.zeros(n, dtype=np.bool_), np.full(n, truncated), info)
+
+
+def register_envs() -> None:
+    """Register the Gymnasium ids (idempotent; called on ``import v2xplatoon``)."""
+    for env_id, scenario in (("v2xplatoon/TwoVehicle-v0", "two-vehicle"),
+                             ("v2xplatoon/Platoon-v0", "platoon")):
+        if env_id not in gym.registry:
+            gym.register(
+                id=env_id,
+                entry_point="v2xplatoon.envs:PlatoonEnv",
+                kwargs={"scenario": scenario},
+                vector_entry_point="v2xplatoon.envs:PlatoonVectorEnv",
+            )

@@ -1,0 +1,60 @@
+"""Test-episode evaluation with common random numbers (paper Sec. VI, SPEC §2)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from v2xplatoon.leader import LeaderModel
+from v2xplatoon.params import PlatoonParams
+from v2xplatoon.rollout import Controller, Trajectory, rollout
+
+__all__ = ["EvalResult", "test_leader_inputs", "evaluate"]
+
+
+def test_leader_inputs(
+    leader: LeaderModel, episodes: int, horizon: int, seed: int
+) -> NDArray[np.float64]:
+    """The ``(episodes, horizon)`` leader inputs of the test set ``seed``.
+
+    Every controller and SSDP evaluated with the same ``seed`` sees the same
+    inputs (common random numbers), so their returns are paired.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes: must be >= 1, got {episodes}")
+    return leader.sample(np.random.default_rng(seed), episodes, horizon)
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Performance of one vehicle over a test set."""
+
+    vehicle: int
+    returns: NDArray[np.float64]
+    """Scaled return per episode, ``(episodes,)``."""
+    trajectory: Trajectory = field(repr=False)
+    seed: int = 0
+
+    def summary(self) -> dict[str, Any]:
+        """``mean``, ``std`` (across episodes), ``episodes``, safety and string-stability figures."""
+        out = self.trajectory.summary(self.vehicle)
+        out.update(vehicle=self.vehicle, seed=self.seed)
+        return out
+
+
+def evaluate(
+    params: PlatoonParams,
+    controllers: Mapping[int, Controller],
+    vehicle: int,
+    leader: LeaderModel,
+    episodes: int = 200,
+    seed: int = 0,
+) -> EvalResult:
+    """Roll out ``episodes`` noise-free test episodes and score follower ``vehicle``."""
+    inputs = test_leader_inputs(leader, episodes, params.horizon, seed)
+    traj = rollout(params, controllers, inputs)
+    return EvalResult(vehicle, traj.returns(vehicle), traj, seed)

@@ -1,0 +1,208 @@
+"""Typed, frozen, validated FH-DDPG configuration (SPEC §4; paper Table 2).
+
+Defaults are the paper's Table 2 hyper-parameters with ``E = 5000`` episodes
+per step (Liu2022), i.e. the SPEC-faithful ``paper`` setting. Options beyond
+the paper (``sampling="fresh"``, ``exploration="uniform"``, schedules,
+iterate averaging, ...) are off by default and say so in their docstrings.
+Seeds are not part of the config: each ensemble member carries its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from v2xplatoon.params import reject_unknown_keys
+from v2xplatoon.task import StartBox
+
+__all__ = ["FHDDPGConfig", "box_from_dict", "box_to_dict"]
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "sampling": ("replay", "fresh"),
+    "exploration": ("ou", "uniform"),
+    "lr_schedule": ("constant", "cosine"),
+    "critic_loss": ("mse", "huber"),
+    "device": ("cpu", "cuda"),
+    "dtype": ("float32", "bfloat16"),
+}
+
+
+@dataclass(frozen=True)
+class FHDDPGConfig:
+    """Hyper-parameters of one FH-DDPG run (shared by every member of an ensemble)."""
+
+    episodes_per_step: int = 5000
+    """DDPG-FT episodes E per decision step; one episode = one transition + one update
+    (Liu2022: 5000). >= 1."""
+    actor_hidden: tuple[int, ...] = (400, 300, 100)
+    """Hidden layer widths of every actor mu_k, relu (Table 2). Each >= 1."""
+    critic_hidden: tuple[int, ...] = (400, 300, 100)
+    """Hidden layer widths of every critic Q_k, relu; the 1-d action joins at the
+    second hidden layer (Table 2). Each >= 1."""
+    lr_actor: float = 1e-5
+    """Adam learning rate of the actors (Table 2). > 0."""
+    lr_critic: float = 1e-4
+    """Adam learning rate of the critics (Table 2). > 0."""
+    batch_size: int = 128
+    """Minibatch size of every update (Table 2). >= 1."""
+    buffer_size: int = 20000
+    """Replay buffer capacity per step; the oldest transition is dropped when full
+    (Table 2). Only used with ``sampling="replay"``. >= 1."""
+    ou_theta: float = 0.15
+    """Mean reversion of the Ornstein-Uhlenbeck exploration noise (Table 2). In [0, 1]."""
+    ou_sigma: float = 0.5
+    """Scale of the Ornstein-Uhlenbeck exploration noise [m/s^2] (Table 2). >= 0."""
+    sampling: str = "replay"
+    """``"replay"``: one transition per episode into a replay buffer, minibatches drawn
+    from it (SPEC §4). ``"fresh"``: every update draws a fresh batch of swept start
+    states and simulates it, no replay (beyond the paper)."""
+    exploration: str = "ou"
+    """Behaviour action: ``"ou"`` = clip(mu_k(s) + OU noise) (SPEC §4; with
+    ``sampling="fresh"`` every batch slot runs its own OU process); ``"uniform"`` =
+    actions uniform over [u_min, u_max], independent of the actor (beyond the paper)."""
+    lr_schedule: str = "constant"
+    """``"constant"`` or ``"cosine"`` (decay from the learning rate to 0 within each step)."""
+    weight_transfer: bool = False
+    """Initialise step k from the trained step k+1 instead of the run's initial weights
+    (Liu2022's FH-DDPG-SS idea)."""
+    box: StartBox = field(default_factory=StartBox)
+    """Box from which start states are swept (SPEC §4 item 3)."""
+    critic_updates: int = 1
+    """Critic updates per episode (each on its own minibatch) before the actor update;
+    SPEC §4: 1. >= 1."""
+    target_samples: int = 1
+    """Draws of the leader's next input u_0,k+1 averaged in each critic target
+    y = r + Q_k+1(s', mu_k+1(s')); SPEC §4: 1. >= 1."""
+    average_last: float = 0.0
+    """Fraction of each step's episodes over which actor and critic weights are averaged
+    (Polyak/SWA iterate averaging; the average is the trained step). 0 = off. In [0, 1)."""
+    normalize_inputs: bool = False
+    """Scale observations (and the critic's action) to about [-1, 1] by the box and the
+    input bounds before the first layer (beyond the paper)."""
+    critic_loss: str = "mse"
+    """Critic regression loss: ``"mse"`` (SPEC §4) or ``"huber"``."""
+    huber_delta: float = 1.0
+    """Transition point of the Huber loss (in units of the scaled return). > 0."""
+    eval_every: int = 100
+    """Episodes between calls of the evaluation hook while step 0 trains (paper Fig 4:
+    100). >= 1."""
+    device: str = "cpu"
+    """Torch device of the networks: ``"cpu"`` or ``"cuda"``. The simulator stays on CPU."""
+    dtype: str = "float32"
+    """``"float32"``, or ``"bfloat16"``: bf16 autocast for the matmuls (weights, Adam
+    state and losses stay float32)."""
+
+    def __post_init__(self) -> None:
+        _int_at_least("episodes_per_step", self.episodes_per_step, 1)
+        _int_at_least("batch_size", self.batch_size, 1)
+        _int_at_least("buffer_size", self.buffer_size, 1)
+        _int_at_least("critic_updates", self.critic_updates, 1)
+        _int_at_least("target_samples", self.target_samples, 1)
+        _int_at_least("eval_every", self.eval_every, 1)
+        for name in ("actor_hidden", "critic_hidden"):
+            widths = getattr(self, name)
+            if (not isinstance(widths, tuple) or len(widths) < 1
+                    or any(not _is_int(w) or w < 1 for w in widths)):
+                raise ValueError(
+                    f"FHDDPGConfig.{name}: needs a non-empty tuple of integers >= 1, got {widths!r}"
+                )
+        for name in ("lr_actor", "lr_critic", "huber_delta"):
+            _positive(name, getattr(self, name))
+        if not (_is_real(self.ou_theta) and 0.0 <= self.ou_theta <= 1.0):
+            raise ValueError(f"FHDDPGConfig.ou_theta: must be in [0, 1], got {self.ou_theta!r}")
+        if not (_is_real(self.ou_sigma) and self.ou_sigma >= 0.0):
+            raise ValueError(f"FHDDPGConfig.ou_sigma: must be >= 0, got {self.ou_sigma!r}")
+        if not (_is_real(self.average_last) and 0.0 <= self.average_last < 1.0):
+            raise ValueError(
+                f"FHDDPGConfig.average_last: must be in [0, 1), got {self.average_last!r}"
+            )
+        for name, allowed in _CHOICES.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(
+                    f"FHDDPGConfig.{name}: must be one of {list(allowed)}, "
+                    f"got {getattr(self, name)!r}"
+                )
+        for name in ("weight_transfer", "normalize_inputs"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"FHDDPGConfig.{name}: must be true or false, "
+                                 f"got {getattr(self, name)!r}")
+        if not isinstance(self.box, StartBox):
+            raise ValueError(f"FHDDPGConfig.box: must be a StartBox, got {type(self.box).__name__}")
+
+    def replace(self, **changes: Any) -> FHDDPGConfig:
+        """A validated copy with ``changes`` applied (unknown keys rejected)."""
+        return FHDDPGConfig.from_dict({**self.to_dict(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON/TOML-ready dict (tuples become lists, the box a dict)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, StartBox):
+                value = box_to_dict(value)
+            elif isinstance(value, tuple):
+                value = list(value)
+            out[f.name] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> FHDDPGConfig:
+        """Build from a dict (e.g. a TOML table); unknown keys and bad values are rejected."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"FHDDPGConfig: needs a mapping, got {type(data).__name__}")
+        reject_unknown_keys(cls, data, "FHDDPGConfig")
+        conv: dict[str, Any] = {}
+        for key, value in data.items():
+            if key == "box":
+                value = value if isinstance(value, StartBox) else box_from_dict(value)
+            elif key in ("actor_hidden", "critic_hidden") and isinstance(value, list):
+                value = tuple(value)
+            conv[key] = value
+        return cls(**conv)
+
+
+def box_to_dict(box: StartBox) -> dict[str, Any]:
+    """A :class:`StartBox` as a JSON-ready dict (``acc`` may be ``None``)."""
+    return {f.name: (None if getattr(box, f.name) is None else list(getattr(box, f.name)))
+            for f in dataclasses.fields(box)}
+
+
+def box_from_dict(data: Any) -> StartBox:
+    """Inverse of :func:`box_to_dict`; unknown keys rejected with ``box.`` in the message."""
+    if not isinstance(data, Mapping):
+        raise ValueError(f"FHDDPGConfig.box: needs a mapping, got {type(data).__name__}")
+    reject_unknown_keys(StartBox, data, "FHDDPGConfig.box")
+    conv: dict[str, Any] = {}
+    for key, value in data.items():
+        if value is not None:
+            if not (isinstance(value, list | tuple) and len(value) == 2
+                    and all(_is_real(v) for v in value)):
+                raise ValueError(f"FHDDPGConfig.box.{key}: needs [low, high], got {value!r}")
+            value = (float(value[0]), float(value[1]))
+        conv[key] = value
+    try:
+        return StartBox(**conv)
+    except ValueError as exc:
+        raise ValueError(f"FHDDPGConfig.{exc}") from None
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_real(value: Any) -> bool:
+    return (isinstance(value, int | float) and not isinstance(value, bool)
+            and math.isfinite(value))
+
+
+def _int_at_least(name: str, value: Any, low: int) -> None:
+    if not _is_int(value) or value < low:
+        raise ValueError(f"FHDDPGConfig.{name}: must be an integer >= {low}, got {value!r}")
+
+
+def _positive(name: str, value: Any) -> None:
+    if not (_is_real(value) and value > 0):
+        raise ValueError(f"FHDDPGConfig.{name}: must be > 0, got {value!r}")

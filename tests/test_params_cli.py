@@ -1,0 +1,61 @@
+"""Parameter validation and the CLI (clear errors, no tracebacks, JSON output)."""
+
+import json
+
+import pytest
+
+from v2xplatoon import params
+from v2xplatoon.cli import main
+
+
+@pytest.mark.parametrize(
+    "changes,field",
+    [({"driveline_tau": (0.45, 0.0)}, "driveline_tau"), ({"dt": 0.0}, "dt"),
+     ({"dt": -0.1}, "dt"), ({"driveline_tau": (0.45,), "time_gap": (0.3,), "standstill": (2.0,),
+                             "length": (4.0,)}, "N >= 2"),
+     ({"horizon": 0}, "horizon"), ({"u_min": 3.0}, "u_min"), ({"alpha": -1.0}, "alpha"),
+     ({"time_gap": (0.3,)}, "time_gap")],
+)
+def test_invalid_params_name_the_field(changes, field):
+    with pytest.raises(ValueError, match=field):
+        params.two_vehicle(**changes)
+
+
+def test_unknown_param_key_is_rejected():
+    with pytest.raises(ValueError, match="unknown key"):
+        params.from_dict({"dt": 0.1, "horizn": 100})
+
+
+def test_cli_evaluate_json(capsys):
+    assert main(["evaluate", "--controller", "lqr", "--scenario", "two-vehicle", "--ssdp", "P3",
+                 "--episodes", "20", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["episodes"] == 20 and -2.5 < out["mean"] < -1.5 and out["std"] > 0
+
+
+def test_cli_evaluate_is_paired_across_controllers(capsys):
+    means = []
+    for ctrl in ("lqr", "zero"):
+        main(["evaluate", "--controller", ctrl, "--episodes", "5", "--seed", "3", "--json"])
+        means.append(json.loads(capsys.readouterr().out)["mean"])
+    assert means[0] > means[1]
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [(["evaluate", "--ssdp", "P9"], "unknown SSDP"),
+     (["evaluate", "--scenario", "platoon", "--vehicle", "9"], "vehicle"),
+     (["evaluate", "--scenario", "platoon", "--vehicle", "1", "--ssdp", "TPF"], "vehicle >= 2"),
+     (["evaluate", "--controller", "nope"], "unknown controller"),
+     (["evaluate", "--episodes", "0"], "episodes")],
+)
+def test_cli_bad_input_exits_nonzero_without_traceback(argv, needle, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+
+
+def test_cli_ssdp_list(capsys):
+    assert main(["ssdp", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "TPLF" in out and " 20 " in out
