@@ -83,8 +83,10 @@ def main() -> None:
     plain_rate = args.plain_episodes * steps / t_plain
     sizes = [1, 1_000] if args.quick else [1, 1_000, 100_000]
     print(f"6-vehicle platoon, K = {p.horizon}, clipped LQR(P4) on every follower")
-    print(f"plain Python loop: {plain_rate:,.0f} vehicle-steps/s "
-          f"({args.plain_episodes} episodes in {t_plain:.2f} s)\n")
+    print(
+        f"plain Python loop: {plain_rate:,.0f} vehicle-steps/s "
+        f"({args.plain_episodes} episodes in {t_plain:.2f} s)\n"
+    )
     print("| B | batched vehicle-steps/s | plain loop vehicle-steps/s | ratio |")
     print("|---:|---:|---:|---:|")
     for b in sizes:

@@ -61,10 +61,12 @@ def test_errors_consistent_with_positions():
     for _ in range(50):
         s = dynamics.step(s, rng.uniform(-2, 2, (4, 6)), p)
     d = dynamics.gaps(s, p)
-    np.testing.assert_allclose(s.spacing_error[:, 1:], d - (r[1:] + h[1:] * s.velocity[:, 1:]),
-                               atol=1e-9)
-    np.testing.assert_allclose(s.speed_error[:, 1:], s.velocity[:, :-1] - s.velocity[:, 1:],
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        s.spacing_error[:, 1:], d - (r[1:] + h[1:] * s.velocity[:, 1:]), atol=1e-9
+    )
+    np.testing.assert_allclose(
+        s.speed_error[:, 1:], s.velocity[:, :-1] - s.velocity[:, 1:], atol=1e-9
+    )
 
 
 def test_initial_state_is_papers():

@@ -12,8 +12,12 @@ from v2xplatoon.envs import PlatoonEnv, PlatoonVectorEnv
 
 @pytest.mark.parametrize(
     "env_id,kwargs",
-    [("v2xplatoon/TwoVehicle-v0", {}), ("v2xplatoon/TwoVehicle-v0", {"ssdp": "P1"}),
-     ("v2xplatoon/Platoon-v0", {}), ("v2xplatoon/Platoon-v0", {"ssdp": "P6"})],
+    [
+        ("v2xplatoon/TwoVehicle-v0", {}),
+        ("v2xplatoon/TwoVehicle-v0", {"ssdp": "P1"}),
+        ("v2xplatoon/Platoon-v0", {}),
+        ("v2xplatoon/Platoon-v0", {"ssdp": "P6"}),
+    ],
 )
 def test_check_env(env_id, kwargs):
     env = gym.make(env_id, **kwargs)
@@ -50,8 +54,9 @@ def test_env_with_lqr_equals_batched_evaluation_episode0():
 
 def test_vector_env_matches_batched_rollout_and_autoresets():
     p = params.paper_platoon()
-    venv = gym.make_vec("v2xplatoon/Platoon-v0", num_envs=6,
-                        vectorization_mode="vector_entry_point", ssdp="P4")
+    venv = gym.make_vec(
+        "v2xplatoon/Platoon-v0", num_envs=6, vectorization_mode="vector_entry_point", ssdp="P4"
+    )
     ctrl = lqr.lqr_controller(p, 4, "P4")
     obs, _ = venv.reset(seed=3)
     total = np.zeros(6)

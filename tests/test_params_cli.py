@@ -10,11 +10,19 @@ from v2xplatoon.cli import main
 
 @pytest.mark.parametrize(
     "changes,field",
-    [({"driveline_tau": (0.45, 0.0)}, "driveline_tau"), ({"dt": 0.0}, "dt"),
-     ({"dt": -0.1}, "dt"), ({"driveline_tau": (0.45,), "time_gap": (0.3,), "standstill": (2.0,),
-                             "length": (4.0,)}, "N >= 2"),
-     ({"horizon": 0}, "horizon"), ({"u_min": 3.0}, "u_min"), ({"alpha": -1.0}, "alpha"),
-     ({"time_gap": (0.3,)}, "time_gap")],
+    [
+        ({"driveline_tau": (0.45, 0.0)}, "driveline_tau"),
+        ({"dt": 0.0}, "dt"),
+        ({"dt": -0.1}, "dt"),
+        (
+            {"driveline_tau": (0.45,), "time_gap": (0.3,), "standstill": (2.0,), "length": (4.0,)},
+            "N >= 2",
+        ),
+        ({"horizon": 0}, "horizon"),
+        ({"u_min": 3.0}, "u_min"),
+        ({"alpha": -1.0}, "alpha"),
+        ({"time_gap": (0.3,)}, "time_gap"),
+    ],
 )
 def test_invalid_params_name_the_field(changes, field):
     with pytest.raises(ValueError, match=field):
@@ -27,8 +35,23 @@ def test_unknown_param_key_is_rejected():
 
 
 def test_cli_evaluate_json(capsys):
-    assert main(["evaluate", "--controller", "lqr", "--scenario", "two-vehicle", "--ssdp", "P3",
-                 "--episodes", "20", "--json"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--controller",
+                "lqr",
+                "--scenario",
+                "two-vehicle",
+                "--ssdp",
+                "P3",
+                "--episodes",
+                "20",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["episodes"] == 20 and -2.5 < out["mean"] < -1.5 and out["std"] > 0
 
@@ -43,11 +66,13 @@ def test_cli_evaluate_is_paired_across_controllers(capsys):
 
 @pytest.mark.parametrize(
     "argv,needle",
-    [(["evaluate", "--ssdp", "P9"], "unknown SSDP"),
-     (["evaluate", "--scenario", "platoon", "--vehicle", "9"], "vehicle"),
-     (["evaluate", "--scenario", "platoon", "--vehicle", "1", "--ssdp", "TPF"], "vehicle >= 2"),
-     (["evaluate", "--controller", "nope"], "unknown controller"),
-     (["evaluate", "--episodes", "0"], "episodes")],
+    [
+        (["evaluate", "--ssdp", "P9"], "unknown SSDP"),
+        (["evaluate", "--scenario", "platoon", "--vehicle", "9"], "vehicle"),
+        (["evaluate", "--scenario", "platoon", "--vehicle", "1", "--ssdp", "TPF"], "vehicle >= 2"),
+        (["evaluate", "--controller", "nope"], "unknown controller"),
+        (["evaluate", "--episodes", "0"], "episodes"),
+    ],
 )
 def test_cli_bad_input_exits_nonzero_without_traceback(argv, needle, capsys):
     assert main(argv) == 2

@@ -21,17 +21,29 @@ def test_platoon_vehicle4_dims(name, dim):
 
 
 def test_layout_order_follows_spec():
-    assert get_ssdp("P3").columns(1, 2) == [(1, "e_p"), (1, "e_v"), (1, "acc"), (0, "acc"),
-                                            (0, "u")]
-    assert get_ssdp("TPLF").labels(4, 6)[5:] == ["e_p[2]", "e_v[2]", "acc[2]", "u[2]",
-                                                 "acc[0]", "u[0]"]
+    assert get_ssdp("P3").columns(1, 2) == [
+        (1, "e_p"),
+        (1, "e_v"),
+        (1, "acc"),
+        (0, "acc"),
+        (0, "u"),
+    ]
+    assert get_ssdp("TPLF").labels(4, 6)[5:] == [
+        "e_p[2]",
+        "e_v[2]",
+        "acc[2]",
+        "u[2]",
+        "acc[0]",
+        "u[0]",
+    ]
 
 
 def test_observe_gathers_the_right_values():
     p = params.paper_platoon()
     rng = np.random.default_rng(0)
-    s = dynamics.state_from_errors(rng.normal(size=(3, 6)), rng.normal(size=(3, 6)),
-                                   rng.normal(size=(3, 6)), p)
+    s = dynamics.state_from_errors(
+        rng.normal(size=(3, 6)), rng.normal(size=(3, 6)), rng.normal(size=(3, 6)), p
+    )
     u = rng.normal(size=(3, 6))
     obs = get_ssdp("PLF").observe(s, u, 4)
     np.testing.assert_array_equal(obs[:, 0], s.spacing_error[:, 4])

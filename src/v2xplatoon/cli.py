@@ -37,17 +37,29 @@ def _add_evaluate(sub: Any) -> None:
         "vehicle's performance (sum of the reward scaled by 5e-3, mean and std over episodes).",
     )
     p.add_argument("run_dir", nargs="?", help="a run folder written by `v2xplatoon train`")
-    p.add_argument("--controller", default="lqr",
-                   help="reference controller (see `v2xplatoon controllers list`); default lqr")
+    p.add_argument(
+        "--controller",
+        default="lqr",
+        help="reference controller (see `v2xplatoon controllers list`); default lqr",
+    )
     p.add_argument("--scenario", default="two-vehicle", choices=["two-vehicle", "platoon"])
     p.add_argument("--ssdp", default=None, help="state space (default P3 two-vehicle, P4 platoon)")
-    p.add_argument("--vehicle", type=int, default=None,
-                   help="controlled follower (default 1 two-vehicle, 4 platoon)")
+    p.add_argument(
+        "--vehicle",
+        type=int,
+        default=None,
+        help="controlled follower (default 1 two-vehicle, 4 platoon)",
+    )
     p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0,
-                   help="test-set seed: the same episodes for every controller and SSDP")
-    p.add_argument("--leader-std", type=float, default=1.0,
-                   help="std of the leader's Gaussian input [m/s^2]")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="test-set seed: the same episodes for every controller and SSDP",
+    )
+    p.add_argument(
+        "--leader-std", type=float, default=1.0, help="std of the leader's Gaussian input [m/s^2]"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -64,15 +76,19 @@ def _evaluate(args: argparse.Namespace) -> int:
         result = evaluate_run_dir(args.run_dir, episodes=args.episodes, seed=args.seed)
         _emit(result, args.json)
         return 0
-    task = make_task(args.scenario, ssdp=args.ssdp, vehicle=args.vehicle,
-                     leader_std=args.leader_std)
+    task = make_task(
+        args.scenario, ssdp=args.ssdp, vehicle=args.vehicle, leader_std=args.leader_std
+    )
     context = {"others": dict(task.controllers), "leader_std": args.leader_std}
-    ctrl = make_controller(args.controller, task.params, task.vehicle, get_ssdp(task.ssdp),
-                           context)
+    ctrl = make_controller(args.controller, task.params, task.vehicle, get_ssdp(task.ssdp), context)
     controllers = {**task.controllers, task.vehicle: ctrl}
     res = evaluate(task.params, controllers, task.vehicle, task.leader, args.episodes, args.seed)
-    out = {"controller": args.controller, "scenario": args.scenario, "ssdp": task.ssdp.name,
-           **res.summary()}
+    out = {
+        "controller": args.controller,
+        "scenario": args.scenario,
+        "ssdp": task.ssdp.name,
+        **res.summary(),
+    }
     _emit(out, args.json)
     return 0
 
@@ -82,9 +98,11 @@ def _emit(out: dict[str, Any], as_json: bool) -> None:
         print(json.dumps(out))
         return
     label = f"{out.get('controller', 'run')} on {out.get('ssdp', '?')}"
-    print(f"{label} ({out.get('scenario', '')}, vehicle {out['vehicle']}): "
-          f"performance {out['mean']:.4f}, std {out['std']:.4f} over {out['episodes']} episodes "
-          f"(seed {out['seed']})")
+    print(
+        f"{label} ({out.get('scenario', '')}, vehicle {out['vehicle']}): "
+        f"performance {out['mean']:.4f}, std {out['std']:.4f} over {out['episodes']} episodes "
+        f"(seed {out['seed']})"
+    )
     print(f"  min gap {out['min_gap']:.2f} m, episodes with a collision: {out['collisions']}")
     if out.get("spacing_amplification"):
         amp = ", ".join(f"{a:.3f}" for a in out["spacing_amplification"])

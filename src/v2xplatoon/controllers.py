@@ -25,7 +25,9 @@ CONTROLLERS: dict[str, tuple[ControllerFactory, str]] = {}
 """name -> (factory, one-line description)."""
 
 
-def register_controller(name: str, description: str) -> Callable[[ControllerFactory], ControllerFactory]:
+def register_controller(
+    name: str, description: str
+) -> Callable[[ControllerFactory], ControllerFactory]:
     """Decorator adding a controller factory to :data:`CONTROLLERS`."""
 
     def deco(fn: ControllerFactory) -> ControllerFactory:
@@ -36,23 +38,33 @@ def register_controller(name: str, description: str) -> Callable[[ControllerFact
 
 
 def make_controller(
-    name: str, params: PlatoonParams, vehicle: int, ssdp: SSDP,
+    name: str,
+    params: PlatoonParams,
+    vehicle: int,
+    ssdp: SSDP,
     context: Mapping[str, Any] | None = None,
 ) -> Controller:
     """Build controller ``name``; ``ValueError`` lists the registered names when unknown."""
     if name not in CONTROLLERS:
-        raise ValueError(f"controller: unknown controller {name!r}; available: {sorted(CONTROLLERS)}")
+        raise ValueError(
+            f"controller: unknown controller {name!r}; available: {sorted(CONTROLLERS)}"
+        )
     return CONTROLLERS[name][0](params, vehicle, ssdp, context or {})
 
 
-@register_controller("lqr", "clipped finite-horizon LQR on the predecessor-follower state "
-                            "(optimal for P2/P3; P3 gains on the shared columns otherwise)")
+@register_controller(
+    "lqr",
+    "clipped finite-horizon LQR on the predecessor-follower state "
+    "(optimal for P2/P3; P3 gains on the shared columns otherwise)",
+)
 def _lqr(params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]) -> Controller:
     return lqr_controller(params, vehicle, ssdp)
 
 
 @register_controller("zero", "u = 0 at every step (the myopic policy; a floor)")
-def _zero(params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]) -> Controller:
+def _zero(
+    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
+) -> Controller:
     import numpy as np
 
     from v2xplatoon.lqr import LinearController

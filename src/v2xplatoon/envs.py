@@ -12,7 +12,7 @@ batched numpy state, as Gymnasium's ``CartPoleVectorEnv``).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -114,15 +114,13 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
     recorded profile).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata = {"render_modes": []}  # noqa: RUF012
 
     def __init__(self, scenario: str = "two-vehicle", **kwargs: Any) -> None:
         self.task = make_task(scenario, **kwargs)
         p = self.task.params
         self.observation_space = spaces.Box(-np.inf, np.inf, (self.task.obs_dim,), np.float64)
-        self.action_space = spaces.Box(
-            np.float32(p.u_min), np.float32(p.u_max), (1,), np.float32
-        )
+        self.action_space = spaces.Box(np.float32(p.u_min), np.float32(p.u_max), (1,), np.float32)
         self.k = 0
         self._state: dynamics.PlatoonState | None = None
 
@@ -177,7 +175,7 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
     ``b`` of a batched evaluation with seed ``s``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}  # noqa: RUF012
 
     def __init__(self, num_envs: int, scenario: str = "two-vehicle", **kwargs: Any) -> None:
         if num_envs < 1:
@@ -210,7 +208,7 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
         self._u, obs = self.task.observe(self._state, self._leader_u[:, 0], 0)
         return obs, {"k": np.zeros(self.num_envs, dtype=np.int64)}
 
-    def step(
+    def step(  # type: ignore[override]
         self, actions: Any
     ) -> tuple[Array, Array, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         n = self.num_envs
@@ -230,15 +228,20 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
         else:
             self._u, obs = self.task.observe(nxt, self._leader_u[:, self.k], self.k)
         gaps = dynamics.gaps(nxt, p)
-        info = {"k": np.full(n, self.k), "min_gap": gaps.min(axis=1),
-                "collision": (gaps <= 0).any(axis=1)}
+        info = {
+            "k": np.full(n, self.k),
+            "min_gap": gaps.min(axis=1),
+            "collision": (gaps <= 0).any(axis=1),
+        }
         return (obs, r, np.zeros(n, dtype=np.bool_), np.full(n, truncated), info)
 
 
 def register_envs() -> None:
     """Register the Gymnasium ids (idempotent; called on ``import v2xplatoon``)."""
-    for env_id, scenario in (("v2xplatoon/TwoVehicle-v0", "two-vehicle"),
-                             ("v2xplatoon/Platoon-v0", "platoon")):
+    for env_id, scenario in (
+        ("v2xplatoon/TwoVehicle-v0", "two-vehicle"),
+        ("v2xplatoon/Platoon-v0", "platoon"),
+    ):
         if env_id not in gym.registry:
             gym.register(
                 id=env_id,

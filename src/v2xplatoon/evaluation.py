@@ -40,7 +40,7 @@ class EvalResult:
     seed: int = 0
 
     def summary(self) -> dict[str, Any]:
-        """``mean``, ``std`` (across episodes), ``episodes``, safety and string-stability figures."""
+        """``mean``, ``std`` (across episodes), ``episodes``, safety and string stability."""
         out = self.trajectory.summary(self.vehicle)
         out.update(vehicle=self.vehicle, seed=self.seed)
         return out

@@ -84,14 +84,16 @@ class ProfileLeader:
                 f"leader profile: has {arr.shape[1]} steps, the episode needs {horizon}"
             )
         if arr.shape[0] not in (1, batch):
-            raise ValueError(
-                f"leader profile: has {arr.shape[0]} episodes, the batch has {batch}"
-            )
+            raise ValueError(f"leader profile: has {arr.shape[0]} episodes, the batch has {batch}")
         return np.clip(np.broadcast_to(arr[:, :horizon], (batch, horizon)), self.u_min, self.u_max)
 
 
-def make_leader(params: PlatoonParams, leader_std: float = 1.0, leader_mean: float = 0.0,
-                profile: ArrayLike | None = None) -> LeaderModel:
+def make_leader(
+    params: PlatoonParams,
+    leader_std: float = 1.0,
+    leader_mean: float = 0.0,
+    profile: ArrayLike | None = None,
+) -> LeaderModel:
     """The default Gaussian model, or a :class:`ProfileLeader` when ``profile`` is given."""
     if profile is not None:
         return ProfileLeader(profile, params.u_min, params.u_max)

@@ -133,7 +133,9 @@ def embed_gains(gains: Array, layout: list[tuple[int, str]], vehicle: int) -> Ar
     return out
 
 
-def lqr_controller(params: PlatoonParams, vehicle: int, ssdp: str | SSDP = "P3") -> LinearController:
+def lqr_controller(
+    params: PlatoonParams, vehicle: int, ssdp: str | SSDP = "P3"
+) -> LinearController:
     """Clipped finite-horizon LQR of follower ``vehicle``, acting on ``ssdp``'s observation.
 
     Optimal before clipping for P2/P3 (two-vehicle); for any other SSDP the

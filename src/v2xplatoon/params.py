@@ -30,9 +30,7 @@ def reject_unknown_keys(cls: type, data: Mapping[str, Any], where: str) -> None:
     allowed = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - allowed)
     if unknown:
-        raise ValueError(
-            f"{where}: unknown key(s) {unknown}; allowed keys are {sorted(allowed)}"
-        )
+        raise ValueError(f"{where}: unknown key(s) {unknown}; allowed keys are {sorted(allowed)}")
 
 
 @dataclass(frozen=True)
@@ -126,7 +124,9 @@ class PlatoonParams:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON/TOML-ready dict (tuples become lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
 
 
 def _positive(name: str, value: float) -> None:
@@ -138,7 +138,7 @@ def from_dict(data: Mapping[str, Any]) -> PlatoonParams:
     """Build parameters from a dict (e.g. a TOML table); unknown keys are rejected."""
     reject_unknown_keys(PlatoonParams, data, "params")
     conv = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
-    return PlatoonParams(**conv)
+    return PlatoonParams(**conv)  # type: ignore[arg-type]
 
 
 def two_vehicle(**changes: Any) -> PlatoonParams:

@@ -29,8 +29,10 @@ Array = NDArray[np.float64]
 class Controller(Protocol):
     """A time-indexed, batched policy of one follower on its SSDP's observation."""
 
-    ssdp: SSDP
-    """The state space the controller observes."""
+    @property
+    def ssdp(self) -> SSDP:
+        """The state space the controller observes."""
+        ...
 
     def act(self, obs: Array, k: int) -> Array:
         """Control input ``(B,)`` [m/s^2] for observations ``(B, dim)`` at decision ``k``."""
@@ -91,8 +93,13 @@ class Trajectory:
 
     def state_at(self, k: int) -> PlatoonState:
         """The platoon state at step ``k`` with fields ``(B, N)``."""
-        return PlatoonState(self.spacing_error[k], self.speed_error[k], self.acc[k],
-                            self.position[k], self.velocity[k])
+        return PlatoonState(
+            self.spacing_error[k],
+            self.speed_error[k],
+            self.acc[k],
+            self.position[k],
+            self.velocity[k],
+        )
 
     @property
     def collided(self) -> NDArray[np.bool_]:

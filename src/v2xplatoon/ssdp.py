@@ -55,12 +55,15 @@ class Field:
 
     def __post_init__(self) -> None:
         if self.vehicles not in SELECTORS:
-            raise ValueError(f"Field.vehicles: unknown selector {self.vehicles!r}; "
-                             f"allowed: {list(SELECTORS)}")
+            raise ValueError(
+                f"Field.vehicles: unknown selector {self.vehicles!r}; allowed: {list(SELECTORS)}"
+            )
         for q in self.quantities:
             if q not in QUANTITIES + ("state",):
-                raise ValueError(f"Field.quantities: unknown quantity {q!r}; "
-                                 f"allowed: {list(QUANTITIES + ('state',))}")
+                raise ValueError(
+                    f"Field.quantities: unknown quantity {q!r}; "
+                    f"allowed: {list(QUANTITIES + ('state',))}"
+                )
 
     def resolve(self, vehicle: int, n_vehicles: int) -> list[int]:
         """Vehicle indices this field selects for observer ``vehicle``."""
@@ -201,16 +204,26 @@ _builtin(
         ("P2", "PF", (Field("pred", ("acc",)),), "predecessor's acc"),
         ("P3", "PF", (_PRED,), "predecessor's acc and u"),
         ("P4", "PF", (_PRED,), "platoon PF: predecessor's acc and u"),
-        ("PF2", "PF", (_PRED, Field("pred", ("e_p", "e_v"))),
-         "PF plus the predecessor's errors"),
+        ("PF2", "PF", (_PRED, Field("pred", ("e_p", "e_v"))), "PF plus the predecessor's errors"),
         ("PLF", "PLF", (_PRED, Field("leader", ("acc", "u"))), "predecessor and leader"),
         ("TPF", "TPF", (_PRED, Field("pred2", ("state", "u"))), "two predecessors"),
-        ("TPLF", "TPLF", (_PRED, Field("pred2", ("state", "u")), Field("leader", ("acc", "u"))),
-         "two predecessors and the leader"),
-        ("P5", "all predecessors", (Field("predecessors", ("state", "u")),),
-         "state and input of every predecessor (nearest first)"),
-        ("P6", "all vehicles",
-         (Field("predecessors", ("state", "u")), Field("followers", ("state",))),
-         "P5 plus every follower's state"),
+        (
+            "TPLF",
+            "TPLF",
+            (_PRED, Field("pred2", ("state", "u")), Field("leader", ("acc", "u"))),
+            "two predecessors and the leader",
+        ),
+        (
+            "P5",
+            "all predecessors",
+            (Field("predecessors", ("state", "u")),),
+            "state and input of every predecessor (nearest first)",
+        ),
+        (
+            "P6",
+            "all vehicles",
+            (Field("predecessors", ("state", "u")), Field("followers", ("state",))),
+            "P5 plus every follower's state",
+        ),
     ]
 )

@@ -40,8 +40,8 @@ def mean_interval(x: ArrayLike, confidence: float = 0.95) -> Interval:
     m = float(a.mean())
     if a.size == 1:
         return Interval(m, m, m, 1, confidence)
-    half = float(st.t.ppf(0.5 + confidence / 2, a.size - 1)) * float(a.std(ddof=1)) / math.sqrt(
-        a.size
+    half = (
+        float(st.t.ppf(0.5 + confidence / 2, a.size - 1)) * float(a.std(ddof=1)) / math.sqrt(a.size)
     )
     return Interval(m, m - half, m + half, int(a.size), confidence)
 

@@ -61,7 +61,7 @@ def default_controllers(params: PlatoonParams, skip: int | None = None) -> dict[
 
 @dataclass(frozen=True)
 class VehicleTask:
-    """Follower ``vehicle`` of a platoon learning on ``ssdp`` while the others run ``controllers``."""
+    """Follower ``vehicle`` learning on ``ssdp`` while the other followers run ``controllers``."""
 
     params: PlatoonParams
     vehicle: int
@@ -100,16 +100,23 @@ class VehicleTask:
         """
         u = u.copy()
         u[:, self.vehicle] = dynamics.clip_input(np.asarray(action, dtype=np.float64), self.params)
-        fill_inputs(state, u, k, self.controllers,
-                    range(self.vehicle + 1, self.params.n_vehicles), self.params)
+        fill_inputs(
+            state,
+            u,
+            k,
+            self.controllers,
+            range(self.vehicle + 1, self.params.n_vehicles),
+            self.params,
+        )
         r = dynamics.reward(state, u, self.params)[:, self.vehicle]
         return dynamics.step(state, u, self.params), r, u
 
     def sample_start(self, rng: np.random.Generator, batch: int, box: StartBox) -> PlatoonState:
         """``batch`` start states with every vehicle's errors and acc uniform in ``box``."""
         n = self.params.n_vehicles
-        acc_lo, acc_hi = box.acc if box.acc is not None else (self.params.acc_min,
-                                                               self.params.acc_max)
+        acc_lo, acc_hi = (
+            box.acc if box.acc is not None else (self.params.acc_min, self.params.acc_max)
+        )
         e_p = rng.uniform(*box.spacing_error, size=(batch, n))
         e_v = rng.uniform(*box.speed_error, size=(batch, n))
         acc = rng.uniform(acc_lo, acc_hi, size=(batch, n))
