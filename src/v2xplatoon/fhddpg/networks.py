@@ -1,0 +1,206 @@
+"""Ensembles of actor and critic MLPs with stacked weights (issue 3 item 2).
+
+``R`` independent networks are one module: layer weights are ``(R, in, out)``
+and biases ``(R, 1, out)``, applied with one :func:`torch.baddbmm`, so an update
+of all members costs one kernel per layer instead of ``R``. Members whose
+observations are narrower than the widest are zero-padded; the padded rows of
+the first layer start at 0 and, because their inputs are 0, get exactly zero
+gradient, so they stay 0 and the member computes what it would alone.
+
+Initialisation follows the paper (Table 2, from DDPG): hidden layers
+``U(-1/sqrt(fan_in), 1/sqrt(fan_in))`` for weights and biases, with each
+member's *true* fan-in (not the padded width), and the output layer
+``U(-3e-3, 3e-3)``. Each member's initial weights are drawn from its own
+:class:`torch.Generator` in a fixed order, so they do not depend on the
+ensemble it is part of.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+__all__ = [
+    "EnsembleLinear",
+    "EnsembleActor",
+    "EnsembleCritic",
+    "Layers",
+    "draw_mlp",
+    "actor_forward",
+    "critic_forward",
+    "FINAL_INIT",
+]
+
+FINAL_INIT = 3e-3
+"""Half-width of the output layer's uniform initialisation (Table 2)."""
+
+Layers = list[tuple[Tensor, Tensor]]
+"""``[(weight (R, in, out), bias (R, 1, out)), ...]`` from input to output."""
+
+
+class EnsembleLinear(nn.Module):
+    """``R`` affine maps at once: ``(R, B, in) -> (R, B, out)``."""
+
+    def __init__(self, members: int, in_features: int, out_features: int,
+                 device: torch.device | str = "cpu") -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.zeros(members, in_features, out_features, device=device))
+        self.bias = nn.Parameter(torch.zeros(members, 1, out_features, device=device))
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``x (R, B, in) -> (R, B, out)``."""
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+def draw_mlp(generator: torch.Generator, fan_ins: Sequence[int], widths: Sequence[int]) -> Layers:
+    """Draw one member's unpadded layers ``[(W (in, out), b (1, out)), ...]`` on CPU.
+
+    ``fan_ins[l]`` is the true input width of layer ``l`` and ``widths[l]`` its
+    output width; the last layer is the output layer (``U(-3e-3, 3e-3)``).
+    Draw order (weight then bias, layer by layer) is fixed: it defines the weights.
+    """
+    layers: Layers = []
+    last = len(widths) - 1
+    for i, (fan_in, width) in enumerate(zip(fan_ins, widths, strict=True)):
+        bound = FINAL_INIT if i == last else 1.0 / math.sqrt(fan_in)
+        w = (torch.rand(fan_in, width, generator=generator, dtype=torch.float32) * 2 - 1) * bound
+        b = (torch.rand(1, width, generator=generator, dtype=torch.float32) * 2 - 1) * bound
+        layers.append((w, b))
+    return layers
+
+
+def _relu_mlp(layers: Sequence[tuple[Tensor, Tensor]], x: Tensor, extra: Tensor | None) -> Tensor:
+    """Shared trunk: relu after every layer but the last; ``extra`` joins at layer 1."""
+    h = x
+    last = len(layers) - 1
+    for i, (w, b) in enumerate(layers):
+        if i == 1 and extra is not None:
+            h = torch.cat([h, extra], dim=-1)
+        h = torch.baddbmm(b, h, w)
+        if i < last:
+            h = torch.relu(h)
+    return h
+
+
+def actor_forward(layers: Sequence[tuple[Tensor, Tensor]], obs: Tensor, action_scale: Tensor,
+                  input_scale: Tensor | None = None) -> Tensor:
+    """Deterministic actions ``tanh(MLP(obs)) * u_max``.
+
+    Parameters
+    ----------
+    layers : ``[(W (R, in, out), b (R, 1, out))]``
+    obs : (R, B, D) observations (zero-padded columns for narrower members).
+    action_scale : (R, 1, 1) u_max per member [m/s^2].
+    input_scale : optional (R, 1, D) factor applied to ``obs`` first.
+
+    Returns
+    -------
+    (R, B, 1) actions [m/s^2].
+    """
+    x = obs if input_scale is None else obs * input_scale
+    return torch.tanh(_relu_mlp(layers, x, None)) * action_scale
+
+
+def critic_forward(layers: Sequence[tuple[Tensor, Tensor]], obs: Tensor, action: Tensor,
+                   input_scale: Tensor | None = None,
+                   action_input_scale: Tensor | None = None) -> Tensor:
+    """Q-values ``(R, B, 1)``: ``obs (R, B, D)`` enters layer 0, ``action (R, B, 1)`` layer 1."""
+    x = obs if input_scale is None else obs * input_scale
+    a = action if action_input_scale is None else action * action_input_scale
+    return _relu_mlp(layers, x, a)
+
+
+class _EnsembleMLP(nn.Module):
+    """Common parts: stacked layers, per-member true input widths, member loading."""
+
+    def __init__(self, obs_dims: Sequence[int], hidden: Sequence[int], extra_at_1: int,
+                 device: torch.device | str) -> None:
+        super().__init__()
+        self.obs_dims = tuple(int(d) for d in obs_dims)
+        self.hidden = tuple(int(h) for h in hidden)
+        width = max(self.obs_dims)
+        widths = [*self.hidden, 1]
+        ins = [width, *self.hidden]
+        ins[1] += extra_at_1
+        self._extra = extra_at_1
+        self.layers = nn.ModuleList(
+            EnsembleLinear(len(self.obs_dims), i, o, device) for i, o in zip(ins, widths, strict=True)
+        )
+
+    @property
+    def members(self) -> int:
+        """Ensemble size R."""
+        return len(self.obs_dims)
+
+    def true_fan_ins(self, member: int) -> list[int]:
+        """Unpadded input width of every layer for ``member``."""
+        ins = [self.obs_dims[member], *self.hidden]
+        ins[1] += self._extra
+        return ins
+
+    def widths(self) -> list[int]:
+        """Output width of every layer."""
+        return [*self.hidden, 1]
+
+    def stacked(self) -> Layers:
+        """``[(W, b)]`` of all members (the parameters themselves, not copies)."""
+        return [(lin.weight, lin.bias) for lin in self.layers]  # type: ignore[misc]
+
+    @torch.no_grad()
+    def load_member(self, member: int, layers: Layers) -> None:
+        """Write one member's unpadded layers (e.g. from :func:`draw_mlp`), zero-padding layer 0."""
+        d = self.obs_dims[member]
+        for i, (lin, (w, b)) in enumerate(zip(self.layers, layers, strict=True)):
+            weight: Tensor = lin.weight  # type: ignore[assignment]
+            bias: Tensor = lin.bias  # type: ignore[assignment]
+            if i == 0:
+                weight[member].zero_()
+                weight[member, :d] = w.to(weight)
+            else:
+                weight[member] = w.to(weight)
+            bias[member] = b.to(bias)
+
+    def member_layers(self, member: int) -> Layers:
+        """Detached CPU copies of one member's unpadded layers ``[(W (in, out), b (1, out))]``."""
+        d = self.obs_dims[member]
+        out: Layers = []
+        for i, (w, b) in enumerate(self.stacked()):
+            wm = w.detach()[member]
+            out.append(((wm[:d] if i == 0 else wm).cpu().clone(), b.detach()[member].cpu().clone()))
+        return out
+
+
+class EnsembleActor(_EnsembleMLP):
+    """``R`` actors ``mu(s) = tanh(MLP(s)) * u_max`` (relu hidden layers, Table 2)."""
+
+    def __init__(self, obs_dims: Sequence[int], hidden: Sequence[int], action_scale: Sequence[float],
+                 input_scale: Tensor | None = None, device: torch.device | str = "cpu") -> None:
+        super().__init__(obs_dims, hidden, 0, device)
+        self.register_buffer("action_scale", torch.tensor(
+            list(action_scale), dtype=torch.float32, device=device).view(-1, 1, 1))
+        self.input_scale = None if input_scale is None else input_scale.to(device)
+
+    def forward(self, obs: Tensor) -> Tensor:
+        """``obs (R, B, D) -> actions (R, B, 1)`` [m/s^2]."""
+        scale: Tensor = self.action_scale  # type: ignore[assignment]
+        return actor_forward(self.stacked(), obs, scale, self.input_scale)
+
+
+class EnsembleCritic(_EnsembleMLP):
+    """``R`` critics ``Q(s, a)``: state to the first hidden layer, action joins the second."""
+
+    def __init__(self, obs_dims: Sequence[int], hidden: Sequence[int],
+                 input_scale: Tensor | None = None, action_input_scale: Tensor | None = None,
+                 device: torch.device | str = "cpu") -> None:
+        super().__init__(obs_dims, hidden, 1, device)
+        self.input_scale = None if input_scale is None else input_scale.to(device)
+        self.action_input_scale = (None if action_input_scale is None
+                                   else action_input_scale.to(device))
+
+    def forward(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``obs (R, B, D), action (R, B, 1) -> Q (R, B, 1)``."""
+        return critic_forward(self.stacked(), obs, action, self.input_scale,
+                              self.action_input_scale)

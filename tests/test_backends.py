@@ -1,0 +1,58 @@
+"""Backends: identical result files, failures kept apart, reruns redo only what is missing."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from v2xplatoon.backends import Job, JobsFailed, run_jobs
+
+
+def _jobs(root: Path, fail: bool = False) -> list[Job]:
+    specs = [{"ssdp": s, "episodes": 20, "seed": 1} for s in ("P1", "P2", "P3")]
+    if fail:
+        specs.append({"ssdp": "P3", "episodes": 5, "fail": "on purpose"})
+    return [Job(f"job{i}", "v2xplatoon.jobs:evaluate_reference", s, str(root / f"job{i}"))
+            for i, s in enumerate(specs)]
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*.csv"))}
+
+
+def test_serial_and_process_give_identical_files(tmp_path):
+    a = run_jobs(_jobs(tmp_path / "serial"), backend="serial")
+    b = run_jobs(_jobs(tmp_path / "process"), backend="process", workers=2)
+    assert [o.status for o in a] == ["done"] * 3 == [o.status for o in b]
+    fa, fb = _files(tmp_path / "serial"), _files(tmp_path / "process")
+    assert fa == fb and len(fa) == 3
+
+
+def test_failed_job_is_reported_and_others_kept_then_rerun_skips_done(tmp_path):
+    with pytest.raises(JobsFailed, match="job3: ValueError: job asked to fail") as info:
+        run_jobs(_jobs(tmp_path, fail=True), backend="serial")
+    statuses = [o.status for o in info.value.outcomes]
+    assert statuses == ["done", "done", "done", "failed"]
+    assert (tmp_path / "job3" / "error.txt").exists()
+    again = run_jobs(_jobs(tmp_path), backend="serial")
+    assert [o.status for o in again] == ["cached"] * 3
+
+
+def test_changed_spec_in_same_folder_is_an_error(tmp_path):
+    run_jobs(_jobs(tmp_path)[:1], backend="serial")
+    changed = Job("job0", "v2xplatoon.jobs:evaluate_reference", {"ssdp": "P2"},
+                  str(tmp_path / "job0"))
+    with pytest.raises(ValueError, match="different settings"):
+        run_jobs([changed], backend="serial")
+
+
+def test_unknown_backend():
+    with pytest.raises(ValueError, match="unknown backend"):
+        run_jobs([], backend="slurm")
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray not installed")
+def test_ray_matches_serial(tmp_path):
+    run_jobs(_jobs(tmp_path / "serial"), backend="serial")
+    run_jobs(_jobs(tmp_path / "ray"), backend="ray", workers=2)
+    assert _files(tmp_path / "serial") == _files(tmp_path / "ray")
