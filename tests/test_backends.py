@@ -12,8 +12,10 @@ def _jobs(root: Path, fail: bool = False) -> list[Job]:
     specs = [{"ssdp": s, "episodes": 20, "seed": 1} for s in ("P1", "P2", "P3")]
     if fail:
         specs.append({"ssdp": "P3", "episodes": 5, "fail": "on purpose"})
-    return [Job(f"job{i}", "v2xplatoon.jobs:evaluate_reference", s, str(root / f"job{i}"))
-            for i, s in enumerate(specs)]
+    return [
+        Job(f"job{i}", "v2xplatoon.jobs:evaluate_reference", s, str(root / f"job{i}"))
+        for i, s in enumerate(specs)
+    ]
 
 
 def _files(root: Path) -> dict[str, bytes]:
@@ -40,8 +42,9 @@ def test_failed_job_is_reported_and_others_kept_then_rerun_skips_done(tmp_path):
 
 def test_changed_spec_in_same_folder_is_an_error(tmp_path):
     run_jobs(_jobs(tmp_path)[:1], backend="serial")
-    changed = Job("job0", "v2xplatoon.jobs:evaluate_reference", {"ssdp": "P2"},
-                  str(tmp_path / "job0"))
+    changed = Job(
+        "job0", "v2xplatoon.jobs:evaluate_reference", {"ssdp": "P2"}, str(tmp_path / "job0")
+    )
     with pytest.raises(ValueError, match="different settings"):
         run_jobs([changed], backend="serial")
 

@@ -108,8 +108,7 @@ def execute(job: Job) -> dict[str, Any]:
     )
     Path(job.out_dir).mkdir(parents=True, exist_ok=True)
     summary = fn(job.spec, job.out_dir)
-    record = {"name": job.name, "fn": job.fn, "key": job.key, "spec": job.spec,
-              "summary": summary}
+    record = {"name": job.name, "fn": job.fn, "key": job.key, "spec": job.spec, "summary": summary}
     atomic_write_text(_marker(job), json.dumps(record, indent=2, sort_keys=True))
     return summary
 
@@ -145,9 +144,9 @@ def default_workers() -> int:
 Runner = Callable[[Sequence[Job], int, Callable[[JobOutcome], None]], list[JobOutcome]]
 
 
-def _serial(jobs: Sequence[Job], workers: int, report: Callable[[JobOutcome], None]) -> list[
-    JobOutcome
-]:
+def _serial(
+    jobs: Sequence[Job], workers: int, report: Callable[[JobOutcome], None]
+) -> list[JobOutcome]:
     out = []
     for job in jobs:
         status, summary, err = _safe_execute(job)
@@ -157,9 +156,9 @@ def _serial(jobs: Sequence[Job], workers: int, report: Callable[[JobOutcome], No
     return out
 
 
-def _process(jobs: Sequence[Job], workers: int, report: Callable[[JobOutcome], None]) -> list[
-    JobOutcome
-]:
+def _process(
+    jobs: Sequence[Job], workers: int, report: Callable[[JobOutcome], None]
+) -> list[JobOutcome]:
     import multiprocessing as mp
 
     results: dict[int, JobOutcome] = {}
@@ -177,9 +176,9 @@ def _process(jobs: Sequence[Job], workers: int, report: Callable[[JobOutcome], N
     return [results[i] for i in range(len(jobs))]
 
 
-def _ray(jobs: Sequence[Job], workers: int, report: Callable[[JobOutcome], None]) -> list[
-    JobOutcome
-]:
+def _ray(
+    jobs: Sequence[Job], workers: int, report: Callable[[JobOutcome], None]
+) -> list[JobOutcome]:
     try:
         import ray
     except ImportError as exc:
@@ -188,8 +187,12 @@ def _ray(jobs: Sequence[Job], workers: int, report: Callable[[JobOutcome], None]
         ) from exc
     if not ray.is_initialized():
         address = os.environ.get("RAY_ADDRESS")
-        ray.init(address=address or None, include_dashboard=False, log_to_driver=False,
-                 **({} if address else {"num_cpus": workers}))
+        ray.init(
+            address=address or None,
+            include_dashboard=False,
+            log_to_driver=False,
+            **({} if address else {"num_cpus": workers}),
+        )
     remote = ray.remote(num_cpus=1)(_safe_execute)
     refs = {remote.remote(job): i for i, job in enumerate(jobs)}
     results: dict[int, JobOutcome] = {}
@@ -245,10 +248,14 @@ def run_jobs(
             todo.append((i, job))
     if todo:
         n_workers = workers or default_workers()
-        runner = _serial if backend == "process" and (len(todo) == 1 or n_workers == 1) else \
-            BACKENDS[backend]
-        for (i, _), outcome in zip(todo, runner([j for _, j in todo], n_workers, report),
-                                   strict=True):
+        runner = (
+            _serial
+            if backend == "process" and (len(todo) == 1 or n_workers == 1)
+            else BACKENDS[backend]
+        )
+        for (i, _), outcome in zip(
+            todo, runner([j for _, j in todo], n_workers, report), strict=True
+        ):
             outcomes[i] = outcome
     ordered = [outcomes[i] for i in range(len(jobs))]
     if raise_on_failure and any(o.status == "failed" for o in ordered):

@@ -149,7 +149,26 @@ def _controllers(args: argparse.Namespace) -> int:
     return 0
 
 
-PARSER_BUILDERS: list[Callable[[Any], None]] = [_add_evaluate, _add_ssdp, _add_controllers]
+def _add_report(sub: Any) -> None:
+    p = sub.add_parser("report", help="build report.md and a self-contained report.html")
+    p.add_argument("dir", help="a results folder (e.g. a reproduce --out folder)")
+
+
+@command("report")
+def _report(args: argparse.Namespace) -> int:
+    from v2xplatoon.report import build_report
+
+    md, page = build_report(args.dir)
+    print(f"wrote {md} and {page}")
+    return 0
+
+
+PARSER_BUILDERS: list[Callable[[Any], None]] = [
+    _add_evaluate,
+    _add_ssdp,
+    _add_controllers,
+    _add_report,
+]
 """Functions adding sub-parsers; other modules may append their own."""
 
 

@@ -27,19 +27,31 @@ def evaluate_reference(spec: dict[str, Any], out_dir: str) -> dict[str, Any]:
 
     if spec.get("fail"):
         raise ValueError(f"job asked to fail: {spec['fail']}")
-    task = make_task(spec.get("scenario", "two-vehicle"), ssdp=spec.get("ssdp"),
-                     vehicle=spec.get("vehicle"), leader_std=spec.get("leader_std", 1.0))
+    task = make_task(
+        spec.get("scenario", "two-vehicle"),
+        ssdp=spec.get("ssdp"),
+        vehicle=spec.get("vehicle"),
+        leader_std=spec.get("leader_std", 1.0),
+    )
     context = {"others": dict(task.controllers), "leader_std": spec.get("leader_std", 1.0)}
-    ctrl = make_controller(spec.get("controller", "lqr"), task.params, task.vehicle, task.ssdp,
-                           context)
-    res = evaluate(task.params, {**task.controllers, task.vehicle: ctrl}, task.vehicle,
-                   task.leader, spec.get("episodes", 200), spec.get("seed", 0))
-    summary = {**res.summary(), "controller": spec.get("controller", "lqr"),
-               "ssdp": task.ssdp.name}
+    ctrl = make_controller(
+        spec.get("controller", "lqr"), task.params, task.vehicle, task.ssdp, context
+    )
+    res = evaluate(
+        task.params,
+        {**task.controllers, task.vehicle: ctrl},
+        task.vehicle,
+        task.leader,
+        spec.get("episodes", 200),
+        spec.get("seed", 0),
+    )
+    summary = {**res.summary(), "controller": spec.get("controller", "lqr"), "ssdp": task.ssdp.name}
     out = Path(out_dir)
     atomic_write_json(out / "eval.json", summary)
-    write_csv(out / "returns.csv",
-              ({"episode": i, "return": repr(float(r))} for i, r in enumerate(res.returns)),
-              ["episode", "return"])
+    write_csv(
+        out / "returns.csv",
+        ({"episode": i, "return": repr(float(r))} for i, r in enumerate(res.returns)),
+        ["episode", "return"],
+    )
     summary["returns_mean_check"] = float(np.mean(res.returns))
     return summary

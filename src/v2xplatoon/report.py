@@ -1,0 +1,143 @@
+"""``v2xplatoon report DIR``: one Markdown report and one self-contained HTML page.
+
+Collects every Markdown table (``*.md``), figure (``*.png``) and run
+configuration (``config.json`` / ``job.json``) found under ``DIR`` - the
+tables already carry the paper's numbers beside ours - plus the versions of
+the software used. The HTML page embeds the figures, so it can be mailed.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import platform
+import re
+import sys
+from importlib import metadata
+from pathlib import Path
+
+from v2xplatoon.io import atomic_write_text
+
+__all__ = ["build_report", "versions", "markdown_to_html"]
+
+REPORT_NAMES = ("report.md", "report.html")
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python, the platform and the packages a result depends on."""
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for pkg in ("v2xplatoon", "numpy", "scipy", "torch", "gymnasium", "matplotlib", "ray"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def _configs(root: Path) -> list[tuple[Path, str]]:
+    found = []
+    for path in sorted(root.rglob("*.json")):
+        if path.name not in ("config.json", "job.json"):
+            continue
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            continue
+        if path.name == "job.json":
+            data = {"fn": data.get("fn"), "spec": data.get("spec")}
+        found.append((path, json.dumps(data, indent=1, sort_keys=True)))
+    return found
+
+
+def build_report(root: str | Path) -> tuple[Path, Path]:
+    """Write ``report.md`` and ``report.html`` into ``root``; returns their paths.
+
+    Raises ``ValueError`` when ``root`` is not a folder or holds no results.
+    """
+    base = Path(root)
+    if not base.is_dir():
+        raise ValueError(f"report: {base} is not a folder")
+    tables = [p for p in sorted(base.rglob("*.md")) if p.name not in REPORT_NAMES]
+    figures = sorted(base.rglob("*.png"))
+    configs = _configs(base)
+    if not (tables or figures):
+        raise ValueError(f"report: no tables (*.md) or figures (*.png) under {base}")
+    md = [f"# v2xplatoon report: {base.name}", ""]
+    md += ["Tables carry the paper's figures beside ours; see each table's notes.", ""]
+    for path in tables:
+        md += [f"## {path.relative_to(base)}", "", path.read_text().strip(), ""]
+    for path in figures:
+        rel = path.relative_to(base)
+        md += [f"## {rel}", "", f"![{path.stem}]({rel})", ""]
+    md += ["## Versions", "", "| package | version |", "|---|---|"]
+    md += [f"| {k} | {v} |" for k, v in versions().items()]
+    md += ["", "## Run configurations", ""]
+    for path, text in configs:
+        md += [
+            f"<details><summary>{path.relative_to(base)}</summary>",
+            "",
+            "```json",
+            text,
+            "```",
+            "",
+            "</details>",
+            "",
+        ]
+    md_path = atomic_write_text(base / "report.md", "\n".join(md) + "\n")
+    html_path = atomic_write_text(base / "report.html", markdown_to_html("\n".join(md), base))
+    return md_path, html_path
+
+
+def markdown_to_html(text: str, base: Path) -> str:
+    """Convert the Markdown subset the report uses (headings, tables, images, code, details)."""
+    out = [
+        "<!doctype html><html><head><meta charset='utf-8'><title>v2xplatoon report</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
+        "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:2px 6px}"
+        "img{max-width:100%}pre{background:#f4f4f4;padding:6px}</style></head><body>",
+    ]
+    lines = text.splitlines()
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        if line.startswith("```"):
+            j = i + 1
+            while j < len(lines) and not lines[j].startswith("```"):
+                j += 1
+            out.append("<pre>" + html.escape("\n".join(lines[i + 1 : j])) + "</pre>")
+            i = j + 1
+            continue
+        if line.startswith("|"):
+            rows = []
+            while i < len(lines) and lines[i].startswith("|"):
+                rows.append(lines[i])
+                i += 1
+            out.append(_table(rows))
+            continue
+        m = re.match(r"^(#+) (.*)", line)
+        img = re.match(r"^!\[(.*)\]\((.*)\)$", line)
+        if m:
+            level = len(m.group(1))
+            out.append(f"<h{level}>{html.escape(m.group(2))}</h{level}>")
+        elif img:
+            data = base64.b64encode((base / img.group(2)).read_bytes()).decode()
+            out.append(
+                f"<img alt='{html.escape(img.group(1))}' src='data:image/png;base64,{data}'>"
+            )
+        elif line.startswith("<"):
+            out.append(line)  # our own <details> markup
+        elif line.strip():
+            out.append(f"<p>{html.escape(line)}</p>")
+        i += 1
+    out.append("</body></html>")
+    return "\n".join(out)
+
+
+def _table(rows: list[str]) -> str:
+    cells = [[c.strip() for c in r.strip().strip("|").split("|")] for r in rows]
+    body = [c for c in cells if not all(re.fullmatch(r":?-+:?", x) for x in c if x)]
+    head, rest = body[0], body[1:]
+    h = "".join(f"<th>{html.escape(c)}</th>" for c in head)
+    b = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rest)
+    return f"<table><tr>{h}</tr>{b}</table>"
