@@ -187,12 +187,8 @@ def _ray(
         ) from exc
     if not ray.is_initialized():
         address = os.environ.get("RAY_ADDRESS")
-        ray.init(
-            address=address or None,
-            include_dashboard=False,
-            log_to_driver=False,
-            **({} if address else {"num_cpus": workers}),
-        )
+        kwargs: dict[str, Any] = {} if address else {"num_cpus": workers}
+        ray.init(address=address or None, include_dashboard=False, log_to_driver=False, **kwargs)
     remote = ray.remote(num_cpus=1)(_safe_execute)
     refs = {remote.remote(job): i for i, job in enumerate(jobs)}
     results: dict[int, JobOutcome] = {}
