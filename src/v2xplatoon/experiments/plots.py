@@ -1,0 +1,119 @@
+"""Figures drawn from result files only (CSV in, PNG out), so any backend gives the same plot.
+
+* Fig 4 - convergence: ``ssdp, run, episode, performance``
+* Fig 5 - Q-value scatter: ``ssdp, run, k, q, return_to_go``
+* Fig 6 - trajectory: ``ssdp, k, e_p, e_v, acc, u``
+* Fig 7 - value of information: ``method, pm, pn, k, value, shuffled``
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["read_rows", "fig4_convergence", "fig5_q_scatter", "fig6_trajectory", "fig7_kl"]
+
+
+def read_rows(path: str | Path) -> list[dict[str, str]]:
+    """Rows of a CSV file as dicts; ``ValueError`` naming the file when it is missing."""
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"{p}: missing (run the experiment first)")
+    with p.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _save(fig: plt.Figure, out: str | Path) -> Path:
+    out = Path(out)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def fig4_convergence(csv_path: str | Path, out: str | Path) -> Path:
+    """Mean test performance across runs vs training episodes, shaded ± one std across runs."""
+    data: dict[str, dict[int, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
+    for r in read_rows(csv_path):
+        data[r["ssdp"]][int(r["episode"])][int(r["run"])] = float(r["performance"])
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for ssdp, by_ep in data.items():
+        eps = np.array(sorted(by_ep))
+        vals = [np.array(list(by_ep[e].values())) for e in eps]
+        mean = np.array([v.mean() for v in vals])
+        std = np.array([v.std(ddof=1) if v.size > 1 else 0.0 for v in vals])
+        ax.plot(eps, mean, label=ssdp)
+        ax.fill_between(eps, mean - std, mean + std, alpha=0.25)
+    ax.set_xlabel("training episodes (first step k = 0; later steps trained)")
+    ax.set_ylabel("performance (10 test episodes)")
+    ax.set_title("Fig 4: convergence")
+    ax.legend()
+    return _save(fig, out)
+
+
+def fig5_q_scatter(csv_path: str | Path, out: str | Path) -> Path:
+    """Critic estimate Q_k(s_k, a_k) against the observed scaled return-to-go, per SSDP."""
+    data: dict[str, list[tuple[float, float]]] = defaultdict(list)
+    for r in read_rows(csv_path):
+        data[r["ssdp"]].append((float(r["return_to_go"]), float(r["q"])))
+    fig, axes = plt.subplots(1, len(data), figsize=(4.0 * len(data), 3.8), squeeze=False)
+    for ax, (ssdp, pts) in zip(axes[0], data.items(), strict=True):
+        a = np.array(pts)
+        ax.scatter(a[:, 0], a[:, 1], s=3, alpha=0.4)
+        lo, hi = float(a.min()), float(a.max())
+        ax.plot([lo, hi], [lo, hi], "k--", lw=1)
+        ax.set_title(ssdp)
+        ax.set_xlabel("observed return-to-go")
+        ax.set_ylabel("critic Q_k(s_k, a_k)")
+    fig.suptitle("Fig 5: Q-value estimates vs returns")
+    return _save(fig, out)
+
+
+def fig6_trajectory(csv_path: str | Path, out: str | Path) -> Path:
+    """One test episode's e_p, e_v, acc, u per step for each SSDP."""
+    data: dict[str, list[dict[str, str]]] = defaultdict(list)
+    for r in read_rows(csv_path):
+        data[r["ssdp"]].append(r)
+    fig, axes = plt.subplots(4, 1, figsize=(6.4, 8.0), sharex=True)
+    labels = {"e_p": "e_p [m]", "e_v": "e_v [m/s]", "acc": "acc [m/s²]", "u": "u [m/s²]"}
+    for ssdp, rows in data.items():
+        k = [int(r["k"]) for r in rows]
+        for ax, (q, lab) in zip(axes, labels.items(), strict=True):
+            ax.plot(k, [float(r[q]) for r in rows], label=ssdp)
+            ax.set_ylabel(lab)
+    axes[0].legend()
+    axes[-1].set_xlabel("time step k")
+    axes[0].set_title("Fig 6: one test episode")
+    return _save(fig, out)
+
+
+def fig7_kl(csv_path: str | Path, out: str | Path) -> Path:
+    """eq38 per step for each Pm (solid) and its shuffled-data value (dotted); one panel per
+    estimator."""
+    data: dict[str, dict[str, list[tuple[int, float, float]]]] = defaultdict(
+        lambda: defaultdict(list)
+    )
+    pn = ""
+    for r in read_rows(csv_path):
+        data[r["method"]][r["pm"]].append((int(r["k"]), float(r["value"]), float(r["shuffled"])))
+        pn = r["pn"]
+    fig, axes = plt.subplots(1, len(data), figsize=(4.6 * len(data), 3.8), squeeze=False)
+    for ax, (method, curves) in zip(axes[0], data.items(), strict=True):
+        for i, (pm, pts) in enumerate(curves.items()):
+            a = np.array(pts)
+            color = f"C{i}"
+            ax.plot(a[:, 0], np.where(np.isfinite(a[:, 1]), a[:, 1], np.nan), color=color, label=pm)
+            ax.plot(a[:, 0], a[:, 2], color=color, ls=":", lw=1)
+        ax.set_title(f"{method} (dotted: shuffled)")
+        ax.set_xlabel("time step k")
+        ax.set_ylabel(f"eq38 vs {pn} [nats]")
+        ax.legend(fontsize=8)
+    fig.suptitle("Fig 7: value of V2X information")
+    return _save(fig, out)
