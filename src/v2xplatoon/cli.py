@@ -58,6 +58,12 @@ def _add_evaluate(sub: Any) -> None:
         help="test-set seed: the same episodes for every controller and SSDP",
     )
     p.add_argument(
+        "--seed-run",
+        type=int,
+        default=None,
+        help="with RUN_DIR: test-set seed (default: the run's own eval_seed)",
+    )
+    p.add_argument(
         "--leader-std", type=float, default=1.0, help="std of the leader's Gaussian input [m/s^2]"
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -73,8 +79,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.run_dir is not None:
         from v2xplatoon.runs import evaluate_run_dir
 
-        result = evaluate_run_dir(args.run_dir, episodes=args.episodes, seed=args.seed)
-        _emit(result, args.json)
+        result = evaluate_run_dir(args.run_dir, episodes=args.episodes, seed=args.seed_run)
+        if args.json:
+            print(json.dumps(result))
+        else:
+            for name, s in result["members"].items():
+                _emit({**s, "controller": "FH-DDPG", "ssdp": name}, False)
         return 0
     task = make_task(
         args.scenario, ssdp=args.ssdp, vehicle=args.vehicle, leader_std=args.leader_std
@@ -163,7 +173,66 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_backend_args(p: Any) -> None:
+    p.add_argument(
+        "--backend",
+        default="process",
+        choices=["serial", "process", "ray"],
+        help="where jobs run (default: a process pool, one worker per core; ray: "
+        "RAY_ADDRESS or a local Ray)",
+    )
+    p.add_argument("--workers", type=int, default=None, help="pool size (default: cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_train(sub: Any) -> None:
+    p = sub.add_parser("train", help="train an FH-DDPG ensemble from a TOML config (resumable)")
+    p.add_argument("--config", required=True, help="TOML file (see README: train config)")
+    p.add_argument("--out", required=True, help="run folder; rerun to resume")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+@command("train")
+def _train(args: argparse.Namespace) -> int:
+    from v2xplatoon.progress import StepProgress
+    from v2xplatoon.runs import load_spec, train_run
+
+    spec = load_spec(args.config)
+    steps = spec.platoon_params().horizon - 1
+    with StepProgress([args.out], steps, len(spec.members), "FH-DDPG", args.quiet):
+        summary = train_run(spec, args.out)
+    for name, s in summary.items():
+        print(f"{name}: performance {s['mean']:.4f} (std {s['std']:.4f})")
+    print(f"results in {args.out}")
+    return 0
+
+
+def _add_reproduce(sub: Any) -> None:
+    p = sub.add_parser("reproduce", help="reproduce a table of the paper with its figures")
+    p.add_argument("experiment", choices=["two-vehicle", "platoon"])
+    p.add_argument("--preset", default="quick", choices=["smoke", "quick", "paper"])
+    p.add_argument("--out", required=True, help="results folder; rerun to resume")
+    _add_backend_args(p)
+
+
+@command("reproduce")
+def _reproduce(args: argparse.Namespace) -> int:
+    if args.experiment == "two-vehicle":
+        from v2xplatoon.experiments.two_vehicle import reproduce_two_vehicle as run
+    else:
+        from v2xplatoon.experiments.platoon import reproduce_platoon as run
+    run(args.out, args.preset, backend=args.backend, workers=args.workers, quiet=args.quiet)
+    table = "table3.md" if args.experiment == "two-vehicle" else "table6.md"
+    from pathlib import Path
+
+    print(Path(args.out, table).read_text())
+    print(f"results in {args.out}")
+    return 0
+
+
 PARSER_BUILDERS: list[Callable[[Any], None]] = [
+    _add_train,
+    _add_reproduce,
     _add_evaluate,
     _add_ssdp,
     _add_controllers,

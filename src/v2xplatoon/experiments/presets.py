@@ -1,0 +1,74 @@
+"""Presets of the reproductions: ``smoke`` (tests, <= 2 min), ``quick`` (a laptop), ``paper``.
+
+A preset is data: the shared :class:`~v2xplatoon.runs.TrainSpec` fields and the
+grouping of members into jobs (each job trains one ensemble). The grouping is
+part of the preset, not of the backend, so every backend writes the same files.
+``paper`` is faithful to SPEC §4 (Table 2 hyper-parameters, E = 5000, replay,
+OU noise, no weight transfer); ``quick`` departs from it where the README says.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+__all__ = ["PRESETS", "preset"]
+
+SEEDS = [0, 1, 2, 3, 4]
+
+_SMOKE_FH = {
+    "episodes_per_step": 30,
+    "actor_hidden": [32, 32],
+    "critic_hidden": [32, 32],
+    "batch_size": 32,
+    "eval_every": 10,
+    "lr_actor": 1e-3,
+    "lr_critic": 1e-3,
+}
+
+_QUICK_FH = {
+    "episodes_per_step": 500,
+    "actor_hidden": [64, 64],
+    "critic_hidden": [64, 64],
+    "lr_actor": 1e-4,
+    "lr_critic": 1e-3,
+    "sampling": "fresh",
+    "lr_schedule": "cosine",
+    "weight_transfer": True,
+    "ou_sigma": 1.0,
+    "eval_every": 50,
+}
+
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "two-vehicle": {
+        "smoke": {
+            "spec": {
+                "scenario": "two-vehicle",
+                "params": {"horizon": 20},
+                "eval_episodes": 20,
+                "convergence_episodes": 5,
+                "fhddpg": _SMOKE_FH,
+            },
+            "groups": [{"ssdps": ["P1", "P2", "P3"], "seeds": SEEDS}],
+        },
+        "quick": {
+            "spec": {"scenario": "two-vehicle", "fhddpg": _QUICK_FH},
+            "groups": [{"ssdps": ["P1", "P2", "P3"], "seeds": SEEDS}],
+        },
+        "paper": {
+            "spec": {"scenario": "two-vehicle", "fhddpg": {}},
+            "groups": [
+                {"ssdps": [s], "seeds": [seed]} for s in ("P1", "P2", "P3") for seed in SEEDS
+            ],
+        },
+    },
+}
+
+
+def preset(scenario: str, name: str) -> dict[str, Any]:
+    """A deep copy of preset ``name`` of ``scenario``; ``ValueError`` lists the names."""
+    if scenario not in PRESETS:
+        raise ValueError(f"scenario: no presets for {scenario!r}; available: {sorted(PRESETS)}")
+    if name not in PRESETS[scenario]:
+        raise ValueError(f"preset: unknown preset {name!r}; available: {sorted(PRESETS[scenario])}")
+    return copy.deepcopy(PRESETS[scenario][name])

@@ -1,0 +1,160 @@
+"""``v2xplatoon reproduce two-vehicle``: paper Table 3 and Figs 4-6 (Sec. VI-B).
+
+P1, P2, P3 x 5 seeds are trained as FH-DDPG ensembles (one job per group of
+the preset), evaluated on one common test set, and compared with the
+clipped-LQR references on the same episodes. Files written into ``--out``:
+``table3.md``, ``table3.csv``, ``fig4_convergence.png``, ``fig5_q_scatter.png``,
+``fig6_trajectory.png`` and, per job, a resumable run folder under ``runs/``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from v2xplatoon.backends import Job, run_jobs
+from v2xplatoon.experiments.paper import TABLE3
+from v2xplatoon.experiments.plots import (
+    fig4_convergence,
+    fig5_q_scatter,
+    fig6_trajectory,
+    read_rows,
+)
+from v2xplatoon.experiments.presets import preset
+from v2xplatoon.experiments.tables import build_table
+from v2xplatoon.io import atomic_write_text, write_csv
+from v2xplatoon.progress import StepProgress
+from v2xplatoon.runs import TrainSpec
+
+__all__ = ["reproduce_two_vehicle", "reference_returns", "collect_returns", "concat_csv"]
+
+SSDPS = ("P1", "P2", "P3")
+
+
+def reference_returns(spec: TrainSpec, ssdps: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Per-episode returns of the clipped-LQR references on the run's common test set.
+
+    ``LQR (P3)`` and ``LQR (P2)`` are optimal before clipping; ``LQR gains on P1``
+    applies P3's gains to P1's state (the predecessor terms dropped).
+    """
+    from v2xplatoon.evaluation import evaluate
+    from v2xplatoon.lqr import lqr_controller
+
+    out = {}
+    for ssdp in ssdps:
+        task = spec.task(ssdp, spec.seeds[0])
+        ctrl = lqr_controller(task.params, task.vehicle, ssdp)
+        res = evaluate(
+            task.params,
+            {**task.controllers, task.vehicle: ctrl},
+            task.vehicle,
+            task.leader,
+            spec.eval_episodes,
+            spec.eval_seed,
+        )
+        label = f"LQR gains on {ssdp}" if ssdp == "P1" else f"LQR ({ssdp})"
+        out[label] = res.returns
+    return out
+
+
+def collect_returns(run_dirs: list[Path]) -> dict[str, np.ndarray]:
+    """SSDP -> ``(runs, episodes)`` from the runs' ``eval_returns.csv`` (runs ordered by seed)."""
+    by: dict[str, dict[int, dict[int, float]]] = {}
+    for d in run_dirs:
+        for r in read_rows(d / "eval_returns.csv"):
+            by.setdefault(r["ssdp"], {}).setdefault(int(r["seed"]), {})[int(r["episode"])] = float(
+                r["return"]
+            )
+    return {
+        s: np.array([[eps[e] for e in sorted(eps)] for _, eps in sorted(seeds.items())])
+        for s, seeds in by.items()
+    }
+
+
+def concat_csv(run_dirs: list[Path], name: str, out: Path) -> Path:
+    """Concatenate the runs' ``name`` CSV files into ``out``."""
+    rows: list[dict[str, Any]] = []
+    columns: list[str] = []
+    for d in run_dirs:
+        part = read_rows(d / name)
+        if part and not columns:
+            columns = list(part[0])
+        rows += part
+    return write_csv(out, rows, columns)
+
+
+def _jobs(out: Path, base: Mapping[str, Any], groups: list[dict[str, Any]]) -> list[Job]:
+    jobs = []
+    for g in groups:
+        spec = TrainSpec.from_dict({**base, **g})
+        name = "-".join(spec.ssdps) + "_seeds" + "-".join(map(str, spec.seeds))
+        jobs.append(
+            Job(name, "v2xplatoon.runs:train_run", spec.to_dict(), str(out / "runs" / name))
+        )
+    return jobs
+
+
+def reproduce_two_vehicle(
+    out_dir: str | Path,
+    preset_name: str = "quick",
+    backend: str = "process",
+    workers: int | None = None,
+    quiet: bool = False,
+) -> dict[str, Any]:
+    """Train, evaluate and write Table 3 and Figs 4-6 into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = preset("two-vehicle", preset_name)
+    jobs = _jobs(out, cfg["spec"], cfg["groups"])
+    specs = [TrainSpec.from_dict(j.spec) for j in jobs]
+    steps = specs[0].platoon_params().horizon - 1
+    runs = sum(len(s.members) for s in specs)
+    with StepProgress([j.out_dir for j in jobs], steps, runs, "two-vehicle FH-DDPG", quiet):
+        run_jobs(jobs, backend=backend, workers=workers)
+    return write_two_vehicle_results(out, [Path(j.out_dir) for j in jobs], specs[0], preset_name)
+
+
+def write_two_vehicle_results(
+    out: Path, run_dirs: list[Path], spec: TrainSpec, preset_name: str
+) -> dict[str, Any]:
+    """Table 3 (md + csv) and Figs 4-6 from finished run folders."""
+    drl = collect_returns(run_dirs)
+    drl = {s: drl[s] for s in SSDPS if s in drl}
+    refs = reference_returns(spec, tuple(drl))
+    notes = [
+        f"Preset `{preset_name}`; {spec.eval_episodes} common test episodes (seed "
+        f"{spec.eval_seed}), leader input N(0, {spec.leader_std}^2) clipped. gap = relative "
+        "distance of the average below clipped LQR (P3).",
+        "The reference differences show the value of the information at the optimum; DRL "
+        "differences beyond them are learning effects (the CI across runs carries the seed "
+        "spread).",
+    ]
+    table = build_table(
+        "Table 3: two-vehicle performance (FH-DDPG)",
+        drl,
+        refs,
+        TABLE3,
+        pairs=[("P3", "P2", "LQR (P3)", "LQR (P2)"), ("P2", "P1", "LQR (P2)", "LQR gains on P1")],
+        gap_reference="LQR (P3)",
+        notes=notes,
+    )
+    atomic_write_text(out / "table3.md", table.markdown(("P3", "P2", "P1")))
+    rows = [{**r, "name": "LQR" if r["name"] == "LQR (P3)" else r["name"]} for r in table.rows()]
+    write_csv(out / "table3.csv", rows, table.columns)
+    fig4_convergence(
+        concat_csv(run_dirs, "convergence.csv", out / "fig4_convergence.csv"),
+        out / "fig4_convergence.png",
+    )
+    fig5_q_scatter(
+        concat_csv(run_dirs, "q_scatter.csv", out / "fig5_q_scatter.csv"),
+        out / "fig5_q_scatter.png",
+    )
+    traj = concat_csv(run_dirs, "trajectory.csv", out / "fig6_trajectory_all.csv")
+    first = [r for r in read_rows(traj) if r["run"] == "1"]
+    fig6_trajectory(
+        write_csv(out / "fig6_trajectory.csv", first, list(first[0])), out / "fig6_trajectory.png"
+    )
+    return {"table": rows, "out": str(out)}
