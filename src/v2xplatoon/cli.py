@@ -230,7 +230,37 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_theorems(sub: Any) -> None:
+    p = sub.add_parser("theorems", help="check Lemmas 1-3 with optimal(-linear) policies and CIs")
+    p.add_argument(
+        "--results", default=None, help="a results folder: also each DRL run's gap to its reference"
+    )
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--leader-std", type=float, default=1.0)
+    p.add_argument("--json", action="store_true")
+
+
+@command("theorems")
+def _theorems(args: argparse.Namespace) -> int:
+    from v2xplatoon.control.theorems import check_theorems
+    from v2xplatoon.experiments.theorem_checks import EXACT_NOTE, drl_gaps, gaps_markdown
+
+    res = check_theorems(leader_std=args.leader_std, episodes=args.episodes, seed=args.seed)
+    gaps = drl_gaps(args.results) if args.results else []
+    if args.json:
+        print(json.dumps({"theorems": res.to_dict(), "gaps": gaps}))
+        return 0
+    print(res.to_markdown())
+    print(EXACT_NOTE)
+    if gaps:
+        print("\nDRL results against their references (paired on each run's test set):\n")
+        print(gaps_markdown(gaps))
+    return 0
+
+
 PARSER_BUILDERS: list[Callable[[Any], None]] = [
+    _add_theorems,
     _add_train,
     _add_reproduce,
     _add_evaluate,
