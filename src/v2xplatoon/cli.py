@@ -259,7 +259,60 @@ def _theorems(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_analyze(sub: Any) -> None:
+    p = sub.add_parser("analyze", help="value of V2X information (eq38, Fig 7)")
+    p.add_argument("analysis", choices=["value-of-information"])
+    p.add_argument("dir", help="platoon results folder (reproduce platoon --out); outputs go here")
+    p.add_argument(
+        "--predecessors",
+        default="trained",
+        choices=["trained", "lqr"],
+        help="vehicles 1-3: trained policies from DIR, or clipped LQR(P4)",
+    )
+    p.add_argument("--seed-run", type=int, default=None, help="training seed of vehicles 1-3")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0, help="Monte-Carlo seed")
+    p.add_argument("--leader-std", type=float, default=1.0, help="with --predecessors lqr")
+    p.add_argument("--methods", default="gaussian,knn,histogram")
+    p.add_argument("--shuffles", type=int, default=5)
+
+
+@command("analyze")
+def _analyze(args: argparse.Namespace) -> int:
+    from v2xplatoon.experiments.voi_exp import run_value_of_information, trained_predecessors
+
+    if args.predecessors == "trained":
+        params, ctrls, leader, source = trained_predecessors(args.dir, args.seed_run)
+    else:
+        from v2xplatoon.leader import make_leader
+        from v2xplatoon.lqr import lqr_controller
+        from v2xplatoon.params import paper_platoon
+
+        params = paper_platoon()
+        ctrls = {j: lqr_controller(params, j, "P4") for j in (1, 2, 3)}
+        leader, source = make_leader(params, args.leader_std), "clipped LQR(P4)"
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    run_value_of_information(
+        args.dir,
+        params,
+        ctrls,
+        leader,
+        4,
+        args.episodes,
+        args.seed,
+        methods,
+        shuffles=args.shuffles,
+        source=source,
+    )
+    from pathlib import Path
+
+    print(Path(args.dir, "fig7_readings.md").read_text())
+    print(f"wrote fig7_kl.csv, fig7_kl.png, fig7_readings.md in {args.dir}")
+    return 0
+
+
 PARSER_BUILDERS: list[Callable[[Any], None]] = [
+    _add_analyze,
     _add_theorems,
     _add_train,
     _add_reproduce,

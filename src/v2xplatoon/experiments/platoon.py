@@ -182,6 +182,7 @@ def write_platoon_results(
         "Reference rows marked *linear platoon* put every other follower on clipped LQR(P4): "
         "there the optimum is known, so the reference differences are the value of the "
         "information itself; DRL differences beyond them are learning effects.",
+        "The paper also reports P5 > P6 (Lemma 3: equal at the optimum).",
     ]
     table = build_table(
         "Table 6: platoon, vehicle 4 (FH-DDPG)",
@@ -192,7 +193,7 @@ def write_platoon_results(
         gap_reference="LQR (P4), trained predecessors",
         notes=notes,
     )
-    atomic_write_text(out / "table6.md", table.markdown(PAPER_RANKING_TABLE6 + ("(P5 > P6)",)))
+    atomic_write_text(out / "table6.md", table.markdown(PAPER_RANKING_TABLE6))
     write_csv(out / "table6.csv", table.rows(), table.columns)
     atomic_write_json(
         out / "table6_ranking.json", {"ours": table.ranking(), "paper": list(PAPER_RANKING_TABLE6)}

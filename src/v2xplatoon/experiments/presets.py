@@ -62,6 +62,21 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             ],
         },
     },
+    "platoon": {
+        "smoke": {
+            "spec": {
+                "seeds": [0, 1],
+                "params": {"horizon": 10},
+                "eval_episodes": 10,
+                "convergence_episodes": 3,
+                "fhddpg": {**_SMOKE_FH, "episodes_per_step": 10, "eval_every": 5},
+            },
+        },
+        "quick": {
+            "spec": {"seeds": SEEDS, "fhddpg": {**_QUICK_FH, "episodes_per_step": 200}},
+        },
+        "paper": {"spec": {"seeds": SEEDS, "fhddpg": {}}},
+    },
 }
 
 

@@ -112,3 +112,36 @@ def run_value_of_information(
     ]
     atomic_write_text(out / "fig7_readings.md", "\n".join(lines) + "\n")
     return {"readings": readings, "rows": len(rows)}
+
+
+def trained_predecessors(
+    results: str | Path, seed: int | None = None, vehicle: int = 4
+) -> tuple[PlatoonParams, dict[int, Controller], LeaderModel, str]:
+    """Load the trained vehicles ``1..vehicle-1`` of a platoon reproduction folder.
+
+    Raises ``ValueError`` naming what is missing or inconsistent.
+    """
+    from v2xplatoon.runs import _read_spec, policy_for_seed
+
+    root = Path(results)
+    runs = root / "runs"
+    missing = [
+        j for j in range(1, vehicle) if not (runs / f"vehicle{j}_P4" / "config.json").exists()
+    ]
+    if missing:
+        raise ValueError(
+            f"analyze: {root} lacks trained vehicles {missing} (expected runs/vehicle<j>_P4 from "
+            "`v2xplatoon reproduce platoon --out " + str(root) + "`), or use --predecessors lqr"
+        )
+    specs = {j: _read_spec(runs / f"vehicle{j}_P4") for j in range(1, vehicle)}
+    first = specs[1]
+    for j, s in specs.items():
+        if s.platoon_params() != first.platoon_params() or s.leader_std != first.leader_std:
+            raise ValueError(
+                f"analyze: vehicle {j}'s run has other platoon settings than "
+                "vehicle 1's (params or leader_std differ)"
+            )
+    use_seed = first.seeds[0] if seed is None else seed
+    ctrls = {j: policy_for_seed(runs / f"vehicle{j}_P4", use_seed, j) for j in specs}
+    task = first.task("P4", use_seed)
+    return first.platoon_params(), ctrls, task.leader, f"trained FH-DDPG (seed {use_seed})"
