@@ -79,7 +79,10 @@ def _relu_mlp(layers: Sequence[tuple[Tensor, Tensor]], x: Tensor, extra: Tensor 
     for i, (w, b) in enumerate(layers):
         if i == 1 and extra is not None:
             h = torch.cat([h, extra], dim=-1)
-        h = torch.baddbmm(b, h, w)
+        if w.shape[-1] == 1:  # an output unit: mul-sum beats a 1-column bmm by ~3x on CPU
+            h = (h * w.transpose(-1, -2)).sum(dim=-1, keepdim=True) + b
+        else:
+            h = torch.baddbmm(b, h, w)
         if i < last:
             h = torch.relu(h)
     return h
@@ -127,7 +130,8 @@ class _EnsembleMLP(nn.Module):
         ins[1] += extra_at_1
         self._extra = extra_at_1
         self.layers = nn.ModuleList(
-            EnsembleLinear(len(self.obs_dims), i, o, device) for i, o in zip(ins, widths, strict=True)
+            EnsembleLinear(len(self.obs_dims), i, o, device)
+            for i, o in zip(ins, widths, strict=True)
         )
 
     @property
@@ -176,8 +180,9 @@ class _EnsembleMLP(nn.Module):
 class EnsembleActor(_EnsembleMLP):
     """``R`` actors ``mu(s) = tanh(MLP(s)) * u_max`` (relu hidden layers, Table 2)."""
 
-    def __init__(self, obs_dims: Sequence[int], hidden: Sequence[int], action_scale: Sequence[float],
-                 input_scale: Tensor | None = None, device: torch.device | str = "cpu") -> None:
+    def __init__(self, obs_dims: Sequence[int], hidden: Sequence[int],
+                 action_scale: Sequence[float], input_scale: Tensor | None = None,
+                 device: torch.device | str = "cpu") -> None:
         super().__init__(obs_dims, hidden, 0, device)
         self.register_buffer("action_scale", torch.tensor(
             list(action_scale), dtype=torch.float32, device=device).view(-1, 1, 1))

@@ -1,0 +1,291 @@
+"""FH-DDPG: config validation, ensemble networks, trainer determinism/equivalence, policy files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from v2xplatoon import params as params_mod
+from v2xplatoon.controllers import make_controller
+from v2xplatoon.fhddpg import FHDDPGConfig, FHDDPGPolicy, FHDDPGTrainer, Member
+from v2xplatoon.fhddpg.networks import FINAL_INIT, EnsembleActor, EnsembleCritic, draw_mlp
+from v2xplatoon.leader import make_leader
+from v2xplatoon.lqr import lqr_controller
+from v2xplatoon.rollout import Controller, rollout
+from v2xplatoon.task import StartBox, VehicleTask
+
+TINY = {"episodes_per_step": 40, "actor_hidden": [16, 16], "critic_hidden": [16, 16],
+        "lr_actor": 1e-3, "lr_critic": 1e-3, "batch_size": 16}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+def _params(horizon: int = 4) -> params_mod.PlatoonParams:
+    return params_mod.two_vehicle(horizon=horizon)
+
+
+def _task(ssdp: str, horizon: int = 4) -> VehicleTask:
+    return VehicleTask(_params(horizon), 1, ssdp)
+
+
+def _max_diff(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> float:
+    return max(float((a[n] - b[n]).abs().max()) for n in a)
+
+
+# --- config ------------------------------------------------------------------------------
+
+def test_config_defaults_are_paper_table2() -> None:
+    cfg = FHDDPGConfig()
+    assert cfg.actor_hidden == cfg.critic_hidden == (400, 300, 100)
+    assert (cfg.lr_actor, cfg.lr_critic, cfg.batch_size, cfg.buffer_size) == (1e-5, 1e-4, 128,
+                                                                               20000)
+    assert (cfg.ou_theta, cfg.ou_sigma, cfg.episodes_per_step) == (0.15, 0.5, 5000)
+    assert (cfg.sampling, cfg.exploration, cfg.weight_transfer) == ("replay", "ou", False)
+
+
+@pytest.mark.parametrize("key, value", [
+    ("episodes_per_step", 0), ("episodes_per_step", 2.5), ("actor_hidden", []),
+    ("critic_hidden", [64, 0]), ("lr_actor", 0.0), ("lr_critic", float("nan")),
+    ("batch_size", -1), ("buffer_size", 0), ("ou_theta", 1.5), ("ou_sigma", -0.1),
+    ("sampling", "online"), ("exploration", "gauss"), ("lr_schedule", "linear"),
+    ("device", "tpu"), ("dtype", "float16"), ("average_last", 1.0), ("critic_updates", 0),
+    ("target_samples", 0), ("weight_transfer", "yes"), ("eval_every", 0),
+])
+def test_config_errors_name_the_field(key: str, value: object) -> None:
+    with pytest.raises(ValueError, match=f"FHDDPGConfig.{key}"):
+        FHDDPGConfig.from_dict({key: value})
+
+
+def test_config_rejects_unknown_keys_and_bad_box() -> None:
+    with pytest.raises(ValueError, match="unknown key.*lr_acter"):
+        FHDDPGConfig.from_dict({"lr_acter": 1e-3})
+    with pytest.raises(ValueError, match="box.*unknown key.*e_p"):
+        FHDDPGConfig.from_dict({"box": {"e_p": [-1, 1]}})
+    with pytest.raises(ValueError, match="box.spacing_error"):
+        FHDDPGConfig.from_dict({"box": {"spacing_error": [1, -1]}})
+
+
+def test_config_dict_round_trip_is_json() -> None:
+    cfg = FHDDPGConfig.from_dict({**TINY, "box": {"spacing_error": [-2, 3], "acc": None},
+                                  "sampling": "fresh"})
+    data = json.loads(json.dumps(cfg.to_dict()))
+    assert FHDDPGConfig.from_dict(data) == cfg
+    assert cfg.box == StartBox(spacing_error=(-2.0, 3.0))
+    assert cfg.replace(batch_size=8).batch_size == 8
+
+
+# --- networks ----------------------------------------------------------------------------
+
+def test_padded_inputs_get_zero_gradient_and_init_uses_true_fan_in() -> None:
+    dims = [3, 5]
+    actor, critic = EnsembleActor(dims, (8, 8), [2.6, 2.6]), EnsembleCritic(dims, (8, 8))
+    gen = torch.Generator().manual_seed(0)
+    for r in range(2):
+        actor.load_member(r, draw_mlp(gen, actor.true_fan_ins(r), actor.widths()))
+        critic.load_member(r, draw_mlp(gen, critic.true_fan_ins(r), critic.widths()))
+    w0 = actor.layers[0].weight.detach()
+    assert float(w0[0, :3].abs().max()) <= 1 / np.sqrt(3) and float(w0[0, 3:].abs().max()) == 0
+    assert float(w0[0, :3].abs().max()) > 1 / np.sqrt(5)  # not the padded width's bound
+    assert float(actor.layers[-1].weight.detach().abs().max()) <= FINAL_INIT
+    assert critic.layers[1].weight.shape == (2, 9, 8)  # the action joins the 2nd layer
+    obs = torch.randn(2, 32, 5)
+    obs[0, :, 3:] = 0.0
+    q = critic(obs, actor(obs))
+    q.sum().backward()
+    for net in (actor, critic):
+        grad = net.layers[0].weight.grad
+        assert grad is not None and float(grad[0, 3:].abs().max()) == 0.0
+        assert float(grad[1].abs().max()) > 0.0
+
+
+def test_member_layers_round_trip() -> None:
+    actor = EnsembleActor([3, 5], (8,), [2.6, 2.6])
+    layers = draw_mlp(torch.Generator().manual_seed(1), actor.true_fan_ins(0), actor.widths())
+    actor.load_member(0, layers)
+    for (w, b), (w2, b2) in zip(layers, actor.member_layers(0), strict=True):
+        assert torch.equal(w, w2) and torch.equal(b, b2)
+
+
+# --- trainer -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("extra", [
+    {},
+    {"sampling": "fresh", "exploration": "uniform", "weight_transfer": True,
+     "normalize_inputs": True, "target_samples": 2, "critic_updates": 2, "average_last": 0.25,
+     "lr_schedule": "cosine", "batch_size": 8},
+], ids=["spec", "options"])
+def test_ensemble_member_equals_run_alone(extra: dict[str, object]) -> None:
+    cfg = FHDDPGConfig.from_dict({**TINY, **extra})
+    p1, p3 = _task("P1"), _task("P3")
+    ensemble = FHDDPGTrainer([(p3, 7), (p1, 3), (p3, 4)], cfg)  # dims 5, 3, 5: P1 padded
+    ensemble.train()
+    for member, (task, seed) in ((1, (p1, 3)), (0, (p3, 7))):
+        alone = FHDDPGTrainer([(task, seed)], cfg)
+        alone.train()
+        mine, ref = ensemble.policy(member), alone.policy(0)
+        for (w, b), (w2, b2) in zip(mine.actor + mine.critic, ref.actor + ref.critic,
+                                    strict=True):
+            assert w.shape == w2.shape
+            assert float((w - w2).abs().max()) < 1e-5 and float((b - b2).abs().max()) < 1e-5
+    padded = ensemble.get_step_state(0)["actor.0.weight"][1]  # P1 member, rows 3..4 padded
+    assert float(padded[3:].abs().max()) == 0.0
+    # a member's own checkpoint is unpadded and loads into a trainer of another shape
+    solo = FHDDPGTrainer([(p1, 3)], cfg)
+    for k in range(3):
+        state = ensemble.get_step_state(k, member=1)
+        assert state["critic.0.weight"].shape == (3, 16)
+        solo.set_step_state(k, state, member=0)
+    assert solo.pending_steps == []
+    obs = np.random.default_rng(0).normal(size=(5, 3))
+    assert np.array_equal(solo.policy(0).act(obs, 1), ensemble.policy(1).act(obs, 1))
+
+
+def test_same_seed_same_weights_and_resume_equals_uninterrupted() -> None:
+    cfg = FHDDPGConfig.from_dict({**TINY, "weight_transfer": True})
+    members = [Member(_task("P2", horizon=5), 11), Member(_task("P1", horizon=5), 12)]
+    full = FHDDPGTrainer(members, cfg)
+    full.train()
+    twice = FHDDPGTrainer(members, cfg)
+    twice.train()
+    for k in range(4):
+        assert _max_diff(full.get_step_state(k), twice.get_step_state(k)) == 0.0
+    first = FHDDPGTrainer(members, cfg)  # "interrupted" after steps 3 and 2
+    first.train_step(3)
+    first.train_step(2)
+    saved = {k: first.get_step_state(k) for k in first.trained_steps}
+    resumed = FHDDPGTrainer(members, cfg)
+    for k, state in saved.items():
+        resumed.set_step_state(k, state)
+    assert resumed.pending_steps == [1, 0]
+    resumed.train()
+    for k in range(4):
+        assert _max_diff(full.get_step_state(k), resumed.get_step_state(k)) == 0.0
+    other_seed = FHDDPGTrainer([Member(members[0].task, 99), members[1]], cfg)
+    other_seed.train_step(3)
+    assert _max_diff(full.get_step_state(3), other_seed.get_step_state(3)) > 0.0
+
+
+def test_tiny_budget_beats_zero_policy() -> None:
+    p = _params(horizon=10)
+    cfg = FHDDPGConfig.from_dict({**TINY, "episodes_per_step": 300, "actor_hidden": [32, 32],
+                                  "critic_hidden": [32, 32], "batch_size": 64})
+    trainer = FHDDPGTrainer([(VehicleTask(p, 1, "P3"), 1)], cfg)
+    trainer.train()
+    lead = make_leader(p).sample(np.random.default_rng(0), 200, p.horizon)
+    policy = trainer.policy(0)
+    assert isinstance(policy, Controller)
+    got = rollout(p, {1: policy}, lead).returns(1).mean()
+    zero = rollout(p, {1: make_controller("zero", p, 1, policy.ssdp)}, lead).returns(1).mean()
+    best = rollout(p, {1: lqr_controller(p, 1, "P3")}, lead).returns(1).mean()
+    assert got - zero > 0.6 * (best - zero), (got, zero, best)
+
+
+def test_myopic_last_step_and_hooks() -> None:
+    cfg = FHDDPGConfig.from_dict({**TINY, "episodes_per_step": 30, "eval_every": 10})
+    trainer = FHDDPGTrainer([(_task("P3", horizon=3), 0), (_task("P1", horizon=3), 1)], cfg)
+    calls: list[tuple[int, int]] = []
+    evals: list[tuple[int, int, float]] = []
+
+    def hook(episode: int, policies: list[FHDDPGPolicy]) -> None:
+        obs = np.zeros((4, policies[0].obs_dim))
+        evals.append((episode, len(policies), float(policies[0].act(obs, 0)[0])))
+
+    metrics = trainer.train(progress=lambda k, e: calls.append((k, e)), eval_hook=hook)
+    assert [m.k for m in metrics] == [1, 0] and len(metrics[0].rows()) == 2
+    assert all(np.isfinite(m.critic_loss).all() for m in metrics)
+    assert calls[:2] == [(1, 1), (1, 2)] and calls[-1] == (0, 30) and len(calls) == 60
+    assert [e[:2] for e in evals] == [(10, 2), (20, 2), (30, 2)]
+    assert len({e[2] for e in evals}) == 3  # the hook sees the step-0 actor as it trains
+    policy = trainer.policy(0)
+    obs = np.random.default_rng(0).normal(size=(6, 5))
+    assert np.array_equal(policy.act(obs, 2), np.zeros(6))
+    assert evals[-1][2] == pytest.approx(float(policy.act(np.zeros((1, 5)), 0)[0]))
+    a = np.linspace(-3, 3, 6)
+    want = -(obs[:, 0] ** 2 + 0.1 * obs[:, 1] ** 2 + 0.1 * np.clip(a, -2.6, 2.6) ** 2) * 5e-3
+    assert np.allclose(policy.critic_value(2, obs, a), want)
+    assert policy.critic_value(0, obs, a).shape == (6,)
+    with pytest.raises(ValueError, match="k: decision step"):
+        policy.act(obs, 3)
+
+
+def test_trainer_rejects_out_of_order_and_bad_state() -> None:
+    cfg = FHDDPGConfig.from_dict(TINY)
+    trainer = FHDDPGTrainer([(_task("P3"), 0)], cfg)
+    with pytest.raises(ValueError, match="backward induction"):
+        trainer.train_step(0)
+    with pytest.raises(ValueError, match="not trained"):
+        trainer.get_step_state(2)
+    with pytest.raises(ValueError, match="not trained yet"):
+        trainer.policy(0)
+    trainer.train_step(2)
+    state = trainer.get_step_state(2)
+    state["actor.0.weight"] = state["actor.0.weight"][:, :2]
+    with pytest.raises(ValueError, match="actor.0.weight has shape"):
+        trainer.set_step_state(2, state)
+    with pytest.raises(ValueError, match="horizon"):
+        FHDDPGTrainer([(_task("P3"), 0), (_task("P3", horizon=5), 1)], cfg)
+    with pytest.raises(ValueError, match="seed"):
+        FHDDPGTrainer([(_task("P3"), -1)], cfg)
+
+
+def test_bfloat16_mode_trains() -> None:
+    cfg = FHDDPGConfig.from_dict({**TINY, "dtype": "bfloat16", "sampling": "fresh"})
+    trainer = FHDDPGTrainer([(_task("P3", horizon=3), 0)], cfg)
+    metrics = trainer.train()
+    assert all(np.isfinite(m.critic_loss).all() for m in metrics)
+    assert np.isfinite(trainer.policy(0).act(np.zeros((2, 5)), 0)).all()
+
+
+# --- policy files ------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def trained_policy() -> FHDDPGPolicy:
+    torch.set_num_threads(1)
+    cfg = FHDDPGConfig.from_dict({**TINY, "normalize_inputs": True})
+    trainer = FHDDPGTrainer([(_task("P2"), 5)], cfg)
+    trainer.train()
+    return trainer.policy(0)
+
+
+def test_policy_save_load_round_trip(trained_policy: FHDDPGPolicy, tmp_path) -> None:
+    path = tmp_path / "policy.pt"
+    trained_policy.save(path)
+    loaded = FHDDPGPolicy.load(path, ssdp="P2", horizon=4, config=trained_policy.config)
+    obs = np.random.default_rng(1).normal(size=(7, 4))
+    for k in range(4):
+        assert np.array_equal(loaded.act(obs, k), trained_policy.act(obs, k))
+        assert np.array_equal(loaded.critic_value(k, obs, obs[:, 0]),
+                              trained_policy.critic_value(k, obs, obs[:, 0]))
+    assert loaded.header == trained_policy.header
+    assert json.dumps(loaded.header)
+
+
+def test_policy_load_mismatch_and_corruption(trained_policy: FHDDPGPolicy, tmp_path) -> None:
+    path = tmp_path / "policy.pt"
+    trained_policy.save(path)
+    with pytest.raises(ValueError, match="expected P3"):
+        FHDDPGPolicy.load(path, ssdp="P3")
+    with pytest.raises(ValueError, match="horizon 4, expected 100"):
+        FHDDPGPolicy.load(path, horizon=100)
+    with pytest.raises(ValueError, match=r"config differs.*batch_size"):
+        FHDDPGPolicy.load(path, config={**(trained_policy.config or {}), "batch_size": 1})
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(ValueError, match="unreadable or corrupt"):
+        FHDDPGPolicy.load(bad)
+    blob = torch.load(path, weights_only=True)
+    blob["tensors"]["actor.1.weight"] = blob["tensors"]["actor.1.weight"][:, :3]
+    torch.save(blob, bad)
+    with pytest.raises(ValueError, match="actor layer 1: weight shape"):
+        FHDDPGPolicy.load(bad)
+    blob = torch.load(path, weights_only=True)
+    blob["header"]["ssdp"] = "P3"  # a 5-d SSDP with 4-d weights
+    torch.save(blob, bad)
+    with pytest.raises(ValueError, match="layer 0"):
+        FHDDPGPolicy.load(bad)
