@@ -329,7 +329,7 @@ def test_eq38_matches_regression_on_simulated_samples_and_chain_rule():
     k, episodes = 50, 20000
     traj = rollout.rollout(p, ctrls, _draws(p, 1.0, episodes, seed=7))
     src = {"e_p": traj.spacing_error, "e_v": traj.speed_error, "acc": traj.acc}
-    cols, y, z = voi.eq38_columns(p, 4, "PF2", "P5")
+    cols, y, z = voi.eq38_columns(p, 4, "PF2", "P5", include_own_state=True)
     data = np.stack([traj.inputs[k, :, j] if q == "u" else src[q][k, :, j] for j, q in cols], 1)
     target = traj.inputs[k + 1, :, 3]
 
@@ -339,7 +339,7 @@ def test_eq38_matches_regression_on_simulated_samples_and_chain_rule():
         return float(np.sum((target - design @ coef) ** 2))
 
     sampled = 0.5 * math.log(rss(z) / rss(z + y))
-    exact = voi.exact_value_of_information(p, ctrls, 4, "PF2", "P5")
+    exact = voi.exact_value_of_information(p, ctrls, 4, "PF2", "P5", include_own_state=True)
     assert exact[k] == pytest.approx(0.0770, abs=1e-3)
     assert sampled == pytest.approx(exact[k], abs=0.01)
     v4 = voi.exact_value_of_information(p, ctrls, 4, "P4", "P5")

@@ -121,10 +121,12 @@ class SSDP:
         step-``k`` inputs of every predecessor ``j < vehicle`` (other columns
         are ignored).
         """
-        n = state.acc.shape[1]
-        q_idx, j_idx = _gather_index(self, vehicle, n)
-        source = np.stack([state.spacing_error, state.speed_error, state.acc, u], axis=1)
-        return source[:, q_idx, j_idx]
+        cols = _columns(self, vehicle, state.acc.shape[1])
+        source = {"e_p": state.spacing_error, "e_v": state.speed_error, "acc": state.acc, "u": u}
+        out = np.empty((state.acc.shape[0], len(cols)))
+        for c, (j, q) in enumerate(cols):  # <= 20 column copies; no (B, 4, N) temporary
+            out[:, c] = source[q][:, j]
+        return out
 
 
 @cache
@@ -158,14 +160,6 @@ def _columns(ssdp: SSDP, vehicle: int, n_vehicles: int) -> tuple[tuple[int, str]
                     )
                 cols.append((j, q))
     return tuple(cols)
-
-
-@cache
-def _gather_index(ssdp: SSDP, vehicle: int, n_vehicles: int) -> tuple[NDArray[np.intp], ...]:
-    cols = _columns(ssdp, vehicle, n_vehicles)
-    q_idx = np.array([QUANTITIES.index(q) for _, q in cols], dtype=np.intp)
-    j_idx = np.array([j for j, _ in cols], dtype=np.intp)
-    return q_idx, j_idx
 
 
 SSDP_REGISTRY: dict[str, SSDP] = {}

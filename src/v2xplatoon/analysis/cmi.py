@@ -445,6 +445,38 @@ def gaussian_cmi(
     )
 
 
+def _eliminate(s: FloatArray, block: list[int], threshold: float) -> tuple[FloatArray, int]:
+    """Condition ``s`` on the variables ``block`` by pivoted (outer-product) Cholesky.
+
+    ``s`` is a covariance in correlation units (unit diagonal for non-constant
+    variables). The variable of ``block`` with the largest remaining conditional
+    variance is eliminated first; elimination stops when that variance is
+    ``<= threshold`` (relative to the variable's own variance): the remaining ones are
+    numerically linear functions of those already eliminated and are dropped (the
+    pseudo-inverse restricted to the numerical range of ``s[block, block]``). Returns
+    the Schur complement ``s - s[:, B] s[B, B]^{-1} s[B, :]`` (rows and columns of the
+    eliminated ``B`` zeroed) and the numerical rank ``|B|``. Pivoted Cholesky is
+    backward stable for positive semi-definite matrices, so the conditional
+    variances are accurate to about ``d * eps`` in correlation units however
+    ill-conditioned ``s[block, block]`` is.
+    """
+    s = s.copy()
+    remaining = list(block)
+    rank = 0
+    while remaining:
+        residual = np.array([s[j, j] for j in remaining])
+        q = int(np.argmax(residual))
+        if residual[q] <= threshold:
+            break
+        p = remaining.pop(q)
+        v = s[:, p].copy()
+        s -= np.outer(v, v) / v[p]
+        s[p, :] = 0.0
+        s[:, p] = 0.0
+        rank += 1
+    return s, rank
+
+
 def gaussian_cmi_from_covariance(
     cov: ArrayLike,
     ix: list[int] | tuple[int, ...],
@@ -460,8 +492,25 @@ def gaussian_cmi_from_covariance(
         I(X;Y|Z) = \tfrac12 \log \frac{\det \Sigma_{X|Z}}{\det \Sigma_{X|Y,Z}},
         \qquad \Sigma_{X|W} = \Sigma_{XX} - \Sigma_{XW} \Sigma_{WW}^{+} \Sigma_{WX}
 
-    (Schur complements; the pseudo-inverse allows singular ``Sigma_WW``). This is the
-    reference against which the estimators are tested.
+    (Schur complements, ``Sigma_WW^+`` the inverse on the numerical range of
+    ``Sigma_WW``, so singular ``Sigma_WW`` is allowed). This is the reference against
+    which the estimators are tested.
+
+    The computation is built for rank-deficient, badly scaled and ill-conditioned
+    covariances (e.g. a platoon's observations at step ``k``, linear in a few leader
+    noises, with variances over six decades): ``cov`` is scaled to a correlation
+    matrix, then ``Z`` and afterwards ``Y`` are eliminated by pivoted Cholesky
+    (largest remaining conditional variance first), dropping any conditioning
+    variable whose conditional variance given those already eliminated is
+    ``<= max(tol, d * eps)`` times its own variance (numerically a linear function of
+    them). Both ``Sigma_{X|Z}`` and ``Sigma_{X|Y,Z}`` come out of one factorisation,
+    and their accuracy is about ``d * eps`` relative to ``Var(X)`` regardless of the
+    condition number of ``Sigma_WW``: relative conditional variances down to
+    ``~1e-11`` give values to ``~1e-4`` nats or better, smaller ones are limited by the
+    float64 covariance itself (forming a covariance squares the condition number; use
+    a square-root form such as
+    :func:`v2xplatoon.control.value_of_information.exact_value_of_information` when
+    the factor is available).
 
     Parameters
     ----------
@@ -470,13 +519,18 @@ def gaussian_cmi_from_covariance(
     ix, iy, iz : sequence of int
         Disjoint index lists of ``X``, ``Y`` and ``Z`` in ``cov``; ``iz`` may be empty.
     tol : float
-        A conditional variance ratio ``<= tol`` (``X`` a deterministic function of
-        ``(Y, Z)``) returns ``math.inf``.
+        Relative tolerance. A conditional variance ratio ``Var(X|Y,Z) / Var(X|Z) <= tol``
+        (or ``Var(X|Y,Z) <= tol * Var(X)``, below float64 resolution) along some
+        direction of ``X`` means ``X`` is a deterministic function of ``(Y, Z)`` there
+        and returns ``math.inf``; directions with ``Var(X|Z) <= tol * Var(X)`` are
+        determined by ``Z`` alone and contribute 0; and it is the pivot threshold
+        above (floored at ``d * eps``).
 
     Returns
     -------
     float
-        The conditional mutual information [nats], possibly ``math.inf``.
+        The conditional mutual information [nats], possibly ``math.inf``; exactly 0
+        when ``Y`` is (numerically) a linear function of ``Z`` or ``X`` of ``Z``.
     """
     c = np.asarray(cov, dtype=np.float64)
     if c.ndim != 2 or c.shape[0] != c.shape[1]:
@@ -498,22 +552,31 @@ def gaussian_cmi_from_covariance(
     if len(set(all_idx)) != len(all_idx):
         raise ValueError(f"ix, iy, iz must be disjoint without repeats, got {ix}, {iy}, {iz}")
     tol = _check_positive("tol", tol)
+    diag = np.diag(c)
+    if np.any(diag < -1e-10 * max(float(diag.max()), 0.0)) or not diag.max() >= 0:
+        raise ValueError("cov must be positive semi-definite (negative variance on the diagonal)")
 
-    def conditional(target: list[int], given: list[int]) -> FloatArray:
-        sxx = c[np.ix_(target, target)]
-        if not given:
-            return sxx
-        sxw = c[np.ix_(target, given)]
-        sww = c[np.ix_(given, given)]
-        return sxx - sxw @ np.linalg.pinv(sww, rcond=1e-13, hermitian=True) @ sxw.T
-
-    diag = np.diag(c)[idx["ix"]]
-    scale = 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0))
-    small = conditional(idx["ix"], idx["iz"]) * np.outer(scale, scale)
-    big = conditional(idx["ix"], idx["iy"] + idx["iz"]) * np.outer(scale, scale)
-    spec = _ratio_spectrum(small, big, tol)
+    # Restrict to the variables involved (in X, Y, Z order) and scale to correlations;
+    # constant variables become zero rows and columns (never pivots, never informative).
+    sub = 0.5 * (c + c.T)[np.ix_(all_idx, all_idx)]
+    std = np.sqrt(np.clip(np.diag(sub), 0.0, None))
+    inv = np.where(std > 0, 1.0 / np.where(std > 0, std, 1.0), 0.0)
+    corr = sub * np.outer(inv, inv)
+    np.fill_diagonal(corr, np.where(std > 0, 1.0, 0.0))
+    nx, ny = len(idx["ix"]), len(idx["iy"])
+    px = list(range(nx))
+    py = list(range(nx, nx + ny))
+    pz = list(range(nx + ny, len(all_idx)))
+    threshold = max(tol, len(all_idx) * float(np.finfo(np.float64).eps))
+    given_z, _ = _eliminate(corr, pz, threshold)
+    given_yz, rank_y = _eliminate(given_z, py, threshold)
+    if rank_y == 0:  # Y is a linear function of Z: it adds nothing
+        return 0.0
+    spec = _ratio_spectrum(given_z[np.ix_(px, px)], given_yz[np.ix_(px, px)], tol)
     if spec.infinite:
         return math.inf
+    if spec.ratios.size == 0:  # X is determined by Z alone
+        return 0.0
     return max(0.0, -0.5 * float(np.sum(np.log(spec.ratios))))
 
 

@@ -15,6 +15,15 @@ projections (:func:`exact_value_of_information`, in square-root form for accurac
 :func:`joint_covariance` gives the covariance for
 :func:`v2xplatoon.analysis.cmi.gaussian_cmi_from_covariance`).
 
+The information sets are, by default, the V2X information ``I^(Pm)`` of paper
+Table 4 only: vehicle ``i``'s own state ``S^P1_i`` is excluded, as in the
+paper's eq38 and in the Monte-Carlo pipeline
+(:func:`v2xplatoon.analysis.voi.value_of_information`, which uses
+:func:`~v2xplatoon.analysis.voi.info_columns`). ``include_own_state=True`` gives
+the variant that conditions on ``S^P1_i`` too (the full observations); its
+values are different (e.g. vehicle 4 of the paper platoon on LQR(P4) at
+``k = 50``: P4 vs P5 1.040 nats V2X-only, 0.644 with the own state).
+
 Two facts worth knowing: the initial state is deterministic and the system
 linear, so every covariance is proportional to the leader variance and the
 value does **not** depend on ``leader_std > 0``; and when ``u_{i-1,k+1}`` is a
@@ -46,14 +55,19 @@ Array = NDArray[np.float64]
 
 
 def eq38_columns(
-    params: PlatoonParams, vehicle: int, ssdp_m: str | SSDP, ssdp_n: str | SSDP,
-    include_own_state: bool = True,
+    params: PlatoonParams,
+    vehicle: int,
+    ssdp_m: str | SSDP,
+    ssdp_n: str | SSDP,
+    include_own_state: bool = False,
 ) -> tuple[list[tuple[int, str]], list[int], list[int]]:
     """Columns of ``I_n`` and the positions in it of ``I_n \\ I_m`` (``y``) and ``I_m`` (``z``).
 
-    With ``include_own_state`` the information sets are the full observations
-    (own ``S^P1_i`` included, conditioning on it in both); otherwise only the
-    V2X parts ``I^(Pm)`` of paper Table 4. ``ValueError`` unless ``I_m ⊂ I_n``.
+    By default only the V2X parts ``I^(Pm)`` of paper Table 4 (own state
+    ``S^P1_i`` excluded, as in eq38 and
+    :func:`v2xplatoon.analysis.voi.info_columns`); with ``include_own_state``
+    the full observations (own ``S^P1_i`` included, conditioning on it in both).
+    ``ValueError`` unless ``I_m ⊂ I_n``.
     """
     n = params.n_vehicles
     sm, sn = get_ssdp(ssdp_m), get_ssdp(ssdp_n)
@@ -95,15 +109,15 @@ def joint_covariance(
     ssdp: str | SSDP,
     leader_std: float = 1.0,
     clipped_leader: bool = False,
-    include_own_state: bool = True,
+    include_own_state: bool = False,
 ) -> Array:
     """``(K-1, 1 + d, 1 + d)`` covariance of ``(u_{i-1,k+1}, obs_k)`` for ``k = 0..K-2``.
 
     ``obs_k`` is ``ssdp``'s observation of ``vehicle`` (columns as
     :meth:`~v2xplatoon.ssdp.SSDP.columns`, own state dropped unless
-    ``include_own_state``). Followers after ``vehicle`` missing from
-    ``controllers`` get zero input (they affect nothing ``vehicle`` observes
-    unless ``ssdp`` includes them).
+    ``include_own_state``; pass the same flag to :func:`eq38_columns`).
+    Followers after ``vehicle`` missing from ``controllers`` get zero input
+    (they affect nothing ``vehicle`` observes unless ``ssdp`` includes them).
     """
     n = params.n_vehicles
     i = vehicle
@@ -167,7 +181,7 @@ def exact_value_of_information(
     ssdp_n: str | SSDP,
     leader_std: float = 1.0,
     *,
-    include_own_state: bool = True,
+    include_own_state: bool = False,
     tol: float = 1e-10,
     rank_tol: float = 1e-12,
 ) -> Array:
@@ -178,8 +192,11 @@ def exact_value_of_information(
     ``Var(u | W) = sigma^2 ||(I - P_W) a||^2`` with ``P_W`` the projection on the
     row space of the conditioning variables. Forming covariances instead
     (:func:`joint_covariance` + :func:`v2xplatoon.analysis.cmi.gaussian_cmi_from_covariance`)
-    squares the condition number; on the paper's platoon (values of 1e-5 nats
-    next to 1e-4 relative residual variances) that loses every digit.
+    squares the condition number; with the latter's rank-revealing (correlation
+    scaled, pivoted Cholesky) Schur complements the two agree to ~1e-8 nats on the
+    paper's platoon except in the last steps, where ``Var(u | I_n)`` falls to
+    ~1e-15 of ``Var(u)`` (float64 resolution of a covariance) and the covariance
+    route loses digits or reports ``inf``.
 
     Parameters
     ----------
@@ -189,7 +206,10 @@ def exact_value_of_information(
     vehicle : the follower ``i`` receiving the information.
     ssdp_m, ssdp_n : the smaller and the larger information set (``I_m ⊂ I_n``).
     leader_std : std of the leader's Gaussian input (> 0); the value does not depend on it.
-    include_own_state : condition on ``S^P1_i`` too (see :func:`eq38_columns`).
+    include_own_state : condition on vehicle ``i``'s own state ``S^P1_i`` too (see
+        :func:`eq38_columns`). Default ``False``: only the V2X information, as in the
+        paper's eq38 and the Monte-Carlo estimate
+        :func:`v2xplatoon.analysis.voi.value_of_information`.
     tol : relative residual std of ``u_{i-1,k+1}`` given ``I_n`` below which it
         counts as a deterministic function of ``I_n`` (value ``inf``).
     rank_tol : relative singular-value cut-off for the conditioning variables.
@@ -201,8 +221,10 @@ def exact_value_of_information(
     is i.i.d. for vehicle 1, or ``u_{i-1,k+1}`` is already determined by ``I_m``).
     """
     if not leader_std > 0:
-        raise ValueError(f"leader_std: must be > 0 for eq38 (the system is random only "
-                         f"through the leader), got {leader_std}")
+        raise ValueError(
+            f"leader_std: must be > 0 for eq38 (the system is random only "
+            f"through the leader), got {leader_std}"
+        )
     _, y, z = eq38_columns(params, vehicle, ssdp_m, ssdp_n, include_own_state)
     horizon = params.horizon
     out = np.zeros(horizon - 1)
