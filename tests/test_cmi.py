@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -108,6 +109,155 @@ def test_reference_infinite_and_chain_rule() -> None:
     # X an exact copy of Y1: infinite.
     sing = np.array([[1.0, 1.0, 0.2], [1.0, 1.0, 0.2], [0.2, 0.2, 1.0]])
     assert gaussian_cmi_from_covariance(sing, [0], [1], [2]) == math.inf
+
+
+def low_rank_factor(
+    dx: int, dy: int, dz: int, r: int, rz: int, ry: int, seed: int, *, grade: float = 3.0
+) -> FloatArray:
+    """Factor ``L (d, r)`` of ``cov = L L^T``: rank-deficient and ill-conditioned.
+
+    Rows are ``(x, y, z)`` as linear maps of ``r < d`` i.i.d. latent noises with
+    geometrically graded scales ``1 ... 10^-grade`` (like a platoon's observations,
+    linear in a few leader noises): ``z`` (``dz > rz`` rows) uses the first ``rz``
+    latents only, ``y`` the first ``ry``, ``x`` all of them with an O(1) share in the
+    ``r - ry`` latents nothing else sees (finite CMI). Row scales span four decades
+    (variances eight), as the platoon's quantities do.
+    """
+    g = np.random.default_rng(seed)
+    scale = 10.0 ** -np.linspace(0.0, grade, r)
+    lz = np.zeros((dz, r))
+    lz[:, :rz] = g.normal(size=(dz, rz))
+    ly = np.zeros((dy, r))
+    ly[:, :ry] = g.normal(size=(dy, ry))
+    lx = g.normal(size=(dx, r)) * scale
+    lx[:, ry:] = g.normal(size=(dx, r - ry)) * scale[ry - 1]
+    factor = np.vstack([lx, ly * scale, lz * scale])
+    return factor * 10.0 ** g.uniform(-4.0, 0.0, size=(dx + dy + dz, 1))
+
+
+def factor_cmi(factor: FloatArray, ix: list[int], iy: list[int], iz: list[int]) -> float:
+    """``I(X; Y | Z)`` from the factor, in latent coordinates (no covariance formed).
+
+    ``Sigma_{X|W} = R^T R`` with ``R`` the residual of ``L_X^T`` after projecting on
+    the column space of ``L_W^T`` (an orthonormal basis from the SVD): the
+    square-root form, whose accuracy depends on ``cond(L_W)``, not ``cond(L_W)^2``.
+    """
+
+    def conditional(given: list[int]) -> FloatArray:
+        a = factor[ix].T
+        if given:
+            u, sv, _ = np.linalg.svd(factor[given].T, full_matrices=False)
+            u = u[:, sv > 1e-12 * sv[0]]
+            a = a - u @ (u.T @ a)
+        return a.T @ a
+
+    return 0.5 * (
+        np.linalg.slogdet(conditional(iz))[1] - np.linalg.slogdet(conditional(iy + iz))[1]
+    )
+
+
+LOW_RANK_SHAPES = [(1, 5, 7, 8, 4, 6), (2, 4, 6, 9, 3, 7), (1, 3, 9, 10, 5, 8)]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize(("dx", "dy", "dz", "r", "rz", "ry"), LOW_RANK_SHAPES)
+def test_reference_on_low_rank_ill_conditioned_covariance(
+    dx: int, dy: int, dz: int, r: int, rz: int, ry: int, seed: int
+) -> None:
+    factor = low_rank_factor(dx, dy, dz, r, rz, ry, seed)
+    cov = factor @ factor.T
+    ix, iy, iz = indices(dx, dy, dz)
+    assert np.linalg.matrix_rank(cov) < cov.shape[0]  # rank-deficient by construction
+    truth = factor_cmi(factor, ix, iy, iz)
+    assert 0.0 < truth < 12.0
+    assert gaussian_cmi_from_covariance(cov, ix, iy, iz) == pytest.approx(truth, abs=1e-6)
+    # Invariant under rescaling the variables (correlation scaling inside).
+    d = np.diag(10.0 ** np.linspace(-3.0, 3.0, cov.shape[0]))
+    assert gaussian_cmi_from_covariance(d @ cov @ d, ix, iy, iz) == pytest.approx(truth, abs=1e-6)
+
+
+def test_low_rank_factor_formula_matches_mpmath() -> None:
+    mpmath = pytest.importorskip("mpmath")
+    dx, dy, dz, r, rz, ry = LOW_RANK_SHAPES[0]
+    factor = low_rank_factor(dx, dy, dz, r, rz, ry, seed=0)
+    ix, iy, iz = indices(dx, dy, dz)
+    with mpmath.workdps(60):
+        big = mpmath.matrix(factor.tolist())
+
+        def cond_var(given: list[int]) -> Any:
+            # Var(x | W) = a^T (I - P) a with P the projection on span(L_W^T): Gram-Schmidt.
+            basis: list[Any] = []
+            for j in given:
+                v = big[j, :].T
+                for q in basis:
+                    v = v - (q.T * v)[0] * q
+                norm = mpmath.norm(v)
+                if norm > mpmath.mpf(10) ** -40 * mpmath.norm(big[j, :]):
+                    basis.append(v / norm)
+            a = big[ix[0], :].T
+            for q in basis:
+                a = a - (q.T * a)[0] * q
+            return (a.T * a)[0]
+
+        exact = float(mpmath.log(cond_var(iz) / cond_var(iy + iz)) / 2)
+    assert factor_cmi(factor, ix, iy, iz) == pytest.approx(exact, abs=1e-9)
+    cov = factor @ factor.T
+    assert gaussian_cmi_from_covariance(cov, ix, iy, iz) == pytest.approx(exact, abs=1e-6)
+
+
+def test_reference_exact_zero_and_infinite_on_low_rank_covariance() -> None:
+    dx, dy, dz, r, rz, ry = LOW_RANK_SHAPES[0]
+    factor = low_rank_factor(dx, dy, dz, r, rz, ry, seed=3)
+    ix, iy, iz = indices(dx, dy, dz)
+    # y replaced by linear combinations of z: it adds nothing, exactly 0.
+    g = np.random.default_rng(0)
+    f0 = factor.copy()
+    f0[iy] = g.normal(size=(dy, dz)) @ factor[iz]
+    assert gaussian_cmi_from_covariance(f0 @ f0.T, ix, iy, iz) == 0.0
+    # x a linear function of (y, z), z rank-deficient: infinite.
+    f1 = factor.copy()
+    f1[ix] = g.normal(size=(1, dy)) @ factor[iy] + g.normal(size=(1, dz)) @ factor[iz]
+    assert gaussian_cmi_from_covariance(f1 @ f1.T, ix, iy, iz) == math.inf
+    # x a linear function of z alone: 0 (nothing left to learn), also with y informative.
+    f2 = factor.copy()
+    f2[ix] = g.normal(size=(1, dz)) @ factor[iz]
+    assert gaussian_cmi_from_covariance(f2 @ f2.T, ix, iy, iz) == 0.0
+    # a constant (zero-variance) variable in z changes nothing.
+    f3 = factor.copy()
+    f3[iz[0]] = 0.0
+    truth = factor_cmi(f3, ix, iy, iz)
+    assert gaussian_cmi_from_covariance(f3 @ f3.T, ix, iy, iz) == pytest.approx(truth, abs=1e-6)
+
+
+PLATOON_STEPS = [10, 30, 50, 80]
+
+
+@pytest.mark.parametrize("include_own_state", [True, False])
+def test_reference_matches_exact_eq38_on_the_platoon(include_own_state: bool) -> None:
+    """The covariance route agrees with the square-root exact eq38 (issue 4).
+
+    The platoon's covariances are rank-deficient (at step k everything is linear in
+    k + 2 leader noises) with variances over six decades; before the rank-revealing
+    Schur complements this gave 0.618 instead of 0.644 nats (P4, k = 50, own state
+    included) and 0.115 / 0.163 instead of 0.077 / 0.089 (PF2, k = 50 / 80).
+    """
+    from v2xplatoon import lqr, params
+    from v2xplatoon.control import value_of_information as voi
+
+    p = params.paper_platoon()
+    ctrls = {j: lqr.lqr_controller(p, j, "P4") for j in range(1, p.n_vehicles)}
+    own = include_own_state
+    cov = voi.joint_covariance(p, ctrls, 4, "P5", include_own_state=own)
+    for pm in ("P4", "PF2", "PLF", "TPF", "TPLF"):
+        exact = voi.exact_value_of_information(p, ctrls, 4, pm, "P5", include_own_state=own)
+        _, y, z = voi.eq38_columns(p, 4, pm, "P5", include_own_state=own)
+        iy, iz = [1 + c for c in y], [1 + c for c in z]
+        got = [gaussian_cmi_from_covariance(cov[k], [0], iy, iz) for k in PLATOON_STEPS]
+        np.testing.assert_allclose(got, exact[PLATOON_STEPS], atol=1e-4, err_msg=pm)
+    if own:
+        _, y, z = voi.eq38_columns(p, 4, "P4", "P5", include_own_state=True)
+        value = gaussian_cmi_from_covariance(cov[50], [0], [1 + c for c in y], [1 + c for c in z])
+        assert value == pytest.approx(0.6441, abs=1e-4)
 
 
 # ----------------------------------------------------------------- gaussian estimator

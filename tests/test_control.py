@@ -129,7 +129,7 @@ def test_p6_gains_on_followers_are_zero_and_value_equals_p5():
     u = _draws(p, 1.0, 20)
     r5 = rollout.rollout(p, {**ctrls, 4: c5}, u).returns(4)
     r6 = rollout.rollout(p, {**ctrls, 4: c6}, u).returns(4)
-    np.testing.assert_array_equal(r5, r6)
+    np.testing.assert_allclose(r5, r6, rtol=1e-13)  # 0 * x terms reorder the sums
 
 
 def test_lqr_full_refuses_partial_information():
