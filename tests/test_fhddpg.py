@@ -289,3 +289,27 @@ def test_policy_load_mismatch_and_corruption(trained_policy: FHDDPGPolicy, tmp_p
     torch.save(blob, bad)
     with pytest.raises(ValueError, match="layer 0"):
         FHDDPGPolicy.load(bad)
+
+
+def test_presets_are_valid() -> None:
+    from v2xplatoon.fhddpg import preset
+
+    assert preset("paper") == FHDDPGConfig()
+    assert preset("quick").episodes_per_step == 500
+    assert preset("smoke", episodes_per_step=3).episodes_per_step == 3
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset("fast")
+
+
+@pytest.mark.slow
+def test_quick_preset_within_three_percent_of_lqr_on_p3() -> None:
+    """About 1-2 minutes: the quick preset on P3 x 3 seeds, K = 100 (issue 3 item 7)."""
+    from v2xplatoon.fhddpg import preset
+
+    p = params_mod.two_vehicle()
+    trainer = FHDDPGTrainer([(VehicleTask(p, 1, "P3"), s) for s in range(3)], preset("quick"))
+    trainer.train()
+    lead = make_leader(p).sample(np.random.default_rng(0), 200, p.horizon)
+    ref = rollout(p, {1: lqr_controller(p, 1, "P3")}, lead).returns(1).mean()
+    got = np.mean([rollout(p, {1: pol}, lead).returns(1).mean() for pol in trainer.policies()])
+    assert (ref - got) / abs(ref) < 0.03, (got, ref)

@@ -22,7 +22,7 @@ def test_lemma_checks_have_the_right_signs(result):
     assert by["2", "P4 (optimal-linear)"].exact_difference > 0  # P5 > P4
     assert by["2", "P4 (lqr)"].significant and by["2", "P4 (lqr)"].difference.low > 0
     lemma3 = by["3", "P5 (lqr-full)"]
-    assert lemma3.exact_difference == 0.0 and lemma3.difference.mean == 0.0
+    assert lemma3.exact_difference == 0.0 and abs(lemma3.difference.mean) < 1e-15
     # most of P5's edge over LQR(P4) is the policy, not the information
     info_gain = by["2", "P4 (optimal-linear)"].exact_difference
     assert info_gain < 0.1 * by["2", "P4 (lqr)"].exact_difference

@@ -43,10 +43,13 @@ class StartBox:
     speed_error: tuple[float, float] = (-3.0, 3.0)
     """Range of e_v [m/s] for every follower."""
     acc: tuple[float, float] | None = None
-    """Range of acc [m/s^2] for every vehicle; ``None`` = ``[acc_min, acc_max]``."""
+    """Range of the controlled vehicle's acc [m/s^2]; ``None`` = ``[acc_min, acc_max]``."""
+    other_acc: tuple[float, float] | None = None
+    """Range of every other vehicle's acc [m/s^2]; ``None`` = the same as ``acc``. A range
+    close to what the other vehicles reach on test episodes concentrates the sweep there."""
 
     def __post_init__(self) -> None:
-        for name in ("spacing_error", "speed_error", "acc"):
+        for name in ("spacing_error", "speed_error", "acc", "other_acc"):
             lo_hi = getattr(self, name)
             if lo_hi is not None and not (len(lo_hi) == 2 and lo_hi[0] <= lo_hi[1]):
                 raise ValueError(f"box.{name}: needs [low, high] with low <= high, got {lo_hi}")

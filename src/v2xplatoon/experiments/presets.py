@@ -12,32 +12,15 @@ from __future__ import annotations
 import copy
 from typing import Any
 
+from v2xplatoon.fhddpg.config import CONFIG_PRESETS
+
 __all__ = ["PRESETS", "preset"]
 
 SEEDS = [0, 1, 2, 3, 4]
 
-_SMOKE_FH = {
-    "episodes_per_step": 30,
-    "actor_hidden": [32, 32],
-    "critic_hidden": [32, 32],
-    "batch_size": 32,
-    "eval_every": 10,
-    "lr_actor": 1e-3,
-    "lr_critic": 1e-3,
-}
-
-_QUICK_FH = {
-    "episodes_per_step": 500,
-    "actor_hidden": [64, 64],
-    "critic_hidden": [64, 64],
-    "lr_actor": 1e-4,
-    "lr_critic": 1e-3,
-    "sampling": "fresh",
-    "lr_schedule": "cosine",
-    "weight_transfer": True,
-    "ou_sigma": 1.0,
-    "eval_every": 50,
-}
+_SMOKE_FH = {**CONFIG_PRESETS["smoke"], "episodes_per_step": 30, "actor_hidden": [32, 32],
+             "critic_hidden": [32, 32], "lr_critic": 1e-3}
+_QUICK_FH = {**CONFIG_PRESETS["quick"], "eval_every": 50}
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "two-vehicle": {

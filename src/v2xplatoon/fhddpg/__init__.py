@@ -7,12 +7,13 @@
 * :func:`train_ddpg` - standard DDPG with a stationary actor (baseline).
 """
 
-from v2xplatoon.fhddpg.config import FHDDPGConfig
+from v2xplatoon.fhddpg.config import CONFIG_PRESETS, FHDDPGConfig, preset
 from v2xplatoon.fhddpg.ddpg import DDPGConfig, DDPGPolicy, train_ddpg
 from v2xplatoon.fhddpg.policy import FHDDPGPolicy
 from v2xplatoon.fhddpg.trainer import EvalHook, FHDDPGTrainer, Member, ProgressFn, StepMetrics
 
 __all__ = [
+    "CONFIG_PRESETS",
     "DDPGConfig",
     "DDPGPolicy",
     "EvalHook",
@@ -22,5 +23,6 @@ __all__ = [
     "Member",
     "ProgressFn",
     "StepMetrics",
+    "preset",
     "train_ddpg",
 ]

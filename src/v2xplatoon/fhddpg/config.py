@@ -18,7 +18,7 @@ from typing import Any
 from v2xplatoon.params import reject_unknown_keys
 from v2xplatoon.task import StartBox
 
-__all__ = ["FHDDPGConfig", "box_from_dict", "box_to_dict"]
+__all__ = ["FHDDPGConfig", "CONFIG_PRESETS", "preset", "box_from_dict", "box_to_dict"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "sampling": ("replay", "fresh"),
@@ -206,3 +206,27 @@ def _int_at_least(name: str, value: Any, low: int) -> None:
 def _positive(name: str, value: Any) -> None:
     if not (_is_real(value) and value > 0):
         raise ValueError(f"FHDDPGConfig.{name}: must be > 0, got {value!r}")
+
+
+_FAST = {
+    "actor_hidden": [64, 64], "critic_hidden": [64, 64], "lr_actor": 1e-4, "lr_critic": 1e-3,
+    "sampling": "fresh", "exploration": "uniform", "normalize_inputs": True,
+    "lr_schedule": "cosine", "weight_transfer": True,
+}
+CONFIG_PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "quick": {**_FAST, "episodes_per_step": 500},
+    "smoke": {**_FAST, "episodes_per_step": 50, "actor_hidden": [16, 16],
+              "critic_hidden": [16, 16], "batch_size": 32, "lr_actor": 1e-3, "eval_every": 10},
+}
+"""Overrides of the defaults by preset name. ``paper``: Table 2, E = 5000, SPEC §4 replay.
+``quick``: departs from the paper (fresh swept batches every update, actions uniform over
+the input range for the critic, inputs scaled by the box, cosine learning-rate decay within
+each step, weight transfer, 64-64 networks, E = 500). ``smoke``: tiny, for CI."""
+
+
+def preset(name: str, **changes: Any) -> FHDDPGConfig:
+    """The config of preset ``name`` with ``changes`` applied (validated)."""
+    if name not in CONFIG_PRESETS:
+        raise ValueError(f"preset: unknown preset {name!r}; available: {sorted(CONFIG_PRESETS)}")
+    return FHDDPGConfig.from_dict({**CONFIG_PRESETS[name], **changes})

@@ -181,11 +181,8 @@ def train_ddpg(members: Sequence[Member | tuple[VehicleTask, int]], config: DDPG
     rngs = [np.random.default_rng(np.random.SeedSequence(int(m.seed), spawn_key=(_TAG_RUN,)))
             for m in mem]
     cap = cfg.buffer_size
-    buf = {"obs": torch.zeros(r, cap, width, device=dev), "next": torch.zeros(r, cap, width,
-                                                                              device=dev),
-           "action": torch.zeros(r, cap, 1, device=dev), "reward": torch.zeros(r, cap, 1,
-                                                                               device=dev),
-           "cont": torch.zeros(r, cap, 1, device=dev)}
+    buf = {name: torch.zeros(r, cap, w, device=dev) for name, w in
+           (("obs", width), ("next", width), ("action", 1), ("reward", 1), ("cont", 1))}
     rows = torch.arange(r, device=dev).view(-1, 1)
     stored = 0
     for episode in range(cfg.episodes):
@@ -212,9 +209,9 @@ def train_ddpg(members: Sequence[Member | tuple[VehicleTask, int]], config: DDPG
             obs_next = _observe(groups, state, lead[:, k + 1], k_next, width, r)
             pos = stored % cap
             done = cfg.terminal_at_horizon and k == horizon - 1
+            cont = np.full((r, 1), 0.0 if done else 1.0)
             for name, val in (("obs", obs), ("next", obs_next), ("action", action[:, None]),
-                              ("reward", reward[:, None]), ("cont", np.full((r, 1), 0.0 if done
-                                                                           else 1.0))):
+                              ("reward", reward[:, None]), ("cont", cont)):
                 buf[name][:, pos] = torch.as_tensor(val, dtype=torch.float32, device=dev)
             stored += 1
             obs = obs_next
@@ -222,9 +219,9 @@ def train_ddpg(members: Sequence[Member | tuple[VehicleTask, int]], config: DDPG
                 continue
             filled = min(stored, cap)
             idx = torch.as_tensor(np.floor(draws[:, k] * filled).astype(np.int64), device=dev)
-            s, s2, a, rew_t, cont = (buf[n][rows, idx] for n in ("obs", "next", "action",
-                                                                  "reward", "cont"))
-            engine.critic_step(s, a, rew_t + cfg.gamma * cont * engine.target_value(s2))
+            s, s2, a, rew_t, cont_t = (buf[n][rows, idx] for n in ("obs", "next", "action",
+                                                                    "reward", "cont"))
+            engine.critic_step(s, a, rew_t + cfg.gamma * cont_t * engine.target_value(s2))
             engine.actor_step(s)
             with torch.no_grad():
                 for t, p in zip(targets, online, strict=True):
