@@ -141,12 +141,21 @@ def plain_case(members: int, hidden: Sequence[int], bf16: bool) -> Callable[[], 
         t_actor, t_critic = _Actor(hidden), _Critic(hidden)
         t_actor.requires_grad_(False)
         t_critic.requires_grad_(False)
-        pairs.append((actor, critic, t_actor, t_critic,
-                      torch.optim.Adam(actor.parameters(), lr=1e-5),
-                      torch.optim.Adam(critic.parameters(), lr=1e-4),
-                      list(actor.parameters()),
-                      torch.randn(BATCH, OBS_DIM), torch.randn(BATCH, OBS_DIM),
-                      torch.rand(BATCH, 1) * 5 - 2.5, -torch.rand(BATCH, 1)))
+        pairs.append(
+            (
+                actor,
+                critic,
+                t_actor,
+                t_critic,
+                torch.optim.Adam(actor.parameters(), lr=1e-5),
+                torch.optim.Adam(critic.parameters(), lr=1e-4),
+                list(actor.parameters()),
+                torch.randn(BATCH, OBS_DIM),
+                torch.randn(BATCH, OBS_DIM),
+                torch.rand(BATCH, 1) * 5 - 2.5,
+                -torch.rand(BATCH, 1),
+            )
+        )
 
     def autocast() -> torch.autocast:
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16)
@@ -183,25 +192,38 @@ def sb3_rate(hidden: Sequence[int], min_time: float) -> float | None:
         observation_space = gym.spaces.Box(-10.0, 10.0, (OBS_DIM,), np.float32)
         action_space = gym.spaces.Box(-U_MAX, U_MAX, (1,), np.float32)
 
-        def reset(self, *, seed: int | None = None,
-                  options: dict[str, object] | None = None) -> tuple[np.ndarray, dict[str, object]]:
+        def reset(
+            self, *, seed: int | None = None, options: dict[str, object] | None = None
+        ) -> tuple[np.ndarray, dict[str, object]]:
             super().reset(seed=seed)
             return np.zeros(OBS_DIM, np.float32), {}
 
-        def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool,
-                                                    dict[str, object]]:
+        def step(
+            self, action: np.ndarray
+        ) -> tuple[np.ndarray, float, bool, bool, dict[str, object]]:
             return np.zeros(OBS_DIM, np.float32), 0.0, False, False, {}
 
-    model = DDPG("MlpPolicy", _Env(), batch_size=BATCH, buffer_size=4096, learning_starts=0,
-                 policy_kwargs={"net_arch": list(hidden)}, device="cpu", seed=0)
+    model = DDPG(
+        "MlpPolicy",
+        _Env(),
+        batch_size=BATCH,
+        buffer_size=4096,
+        learning_starts=0,
+        policy_kwargs={"net_arch": list(hidden)},
+        device="cpu",
+        seed=0,
+    )
     model.set_logger(configure(None, []))
     rng = np.random.default_rng(0)
     for _ in range(1024):
-        model.replay_buffer.add(rng.standard_normal((1, OBS_DIM)).astype(np.float32),
-                                rng.standard_normal((1, OBS_DIM)).astype(np.float32),
-                                rng.uniform(-1, 1, (1, 1)).astype(np.float32),
-                                rng.standard_normal(1).astype(np.float32), np.zeros(1),
-                                [{}])
+        model.replay_buffer.add(
+            rng.standard_normal((1, OBS_DIM)).astype(np.float32),
+            rng.standard_normal((1, OBS_DIM)).astype(np.float32),
+            rng.uniform(-1, 1, (1, 1)).astype(np.float32),
+            rng.standard_normal(1).astype(np.float32),
+            np.zeros(1),
+            [{}],
+        )
     steps = 20
     return steps / timeit(lambda: model.train(gradient_steps=steps, batch_size=BATCH), min_time)
 
@@ -210,37 +232,51 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="short timings (about 1 minute)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
-    parser.add_argument("--members", type=int, nargs="+", default=[1, 5, 15, 35],
-                        help="ensemble sizes R")
+    parser.add_argument(
+        "--members", type=int, nargs="+", default=[1, 5, 15, 35], help="ensemble sizes R"
+    )
     parser.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
-    parser.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"],
-                        choices=["float32", "bfloat16"])
+    parser.add_argument(
+        "--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16"]
+    )
     parser.add_argument("--no-plain", action="store_true", help="skip the plain loop")
     parser.add_argument("--no-sb3", action="store_true", help="skip stable-baselines3")
-    parser.add_argument("--min-time", type=float, default=None,
-                        help="seconds per measurement (default 2, --quick 0.5)")
+    parser.add_argument(
+        "--min-time",
+        type=float,
+        default=None,
+        help="seconds per measurement (default 2, --quick 0.5)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     min_time = args.min_time if args.min_time is not None else (0.5 if args.quick else 2.0)
 
-    print(f"# FH-DDPG update benchmark\n\ntorch {torch.__version__}, {args.threads} thread(s), "
-          f"batch {BATCH}, state dim {OBS_DIM}\n")
+    print(
+        f"# FH-DDPG update benchmark\n\ntorch {torch.__version__}, {args.threads} thread(s), "
+        f"batch {BATCH}, state dim {OBS_DIM}\n"
+    )
     peaks: dict[str, tuple[float, float]] = {}
     for name in args.dtypes:
         dt = torch.float32 if name == "float32" else torch.bfloat16
         shape_peak = matmul_peak(128, 400, 300, dt, min_time)
         big_peak = matmul_peak(2048, 2048, 2048, dt, min_time)
         peaks[name] = (shape_peak, big_peak)
-        print(f"- {name} matmul peak: {shape_peak:.1f} GFLOP/s (128x400x300), "
-              f"{big_peak:.1f} GFLOP/s (2048^3)")
+        print(
+            f"- {name} matmul peak: {shape_peak:.1f} GFLOP/s (128x400x300), "
+            f"{big_peak:.1f} GFLOP/s (2048^3)"
+        )
     sb3 = {} if args.no_sb3 else {s: sb3_rate(SIZES[s], min_time) for s in args.sizes}
     if not args.no_sb3 and all(v is None for v in sb3.values()):
-        print("- stable-baselines3 not installed: its column is skipped "
-              "(pip install stable-baselines3)")
+        print(
+            "- stable-baselines3 not installed: its column is skipped "
+            "(pip install stable-baselines3)"
+        )
     print()
-    print("| nets | dtype | R | ensemble pair-upd/s | GFLOP/s | % peak (128x400x300) | "
-          "% peak (2048^3) | plain loop pair-upd/s | ensemble / plain | SB3 steps/s | "
-          "ensemble / SB3 |")
+    print(
+        "| nets | dtype | R | ensemble pair-upd/s | GFLOP/s | % peak (128x400x300) | "
+        "% peak (2048^3) | plain loop pair-upd/s | ensemble / plain | SB3 steps/s | "
+        "ensemble / SB3 |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for size in args.sizes:
         hidden = SIZES[size]
@@ -250,17 +286,26 @@ def main(argv: Sequence[str] | None = None) -> int:
             for r in args.members:
                 ens = r / timeit(ensemble_case(r, hidden, bf16), min_time)
                 gflops = ens * flops / 1e9
-                plain = (math.nan if args.no_plain
-                         else r / timeit(plain_case(r, hidden, bf16), min_time))
+                plain = (
+                    math.nan if args.no_plain else r / timeit(plain_case(r, hidden, bf16), min_time)
+                )
                 sb = sb3.get(size) if name == "float32" else None
                 shape_peak, big_peak = peaks[name]
-                print(f"| {size} {'-'.join(map(str, hidden))} | {name} | {r} | {ens:,.0f} | "
-                      f"{gflops:.1f} | {100 * gflops / shape_peak:.0f} % | "
-                      f"{100 * gflops / big_peak:.0f} % | {plain:,.0f} | {ens / plain:.2f}x | "
-                      f"{'-' if sb is None else f'{sb:,.0f}'} | "
-                      f"{'-' if sb is None else f'{ens / sb:.1f}x'} |", flush=True)
-    print("\nFLOPs per pair update: " + ", ".join(
-        f"{s} {mlp_flops(OBS_DIM, SIZES[s], BATCH)['total'] / 1e9:.3f} GFLOP" for s in args.sizes))
+                print(
+                    f"| {size} {'-'.join(map(str, hidden))} | {name} | {r} | {ens:,.0f} | "
+                    f"{gflops:.1f} | {100 * gflops / shape_peak:.0f} % | "
+                    f"{100 * gflops / big_peak:.0f} % | {plain:,.0f} | {ens / plain:.2f}x | "
+                    f"{'-' if sb is None else f'{sb:,.0f}'} | "
+                    f"{'-' if sb is None else f'{ens / sb:.1f}x'} |",
+                    flush=True,
+                )
+    print(
+        "\nFLOPs per pair update: "
+        + ", ".join(
+            f"{s} {mlp_flops(OBS_DIM, SIZES[s], BATCH)['total'] / 1e9:.3f} GFLOP"
+            for s in args.sizes
+        )
+    )
     return 0
 
 

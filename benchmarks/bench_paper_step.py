@@ -38,14 +38,18 @@ def main() -> None:
     ap.add_argument("--bf16", action="store_true", help="also time bfloat16")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"paper preset, two-vehicle, R = {args.members}, E = {args.episodes}, "
-          f"{args.threads} thread(s)")
+    print(
+        f"paper preset, two-vehicle, R = {args.members}, E = {args.episodes}, "
+        f"{args.threads} thread(s)"
+    )
     print("| dtype | s per step | projected 99 steps [h] | pair-updates/s |")
     print("|---|---:|---:|---:|")
     for dtype in ["float32"] + (["bfloat16"] if args.bf16 else []):
         sec = one_step(args.members, args.episodes, dtype)
-        print(f"| {dtype} | {sec:.1f} | {99 * sec / 3600:.2f} | "
-              f"{args.members * args.episodes / sec:,.0f} |")
+        print(
+            f"| {dtype} | {sec:.1f} | {99 * sec / 3600:.2f} | "
+            f"{args.members * args.episodes / sec:,.0f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -25,8 +25,12 @@ def _draws(p, std, episodes, seed=0):
 
 
 def _three_vehicles():
-    return params.paper_platoon(driveline_tau=(0.45, 0.5, 0.25), time_gap=(0.3,) * 3,
-                                standstill=(2.0,) * 3, length=(4.0,) * 3)
+    return params.paper_platoon(
+        driveline_tau=(0.45, 0.5, 0.25),
+        time_gap=(0.3,) * 3,
+        standstill=(2.0,) * 3,
+        length=(4.0,) * 3,
+    )
 
 
 # ----------------------------------------------------------------- exact moments
@@ -56,11 +60,19 @@ def test_moments_match_monte_carlo_with_small_noise():
     assert np.all(np.abs(ret.mean(axis=0) - exact) < 4 * se + 1e-12)
     # state covariance at k = 60 (layout: acc_0, then e_p, e_v, acc per follower)
     k = 60
-    s = np.concatenate([traj.acc[k, :, :1]] + [
-        np.stack([traj.spacing_error[k, :, j], traj.speed_error[k, :, j], traj.acc[k, :, j]], 1)
-        for j in range(1, p.n_vehicles)], axis=1)
-    np.testing.assert_allclose(s.mean(axis=0), mom.state_mean[k],
-                               atol=4 * float(np.sqrt(np.diag(mom.state_cov[k]).max() / episodes)))
+    s = np.concatenate(
+        [traj.acc[k, :, :1]]
+        + [
+            np.stack([traj.spacing_error[k, :, j], traj.speed_error[k, :, j], traj.acc[k, :, j]], 1)
+            for j in range(1, p.n_vehicles)
+        ],
+        axis=1,
+    )
+    np.testing.assert_allclose(
+        s.mean(axis=0),
+        mom.state_mean[k],
+        atol=4 * float(np.sqrt(np.diag(mom.state_cov[k]).max() / episodes)),
+    )
     sd = np.sqrt(np.diag(mom.state_cov[k]))
     np.testing.assert_allclose(s.std(axis=0, ddof=1), sd, rtol=0.08)
 
@@ -151,8 +163,10 @@ def test_expected_cost_gradient_matches_finite_differences():
     assert -cost * p.reward_scale == pytest.approx(exact, rel=1e-12)
     d = np.random.default_rng(1).standard_normal(g.shape)
     eps = 1e-6
-    fd = (optimal_linear.expected_cost(prob, g + eps * d)
-          - optimal_linear.expected_cost(prob, g - eps * d)) / (2 * eps)
+    fd = (
+        optimal_linear.expected_cost(prob, g + eps * d)
+        - optimal_linear.expected_cost(prob, g - eps * d)
+    ) / (2 * eps)
     assert fd == pytest.approx(float(np.sum(grad * d)), rel=1e-6)
 
 
@@ -181,7 +195,8 @@ def test_optimal_linear_p4_in_platoon_improves_on_lqr_p4():
     ctrls = _p4_platoon(p)
     res = optimal_linear.optimal_linear_gains(p, 4, "P4", ctrls, 1.0)
     p5 = linear_platoon.expected_returns(
-        p, {**ctrls, 4: lqr_full.lqr_full_controller(p, 4, "P5", ctrls)})[4]
+        p, {**ctrls, 4: lqr_full.lqr_full_controller(p, 4, "P5", ctrls)}
+    )[4]
     assert res.initial_return < res.expected_return <= p5 + 1e-12
     assert np.abs(res.gains).max() < 10  # the ridge keeps the gains tame
 
@@ -208,11 +223,18 @@ def test_mpc_box_qp_matches_scipy_and_respects_bounds():
     assert np.all((u >= p.u_min) & (u <= p.u_max))
     assert np.any(np.isclose(np.abs(u), p.u_max))  # some bound is active
     for b in range(len(f)):
+
         def obj(x, b=b):
             return 0.5 * x @ qp.hessian @ x + f[b] @ x
-        res = optimize.minimize(obj, np.zeros(20), jac=lambda x, b=b: qp.hessian @ x + f[b],
-                                bounds=[(p.u_min, p.u_max)] * 20, method="L-BFGS-B",
-                                options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 10000})
+
+        res = optimize.minimize(
+            obj,
+            np.zeros(20),
+            jac=lambda x, b=b: qp.hessian @ x + f[b],
+            bounds=[(p.u_min, p.u_max)] * 20,
+            method="L-BFGS-B",
+            options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 10000},
+        )
         assert obj(u[b]) <= res.fun + 1e-9
         np.testing.assert_allclose(u[b], res.x, atol=1e-5)
     traj = rollout.rollout(p, {1: ctrl}, _draws(p, 1.0, 20))
@@ -225,10 +247,12 @@ def test_mpc_box_qp_matches_scipy_and_respects_bounds():
 def test_long_horizon_mpc_reaches_the_constrained_deterministic_optimum():
     # SPEC §6: at sigma = 0 the constrained optimum equals clipped LQR's -1.834
     p = params.two_vehicle()
-    ret = rollout.rollout(p, {1: mpc.mpc_controller(p, 1, "P3", p.horizon)},
-                          np.zeros((1, p.horizon))).returns(1)
-    ref = rollout.rollout(p, {1: lqr.lqr_controller(p, 1, "P3")},
-                          np.zeros((1, p.horizon))).returns(1)
+    ret = rollout.rollout(
+        p, {1: mpc.mpc_controller(p, 1, "P3", p.horizon)}, np.zeros((1, p.horizon))
+    ).returns(1)
+    ref = rollout.rollout(p, {1: lqr.lqr_controller(p, 1, "P3")}, np.zeros((1, p.horizon))).returns(
+        1
+    )
     assert ret[0] == pytest.approx(-1.834, abs=1e-3)
     assert ret[0] >= ref[0] - 1e-9
 
@@ -287,8 +311,13 @@ def test_controllers_registered_on_import():
     assert {"lqr-full", "optimal-linear", "mpc", "cacc", "cacc-plf"} <= set(CONTROLLERS)
     p = params.paper_platoon()
     ctx = {"others": _p4_platoon(p), "leader_std": 1.0}
-    for name, ssdp in [("lqr-full", "P5"), ("optimal-linear", "TPF"), ("mpc", "P4"),
-                       ("cacc", "P4"), ("cacc-plf", "PLF")]:
+    for name, ssdp in [
+        ("lqr-full", "P5"),
+        ("optimal-linear", "TPF"),
+        ("mpc", "P4"),
+        ("cacc", "P4"),
+        ("cacc-plf", "PLF"),
+    ]:
         ctrl = make_controller(name, p, 4, get_ssdp(ssdp), ctx)
         obs = np.zeros((2, get_ssdp(ssdp).dim(4, p.n_vehicles)))
         assert ctrl.act(obs, 0).shape == (2,)
@@ -312,8 +341,9 @@ def test_eq38_positive_finite_and_infinite_cases():
     v = voi.exact_value_of_information(p, ctrls, 2, "P4", "P5")
     assert np.all(np.isfinite(v)) and v.max() > 0.01 and np.all(v >= 0)
     # independent of the leader's std (every covariance scales with it)
-    np.testing.assert_allclose(voi.exact_value_of_information(p, ctrls, 2, "P4", "P5", 3.0), v,
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        voi.exact_value_of_information(p, ctrls, 2, "P4", "P5", 3.0), v, atol=1e-9
+    )
     # a P1 predecessor's next input is a deterministic function of P5's information
     ctrls_p1 = {1: lqr.lqr_controller(p, 1, "P1"), 2: ctrls[2]}
     v_inf = voi.exact_value_of_information(p, ctrls_p1, 2, "P4", "P5")

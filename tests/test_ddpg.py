@@ -13,8 +13,16 @@ from v2xplatoon.leader import make_leader
 from v2xplatoon.rollout import Controller, rollout
 from v2xplatoon.task import VehicleTask
 
-SMALL = DDPGConfig(episodes=100, actor_hidden=(32, 32), critic_hidden=(32, 32), lr_actor=1e-3,
-                   lr_critic=1e-3, batch_size=64, learning_starts=64, tau=0.01)
+SMALL = DDPGConfig(
+    episodes=100,
+    actor_hidden=(32, 32),
+    critic_hidden=(32, 32),
+    lr_actor=1e-3,
+    lr_critic=1e-3,
+    batch_size=64,
+    learning_starts=64,
+    tau=0.01,
+)
 
 
 @pytest.fixture(autouse=True)
@@ -26,9 +34,19 @@ def _weights(policy: DDPGPolicy) -> list[torch.Tensor]:
     return [t for pair in policy.actor + policy.critic for t in pair]
 
 
-@pytest.mark.parametrize("key, value", [("episodes", 0), ("gamma", 0.0), ("gamma", 1.5),
-                                        ("tau", 0.0), ("lr_actor", -1.0), ("ou_theta", 2.0),
-                                        ("actor_hidden", ()), ("device", "tpu")])
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("episodes", 0),
+        ("gamma", 0.0),
+        ("gamma", 1.5),
+        ("tau", 0.0),
+        ("lr_actor", -1.0),
+        ("ou_theta", 2.0),
+        ("actor_hidden", ()),
+        ("device", "tpu"),
+    ],
+)
 def test_config_errors_name_the_field(key: str, value: object) -> None:
     with pytest.raises(ValueError, match=f"DDPGConfig.{key}"):
         DDPGConfig.from_dict({key: value})
@@ -43,8 +61,9 @@ def test_ddpg_learns_and_is_deterministic() -> None:
     task = VehicleTask(p, 1, "P3")
     policies = train_ddpg([(task, 0)], SMALL)
     again = train_ddpg([(task, 0)], SMALL)
-    assert all(torch.equal(a, b) for a, b in zip(_weights(policies[0]), _weights(again[0]),
-                                                 strict=True))
+    assert all(
+        torch.equal(a, b) for a, b in zip(_weights(policies[0]), _weights(again[0]), strict=True)
+    )
     policy = policies[0]
     assert isinstance(policy, Controller)
     lead = make_leader(p).sample(np.random.default_rng(0), 200, p.horizon)

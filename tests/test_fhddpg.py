@@ -17,8 +17,14 @@ from v2xplatoon.lqr import lqr_controller
 from v2xplatoon.rollout import Controller, rollout
 from v2xplatoon.task import StartBox, VehicleTask
 
-TINY = {"episodes_per_step": 40, "actor_hidden": [16, 16], "critic_hidden": [16, 16],
-        "lr_actor": 1e-3, "lr_critic": 1e-3, "batch_size": 16}
+TINY = {
+    "episodes_per_step": 40,
+    "actor_hidden": [16, 16],
+    "critic_hidden": [16, 16],
+    "lr_actor": 1e-3,
+    "lr_critic": 1e-3,
+    "batch_size": 16,
+}
 
 
 @pytest.fixture(autouse=True)
@@ -40,23 +46,45 @@ def _max_diff(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> float:
 
 # --- config ------------------------------------------------------------------------------
 
+
 def test_config_defaults_are_paper_table2() -> None:
     cfg = FHDDPGConfig()
     assert cfg.actor_hidden == cfg.critic_hidden == (400, 300, 100)
-    assert (cfg.lr_actor, cfg.lr_critic, cfg.batch_size, cfg.buffer_size) == (1e-5, 1e-4, 128,
-                                                                               20000)
+    assert (cfg.lr_actor, cfg.lr_critic, cfg.batch_size, cfg.buffer_size) == (
+        1e-5,
+        1e-4,
+        128,
+        20000,
+    )
     assert (cfg.ou_theta, cfg.ou_sigma, cfg.episodes_per_step) == (0.15, 0.5, 5000)
     assert (cfg.sampling, cfg.exploration, cfg.weight_transfer) == ("replay", "ou", False)
 
 
-@pytest.mark.parametrize("key, value", [
-    ("episodes_per_step", 0), ("episodes_per_step", 2.5), ("actor_hidden", []),
-    ("critic_hidden", [64, 0]), ("lr_actor", 0.0), ("lr_critic", float("nan")),
-    ("batch_size", -1), ("buffer_size", 0), ("ou_theta", 1.5), ("ou_sigma", -0.1),
-    ("sampling", "online"), ("exploration", "gauss"), ("lr_schedule", "linear"),
-    ("device", "tpu"), ("dtype", "float16"), ("average_last", 1.0), ("critic_updates", 0),
-    ("target_samples", 0), ("weight_transfer", "yes"), ("eval_every", 0),
-])
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("episodes_per_step", 0),
+        ("episodes_per_step", 2.5),
+        ("actor_hidden", []),
+        ("critic_hidden", [64, 0]),
+        ("lr_actor", 0.0),
+        ("lr_critic", float("nan")),
+        ("batch_size", -1),
+        ("buffer_size", 0),
+        ("ou_theta", 1.5),
+        ("ou_sigma", -0.1),
+        ("sampling", "online"),
+        ("exploration", "gauss"),
+        ("lr_schedule", "linear"),
+        ("device", "tpu"),
+        ("dtype", "float16"),
+        ("average_last", 1.0),
+        ("critic_updates", 0),
+        ("target_samples", 0),
+        ("weight_transfer", "yes"),
+        ("eval_every", 0),
+    ],
+)
 def test_config_errors_name_the_field(key: str, value: object) -> None:
     with pytest.raises(ValueError, match=f"FHDDPGConfig.{key}"):
         FHDDPGConfig.from_dict({key: value})
@@ -72,8 +100,9 @@ def test_config_rejects_unknown_keys_and_bad_box() -> None:
 
 
 def test_config_dict_round_trip_is_json() -> None:
-    cfg = FHDDPGConfig.from_dict({**TINY, "box": {"spacing_error": [-2, 3], "acc": None},
-                                  "sampling": "fresh"})
+    cfg = FHDDPGConfig.from_dict(
+        {**TINY, "box": {"spacing_error": [-2, 3], "acc": None}, "sampling": "fresh"}
+    )
     data = json.loads(json.dumps(cfg.to_dict()))
     assert FHDDPGConfig.from_dict(data) == cfg
     assert cfg.box == StartBox(spacing_error=(-2.0, 3.0))
@@ -81,6 +110,7 @@ def test_config_dict_round_trip_is_json() -> None:
 
 
 # --- networks ----------------------------------------------------------------------------
+
 
 def test_padded_inputs_get_zero_gradient_and_init_uses_true_fan_in() -> None:
     dims = [3, 5]
@@ -114,12 +144,25 @@ def test_member_layers_round_trip() -> None:
 
 # --- trainer -----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("extra", [
-    {},
-    {"sampling": "fresh", "exploration": "uniform", "weight_transfer": True,
-     "normalize_inputs": True, "target_samples": 2, "critic_updates": 2, "average_last": 0.25,
-     "lr_schedule": "cosine", "batch_size": 8},
-], ids=["spec", "options"])
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {},
+        {
+            "sampling": "fresh",
+            "exploration": "uniform",
+            "weight_transfer": True,
+            "normalize_inputs": True,
+            "target_samples": 2,
+            "critic_updates": 2,
+            "average_last": 0.25,
+            "lr_schedule": "cosine",
+            "batch_size": 8,
+        },
+    ],
+    ids=["spec", "options"],
+)
 def test_ensemble_member_equals_run_alone(extra: dict[str, object]) -> None:
     cfg = FHDDPGConfig.from_dict({**TINY, **extra})
     p1, p3 = _task("P1"), _task("P3")
@@ -129,8 +172,7 @@ def test_ensemble_member_equals_run_alone(extra: dict[str, object]) -> None:
         alone = FHDDPGTrainer([(task, seed)], cfg)
         alone.train()
         mine, ref = ensemble.policy(member), alone.policy(0)
-        for (w, b), (w2, b2) in zip(mine.actor + mine.critic, ref.actor + ref.critic,
-                                    strict=True):
+        for (w, b), (w2, b2) in zip(mine.actor + mine.critic, ref.actor + ref.critic, strict=True):
             assert w.shape == w2.shape
             assert float((w - w2).abs().max()) < 1e-5 and float((b - b2).abs().max()) < 1e-5
     padded = ensemble.get_step_state(0)["actor.0.weight"][1]  # P1 member, rows 3..4 padded
@@ -173,8 +215,15 @@ def test_same_seed_same_weights_and_resume_equals_uninterrupted() -> None:
 
 def test_tiny_budget_beats_zero_policy() -> None:
     p = _params(horizon=10)
-    cfg = FHDDPGConfig.from_dict({**TINY, "episodes_per_step": 300, "actor_hidden": [32, 32],
-                                  "critic_hidden": [32, 32], "batch_size": 64})
+    cfg = FHDDPGConfig.from_dict(
+        {
+            **TINY,
+            "episodes_per_step": 300,
+            "actor_hidden": [32, 32],
+            "critic_hidden": [32, 32],
+            "batch_size": 64,
+        }
+    )
     trainer = FHDDPGTrainer([(VehicleTask(p, 1, "P3"), 1)], cfg)
     trainer.train()
     lead = make_leader(p).sample(np.random.default_rng(0), 200, p.horizon)
@@ -244,6 +293,7 @@ def test_bfloat16_mode_trains() -> None:
 
 # --- policy files ------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def trained_policy() -> FHDDPGPolicy:
     torch.set_num_threads(1)
@@ -260,8 +310,9 @@ def test_policy_save_load_round_trip(trained_policy: FHDDPGPolicy, tmp_path) -> 
     obs = np.random.default_rng(1).normal(size=(7, 4))
     for k in range(4):
         assert np.array_equal(loaded.act(obs, k), trained_policy.act(obs, k))
-        assert np.array_equal(loaded.critic_value(k, obs, obs[:, 0]),
-                              trained_policy.critic_value(k, obs, obs[:, 0]))
+        assert np.array_equal(
+            loaded.critic_value(k, obs, obs[:, 0]), trained_policy.critic_value(k, obs, obs[:, 0])
+        )
     assert loaded.header == trained_policy.header
     assert json.dumps(loaded.header)
 

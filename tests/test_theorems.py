@@ -38,8 +38,9 @@ def test_result_serialises(result):
 def test_reference_returns_pair_with_evaluation():
     p = params.two_vehicle()
     ret, exact = theorems.reference_returns(p, 1, "P3", episodes=30, seed=5)
-    ev = evaluation.evaluate(p, {1: lqr.lqr_controller(p, 1, "P3")}, 1,
-                             leader.make_leader(p, 1.0), 30, 5)
+    ev = evaluation.evaluate(
+        p, {1: lqr.lqr_controller(p, 1, "P3")}, 1, leader.make_leader(p, 1.0), 30, 5
+    )
     np.testing.assert_allclose(ret, ev.returns, rtol=1e-12)
     assert exact == pytest.approx(-0.7861, abs=1e-4)  # exact, unclipped
     ctrl, kind = theorems.reference_controller(p, 1, "P1")

@@ -212,7 +212,27 @@ def _add_reproduce(sub: Any) -> None:
     p.add_argument("experiment", choices=["two-vehicle", "platoon"])
     p.add_argument("--preset", default="quick", choices=["smoke", "quick", "paper"])
     p.add_argument("--out", required=True, help="results folder; rerun to resume")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override an FH-DDPG field of the preset, e.g. --set dtype=bfloat16",
+    )
     _add_backend_args(p)
+
+
+def _parse_overrides(items: list[str] | None) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs (VALUE as JSON, else a string) -> dict."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set: needs KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
 
 
 @command("reproduce")
@@ -221,7 +241,15 @@ def _reproduce(args: argparse.Namespace) -> int:
         from v2xplatoon.experiments.two_vehicle import reproduce_two_vehicle as run
     else:
         from v2xplatoon.experiments.platoon import reproduce_platoon as run
-    run(args.out, args.preset, backend=args.backend, workers=args.workers, quiet=args.quiet)
+    overrides = _parse_overrides(args.set)
+    run(
+        args.out,
+        args.preset,
+        backend=args.backend,
+        workers=args.workers,
+        quiet=args.quiet,
+        overrides=overrides,
+    )
     table = "table3.md" if args.experiment == "two-vehicle" else "table6.md"
     from pathlib import Path
 

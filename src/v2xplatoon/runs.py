@@ -465,3 +465,37 @@ def evaluate_run_dir(
         )
         out["members"][member_name(ssdp, s)] = res.summary()
     return out
+
+
+def train_ddpg_run(spec_data: Mapping[str, Any], out_dir: str | Path) -> dict[str, Any]:
+    """Job: the standard-DDPG baseline for every member of ``spec_data["train"]``.
+
+    ``spec_data = {"train": TrainSpec fields, "ddpg": DDPGConfig fields}``. Writes
+    ``eval_returns.csv`` (SSDP column ``DDPG (SSDP)``) on the TrainSpec's common
+    test set, and ``eval.json``.
+    """
+    from v2xplatoon.fhddpg.ddpg import DDPGConfig, train_ddpg
+
+    spec = TrainSpec.from_dict(spec_data["train"])
+    cfg = DDPGConfig.from_dict(spec_data.get("ddpg", {}))
+    root = Path(out_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(root / "config.json", {"version": SPEC_VERSION, "ddpg": dict(spec_data)})
+    if spec.threads:
+        import torch
+
+        torch.set_num_threads(spec.threads)
+    tasks = [spec.task(s, seed) for s, seed in spec.members]
+    policies = train_ddpg([(t, seed) for t, (_, seed) in zip(tasks, spec.members, strict=True)],
+                          cfg)
+    rows, summary = [], {}
+    for (ssdp, seed), task, pol in zip(spec.members, tasks, policies, strict=True):
+        res = evaluate(task.params, {**task.controllers, task.vehicle: pol}, task.vehicle,
+                       task.leader, spec.eval_episodes, spec.eval_seed)
+        label, run = f"DDPG ({ssdp})", spec.seeds.index(seed) + 1
+        summary[f"{label}_seed{seed}"] = {"mean": float(res.returns.mean()), "seed": seed}
+        rows += [{"ssdp": label, "seed": seed, "run": run, "episode": e, "return": repr(float(r))}
+                 for e, r in enumerate(res.returns)]
+    write_csv(root / "eval_returns.csv", rows, ["ssdp", "seed", "run", "episode", "return"])
+    atomic_write_json(root / "eval.json", summary)
+    return summary

@@ -117,12 +117,13 @@ class VehicleTask:
     def sample_start(self, rng: np.random.Generator, batch: int, box: StartBox) -> PlatoonState:
         """``batch`` start states with every vehicle's errors and acc uniform in ``box``."""
         n = self.params.n_vehicles
-        acc_lo, acc_hi = (
-            box.acc if box.acc is not None else (self.params.acc_min, self.params.acc_max)
-        )
+        own = box.acc if box.acc is not None else (self.params.acc_min, self.params.acc_max)
+        other = box.other_acc if box.other_acc is not None else own
         e_p = rng.uniform(*box.spacing_error, size=(batch, n))
         e_v = rng.uniform(*box.speed_error, size=(batch, n))
-        acc = rng.uniform(acc_lo, acc_hi, size=(batch, n))
+        lo, hi = np.full(n, float(other[0])), np.full(n, float(other[1]))
+        lo[self.vehicle], hi[self.vehicle] = own
+        acc = rng.uniform(lo, hi, size=(batch, n))
         return dynamics.state_from_errors(e_p, e_v, acc, self.params)
 
     def sample_leader(self, rng: np.random.Generator, batch: int) -> Array:

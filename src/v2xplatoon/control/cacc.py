@@ -199,16 +199,22 @@ PLF_DEFAULT = CACCGains(k_ff=0.5, k_leader=0.5)
 """PLF variant: the feed-forward split equally between predecessor and leader (our choice)."""
 
 
-@register_controller("cacc", "classical PF CACC: PD on the spacing error + predecessor input "
-                             "feed-forward, Ploeg et al. 2011 gains (context 'cacc_gains')")
+@register_controller(
+    "cacc",
+    "classical PF CACC: PD on the spacing error + predecessor input "
+    "feed-forward, Ploeg et al. 2011 gains (context 'cacc_gains')",
+)
 def _cacc_factory(
     params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
 ) -> Controller:
     return cacc_controller(params, vehicle, ssdp, context.get("cacc_gains", PLOEG_2011))
 
 
-@register_controller("cacc-plf", "PLF CACC: as 'cacc' with the feed-forward split between "
-                                 "predecessor and leader input (needs u of the leader, e.g. PLF)")
+@register_controller(
+    "cacc-plf",
+    "PLF CACC: as 'cacc' with the feed-forward split between "
+    "predecessor and leader input (needs u of the leader, e.g. PLF)",
+)
 def _cacc_plf_factory(
     params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
 ) -> Controller:

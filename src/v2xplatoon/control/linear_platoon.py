@@ -146,9 +146,7 @@ def as_linear_policy(controller: Any, horizon: int) -> LinearPolicy:
     return LinearPolicy(get_ssdp(ssdp), g[:horizon])
 
 
-def observation_matrix(
-    ssdp: SSDP, vehicle: int, n_vehicles: int, input_rows: Array
-) -> Array:
+def observation_matrix(ssdp: SSDP, vehicle: int, n_vehicles: int, input_rows: Array) -> Array:
     """Observation of ``vehicle`` as a linear map of the coordinates: ``(dim, n_coords)``.
 
     The coordinates are ``[s, extra...]`` with ``s`` in :func:`state_layout`
@@ -227,8 +225,7 @@ class ClosedLoop:
 
     def observation(self, vehicle: int, ssdp: str | SSDP, k: int) -> Array:
         """``(dim, n_x)`` map from ``X_k`` to ``ssdp``'s observation of ``vehicle`` at ``k``."""
-        return observation_matrix(get_ssdp(ssdp), vehicle, self.params.n_vehicles,
-                                  self.inputs[k])
+        return observation_matrix(get_ssdp(ssdp), vehicle, self.params.n_vehicles, self.inputs[k])
 
 
 def closed_loop(params: PlatoonParams, controllers: Mapping[int, Any]) -> ClosedLoop:
@@ -271,8 +268,13 @@ def leader_moments(
     pdf_a, pdf_b = stats.norm.pdf(al), stats.norm.pdf(be)
     mass = cdf_b - cdf_a
     m1 = lo * cdf_a + hi * (1 - cdf_b) + mu * mass + sd * (pdf_a - pdf_b)
-    m2 = (lo**2 * cdf_a + hi**2 * (1 - cdf_b) + mu**2 * mass + 2 * mu * sd * (pdf_a - pdf_b)
-          + sd**2 * (mass + al * pdf_a - be * pdf_b))
+    m2 = (
+        lo**2 * cdf_a
+        + hi**2 * (1 - cdf_b)
+        + mu**2 * mass
+        + 2 * mu * sd * (pdf_a - pdf_b)
+        + sd**2 * (mass + al * pdf_a - be * pdf_b)
+    )
     return float(m1), float(max(m2 - m1**2, 0.0))
 
 

@@ -212,13 +212,17 @@ def lqr_full_controller(
     """Clipped exact LQR of ``vehicle`` on a full-information ``ssdp`` (P5, P6, P3, ...)."""
     s = get_ssdp(ssdp)
     gains = lqr_full_gains(params, vehicle, s, others)
-    return LinearController(s, vehicle, gains, params.u_min, params.u_max,
-                            name=f"lqr-full[{s.name}]")
+    return LinearController(
+        s, vehicle, gains, params.u_min, params.u_max, name=f"lqr-full[{s.name}]"
+    )
 
 
-@register_controller("lqr-full", "exact LQR on a full-information SSDP (P5, P6, P3) given the "
-                                 "other followers' linear controllers (context 'others', "
-                                 "default clipped LQR(P4)), clipped")
+@register_controller(
+    "lqr-full",
+    "exact LQR on a full-information SSDP (P5, P6, P3) given the "
+    "other followers' linear controllers (context 'others', "
+    "default clipped LQR(P4)), clipped",
+)
 def _lqr_full_factory(
     params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
 ) -> Controller:

@@ -158,8 +158,9 @@ class MPCController:
         h = max(1, min(self.horizon, self.params.horizon - k))
         qp = self.qp(h)
         z0 = np.asarray(obs, dtype=np.float64) @ self._select
-        return solve_box_qp(qp, z0 @ qp.linear, self.params.u_min, self.params.u_max,
-                            self.max_iter, self.tol)
+        return solve_box_qp(
+            qp, z0 @ qp.linear, self.params.u_min, self.params.u_max, self.max_iter, self.tol
+        )
 
     def act(self, obs: Array, k: int) -> Array:
         """``(B,)`` first inputs of the plans."""
@@ -170,12 +171,16 @@ def mpc_controller(
     params: PlatoonParams, vehicle: int, ssdp: str | SSDP = "P3", horizon: int = 20
 ) -> MPCController:
     """Constrained certainty-equivalent MPC of ``vehicle`` on ``ssdp`` with horizon ``horizon``."""
-    return MPCController(params, vehicle, get_ssdp(ssdp), horizon,
-                         name=f"mpc[{get_ssdp(ssdp).name},H={horizon}]")
+    return MPCController(
+        params, vehicle, get_ssdp(ssdp), horizon, name=f"mpc[{get_ssdp(ssdp).name},H={horizon}]"
+    )
 
 
-@register_controller("mpc", "certainty-equivalent constrained MPC on the predecessor-follower "
-                            "model (context 'mpc_horizon', default 20)")
+@register_controller(
+    "mpc",
+    "certainty-equivalent constrained MPC on the predecessor-follower "
+    "model (context 'mpc_horizon', default 20)",
+)
 def _mpc_factory(
     params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
 ) -> Controller:

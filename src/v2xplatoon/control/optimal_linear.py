@@ -316,13 +316,27 @@ def optimal_linear_gains(
     s = get_ssdp(ssdp)
     init_key = None if init is None else _digest(init)
     start_key = None if initial is None else tuple(_digest(a) for a in initial)
-    key = (params, vehicle, s, float(leader_std), float(leader_mean), clipped_leader, start_key,
-           ridge, max_sweeps, rtol, polish, max_iter, _others_key(params, vehicle, others),
-           init_key)
+    key = (
+        params,
+        vehicle,
+        s,
+        float(leader_std),
+        float(leader_mean),
+        clipped_leader,
+        start_key,
+        ridge,
+        max_sweeps,
+        rtol,
+        polish,
+        max_iter,
+        _others_key(params, vehicle, others),
+        init_key,
+    )
     if use_cache and key in _CACHE:
         return _CACHE[key]
-    prob = design_problem(params, vehicle, s, others, leader_std, leader_mean, clipped_leader,
-                          initial)
+    prob = design_problem(
+        params, vehicle, s, others, leader_std, leader_mean, clipped_leader, initial
+    )
     g0 = lqr_controller(params, vehicle, s).gains if init is None else np.array(init, float)
     shape = g0.shape
 
@@ -349,15 +363,26 @@ def optimal_linear_gains(
             d = x - g0.ravel()
             return c + ridge * float(d @ d), gr.ravel() + 2.0 * ridge * d
 
-        res = optimize.minimize(fun, g.ravel(), jac=True, method="L-BFGS-B",
-                                options={"maxiter": max_iter, "gtol": 1e-10, "ftol": 1e-15})
+        res = optimize.minimize(
+            fun,
+            g.ravel(),
+            jac=True,
+            method="L-BFGS-B",
+            options={"maxiter": max_iter, "gtol": 1e-10, "ftol": 1e-15},
+        )
         iterations = int(res.nit)
         if float(res.fun) < j:
             g = res.x.reshape(shape)
     cost, grad = cost_and_gradient(prob, g)
     scale = prob.params.reward_scale
-    out = OptimalLinearResult(g, -scale * cost, -scale * j0, sweeps, iterations,
-                              float(np.abs(grad + 2.0 * ridge * (g - g0)).max()))
+    out = OptimalLinearResult(
+        g,
+        -scale * cost,
+        -scale * j0,
+        sweeps,
+        iterations,
+        float(np.abs(grad + 2.0 * ridge * (g - g0)).max()),
+    )
     if use_cache:
         _CACHE[key] = out
     return out
@@ -374,15 +399,20 @@ def optimal_linear_controller(
     """Clipped optimal linear feedback of ``vehicle`` on ``ssdp`` (:func:`optimal_linear_gains`)."""
     s = get_ssdp(ssdp)
     res = optimal_linear_gains(params, vehicle, s, others, leader_std, **options)
-    return LinearController(s, vehicle, res.gains, params.u_min, params.u_max,
-                            name=f"optimal-linear[{s.name}]")
+    return LinearController(
+        s, vehicle, res.gains, params.u_min, params.u_max, name=f"optimal-linear[{s.name}]"
+    )
 
 
-@register_controller("optimal-linear", "time-varying linear feedback maximising the exact "
-                                       "expected return on any SSDP (context 'others', "
-                                       "'leader_std'), clipped")
+@register_controller(
+    "optimal-linear",
+    "time-varying linear feedback maximising the exact "
+    "expected return on any SSDP (context 'others', "
+    "'leader_std'), clipped",
+)
 def _optimal_linear_factory(
     params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
 ) -> Controller:
-    return optimal_linear_controller(params, vehicle, ssdp, context.get("others"),
-                                     float(context.get("leader_std", 1.0)))
+    return optimal_linear_controller(
+        params, vehicle, ssdp, context.get("others"), float(context.get("leader_std", 1.0))
+    )

@@ -87,8 +87,11 @@ def reference_returns(
     :func:`~v2xplatoon.evaluation.test_leader_inputs` (``default_rng(seed)``), so
     the returns pair with any other evaluation on the same seed.
     """
-    ctrl = controller if controller is not None else reference_controller(
-        params, vehicle, ssdp, others, leader_std)[0]
+    ctrl = (
+        controller
+        if controller is not None
+        else reference_controller(params, vehicle, ssdp, others, leader_std)[0]
+    )
     ctrls = {**linear_others(params, vehicle, others), vehicle: ctrl}
     inputs = test_leader_inputs(make_leader(params, leader_std), episodes, params.horizon, seed)
     ret = rollout(params, ctrls, inputs).returns(vehicle)
@@ -118,8 +121,14 @@ class PolicyScore:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (without the per-episode returns)."""
-        return {"scenario": self.scenario, "ssdp": self.ssdp, "policy": self.policy,
-                "vehicle": self.vehicle, "exact": self.exact, "mc": self.mc.to_dict()}
+        return {
+            "scenario": self.scenario,
+            "ssdp": self.ssdp,
+            "policy": self.policy,
+            "vehicle": self.vehicle,
+            "exact": self.exact,
+            "mc": self.mc.to_dict(),
+        }
 
 
 @dataclass(frozen=True)
@@ -147,11 +156,18 @@ class Comparison:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
-        return {"lemma": self.lemma, "claim": self.claim, "better": self.better,
-                "worse": self.worse, "relation": self.relation,
-                "exact_difference": self.exact_difference,
-                "difference": self.difference.to_dict(), "holds_exact": self.holds_exact,
-                "holds_mc": self.holds_mc, "significant": self.significant}
+        return {
+            "lemma": self.lemma,
+            "claim": self.claim,
+            "better": self.better,
+            "worse": self.worse,
+            "relation": self.relation,
+            "exact_difference": self.exact_difference,
+            "difference": self.difference.to_dict(),
+            "holds_exact": self.holds_exact,
+            "holds_mc": self.holds_mc,
+            "significant": self.significant,
+        }
 
 
 @dataclass(frozen=True)
@@ -169,9 +185,12 @@ class TheoremResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
-        return {"config": dict(self.config), "passed": self.passed,
-                "scores": [s.to_dict() for s in self.scores],
-                "comparisons": [c.to_dict() for c in self.comparisons]}
+        return {
+            "config": dict(self.config),
+            "passed": self.passed,
+            "scores": [s.to_dict() for s in self.scores],
+            "comparisons": [c.to_dict() for c in self.comparisons],
+        }
 
     def to_markdown(self) -> str:
         """Two Markdown tables: the scores, then the lemma checks."""
@@ -181,8 +200,10 @@ class TheoremResult:
             "|---|---|---|---|---|",
         ]
         for s in self.scores:
-            lines.append(f"| {s.scenario} | {s.label} | {s.vehicle} | {s.exact:.5f} | "
-                         f"{s.mc.mean:.5f} [{s.mc.low:.5f}, {s.mc.high:.5f}] |")
+            lines.append(
+                f"| {s.scenario} | {s.label} | {s.vehicle} | {s.exact:.5f} | "
+                f"{s.mc.mean:.5f} [{s.mc.low:.5f}, {s.mc.high:.5f}] |"
+            )
         lines += [
             "",
             f"| lemma | claim | exact difference | paired difference [{conf} % CI] | holds |",
@@ -190,9 +211,11 @@ class TheoremResult:
         ]
         for c in self.comparisons:
             ok = "yes" if c.holds_exact and c.holds_mc else "NO"
-            lines.append(f"| {c.lemma} | {c.claim} | {c.exact_difference:+.3e} | "
-                         f"{c.difference.mean:+.3e} [{c.difference.low:+.3e}, "
-                         f"{c.difference.high:+.3e}] | {ok} |")
+            lines.append(
+                f"| {c.lemma} | {c.claim} | {c.exact_difference:+.3e} | "
+                f"{c.difference.mean:+.3e} [{c.difference.low:+.3e}, "
+                f"{c.difference.high:+.3e}] | {ok} |"
+            )
         return "\n".join(lines) + "\n"
 
 
@@ -205,13 +228,21 @@ class _Settings:
 
 
 def _score(
-    scenario: str, params: PlatoonParams, vehicle: int, ssdp: str, policy: str,
-    controller: Any, others: Mapping[int, Any], cfg: _Settings,
+    scenario: str,
+    params: PlatoonParams,
+    vehicle: int,
+    ssdp: str,
+    policy: str,
+    controller: Any,
+    others: Mapping[int, Any],
+    cfg: _Settings,
 ) -> PolicyScore:
-    ret, exact = reference_returns(params, vehicle, ssdp, others, cfg.leader_std, cfg.episodes,
-                                   cfg.seed, controller=controller)
-    return PolicyScore(scenario, ssdp, policy, vehicle, exact,
-                       mean_interval(ret, cfg.confidence), ret)
+    ret, exact = reference_returns(
+        params, vehicle, ssdp, others, cfg.leader_std, cfg.episodes, cfg.seed, controller=controller
+    )
+    return PolicyScore(
+        scenario, ssdp, policy, vehicle, exact, mean_interval(ret, cfg.confidence), ret
+    )
 
 
 def _compare(
@@ -227,8 +258,17 @@ def _compare(
         holds_exact = abs(d_exact) <= 1e-10 * scale
         holds_mc = diff.low <= 0.0 <= diff.high
     significant = diff.low > 0.0 or diff.high < 0.0
-    return Comparison(lemma, better.label, worse.label, relation, d_exact, diff,
-                      bool(holds_exact), bool(holds_mc), bool(significant))
+    return Comparison(
+        lemma,
+        better.label,
+        worse.label,
+        relation,
+        d_exact,
+        diff,
+        bool(holds_exact),
+        bool(holds_mc),
+        bool(significant),
+    )
 
 
 def check_theorems(
@@ -264,39 +304,80 @@ def check_theorems(
     if "1" in lemmas:
         p = two_vehicle_params or two_vehicle()
         sc = "two-vehicle"
-        p3 = _score(sc, p, 1, "P3", "lqr-full", lqr_full_controller(p, 1, "P3", {}), {},
-                    cfg)
+        p3 = _score(sc, p, 1, "P3", "lqr-full", lqr_full_controller(p, 1, "P3", {}), {}, cfg)
         p2 = _score(sc, p, 1, "P2", "lqr", lqr_controller(p, 1, "P2"), {}, cfg)
-        p1 = _score(sc, p, 1, "P1", "optimal-linear",
-                    optimal_linear_controller(p, 1, "P1", {}, leader_std), {}, cfg)
+        p1 = _score(
+            sc,
+            p,
+            1,
+            "P1",
+            "optimal-linear",
+            optimal_linear_controller(p, 1, "P1", {}, leader_std),
+            {},
+            cfg,
+        )
         p1_lqr = _score(sc, p, 1, "P1", "lqr", lqr_controller(p, 1, "P1"), {}, cfg)
         scores += [p3, p2, p1, p1_lqr]
-        comps += [_compare("1b", p3, p2, ">=", confidence),
-                  _compare("1a", p2, p1, ">=", confidence)]
+        comps += [
+            _compare("1b", p3, p2, ">=", confidence),
+            _compare("1a", p2, p1, ">=", confidence),
+        ]
     if "2" in lemmas or "3" in lemmas:
         p = platoon_params or paper_platoon()
         sc = "platoon"
         others = linear_others(p, vehicle)
-        p5 = _score(sc, p, vehicle, "P5", "lqr-full",
-                    lqr_full_controller(p, vehicle, "P5", others), others, cfg)
+        p5 = _score(
+            sc,
+            p,
+            vehicle,
+            "P5",
+            "lqr-full",
+            lqr_full_controller(p, vehicle, "P5", others),
+            others,
+            cfg,
+        )
         scores.append(p5)
         if "2" in lemmas:
-            p4 = _score(sc, p, vehicle, "P4", "optimal-linear",
-                        optimal_linear_controller(p, vehicle, "P4", others, leader_std),
-                        others, cfg)
-            p4_lqr = _score(sc, p, vehicle, "P4", "lqr", lqr_controller(p, vehicle, "P4"),
-                            others, cfg)
+            p4 = _score(
+                sc,
+                p,
+                vehicle,
+                "P4",
+                "optimal-linear",
+                optimal_linear_controller(p, vehicle, "P4", others, leader_std),
+                others,
+                cfg,
+            )
+            p4_lqr = _score(
+                sc, p, vehicle, "P4", "lqr", lqr_controller(p, vehicle, "P4"), others, cfg
+            )
             scores += [p4, p4_lqr]
-            comps += [_compare("2", p5, p4, ">=", confidence),
-                      _compare("2", p5, p4_lqr, ">=", confidence)]
+            comps += [
+                _compare("2", p5, p4, ">=", confidence),
+                _compare("2", p5, p4_lqr, ">=", confidence),
+            ]
         if "3" in lemmas:
-            p6 = _score(sc, p, vehicle, "P6", "lqr-full",
-                        lqr_full_controller(p, vehicle, "P6", others), others, cfg)
+            p6 = _score(
+                sc,
+                p,
+                vehicle,
+                "P6",
+                "lqr-full",
+                lqr_full_controller(p, vehicle, "P6", others),
+                others,
+                cfg,
+            )
             scores.append(p6)
             comps.append(_compare("3", p6, p5, "==", confidence))
-    config = {"leader_std": leader_std, "episodes": episodes, "seed": seed,
-              "confidence": confidence, "vehicle": vehicle, "lemmas": list(lemmas),
-              "predecessors": "clipped LQR(P4)"}
+    config = {
+        "leader_std": leader_std,
+        "episodes": episodes,
+        "seed": seed,
+        "confidence": confidence,
+        "vehicle": vehicle,
+        "lemmas": list(lemmas),
+        "predecessors": "clipped LQR(P4)",
+    }
     return TheoremResult(tuple(scores), tuple(comps), config)
 
 
@@ -315,9 +396,13 @@ class ReferenceGap:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
-        return {"gap": self.gap.to_dict(), "drl": self.drl.to_dict(),
-                "reference": self.reference.to_dict(), "exact_reference": self.exact_reference,
-                "relative": self.relative}
+        return {
+            "gap": self.gap.to_dict(),
+            "drl": self.drl.to_dict(),
+            "reference": self.reference.to_dict(),
+            "exact_reference": self.exact_reference,
+            "relative": self.relative,
+        }
 
 
 def reference_gap(
@@ -335,5 +420,10 @@ def reference_gap(
     ref = np.asarray(reference_returns, dtype=np.float64)
     gap = paired_difference(drl, ref, confidence)
     ref_iv = mean_interval(ref, confidence)
-    return ReferenceGap(gap, mean_interval(drl, confidence), ref_iv, exact_reference,
-                        gap.mean / max(abs(ref_iv.mean), 1e-300))
+    return ReferenceGap(
+        gap,
+        mean_interval(drl, confidence),
+        ref_iv,
+        exact_reference,
+        gap.mean / max(abs(ref_iv.mean), 1e-300),
+    )

@@ -18,6 +18,7 @@ run folders under ``runs/``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -75,11 +76,15 @@ def reproduce_platoon(
     backend: str = "process",
     workers: int | None = None,
     quiet: bool = False,
+    overrides: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Run every stage (resuming finished ones), then write Table 6."""
+    """Run every stage (resuming finished ones), then write Table 6.
+
+    ``overrides`` replace FHDDPGConfig fields of the preset (e.g. ``dtype``).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = preset("platoon", preset_name)
+    cfg = preset("platoon", preset_name, overrides)
     plan = stages(out, cfg["spec"], [s for s in VEHICLE4_SSDPS if s != "P4"])
     all_jobs = [j for st in plan for j in st]
     specs = [TrainSpec.from_dict(j.spec) for j in all_jobs]

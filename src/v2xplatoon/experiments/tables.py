@@ -55,7 +55,8 @@ class PerformanceTable:
         out: list[dict[str, Any]] = []
         ref = self.references.get(self.gap_reference or "", None)
         for name, runs in self.drl.items():
-            row: dict[str, Any] = {"name": name, "kind": "FH-DDPG"}
+            kind = "DDPG" if name.startswith("DDPG") else "FH-DDPG"
+            row: dict[str, Any] = {"name": name, "kind": kind}
             for r in range(5):
                 row[f"run{r + 1}"] = float(runs[r]) if r < runs.size else ""
             row.update(

@@ -103,27 +103,41 @@ def reproduce_two_vehicle(
     backend: str = "process",
     workers: int | None = None,
     quiet: bool = False,
+    overrides: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Train, evaluate and write Table 3 and Figs 4-6 into ``out_dir``."""
+    """Train, evaluate and write Table 3 and Figs 4-6 into ``out_dir``.
+
+    ``overrides`` replace FHDDPGConfig fields of the preset (e.g. ``dtype``).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = preset("two-vehicle", preset_name)
+    cfg = preset("two-vehicle", preset_name, overrides)
     jobs = _jobs(out, cfg["spec"], cfg["groups"])
     specs = [TrainSpec.from_dict(j.spec) for j in jobs]
+    baseline: list[Job] = []
+    if "ddpg" in cfg:  # the standard-DDPG baseline rows
+        train = TrainSpec.from_dict({**cfg["spec"], "ssdps": cfg["ddpg"]["ssdps"],
+                                     "seeds": cfg["ddpg"]["seeds"]})
+        baseline = [Job("ddpg", "v2xplatoon.runs:train_ddpg_run",
+                        {"train": train.to_dict(), "ddpg": cfg["ddpg"]["config"]},
+                        str(out / "runs" / "ddpg"))]
     steps = specs[0].platoon_params().horizon - 1
     runs = sum(len(s.members) for s in specs)
     with StepProgress([j.out_dir for j in jobs], steps, runs, "two-vehicle FH-DDPG", quiet):
-        run_jobs(jobs, backend=backend, workers=workers)
-    return write_two_vehicle_results(out, [Path(j.out_dir) for j in jobs], specs[0], preset_name)
+        run_jobs(jobs + baseline, backend=backend, workers=workers)
+    return write_two_vehicle_results(out, [Path(j.out_dir) for j in jobs], specs[0],
+                                     preset_name, [Path(j.out_dir) for j in baseline])
 
 
 def write_two_vehicle_results(
-    out: Path, run_dirs: list[Path], spec: TrainSpec, preset_name: str
+    out: Path, run_dirs: list[Path], spec: TrainSpec, preset_name: str,
+    baseline_dirs: list[Path] | None = None,
 ) -> dict[str, Any]:
     """Table 3 (md + csv) and Figs 4-6 from finished run folders."""
     drl = collect_returns(run_dirs)
     drl = {s: drl[s] for s in SSDPS if s in drl}
-    refs = reference_returns(spec, tuple(drl))
+    drl.update(collect_returns(baseline_dirs or []))
+    refs = reference_returns(spec, tuple(s for s in drl if s in SSDPS))
     notes = [
         f"Preset `{preset_name}`; {spec.eval_episodes} common test episodes (seed "
         f"{spec.eval_seed}), leader input N(0, {spec.leader_std}^2) clipped. gap = relative "

@@ -104,8 +104,11 @@ class FHDDPGConfig:
         _int_at_least("eval_every", self.eval_every, 1)
         for name in ("actor_hidden", "critic_hidden"):
             widths = getattr(self, name)
-            if (not isinstance(widths, tuple) or len(widths) < 1
-                    or any(not _is_int(w) or w < 1 for w in widths)):
+            if (
+                not isinstance(widths, tuple)
+                or len(widths) < 1
+                or any(not _is_int(w) or w < 1 for w in widths)
+            ):
                 raise ValueError(
                     f"FHDDPGConfig.{name}: needs a non-empty tuple of integers >= 1, got {widths!r}"
                 )
@@ -127,8 +130,9 @@ class FHDDPGConfig:
                 )
         for name in ("weight_transfer", "normalize_inputs"):
             if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"FHDDPGConfig.{name}: must be true or false, "
-                                 f"got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"FHDDPGConfig.{name}: must be true or false, got {getattr(self, name)!r}"
+                )
         if not isinstance(self.box, StartBox):
             raise ValueError(f"FHDDPGConfig.box: must be a StartBox, got {type(self.box).__name__}")
 
@@ -166,8 +170,10 @@ class FHDDPGConfig:
 
 def box_to_dict(box: StartBox) -> dict[str, Any]:
     """A :class:`StartBox` as a JSON-ready dict (``acc`` may be ``None``)."""
-    return {f.name: (None if getattr(box, f.name) is None else list(getattr(box, f.name)))
-            for f in dataclasses.fields(box)}
+    return {
+        f.name: (None if getattr(box, f.name) is None else list(getattr(box, f.name)))
+        for f in dataclasses.fields(box)
+    }
 
 
 def box_from_dict(data: Any) -> StartBox:
@@ -178,8 +184,11 @@ def box_from_dict(data: Any) -> StartBox:
     conv: dict[str, Any] = {}
     for key, value in data.items():
         if value is not None:
-            if not (isinstance(value, list | tuple) and len(value) == 2
-                    and all(_is_real(v) for v in value)):
+            if not (
+                isinstance(value, list | tuple)
+                and len(value) == 2
+                and all(_is_real(v) for v in value)
+            ):
                 raise ValueError(f"FHDDPGConfig.box.{key}: needs [low, high], got {value!r}")
             value = (float(value[0]), float(value[1]))
         conv[key] = value
@@ -194,8 +203,7 @@ def _is_int(value: Any) -> bool:
 
 
 def _is_real(value: Any) -> bool:
-    return (isinstance(value, int | float) and not isinstance(value, bool)
-            and math.isfinite(value))
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _int_at_least(name: str, value: Any, low: int) -> None:
@@ -209,15 +217,28 @@ def _positive(name: str, value: Any) -> None:
 
 
 _FAST = {
-    "actor_hidden": [64, 64], "critic_hidden": [64, 64], "lr_actor": 1e-4, "lr_critic": 1e-3,
-    "sampling": "fresh", "exploration": "uniform", "normalize_inputs": True,
-    "lr_schedule": "cosine", "weight_transfer": True,
+    "actor_hidden": [64, 64],
+    "critic_hidden": [64, 64],
+    "lr_actor": 1e-4,
+    "lr_critic": 1e-3,
+    "sampling": "fresh",
+    "exploration": "uniform",
+    "normalize_inputs": True,
+    "lr_schedule": "cosine",
+    "weight_transfer": True,
 }
 CONFIG_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "quick": {**_FAST, "episodes_per_step": 500},
-    "smoke": {**_FAST, "episodes_per_step": 50, "actor_hidden": [16, 16],
-              "critic_hidden": [16, 16], "batch_size": 32, "lr_actor": 1e-3, "eval_every": 10},
+    "smoke": {
+        **_FAST,
+        "episodes_per_step": 50,
+        "actor_hidden": [16, 16],
+        "critic_hidden": [16, 16],
+        "batch_size": 32,
+        "lr_actor": 1e-3,
+        "eval_every": 10,
+    },
 }
 """Overrides of the defaults by preset name. ``paper``: Table 2, E = 5000, SPEC §4 replay.
 ``quick``: departs from the paper (fresh swept batches every update, actions uniform over

@@ -88,13 +88,22 @@ class DDPGConfig:
             w = getattr(self, name)
             if not isinstance(w, tuple) or not w or any(not isinstance(x, int) or x < 1 for x in w):
                 raise ValueError(f"DDPGConfig.{name}: needs a non-empty tuple of integers >= 1")
-        ranges = (("lr_actor", 0, math.inf, True), ("lr_critic", 0, math.inf, True),
-                  ("gamma", 0, 1, True), ("tau", 0, 1, True),
-                  ("ou_theta", 0, 1, False), ("ou_sigma", 0, math.inf, False))
+        ranges = (
+            ("lr_actor", 0, math.inf, True),
+            ("lr_critic", 0, math.inf, True),
+            ("gamma", 0, 1, True),
+            ("tau", 0, 1, True),
+            ("ou_theta", 0, 1, False),
+            ("ou_sigma", 0, math.inf, False),
+        )
         for name, lo, hi, lo_open in ranges:
             v = getattr(self, name)
-            ok = isinstance(v, int | float) and math.isfinite(v) and v <= hi and (
-                v > lo if lo_open else v >= lo)
+            ok = (
+                isinstance(v, int | float)
+                and math.isfinite(v)
+                and v <= hi
+                and (v > lo if lo_open else v >= lo)
+            )
             if not ok:
                 rng = f"({lo}, {hi}]" if lo_open else f"[{lo}, {hi}]"
                 raise ValueError(f"DDPGConfig.{name}: must be in {rng}, got {v!r}")
@@ -103,8 +112,9 @@ class DDPGConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
-        return {k: list(v) if isinstance(v, tuple) else v
-                for k, v in dataclasses.asdict(self).items()}
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> DDPGConfig:
@@ -117,8 +127,9 @@ class DDPGConfig:
 class DDPGPolicy:
     """A stationary DDPG actor (Controller protocol; ``k`` is ignored)."""
 
-    def __init__(self, ssdp: SSDP | str, actor: Layers, critic: Layers,
-                 u_bounds: tuple[float, float]) -> None:
+    def __init__(
+        self, ssdp: SSDP | str, actor: Layers, critic: Layers, u_bounds: tuple[float, float]
+    ) -> None:
         self.ssdp = get_ssdp(ssdp)
         self.actor, self.critic = actor, critic
         self.u_min, self.u_max = u_bounds
@@ -139,8 +150,11 @@ class DDPGPolicy:
             return critic_forward(self.critic, x, a)[0, :, 0].double().numpy()
 
 
-def train_ddpg(members: Sequence[Member | tuple[VehicleTask, int]], config: DDPGConfig,
-               progress: Callable[[int], None] | None = None) -> list[DDPGPolicy]:
+def train_ddpg(
+    members: Sequence[Member | tuple[VehicleTask, int]],
+    config: DDPGConfig,
+    progress: Callable[[int], None] | None = None,
+) -> list[DDPGPolicy]:
     """Train one stationary DDPG agent per member; returns their policies.
 
     Every member plays ``config.episodes`` episodes of ``K`` steps from the paper's
@@ -161,33 +175,40 @@ def train_ddpg(members: Sequence[Member | tuple[VehicleTask, int]], config: DDPG
     groups = group_members([m.task for m in mem])
 
     def nets() -> tuple[EnsembleActor, EnsembleCritic]:
-        return (EnsembleActor(dims, cfg.actor_hidden, bounds[:, 1].tolist(), device=dev),
-                EnsembleCritic(dims, cfg.critic_hidden, device=dev))
+        return (
+            EnsembleActor(dims, cfg.actor_hidden, bounds[:, 1].tolist(), device=dev),
+            EnsembleCritic(dims, cfg.critic_hidden, device=dev),
+        )
 
     actor, critic = nets()
     for i, m in enumerate(mem):
         seed_state = np.random.SeedSequence(int(m.seed), spawn_key=(_TAG_INIT,))
-        gen = torch.Generator().manual_seed(int(seed_state.generate_state(1, np.uint64)[0])
-                                            & (2**63 - 1))
+        gen = torch.Generator().manual_seed(
+            int(seed_state.generate_state(1, np.uint64)[0]) & (2**63 - 1)
+        )
         actor.load_member(i, draw_mlp(gen, actor.true_fan_ins(i), actor.widths()))
         critic.load_member(i, draw_mlp(gen, critic.true_fan_ins(i), critic.widths()))
     target_actor, target_critic = nets()
     target_actor.load_state_dict(actor.state_dict())
     target_critic.load_state_dict(critic.state_dict())
-    engine = EnsembleUpdate(actor, critic, target_actor, target_critic, cfg.lr_actor,
-                            cfg.lr_critic)
+    engine = EnsembleUpdate(actor, critic, target_actor, target_critic, cfg.lr_actor, cfg.lr_critic)
     online = [*actor.parameters(), *critic.parameters()]
     targets = [*target_actor.parameters(), *target_critic.parameters()]
-    rngs = [np.random.default_rng(np.random.SeedSequence(int(m.seed), spawn_key=(_TAG_RUN,)))
-            for m in mem]
+    rngs = [
+        np.random.default_rng(np.random.SeedSequence(int(m.seed), spawn_key=(_TAG_RUN,)))
+        for m in mem
+    ]
     cap = cfg.buffer_size
-    buf = {name: torch.zeros(r, cap, w, device=dev) for name, w in
-           (("obs", width), ("next", width), ("action", 1), ("reward", 1), ("cont", 1))}
+    buf = {
+        name: torch.zeros(r, cap, w, device=dev)
+        for name, w in (("obs", width), ("next", width), ("action", 1), ("reward", 1), ("cont", 1))
+    }
     rows = torch.arange(r, device=dev).view(-1, 1)
     stored = 0
     for episode in range(cfg.episodes):
-        lead = np.stack([m.task.leader.sample(g, 1, horizon + 1)[0]
-                         for m, g in zip(mem, rngs, strict=True)])  # (R, K+1)
+        lead = np.stack(
+            [m.task.leader.sample(g, 1, horizon + 1)[0] for m, g in zip(mem, rngs, strict=True)]
+        )  # (R, K+1)
         eps = np.stack([g.standard_normal(horizon) for g in rngs])  # (R, K)
         draws = np.stack([g.random((horizon, cfg.batch_size)) for g in rngs])  # (R, K, B)
         state = [dynamics.initial_state(m.task.params, 1) for m in mem]
@@ -202,16 +223,21 @@ def train_ddpg(members: Sequence[Member | tuple[VehicleTask, int]], config: DDPG
             reward = np.empty(r)
             for g in groups:
                 for i in g.members:
-                    u, _ = g.task.observe(state[i], lead[i, k:k + 1], k)
-                    state[i], rew, _ = g.task.advance(state[i], u, action[i:i + 1], k)
+                    u, _ = g.task.observe(state[i], lead[i, k : k + 1], k)
+                    state[i], rew, _ = g.task.advance(state[i], u, action[i : i + 1], k)
                     reward[i] = rew[0]
             k_next = min(k + 1, horizon - 1)
             obs_next = _observe(groups, state, lead[:, k + 1], k_next, width, r)
             pos = stored % cap
             done = cfg.terminal_at_horizon and k == horizon - 1
             cont = np.full((r, 1), 0.0 if done else 1.0)
-            for name, val in (("obs", obs), ("next", obs_next), ("action", action[:, None]),
-                              ("reward", reward[:, None]), ("cont", cont)):
+            for name, val in (
+                ("obs", obs),
+                ("next", obs_next),
+                ("action", action[:, None]),
+                ("reward", reward[:, None]),
+                ("cont", cont),
+            ):
                 buf[name][:, pos] = torch.as_tensor(val, dtype=torch.float32, device=dev)
             stored += 1
             obs = obs_next
@@ -219,8 +245,9 @@ def train_ddpg(members: Sequence[Member | tuple[VehicleTask, int]], config: DDPG
                 continue
             filled = min(stored, cap)
             idx = torch.as_tensor(np.floor(draws[:, k] * filled).astype(np.int64), device=dev)
-            s, s2, a, rew_t, cont_t = (buf[n][rows, idx] for n in ("obs", "next", "action",
-                                                                    "reward", "cont"))
+            s, s2, a, rew_t, cont_t = (
+                buf[n][rows, idx] for n in ("obs", "next", "action", "reward", "cont")
+            )
             engine.critic_step(s, a, rew_t + cfg.gamma * cont_t * engine.target_value(s2))
             engine.actor_step(s)
             with torch.no_grad():
@@ -230,9 +257,14 @@ def train_ddpg(members: Sequence[Member | tuple[VehicleTask, int]], config: DDPG
             progress(episode + 1)
     out = []
     for i, m in enumerate(mem):
-        out.append(DDPGPolicy(m.task.ssdp, _unsqueeze(actor.member_layers(i)),
-                              _unsqueeze(critic.member_layers(i)),
-                              (m.task.params.u_min, m.task.params.u_max)))
+        out.append(
+            DDPGPolicy(
+                m.task.ssdp,
+                _unsqueeze(actor.member_layers(i)),
+                _unsqueeze(critic.member_layers(i)),
+                (m.task.params.u_min, m.task.params.u_max),
+            )
+        )
     return out
 
 
@@ -240,11 +272,12 @@ def _unsqueeze(layers: Layers) -> Layers:
     return [(w.unsqueeze(0), b.unsqueeze(0)) for w, b in layers]
 
 
-def _observe(groups: Sequence[Any], state: list[Any], lead: Array, k: int, width: int,
-             r: int) -> Array:
+def _observe(
+    groups: Sequence[Any], state: list[Any], lead: Array, k: int, width: int, r: int
+) -> Array:
     obs = np.zeros((r, width))
     for g in groups:
         for i in g.members:
-            _, o = g.task.observe(state[i], lead[i:i + 1], k)
+            _, o = g.task.observe(state[i], lead[i : i + 1], k)
             obs[i, : o.shape[1]] = o[0]
     return obs

@@ -44,8 +44,9 @@ Layers = list[tuple[Tensor, Tensor]]
 class EnsembleLinear(nn.Module):
     """``R`` affine maps at once: ``(R, B, in) -> (R, B, out)``."""
 
-    def __init__(self, members: int, in_features: int, out_features: int,
-                 device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self, members: int, in_features: int, out_features: int, device: torch.device | str = "cpu"
+    ) -> None:
         super().__init__()
         self.weight = nn.Parameter(torch.zeros(members, in_features, out_features, device=device))
         self.bias = nn.Parameter(torch.zeros(members, 1, out_features, device=device))
@@ -88,8 +89,12 @@ def _relu_mlp(layers: Sequence[tuple[Tensor, Tensor]], x: Tensor, extra: Tensor 
     return h
 
 
-def actor_forward(layers: Sequence[tuple[Tensor, Tensor]], obs: Tensor, action_scale: Tensor,
-                  input_scale: Tensor | None = None) -> Tensor:
+def actor_forward(
+    layers: Sequence[tuple[Tensor, Tensor]],
+    obs: Tensor,
+    action_scale: Tensor,
+    input_scale: Tensor | None = None,
+) -> Tensor:
     """Deterministic actions ``tanh(MLP(obs)) * u_max``.
 
     Parameters
@@ -107,9 +112,13 @@ def actor_forward(layers: Sequence[tuple[Tensor, Tensor]], obs: Tensor, action_s
     return torch.tanh(_relu_mlp(layers, x, None)) * action_scale
 
 
-def critic_forward(layers: Sequence[tuple[Tensor, Tensor]], obs: Tensor, action: Tensor,
-                   input_scale: Tensor | None = None,
-                   action_input_scale: Tensor | None = None) -> Tensor:
+def critic_forward(
+    layers: Sequence[tuple[Tensor, Tensor]],
+    obs: Tensor,
+    action: Tensor,
+    input_scale: Tensor | None = None,
+    action_input_scale: Tensor | None = None,
+) -> Tensor:
     """Q-values ``(R, B, 1)``: ``obs (R, B, D)`` enters layer 0, ``action (R, B, 1)`` layer 1."""
     x = obs if input_scale is None else obs * input_scale
     a = action if action_input_scale is None else action * action_input_scale
@@ -119,8 +128,13 @@ def critic_forward(layers: Sequence[tuple[Tensor, Tensor]], obs: Tensor, action:
 class _EnsembleMLP(nn.Module):
     """Common parts: stacked layers, per-member true input widths, member loading."""
 
-    def __init__(self, obs_dims: Sequence[int], hidden: Sequence[int], extra_at_1: int,
-                 device: torch.device | str) -> None:
+    def __init__(
+        self,
+        obs_dims: Sequence[int],
+        hidden: Sequence[int],
+        extra_at_1: int,
+        device: torch.device | str,
+    ) -> None:
         super().__init__()
         self.obs_dims = tuple(int(d) for d in obs_dims)
         self.hidden = tuple(int(h) for h in hidden)
@@ -180,12 +194,19 @@ class _EnsembleMLP(nn.Module):
 class EnsembleActor(_EnsembleMLP):
     """``R`` actors ``mu(s) = tanh(MLP(s)) * u_max`` (relu hidden layers, Table 2)."""
 
-    def __init__(self, obs_dims: Sequence[int], hidden: Sequence[int],
-                 action_scale: Sequence[float], input_scale: Tensor | None = None,
-                 device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self,
+        obs_dims: Sequence[int],
+        hidden: Sequence[int],
+        action_scale: Sequence[float],
+        input_scale: Tensor | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
         super().__init__(obs_dims, hidden, 0, device)
-        self.register_buffer("action_scale", torch.tensor(
-            list(action_scale), dtype=torch.float32, device=device).view(-1, 1, 1))
+        self.register_buffer(
+            "action_scale",
+            torch.tensor(list(action_scale), dtype=torch.float32, device=device).view(-1, 1, 1),
+        )
         self.input_scale = None if input_scale is None else input_scale.to(device)
 
     def forward(self, obs: Tensor) -> Tensor:
@@ -197,15 +218,22 @@ class EnsembleActor(_EnsembleMLP):
 class EnsembleCritic(_EnsembleMLP):
     """``R`` critics ``Q(s, a)``: state to the first hidden layer, action joins the second."""
 
-    def __init__(self, obs_dims: Sequence[int], hidden: Sequence[int],
-                 input_scale: Tensor | None = None, action_input_scale: Tensor | None = None,
-                 device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self,
+        obs_dims: Sequence[int],
+        hidden: Sequence[int],
+        input_scale: Tensor | None = None,
+        action_input_scale: Tensor | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
         super().__init__(obs_dims, hidden, 1, device)
         self.input_scale = None if input_scale is None else input_scale.to(device)
-        self.action_input_scale = (None if action_input_scale is None
-                                   else action_input_scale.to(device))
+        self.action_input_scale = (
+            None if action_input_scale is None else action_input_scale.to(device)
+        )
 
     def forward(self, obs: Tensor, action: Tensor) -> Tensor:
         """``obs (R, B, D), action (R, B, 1) -> Q (R, B, 1)``."""
-        return critic_forward(self.stacked(), obs, action, self.input_scale,
-                              self.action_input_scale)
+        return critic_forward(
+            self.stacked(), obs, action, self.input_scale, self.action_input_scale
+        )

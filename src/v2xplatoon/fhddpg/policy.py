@@ -52,11 +52,20 @@ class FHDDPGPolicy:
     config : the JSON-able training config, kept in the header.
     """
 
-    def __init__(self, ssdp: SSDP | str, vehicle: int, n_vehicles: int, horizon: int,
-                 actor: Layers, critic: Layers | None, u_bounds: tuple[float, float],
-                 reward: tuple[float, float, float], input_scale: Tensor | None = None,
-                 action_input_scale: float | None = None,
-                 config: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        ssdp: SSDP | str,
+        vehicle: int,
+        n_vehicles: int,
+        horizon: int,
+        actor: Layers,
+        critic: Layers | None,
+        u_bounds: tuple[float, float],
+        reward: tuple[float, float, float],
+        input_scale: Tensor | None = None,
+        action_input_scale: float | None = None,
+        config: Mapping[str, Any] | None = None,
+    ) -> None:
         self.ssdp = get_ssdp(ssdp)
         self.vehicle = int(vehicle)
         self.n_vehicles = int(n_vehicles)
@@ -74,8 +83,9 @@ class FHDDPGPolicy:
         if critic is not None:
             _check_layers("critic", critic, self.horizon - 1, self.obs_dim, 1)
         if input_scale is not None and tuple(input_scale.shape) != (self.obs_dim,):
-            raise ValueError(f"input_scale: needs shape ({self.obs_dim},), "
-                             f"got {tuple(input_scale.shape)}")
+            raise ValueError(
+                f"input_scale: needs shape ({self.obs_dim},), got {tuple(input_scale.shape)}"
+            )
 
     # --- Controller protocol -------------------------------------------------------------
     def act(self, obs: Array, k: int) -> Array:
@@ -104,8 +114,7 @@ class FHDDPGPolicy:
         if self.critic is None:
             raise ValueError("critic_value: this policy was built without critics")
         at = torch.from_numpy(a).float().view(1, -1, 1)
-        a_scale = (None if self.action_input_scale is None
-                   else torch.tensor(self.action_input_scale))
+        a_scale = None if self.action_input_scale is None else torch.tensor(self.action_input_scale)
         with torch.inference_mode():
             q = critic_forward(_at(self.critic, k), x, at, self._in_scale(), a_scale)
         return q[0, :, 0].double().numpy()
@@ -115,8 +124,9 @@ class FHDDPGPolicy:
             raise ValueError(f"k: decision step must be in 0..{self.horizon - 1}, got {k}")
         o = np.asarray(obs, dtype=np.float64)
         if o.ndim != 2 or o.shape[1] != self.obs_dim:
-            raise ValueError(f"obs: needs shape (B, {self.obs_dim}) for SSDP {self.ssdp.name}, "
-                             f"got {o.shape}")
+            raise ValueError(
+                f"obs: needs shape (B, {self.obs_dim}) for SSDP {self.ssdp.name}, got {o.shape}"
+            )
         return torch.from_numpy(o).float().unsqueeze(0)
 
     def _in_scale(self) -> Tensor | None:
@@ -140,8 +150,9 @@ class FHDDPGPolicy:
             "horizon": self.horizon,
             "obs_dim": self.obs_dim,
             "actor_hidden": [int(w.shape[-1]) for w, _ in self.actor[:-1]],
-            "critic_hidden": (None if self.critic is None
-                              else [int(w.shape[-1]) for w, _ in self.critic[:-1]]),
+            "critic_hidden": (
+                None if self.critic is None else [int(w.shape[-1]) for w, _ in self.critic[:-1]]
+            ),
             "u_bounds": [self.u_min, self.u_max],
             "reward": [self.alpha, self.beta, self.reward_scale],
             "input_scale": None if self.input_scale is None else self.input_scale.tolist(),
@@ -152,11 +163,18 @@ class FHDDPGPolicy:
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the policy atomically (temporary file, then rename)."""
         nets = [("actor", self.actor)] + ([] if self.critic is None else [("critic", self.critic)])
-        tensors = {f"{kind}.{i}.{n}": t.detach().cpu().contiguous()
-                   for kind, layers in nets for i, pair in enumerate(layers)
-                   for n, t in zip(("weight", "bias"), pair, strict=True)}
-        blob = {"format": POLICY_FORMAT[0], "version": POLICY_FORMAT[1],
-                "header": self.header, "tensors": tensors}
+        tensors = {
+            f"{kind}.{i}.{n}": t.detach().cpu().contiguous()
+            for kind, layers in nets
+            for i, pair in enumerate(layers)
+            for n, t in zip(("weight", "bias"), pair, strict=True)
+        }
+        blob = {
+            "format": POLICY_FORMAT[0],
+            "version": POLICY_FORMAT[1],
+            "header": self.header,
+            "tensors": tensors,
+        }
         path = Path(path)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         os.close(fd)
@@ -168,8 +186,14 @@ class FHDDPGPolicy:
                 os.remove(tmp)
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str], *, ssdp: str | None = None,
-             horizon: int | None = None, config: Mapping[str, Any] | None = None) -> FHDDPGPolicy:
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        *,
+        ssdp: str | None = None,
+        horizon: int | None = None,
+        config: Mapping[str, Any] | None = None,
+    ) -> FHDDPGPolicy:
         """Read a policy written by :meth:`save`.
 
         Raises ``ValueError`` if the file is unreadable or corrupt, of another format,
@@ -185,31 +209,48 @@ class FHDDPGPolicy:
         if not isinstance(blob, dict) or blob.get("format") != POLICY_FORMAT[0]:
             raise ValueError(f"policy file {path}: not an FH-DDPG policy file")
         if blob.get("version") != POLICY_FORMAT[1]:
-            raise ValueError(f"policy file {path}: format version {blob.get('version')!r}, "
-                             f"this code reads {POLICY_FORMAT[1]}")
+            raise ValueError(
+                f"policy file {path}: format version {blob.get('version')!r}, "
+                f"this code reads {POLICY_FORMAT[1]}"
+            )
         try:
             h, tensors = blob["header"], blob["tensors"]
             actor = _layers_from(tensors, "actor", len(h["actor_hidden"]) + 1)
-            critic = (None if h["critic_hidden"] is None
-                      else _layers_from(tensors, "critic", len(h["critic_hidden"]) + 1))
+            critic = (
+                None
+                if h["critic_hidden"] is None
+                else _layers_from(tensors, "critic", len(h["critic_hidden"]) + 1)
+            )
             _check_hidden("actor", actor, h["actor_hidden"])
             if critic is not None:
                 _check_hidden("critic", critic, h["critic_hidden"])
             scale = h["input_scale"]
-            policy = cls(h["ssdp"], h["vehicle"], h["n_vehicles"], h["horizon"], actor, critic,
-                         tuple(h["u_bounds"]), tuple(h["reward"]),
-                         None if scale is None else torch.tensor(scale, dtype=torch.float32),
-                         h["action_input_scale"], h["config"])
+            policy = cls(
+                h["ssdp"],
+                h["vehicle"],
+                h["n_vehicles"],
+                h["horizon"],
+                actor,
+                critic,
+                tuple(h["u_bounds"]),
+                tuple(h["reward"]),
+                None if scale is None else torch.tensor(scale, dtype=torch.float32),
+                h["action_input_scale"],
+                h["config"],
+            )
         except (KeyError, TypeError, IndexError) as exc:
             raise ValueError(f"policy file {path}: missing or malformed entry ({exc!r})") from None
         except ValueError as exc:
             raise ValueError(f"policy file {path}: {exc}") from None
         if policy.obs_dim != h["obs_dim"]:
-            raise ValueError(f"policy file {path}: SSDP {h['ssdp']} has dim {policy.obs_dim} "
-                             f"now, the file was trained with {h['obs_dim']}")
+            raise ValueError(
+                f"policy file {path}: SSDP {h['ssdp']} has dim {policy.obs_dim} "
+                f"now, the file was trained with {h['obs_dim']}"
+            )
         if ssdp is not None and policy.ssdp.name != ssdp:
-            raise ValueError(f"policy file {path}: trained on SSDP {policy.ssdp.name}, "
-                             f"expected {ssdp}")
+            raise ValueError(
+                f"policy file {path}: trained on SSDP {policy.ssdp.name}, expected {ssdp}"
+            )
         if horizon is not None and policy.horizon != horizon:
             raise ValueError(f"policy file {path}: horizon {policy.horizon}, expected {horizon}")
         if config is not None and policy.config != dict(config):
@@ -220,22 +261,27 @@ class FHDDPGPolicy:
 
 
 def _at(layers: Layers, k: int) -> Layers:
-    return [(w[k:k + 1], b[k:k + 1]) for w, b in layers]
+    return [(w[k : k + 1], b[k : k + 1]) for w, b in layers]
 
 
-def _check_layers(name: str, layers: Sequence[tuple[Tensor, Tensor]], steps: int, obs_dim: int,
-                  extra: int) -> None:
+def _check_layers(
+    name: str, layers: Sequence[tuple[Tensor, Tensor]], steps: int, obs_dim: int, extra: int
+) -> None:
     if len(layers) < 2:
         raise ValueError(f"{name}: needs at least one hidden layer, got {len(layers) - 1}")
     prev = obs_dim
     for i, (w, b) in enumerate(layers):
         want_in = prev + (extra if i == 1 else 0)
         if w.ndim != 3 or tuple(w.shape[:2]) != (steps, want_in):
-            raise ValueError(f"{name} layer {i}: weight shape {tuple(w.shape)}, expected "
-                             f"({steps}, {want_in}, out)")
+            raise ValueError(
+                f"{name} layer {i}: weight shape {tuple(w.shape)}, expected "
+                f"({steps}, {want_in}, out)"
+            )
         if tuple(b.shape) != (steps, 1, w.shape[2]):
-            raise ValueError(f"{name} layer {i}: bias shape {tuple(b.shape)}, expected "
-                             f"({steps}, 1, {w.shape[2]})")
+            raise ValueError(
+                f"{name} layer {i}: bias shape {tuple(b.shape)}, expected "
+                f"({steps}, 1, {w.shape[2]})"
+            )
         prev = int(w.shape[2])
     if prev != 1:
         raise ValueError(f"{name}: output width {prev}, expected 1")

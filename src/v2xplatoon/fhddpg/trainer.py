@@ -95,10 +95,20 @@ class StepMetrics:
 
     def rows(self) -> list[dict[str, Any]]:
         """One dict per member, ready for a CSV writer."""
-        return [{"member": m, "k": self.k, "episodes": self.episodes, "seconds": self.seconds,
-                 "critic_loss": c, "actor_objective": a, "q_mean": q}
-                for m, (c, a, q) in enumerate(zip(self.critic_loss, self.actor_objective,
-                                                  self.q_mean, strict=True))]
+        return [
+            {
+                "member": m,
+                "k": self.k,
+                "episodes": self.episodes,
+                "seconds": self.seconds,
+                "critic_loss": c,
+                "actor_objective": a,
+                "q_mean": q,
+            }
+            for m, (c, a, q) in enumerate(
+                zip(self.critic_loss, self.actor_objective, self.q_mean, strict=True)
+            )
+        ]
 
 
 def step_seed(seed: int, k: int) -> np.random.SeedSequence:
@@ -153,8 +163,9 @@ class FHDDPGTrainer:
     finished step in a new trainer built with the same members and config.
     """
 
-    def __init__(self, members: Sequence[Member | tuple[VehicleTask, int]],
-                 config: FHDDPGConfig) -> None:
+    def __init__(
+        self, members: Sequence[Member | tuple[VehicleTask, int]], config: FHDDPGConfig
+    ) -> None:
         self.members = [m if isinstance(m, Member) else Member(*m) for m in members]
         if not self.members:
             raise ValueError("members: needs at least one (task, seed) pair")
@@ -189,27 +200,38 @@ class FHDDPGTrainer:
             a_scale = a_scale.view(-1, 1, 1)
         self._in_scale, self._a_scale = in_scale, a_scale
         u_max = self._bounds[:, 1].tolist()
-        make_actor = lambda: EnsembleActor(self.obs_dims, cfg.actor_hidden, u_max,  # noqa: E731
-                                           in_scale, dev)
-        make_critic = lambda: EnsembleCritic(self.obs_dims, cfg.critic_hidden,  # noqa: E731
-                                             in_scale, a_scale, dev)
+
+        def make_actor() -> EnsembleActor:
+            return EnsembleActor(self.obs_dims, cfg.actor_hidden, u_max, in_scale, dev)
+
+        def make_critic() -> EnsembleCritic:
+            return EnsembleCritic(self.obs_dims, cfg.critic_hidden, in_scale, a_scale, dev)
+
         self.actor, self.critic = make_actor(), make_critic()
         self._target_actor, self._target_critic = make_actor(), make_critic()
-        self._engine = EnsembleUpdate(self.actor, self.critic, self._target_actor,
-                                      self._target_critic, cfg.lr_actor, cfg.lr_critic,
-                                      bf16=cfg.dtype == "bfloat16",
-                                      huber_delta=cfg.huber_delta if cfg.critic_loss == "huber"
-                                      else None)
+        self._engine = EnsembleUpdate(
+            self.actor,
+            self.critic,
+            self._target_actor,
+            self._target_critic,
+            cfg.lr_actor,
+            cfg.lr_critic,
+            bf16=cfg.dtype == "bfloat16",
+            huber_delta=cfg.huber_delta if cfg.critic_loss == "huber" else None,
+        )
         for i, m in enumerate(self.members):  # initial weights: drawn once per run
             gen = _init_generator(int(m.seed))
-            self.actor.load_member(i, draw_mlp(gen, self.actor.true_fan_ins(i),
-                                               self.actor.widths()))
-            self.critic.load_member(i, draw_mlp(gen, self.critic.true_fan_ins(i),
-                                                self.critic.widths()))
+            self.actor.load_member(
+                i, draw_mlp(gen, self.actor.true_fan_ins(i), self.actor.widths())
+            )
+            self.critic.load_member(
+                i, draw_mlp(gen, self.critic.true_fan_ins(i), self.critic.widths())
+            )
         self._initial = {name: t.detach().clone() for name, t in self._named_params()}
         steps = max(self.horizon - 1, 0)
-        self._store = {name: torch.zeros((r, steps, *t.shape[1:])) for name, t in
-                       self._named_params()}
+        self._store = {
+            name: torch.zeros((r, steps, *t.shape[1:])) for name, t in self._named_params()
+        }
 
     def _named_params(self) -> Iterator[tuple[str, Tensor]]:
         for kind, net in (("actor", self.actor), ("critic", self.critic)):
@@ -242,19 +264,23 @@ class FHDDPGTrainer:
             return {name: t[:, k].clone() for name, t in self._store.items()}
         self._check_member(member)
         d = self.obs_dims[member]
-        return {name: (t[member, k, :d] if name.endswith(".0.weight") else t[member, k]).clone()
-                for name, t in self._store.items()}
+        return {
+            name: (t[member, k, :d] if name.endswith(".0.weight") else t[member, k]).clone()
+            for name, t in self._store.items()
+        }
 
-    def set_step_state(self, k: int, state: Mapping[str, Tensor],
-                       member: int | None = None) -> None:
+    def set_step_state(
+        self, k: int, state: Mapping[str, Tensor], member: int | None = None
+    ) -> None:
         """Install weights of step ``k`` from :meth:`get_step_state` (same ``member`` argument).
 
         A step counts as trained once every member has it.
         """
         self._check_step(k)
         if set(state) != set(self._store):
-            raise ValueError(f"step state: keys {sorted(state)} differ from the expected "
-                             f"{sorted(self._store)}")
+            raise ValueError(
+                f"step state: keys {sorted(state)} differ from the expected {sorted(self._store)}"
+            )
         if member is not None:
             self._check_member(member)
         d = None if member is None else self.obs_dims[member]
@@ -266,8 +292,10 @@ class FHDDPGTrainer:
             got = state[name]
             if not isinstance(got, Tensor) or tuple(got.shape) != tuple(dest.shape):
                 shape = tuple(got.shape) if isinstance(got, Tensor) else type(got).__name__
-                raise ValueError(f"step state: {name} has shape {shape}, expected "
-                                 f"{tuple(dest.shape)} (members and config must match)")
+                raise ValueError(
+                    f"step state: {name} has shape {shape}, expected "
+                    f"{tuple(dest.shape)} (members and config must match)"
+                )
             targets[name] = dest
         for name, dest in targets.items():
             dest.copy_(state[name])
@@ -308,18 +336,31 @@ class FHDDPGTrainer:
             scale = self._in_scale[member, 0, :d].clone()
         a_scale = None if self._a_scale is None else float(self._a_scale[member])
         p = m.task.params
-        return FHDDPGPolicy(m.task.ssdp, m.task.vehicle, p.n_vehicles, self.horizon,
-                            layers("actor"), layers("critic") if critics else None,
-                            (p.u_min, p.u_max), (p.alpha, p.beta, p.reward_scale), scale, a_scale,
-                            self.config.to_dict())
+        return FHDDPGPolicy(
+            m.task.ssdp,
+            m.task.vehicle,
+            p.n_vehicles,
+            self.horizon,
+            layers("actor"),
+            layers("critic") if critics else None,
+            (p.u_min, p.u_max),
+            (p.alpha, p.beta, p.reward_scale),
+            scale,
+            a_scale,
+            self.config.to_dict(),
+        )
 
     def policies(self) -> list[FHDDPGPolicy]:
         """Independent copies of every member's trained policy."""
         return [self.policy(i) for i in range(len(self.members))]
 
     # --- training -----------------------------------------------------------------------
-    def train(self, progress: ProgressFn | None = None, eval_hook: EvalHook | None = None,
-              on_step: Callable[[StepMetrics], None] | None = None) -> list[StepMetrics]:
+    def train(
+        self,
+        progress: ProgressFn | None = None,
+        eval_hook: EvalHook | None = None,
+        on_step: Callable[[StepMetrics], None] | None = None,
+    ) -> list[StepMetrics]:
         """Train every pending step in backward order; ``on_step`` after each (checkpoint there)."""
         out = []
         for k in self.pending_steps:
@@ -329,15 +370,17 @@ class FHDDPGTrainer:
             out.append(metrics)
         return out
 
-    def train_step(self, k: int, progress: ProgressFn | None = None,
-                   eval_hook: EvalHook | None = None) -> StepMetrics:
+    def train_step(
+        self, k: int, progress: ProgressFn | None = None, eval_hook: EvalHook | None = None
+    ) -> StepMetrics:
         """Train step ``k`` of every member; steps ``k+1 .. K-2`` must be trained."""
         self._check_step(k)
         done = set(self.trained_steps)
         missing = [j for j in range(k + 1, self.horizon - 1) if j not in done]
         if missing:
-            raise ValueError(f"k: step {k} needs steps {missing} trained first "
-                             "(backward induction)")
+            raise ValueError(
+                f"k: step {k} needs steps {missing} trained first (backward induction)"
+            )
         cfg = self.config
         start = time.perf_counter()
         self._reset_for_step(k)
@@ -370,8 +413,9 @@ class FHDDPGTrainer:
                     action_np = self._behaviour(obs, chunk.noise[c])
                     target = self._transitions(chunk, c, c + 1, action_np[None], k)[0]
                 action = torch.as_tensor(action_np, dtype=torch.float32, device=self.device)
-                batches = self._batches(buffer, chunk, c, e, obs, action.unsqueeze(-1),
-                                        target.unsqueeze(-1))
+                batches = self._batches(
+                    buffer, chunk, c, e, obs, action.unsqueeze(-1), target.unsqueeze(-1)
+                )
                 lr_factor = self._lr_factor(e)
                 stats = self._update(batches, lr_factor)
                 if e >= avg_from:
@@ -380,16 +424,24 @@ class FHDDPGTrainer:
                     sums += stats
                 if progress is not None:
                     progress(k, e + 1)
-                if eval_policies is not None and eval_hook is not None \
-                        and (e + 1) % cfg.eval_every == 0:
+                if (
+                    eval_policies is not None
+                    and eval_hook is not None
+                    and (e + 1) % cfg.eval_every == 0
+                ):
                     self._store_step(0, averaged if e >= avg_from else None)
                     eval_hook(e + 1, eval_policies)
         self._store_step(k, averaged)
         self._loaded[k] = set(range(r))
         means = (sums / window).cpu().double().numpy()
-        return StepMetrics(k, e_total, time.perf_counter() - start,
-                           tuple(means[0].tolist()), tuple(means[1].tolist()),
-                           tuple(means[2].tolist()))
+        return StepMetrics(
+            k,
+            e_total,
+            time.perf_counter() - start,
+            tuple(means[0].tolist()),
+            tuple(means[1].tolist()),
+            tuple(means[2].tolist()),
+        )
 
     # --- pieces of a step ---------------------------------------------------------------
     def _reset_for_step(self, k: int) -> None:
@@ -434,8 +486,11 @@ class FHDDPGTrainer:
         lead = np.empty((n, r, per_ep))
         lead_next = np.empty((n, r, m_s, per_ep))
         noise = np.empty((n, r, per_ep))
-        minibatch = (np.empty((n, r, cfg.critic_updates, cfg.batch_size))
-                     if cfg.sampling == "replay" else None)
+        minibatch = (
+            np.empty((n, r, cfg.critic_updates, cfg.batch_size))
+            if cfg.sampling == "replay"
+            else None
+        )
         for i, (mem, rng) in enumerate(zip(self.members, rngs, strict=True)):
             task = mem.task
             starts.append(task.sample_start(rng, n * per_ep, cfg.box))
@@ -500,8 +555,9 @@ class FHDDPGTrainer:
             next_obs[idx, ..., : o.shape[-1]] = o  # type: ignore[index]
         y = torch.as_tensor(reward + next_value, dtype=torch.float32, device=self.device)
         if next_obs is not None:
-            s2 = torch.as_tensor(next_obs.reshape(r, -1, self.width), dtype=torch.float32,
-                                 device=self.device)
+            s2 = torch.as_tensor(
+                next_obs.reshape(r, -1, self.width), dtype=torch.float32, device=self.device
+            )
             v = self._engine.target_value(s2).view(r, nc, m_s, per_ep).mean(dim=2).transpose(0, 1)
             y = y + v
         return y
@@ -511,14 +567,28 @@ class FHDDPGTrainer:
         z = lambda *s: torch.zeros((r, cap, *s), device=self.device)  # noqa: E731
         return {"obs": z(self.width), "action": z(1), "target": z(1)}
 
-    def _batches(self, buffer: dict[str, Tensor] | None, chunk: _Chunk, c: int, e: int,
-                 obs: Tensor, action: Tensor, target: Tensor) -> list[tuple[Tensor, ...]]:
+    def _batches(
+        self,
+        buffer: dict[str, Tensor] | None,
+        chunk: _Chunk,
+        c: int,
+        e: int,
+        obs: Tensor,
+        action: Tensor,
+        target: Tensor,
+    ) -> list[tuple[Tensor, ...]]:
         """The ``critic_updates`` minibatches ``(obs (R,B,D), action (R,B,1), y (R,B,1))``."""
         cfg = self.config
         b = cfg.batch_size
         if buffer is None:  # fresh: this episode's transitions, split into batches
-            return [(obs[:, j * b:(j + 1) * b], action[:, j * b:(j + 1) * b],
-                     target[:, j * b:(j + 1) * b]) for j in range(cfg.critic_updates)]
+            return [
+                (
+                    obs[:, j * b : (j + 1) * b],
+                    action[:, j * b : (j + 1) * b],
+                    target[:, j * b : (j + 1) * b],
+                )
+                for j in range(cfg.critic_updates)
+            ]
         cap = buffer["obs"].shape[1]
         pos = e % cap
         buffer["obs"][:, pos] = obs[:, 0]
@@ -526,11 +596,18 @@ class FHDDPGTrainer:
         buffer["target"][:, pos] = target[:, 0]
         assert chunk.minibatch is not None
         filled = min(e + 1, cap)
-        idx = torch.as_tensor(np.floor(chunk.minibatch[c] * filled).astype(np.int64),
-                              device=self.device)  # (R, n_c, B)
+        idx = torch.as_tensor(
+            np.floor(chunk.minibatch[c] * filled).astype(np.int64), device=self.device
+        )  # (R, n_c, B)
         rows = torch.arange(len(self.members), device=self.device).view(-1, 1)
-        return [(buffer["obs"][rows, idx[:, j]], buffer["action"][rows, idx[:, j]],
-                 buffer["target"][rows, idx[:, j]]) for j in range(cfg.critic_updates)]
+        return [
+            (
+                buffer["obs"][rows, idx[:, j]],
+                buffer["action"][rows, idx[:, j]],
+                buffer["target"][rows, idx[:, j]],
+            )
+            for j in range(cfg.critic_updates)
+        ]
 
     def _update(self, batches: list[tuple[Tensor, ...]], lr_factor: float) -> Tensor:
         """``critic_updates`` critic steps, then one actor step; returns ``(3, R)`` statistics."""
@@ -554,5 +631,9 @@ def _repeat_rows(state: PlatoonState, nc: int, size: int, reps: int) -> PlatoonS
     """Rows ``(episode, row)`` -> ``(episode, rep, row)``: each episode's block repeated."""
     if reps == 1:
         return state
-    return PlatoonState(*(np.repeat(f.reshape(nc, 1, size, -1), reps, axis=1).reshape(
-        nc * reps * size, -1) for f in state))
+    return PlatoonState(
+        *(
+            np.repeat(f.reshape(nc, 1, size, -1), reps, axis=1).reshape(nc * reps * size, -1)
+            for f in state
+        )
+    )

@@ -41,10 +41,17 @@ class EnsembleUpdate:
     huber_delta : ``None`` for the squared loss, else the Huber transition point.
     """
 
-    def __init__(self, actor: EnsembleActor, critic: EnsembleCritic,
-                 target_actor: EnsembleActor, target_critic: EnsembleCritic,
-                 lr_actor: float, lr_critic: float, bf16: bool = False,
-                 huber_delta: float | None = None) -> None:
+    def __init__(
+        self,
+        actor: EnsembleActor,
+        critic: EnsembleCritic,
+        target_actor: EnsembleActor,
+        target_critic: EnsembleCritic,
+        lr_actor: float,
+        lr_critic: float,
+        bf16: bool = False,
+        huber_delta: float | None = None,
+    ) -> None:
         self.actor, self.critic = actor, critic
         self.target_actor, self.target_critic = target_actor, target_critic
         for net in (target_actor, target_critic):
@@ -91,8 +98,9 @@ class EnsembleUpdate:
         if self.huber_delta is None:
             loss = (q - target).square().mean(dim=(1, 2))
         else:
-            loss = torch.nn.functional.huber_loss(q, target, reduction="none",
-                                                  delta=self.huber_delta).mean(dim=(1, 2))
+            loss = torch.nn.functional.huber_loss(
+                q, target, reduction="none", delta=self.huber_delta
+            ).mean(dim=(1, 2))
         self.critic_opt.zero_grad(set_to_none=True)
         loss.sum().backward()
         self.critic_opt.step()
