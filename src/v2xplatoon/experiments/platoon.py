@@ -24,13 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.backends import Job, run_jobs
+from v2xplatoon.backends import Job
+from v2xplatoon.experiments.common import collect_returns, run_stages
 from v2xplatoon.experiments.paper import PAPER_RANKING_TABLE6, TABLE6
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import build_table
-from v2xplatoon.experiments.two_vehicle import collect_returns
 from v2xplatoon.io import atomic_write_json, atomic_write_text, write_csv
-from v2xplatoon.progress import StepProgress
 from v2xplatoon.runs import TrainSpec, load_policies
 
 __all__ = ["reproduce_platoon", "stages", "VEHICLE4_SSDPS", "linear_references"]
@@ -87,19 +86,9 @@ def reproduce_platoon(
     cfg = preset("platoon", preset_name, overrides)
     plan = stages(out, cfg["spec"], [s for s in VEHICLE4_SSDPS if s != "P4"])
     all_jobs = [j for st in plan for j in st]
-    specs = [TrainSpec.from_dict(j.spec) for j in all_jobs]
-    steps = specs[0].platoon_params().horizon - 1
-    with StepProgress(
-        [j.out_dir for j in all_jobs],
-        steps,
-        sum(len(s.members) for s in specs),
-        "platoon FH-DDPG",
-        quiet,
-    ):
-        for st in plan:
-            run_jobs(st, backend=backend, workers=workers)
+    run_stages(plan, "platoon FH-DDPG", backend, workers, quiet)
     v4_dirs = [Path(all_jobs[3].out_dir), Path(all_jobs[5].out_dir)]
-    return write_platoon_results(out, v4_dirs, specs[5], preset_name)
+    return write_platoon_results(out, v4_dirs, TrainSpec.from_dict(all_jobs[5].spec), preset_name)
 
 
 def _trained_predecessor_references(spec: TrainSpec) -> np.ndarray:

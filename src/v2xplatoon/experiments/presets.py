@@ -42,17 +42,33 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                 "fhddpg": _SMOKE_FH,
             },
             "groups": [{"ssdps": ["P1", "P2", "P3"], "seeds": SEEDS}],
-            "ddpg": {"ssdps": ["P3"], "seeds": [0, 1], "config": {
-                "episodes": 4, "actor_hidden": [16, 16], "critic_hidden": [16, 16],
-                "batch_size": 16, "learning_starts": 16}},
+            "ddpg": {
+                "ssdps": ["P3"],
+                "seeds": [0, 1],
+                "config": {
+                    "episodes": 4,
+                    "actor_hidden": [16, 16],
+                    "critic_hidden": [16, 16],
+                    "batch_size": 16,
+                    "learning_starts": 16,
+                },
+            },
         },
         "quick": {
             "spec": {"scenario": "two-vehicle", "fhddpg": _QUICK_FH_2V},
             "groups": [{"ssdps": ["P1", "P2", "P3"], "seeds": SEEDS}],
             # the same number of updates as FH-DDPG's 99 steps x E = 500
-            "ddpg": {"ssdps": ["P3"], "seeds": SEEDS, "config": {
-                "episodes": 495, "actor_hidden": [64, 64], "critic_hidden": [64, 64],
-                "lr_actor": 1e-4, "lr_critic": 1e-3}},
+            "ddpg": {
+                "ssdps": ["P3"],
+                "seeds": SEEDS,
+                "config": {
+                    "episodes": 495,
+                    "actor_hidden": [64, 64],
+                    "critic_hidden": [64, 64],
+                    "lr_actor": 1e-4,
+                    "lr_critic": 1e-3,
+                },
+            },
         },
         "paper": {
             "spec": {"scenario": "two-vehicle", "fhddpg": {}},
@@ -72,7 +88,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             },
         },
         "quick": {
-            "spec": {"seeds": SEEDS, "fhddpg": {**_QUICK_FH, "episodes_per_step": 200}},
+            "spec": {"seeds": SEEDS, "fhddpg": {**_QUICK_FH, "episodes_per_step": 300}},
         },
         "paper": {"spec": {"seeds": SEEDS, "fhddpg": {}}},
     },

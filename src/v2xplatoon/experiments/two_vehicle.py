@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.backends import Job, run_jobs
+from v2xplatoon.backends import Job
+from v2xplatoon.experiments.common import collect_returns, concat_csv, run_stages
 from v2xplatoon.experiments.paper import TABLE3
 from v2xplatoon.experiments.plots import (
     fig4_convergence,
@@ -26,10 +27,9 @@ from v2xplatoon.experiments.plots import (
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import build_table
 from v2xplatoon.io import atomic_write_text, write_csv
-from v2xplatoon.progress import StepProgress
 from v2xplatoon.runs import TrainSpec
 
-__all__ = ["reproduce_two_vehicle", "reference_returns", "collect_returns", "concat_csv"]
+__all__ = ["reproduce_two_vehicle", "reference_returns", "write_two_vehicle_results"]
 
 SSDPS = ("P1", "P2", "P3")
 
@@ -58,32 +58,6 @@ def reference_returns(spec: TrainSpec, ssdps: tuple[str, ...]) -> dict[str, np.n
         label = f"LQR gains on {ssdp}" if ssdp == "P1" else f"LQR ({ssdp})"
         out[label] = res.returns
     return out
-
-
-def collect_returns(run_dirs: list[Path]) -> dict[str, np.ndarray]:
-    """SSDP -> ``(runs, episodes)`` from the runs' ``eval_returns.csv`` (runs ordered by seed)."""
-    by: dict[str, dict[int, dict[int, float]]] = {}
-    for d in run_dirs:
-        for r in read_rows(d / "eval_returns.csv"):
-            by.setdefault(r["ssdp"], {}).setdefault(int(r["seed"]), {})[int(r["episode"])] = float(
-                r["return"]
-            )
-    return {
-        s: np.array([[eps[e] for e in sorted(eps)] for _, eps in sorted(seeds.items())])
-        for s, seeds in by.items()
-    }
-
-
-def concat_csv(run_dirs: list[Path], name: str, out: Path) -> Path:
-    """Concatenate the runs' ``name`` CSV files into ``out``."""
-    rows: list[dict[str, Any]] = []
-    columns: list[str] = []
-    for d in run_dirs:
-        part = read_rows(d / name)
-        if part and not columns:
-            columns = list(part[0])
-        rows += part
-    return write_csv(out, rows, columns)
 
 
 def _jobs(out: Path, base: Mapping[str, Any], groups: list[dict[str, Any]]) -> list[Job]:
@@ -116,21 +90,32 @@ def reproduce_two_vehicle(
     specs = [TrainSpec.from_dict(j.spec) for j in jobs]
     baseline: list[Job] = []
     if "ddpg" in cfg:  # the standard-DDPG baseline rows
-        train = TrainSpec.from_dict({**cfg["spec"], "ssdps": cfg["ddpg"]["ssdps"],
-                                     "seeds": cfg["ddpg"]["seeds"]})
-        baseline = [Job("ddpg", "v2xplatoon.runs:train_ddpg_run",
-                        {"train": train.to_dict(), "ddpg": cfg["ddpg"]["config"]},
-                        str(out / "runs" / "ddpg"))]
-    steps = specs[0].platoon_params().horizon - 1
-    runs = sum(len(s.members) for s in specs)
-    with StepProgress([j.out_dir for j in jobs], steps, runs, "two-vehicle FH-DDPG", quiet):
-        run_jobs(jobs + baseline, backend=backend, workers=workers)
-    return write_two_vehicle_results(out, [Path(j.out_dir) for j in jobs], specs[0],
-                                     preset_name, [Path(j.out_dir) for j in baseline])
+        train = TrainSpec.from_dict(
+            {**cfg["spec"], "ssdps": cfg["ddpg"]["ssdps"], "seeds": cfg["ddpg"]["seeds"]}
+        )
+        baseline = [
+            Job(
+                "ddpg",
+                "v2xplatoon.runs:train_ddpg_run",
+                {"train": train.to_dict(), "ddpg": cfg["ddpg"]["config"]},
+                str(out / "runs" / "ddpg"),
+            )
+        ]
+    run_stages([jobs + baseline], "two-vehicle FH-DDPG", backend, workers, quiet)
+    return write_two_vehicle_results(
+        out,
+        [Path(j.out_dir) for j in jobs],
+        specs[0],
+        preset_name,
+        [Path(j.out_dir) for j in baseline],
+    )
 
 
 def write_two_vehicle_results(
-    out: Path, run_dirs: list[Path], spec: TrainSpec, preset_name: str,
+    out: Path,
+    run_dirs: list[Path],
+    spec: TrainSpec,
+    preset_name: str,
     baseline_dirs: list[Path] | None = None,
 ) -> dict[str, Any]:
     """Table 3 (md + csv) and Figs 4-6 from finished run folders."""
