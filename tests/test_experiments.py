@@ -137,7 +137,9 @@ def test_rerun_of_finished_reproduction_trains_nothing(two_vehicle_smoke, capsys
 
 def test_report_and_theorems_on_results(two_vehicle_smoke, capsys):
     assert main(["report", str(two_vehicle_smoke)]) == 0
-    assert "fig4_convergence.png" in (two_vehicle_smoke / "report.md").read_text()
+    report = (two_vehicle_smoke / "report.md").read_text()
+    assert "fig4_convergence.png" in report and "| P3_seed4 |" in report
+    assert "Safety and string stability" in report
     assert (
         main(["theorems", "--episodes", "20", "--results", str(two_vehicle_smoke), "--json"]) == 0
     )

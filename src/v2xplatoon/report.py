@@ -50,6 +50,29 @@ def _configs(root: Path) -> list[tuple[Path, str]]:
     return found
 
 
+def _safety_section(root: Path) -> list[str]:
+    """Minimum gap, collisions and spacing-error amplification of every evaluated member."""
+    rows = []
+    for path in sorted(root.rglob("eval.json")):
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            continue
+        for name, s in data.items():
+            if isinstance(s, dict) and "min_gap" in s:
+                amp = ", ".join(f"{a:.3f}" for a in s.get("spacing_amplification", []))
+                rows.append(f"| {path.parent.relative_to(root)} | {name} | {s['min_gap']:.2f} | "
+                            f"{s.get('collisions', 0)} | {amp or '-'} |")
+    if not rows:
+        return []
+    return ["## Safety and string stability", "",
+            "Minimum bumper-to-bumper gap over the test episodes, episodes with a collision "
+            "(gap <= 0), and the mean ratio ||e_p,i|| / ||e_p,i-1|| along the platoon "
+            "(i = 2..N-1; below 1: spacing errors shrink).", "",
+            "| run | member | min gap [m] | collisions | amplification |", "|---|---|---|---|---|",
+            *rows, ""]
+
+
 def build_report(root: str | Path) -> tuple[Path, Path]:
     """Write ``report.md`` and ``report.html`` into ``root``; returns their paths.
 
@@ -70,6 +93,7 @@ def build_report(root: str | Path) -> tuple[Path, Path]:
     for path in figures:
         rel = path.relative_to(base)
         md += [f"## {rel}", "", f"![{path.stem}]({rel})", ""]
+    md += _safety_section(base)
     md += ["## Versions", "", "| package | version |", "|---|---|"]
     md += [f"| {k} | {v} |" for k, v in versions().items()]
     md += ["", "## Run configurations", ""]
