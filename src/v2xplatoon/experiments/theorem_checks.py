@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from v2xplatoon.experiments.plots import read_rows
+from v2xplatoon.io import read_json
 
 __all__ = ["drl_gaps", "gaps_markdown", "EXACT_NOTE"]
 
@@ -41,7 +42,11 @@ def drl_gaps(results: str | Path) -> list[dict[str, Any]]:
     from v2xplatoon.runs import _read_spec
 
     root = Path(results)
-    runs = sorted(p.parent for p in root.rglob("config.json") if (p.parent / "eval.json").exists())
+    runs = sorted(
+        p.parent
+        for p in root.rglob("config.json")
+        if (p.parent / "eval.json").exists() and "spec" in read_json(p)  # FH-DDPG runs only
+    )
     if not runs:
         raise ValueError(
             f"theorems: no finished run folders (config.json + eval.json) under {root}"
