@@ -61,16 +61,24 @@ def _safety_section(root: Path) -> list[str]:
         for name, s in data.items():
             if isinstance(s, dict) and "min_gap" in s:
                 amp = ", ".join(f"{a:.3f}" for a in s.get("spacing_amplification", []))
-                rows.append(f"| {path.parent.relative_to(root)} | {name} | {s['min_gap']:.2f} | "
-                            f"{s.get('collisions', 0)} | {amp or '-'} |")
+                rows.append(
+                    f"| {path.parent.relative_to(root)} | {name} | {s['min_gap']:.2f} | "
+                    f"{s.get('collisions', 0)} | {amp or '-'} |"
+                )
     if not rows:
         return []
-    return ["## Safety and string stability", "",
-            "Minimum bumper-to-bumper gap over the test episodes, episodes with a collision "
-            "(gap <= 0), and the mean ratio ||e_p,i|| / ||e_p,i-1|| along the platoon "
-            "(i = 2..N-1; below 1: spacing errors shrink).", "",
-            "| run | member | min gap [m] | collisions | amplification |", "|---|---|---|---|---|",
-            *rows, ""]
+    return [
+        "## Safety and string stability",
+        "",
+        "Minimum bumper-to-bumper gap over the test episodes, episodes with a collision "
+        "(gap <= 0), and the mean ratio ||e_p,i|| / ||e_p,i-1|| along the platoon "
+        "(i = 2..N-1; below 1: spacing errors shrink).",
+        "",
+        "| run | member | min gap [m] | collisions | amplification |",
+        "|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
 
 
 def build_report(root: str | Path) -> tuple[Path, Path]:

@@ -486,16 +486,25 @@ def train_ddpg_run(spec_data: Mapping[str, Any], out_dir: str | Path) -> dict[st
 
         torch.set_num_threads(spec.threads)
     tasks = [spec.task(s, seed) for s, seed in spec.members]
-    policies = train_ddpg([(t, seed) for t, (_, seed) in zip(tasks, spec.members, strict=True)],
-                          cfg)
+    policies = train_ddpg(
+        [(t, seed) for t, (_, seed) in zip(tasks, spec.members, strict=True)], cfg
+    )
     rows, summary = [], {}
     for (ssdp, seed), task, pol in zip(spec.members, tasks, policies, strict=True):
-        res = evaluate(task.params, {**task.controllers, task.vehicle: pol}, task.vehicle,
-                       task.leader, spec.eval_episodes, spec.eval_seed)
+        res = evaluate(
+            task.params,
+            {**task.controllers, task.vehicle: pol},
+            task.vehicle,
+            task.leader,
+            spec.eval_episodes,
+            spec.eval_seed,
+        )
         label, run = f"DDPG ({ssdp})", spec.seeds.index(seed) + 1
         summary[f"{label}_seed{seed}"] = {"mean": float(res.returns.mean()), "seed": seed}
-        rows += [{"ssdp": label, "seed": seed, "run": run, "episode": e, "return": repr(float(r))}
-                 for e, r in enumerate(res.returns)]
+        rows += [
+            {"ssdp": label, "seed": seed, "run": run, "episode": e, "return": repr(float(r))}
+            for e, r in enumerate(res.returns)
+        ]
     write_csv(root / "eval_returns.csv", rows, ["ssdp", "seed", "run", "episode", "return"])
     atomic_write_json(root / "eval.json", summary)
     return summary

@@ -92,9 +92,18 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             # must be accurate on a smaller region: a box just containing the test
             # trajectories (|e_p| <= 1.5, |e_v| <= 1.5) and other vehicles' acc within +-1.5;
             # measured on vehicle 1 (3 seeds, E = 300): -0.131 -> -0.103 below LQR's -0.079
-            "spec": {"seeds": SEEDS, "fhddpg": {**_QUICK_FH, "episodes_per_step": 300, "box": {
-                "spacing_error": [-2.0, 2.0], "speed_error": [-1.5, 1.5],
-                "other_acc": [-1.5, 1.5]}}},
+            "spec": {
+                "seeds": SEEDS,
+                "fhddpg": {
+                    **_QUICK_FH,
+                    "episodes_per_step": 300,
+                    "box": {
+                        "spacing_error": [-2.0, 2.0],
+                        "speed_error": [-1.5, 1.5],
+                        "other_acc": [-1.5, 1.5],
+                    },
+                },
+            },
         },
         "paper": {"spec": {"seeds": SEEDS, "fhddpg": {}}},
     },
