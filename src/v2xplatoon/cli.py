@@ -71,10 +71,9 @@ def _add_evaluate(sub: Any) -> None:
 
 @command("evaluate")
 def _evaluate(args: argparse.Namespace) -> int:
-    from v2xplatoon.controllers import make_controller
+    from v2xplatoon.controllers import make_task_controller
     from v2xplatoon.envs import make_task
-    from v2xplatoon.evaluation import evaluate
-    from v2xplatoon.ssdp import get_ssdp
+    from v2xplatoon.evaluation import evaluate_task
 
     if args.run_dir is not None:
         from v2xplatoon.runs import evaluate_run_dir
@@ -89,10 +88,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     task = make_task(
         args.scenario, ssdp=args.ssdp, vehicle=args.vehicle, leader_std=args.leader_std
     )
-    context = {"others": dict(task.controllers), "leader_std": args.leader_std}
-    ctrl = make_controller(args.controller, task.params, task.vehicle, get_ssdp(task.ssdp), context)
-    controllers = {**task.controllers, task.vehicle: ctrl}
-    res = evaluate(task.params, controllers, task.vehicle, task.leader, args.episodes, args.seed)
+    ctrl = make_task_controller(args.controller, task, args.leader_std)
+    res = evaluate_task(task, ctrl, args.episodes, args.seed)
     out = {
         "controller": args.controller,
         "scenario": args.scenario,

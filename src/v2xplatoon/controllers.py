@@ -17,7 +17,13 @@ from v2xplatoon.params import PlatoonParams
 from v2xplatoon.rollout import Controller
 from v2xplatoon.ssdp import SSDP
 
-__all__ = ["ControllerFactory", "CONTROLLERS", "register_controller", "make_controller"]
+__all__ = [
+    "ControllerFactory",
+    "CONTROLLERS",
+    "register_controller",
+    "make_controller",
+    "make_task_controller",
+]
 
 ControllerFactory = Callable[[PlatoonParams, int, SSDP, Mapping[str, Any]], Controller]
 
@@ -50,6 +56,13 @@ def make_controller(
             f"controller: unknown controller {name!r}; available: {sorted(CONTROLLERS)}"
         )
     return CONTROLLERS[name][0](params, vehicle, ssdp, context or {})
+
+
+def make_task_controller(name: str, task: Any, leader_std: float) -> Controller:
+    """Controller ``name`` for the controlled follower of a VehicleTask; its context holds
+    the task's other followers and ``leader_std``."""
+    context = {"others": dict(task.controllers), "leader_std": leader_std}
+    return make_controller(name, task.params, task.vehicle, task.ssdp, context)
 
 
 @register_controller(

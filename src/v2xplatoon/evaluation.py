@@ -13,7 +13,7 @@ from v2xplatoon.leader import LeaderModel
 from v2xplatoon.params import PlatoonParams
 from v2xplatoon.rollout import Controller, Trajectory, rollout
 
-__all__ = ["EvalResult", "test_leader_inputs", "evaluate"]
+__all__ = ["EvalResult", "test_leader_inputs", "evaluate", "evaluate_task"]
 
 
 def test_leader_inputs(
@@ -58,3 +58,12 @@ def evaluate(
     inputs = test_leader_inputs(leader, episodes, params.horizon, seed)
     traj = rollout(params, controllers, inputs)
     return EvalResult(vehicle, traj.returns(vehicle), traj, seed)
+
+
+def evaluate_task(
+    task: Any, controller: Controller, episodes: int = 200, seed: int = 0
+) -> EvalResult:
+    """Evaluate ``controller`` as the controlled follower of a :class:`~v2xplatoon.task.VehicleTask`
+    (the task's other followers and leader model unchanged)."""
+    ctrls = {**task.controllers, task.vehicle: controller}
+    return evaluate(task.params, ctrls, task.vehicle, task.leader, episodes, seed)

@@ -10,7 +10,14 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "write_csv", "read_json"]
+__all__ = [
+    "atomic_write",
+    "atomic_write_text",
+    "atomic_write_json",
+    "write_csv",
+    "read_json",
+    "read_rows",
+]
 
 
 def atomic_write(path: str | os.PathLike[str], writer: Callable[[IO[bytes]], Any]) -> Path:
@@ -63,3 +70,12 @@ def write_csv(
     for row in rows:
         w.writerow(row)
     return atomic_write_text(path, buf.getvalue())
+
+
+def read_rows(path: str | os.PathLike[str]) -> list[dict[str, str]]:
+    """Rows of a CSV file as dicts; ``ValueError`` naming the file when it is missing."""
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"{p}: missing (run the experiment first)")
+    with p.open(newline="") as fh:
+        return list(csv.DictReader(fh))

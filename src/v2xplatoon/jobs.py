@@ -21,9 +21,9 @@ def evaluate_reference(spec: dict[str, Any], out_dir: str) -> dict[str, Any]:
     ``spec`` keys: ``controller``, ``scenario``, ``ssdp``, ``vehicle``, ``episodes``,
     ``seed``, ``leader_std`` (as ``v2xplatoon evaluate``).
     """
-    from v2xplatoon.controllers import make_controller
+    from v2xplatoon.controllers import make_task_controller
     from v2xplatoon.envs import make_task
-    from v2xplatoon.evaluation import evaluate
+    from v2xplatoon.evaluation import evaluate_task
 
     if spec.get("fail"):
         raise ValueError(f"job asked to fail: {spec['fail']}")
@@ -33,18 +33,8 @@ def evaluate_reference(spec: dict[str, Any], out_dir: str) -> dict[str, Any]:
         vehicle=spec.get("vehicle"),
         leader_std=spec.get("leader_std", 1.0),
     )
-    context = {"others": dict(task.controllers), "leader_std": spec.get("leader_std", 1.0)}
-    ctrl = make_controller(
-        spec.get("controller", "lqr"), task.params, task.vehicle, task.ssdp, context
-    )
-    res = evaluate(
-        task.params,
-        {**task.controllers, task.vehicle: ctrl},
-        task.vehicle,
-        task.leader,
-        spec.get("episodes", 200),
-        spec.get("seed", 0),
-    )
+    ctrl = make_task_controller(spec.get("controller", "lqr"), task, spec.get("leader_std", 1.0))
+    res = evaluate_task(task, ctrl, spec.get("episodes", 200), spec.get("seed", 0))
     summary = {**res.summary(), "controller": spec.get("controller", "lqr"), "ssdp": task.ssdp.name}
     out = Path(out_dir)
     atomic_write_json(out / "eval.json", summary)

@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.evaluation import evaluate, test_leader_inputs
-from v2xplatoon.io import atomic_write, atomic_write_json, read_json, write_csv
+from v2xplatoon.evaluation import evaluate_task, test_leader_inputs
+from v2xplatoon.io import atomic_write, atomic_write_json, read_json, read_rows, write_csv
 from v2xplatoon.params import (
     PlatoonParams,
     from_dict,
@@ -370,13 +370,8 @@ def train_run(
 
 
 def _read_metrics(root: Path) -> list[dict[str, Any]]:
-    import csv
-
     path = root / "metrics.csv"
-    if not path.exists():
-        return []
-    with path.open(newline="") as fh:
-        return list(csv.DictReader(fh))
+    return list(read_rows(path)) if path.exists() else []
 
 
 def _write_progress(root: Path, done: int, total: int) -> None:
@@ -393,8 +388,7 @@ def _evaluate_members(
     summary: dict[str, Any] = {}
     i_veh = spec.controlled
     for (ssdp, seed), task, pol in zip(spec.members, tasks, policies, strict=True):
-        ctrls = {**task.controllers, i_veh: pol}
-        res = evaluate(task.params, ctrls, i_veh, task.leader, spec.eval_episodes, spec.eval_seed)
+        res = evaluate_task(task, pol, spec.eval_episodes, spec.eval_seed)
         run = spec.seeds.index(seed) + 1
         name = member_name(ssdp, seed)
         summary[name] = {**res.summary(), "ssdp": ssdp, "seed": seed, "run": run}
@@ -455,14 +449,7 @@ def evaluate_run_dir(
     test_seed = spec.eval_seed if seed is None else seed
     for (ssdp, s), pol in pols.items():
         task = spec.task(ssdp, s)
-        res = evaluate(
-            task.params,
-            {**task.controllers, spec.controlled: pol},
-            spec.controlled,
-            task.leader,
-            episodes,
-            test_seed,
-        )
+        res = evaluate_task(task, pol, episodes, test_seed)
         out["members"][member_name(ssdp, s)] = res.summary()
     return out
 
@@ -491,14 +478,7 @@ def train_ddpg_run(spec_data: Mapping[str, Any], out_dir: str | Path) -> dict[st
     )
     rows, summary = [], {}
     for (ssdp, seed), task, pol in zip(spec.members, tasks, policies, strict=True):
-        res = evaluate(
-            task.params,
-            {**task.controllers, task.vehicle: pol},
-            task.vehicle,
-            task.leader,
-            spec.eval_episodes,
-            spec.eval_seed,
-        )
+        res = evaluate_task(task, pol, spec.eval_episodes, spec.eval_seed)
         label, run = f"DDPG ({ssdp})", spec.seeds.index(seed) + 1
         summary[f"{label}_seed{seed}"] = {"mean": float(res.returns.mean()), "seed": seed}
         rows += [

@@ -9,8 +9,7 @@ from typing import Any
 import numpy as np
 
 from v2xplatoon.backends import Job, run_jobs
-from v2xplatoon.experiments.plots import read_rows
-from v2xplatoon.io import write_csv
+from v2xplatoon.io import read_rows, write_csv
 from v2xplatoon.progress import StepProgress
 from v2xplatoon.runs import TrainSpec
 

@@ -93,21 +93,14 @@ def reproduce_platoon(
 
 def _trained_predecessor_references(spec: TrainSpec) -> np.ndarray:
     """``(seeds, episodes)``: clipped LQR(P4) for vehicle 4 behind seed ``s``'s trained cars."""
-    from v2xplatoon.evaluation import evaluate
+    from v2xplatoon.evaluation import evaluate_task
     from v2xplatoon.lqr import lqr_controller
 
     rows = []
     for seed in spec.seeds:
         task = spec.task("P4", seed)
         ctrl = lqr_controller(task.params, task.vehicle, "P4")
-        res = evaluate(
-            task.params,
-            {**task.controllers, task.vehicle: ctrl},
-            task.vehicle,
-            task.leader,
-            spec.eval_episodes,
-            spec.eval_seed,
-        )
+        res = evaluate_task(task, ctrl, spec.eval_episodes, spec.eval_seed)
         rows.append(res.returns)
     return np.array(rows)
 
@@ -121,9 +114,9 @@ def linear_references(
     its SSDP (``optimal-linear`` otherwise). Controllers that are not registered
     are skipped.
     """
-    from v2xplatoon.controllers import CONTROLLERS, make_controller
+    from v2xplatoon.controllers import CONTROLLERS, make_task_controller
     from v2xplatoon.envs import make_task
-    from v2xplatoon.evaluation import evaluate
+    from v2xplatoon.evaluation import evaluate_task
 
     p = spec.platoon_params()
     out = {}
@@ -134,16 +127,8 @@ def linear_references(
         task = make_task(
             "platoon", ssdp=ssdp, vehicle=spec.controlled, params=p, leader_std=spec.leader_std
         )
-        ctx = {"others": dict(task.controllers), "leader_std": spec.leader_std}
-        ctrl = make_controller(name, p, task.vehicle, task.ssdp, ctx)
-        res = evaluate(
-            p,
-            {**task.controllers, task.vehicle: ctrl},
-            task.vehicle,
-            task.leader,
-            spec.eval_episodes,
-            spec.eval_seed,
-        )
+        ctrl = make_task_controller(name, task, spec.leader_std)
+        res = evaluate_task(task, ctrl, spec.eval_episodes, spec.eval_seed)
         out[f"{name} ({ssdp}), linear platoon"] = res.returns
     return out
 

@@ -8,7 +8,6 @@
 
 from __future__ import annotations
 
-import csv
 from collections import defaultdict
 from pathlib import Path
 
@@ -18,16 +17,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["read_rows", "fig4_convergence", "fig5_q_scatter", "fig6_trajectory", "fig7_kl"]
+from v2xplatoon.io import read_rows  # noqa: E402
 
-
-def read_rows(path: str | Path) -> list[dict[str, str]]:
-    """Rows of a CSV file as dicts; ``ValueError`` naming the file when it is missing."""
-    p = Path(path)
-    if not p.exists():
-        raise ValueError(f"{p}: missing (run the experiment first)")
-    with p.open(newline="") as fh:
-        return list(csv.DictReader(fh))
+__all__ = ["fig4_convergence", "fig5_q_scatter", "fig6_trajectory", "fig7_kl"]
 
 
 def _save(fig: plt.Figure, out: str | Path) -> Path:

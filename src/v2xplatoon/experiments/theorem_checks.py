@@ -14,8 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.experiments.plots import read_rows
-from v2xplatoon.io import read_json
+from v2xplatoon.io import read_json, read_rows
 
 __all__ = ["drl_gaps", "gaps_markdown", "EXACT_NOTE"]
 
@@ -37,7 +36,7 @@ def _member_returns(run: Path) -> dict[tuple[str, int], np.ndarray]:
 def drl_gaps(results: str | Path) -> list[dict[str, Any]]:
     """Gap of every finished member under ``results`` to its reference (paired, 95 % CI)."""
     from v2xplatoon.control.theorems import reference_controller, reference_gap
-    from v2xplatoon.evaluation import evaluate
+    from v2xplatoon.evaluation import evaluate_task
     from v2xplatoon.lqr import lqr_controller
     from v2xplatoon.runs import _read_spec
 
@@ -65,9 +64,7 @@ def drl_gaps(results: str | Path) -> list[dict[str, Any]]:
                 candidates[kind] = ctrl
             best_name, best = "", None
             for name, ctrl in candidates.items():
-                res = evaluate(
-                    p, {**task.controllers, i: ctrl}, i, task.leader, drl.size, spec.eval_seed
-                )
+                res = evaluate_task(task, ctrl, drl.size, spec.eval_seed)
                 if best is None or res.returns.mean() > best.mean():
                     best_name, best = name, res.returns
             assert best is not None

@@ -22,11 +22,10 @@ from v2xplatoon.experiments.plots import (
     fig4_convergence,
     fig5_q_scatter,
     fig6_trajectory,
-    read_rows,
 )
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import build_table
-from v2xplatoon.io import atomic_write_text, write_csv
+from v2xplatoon.io import atomic_write_text, read_rows, write_csv
 from v2xplatoon.runs import TrainSpec
 
 __all__ = ["reproduce_two_vehicle", "reference_returns", "write_two_vehicle_results"]
@@ -40,21 +39,14 @@ def reference_returns(spec: TrainSpec, ssdps: tuple[str, ...]) -> dict[str, np.n
     ``LQR (P3)`` and ``LQR (P2)`` are optimal before clipping; ``LQR gains on P1``
     applies P3's gains to P1's state (the predecessor terms dropped).
     """
-    from v2xplatoon.evaluation import evaluate
+    from v2xplatoon.evaluation import evaluate_task
     from v2xplatoon.lqr import lqr_controller
 
     out = {}
     for ssdp in ssdps:
         task = spec.task(ssdp, spec.seeds[0])
         ctrl = lqr_controller(task.params, task.vehicle, ssdp)
-        res = evaluate(
-            task.params,
-            {**task.controllers, task.vehicle: ctrl},
-            task.vehicle,
-            task.leader,
-            spec.eval_episodes,
-            spec.eval_seed,
-        )
+        res = evaluate_task(task, ctrl, spec.eval_episodes, spec.eval_seed)
         label = f"LQR gains on {ssdp}" if ssdp == "P1" else f"LQR ({ssdp})"
         out[label] = res.returns
     return out

@@ -13,9 +13,7 @@ optionally, the expected SSDP, horizon and config, raising ``ValueError``.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +22,7 @@ from numpy.typing import NDArray
 from torch import Tensor
 
 from v2xplatoon.fhddpg.networks import Layers, actor_forward, critic_forward
+from v2xplatoon.io import atomic_write
 from v2xplatoon.ssdp import SSDP, get_ssdp
 
 __all__ = ["FHDDPGPolicy", "POLICY_FORMAT"]
@@ -175,15 +174,7 @@ class FHDDPGPolicy:
             "header": self.header,
             "tensors": tensors,
         }
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
-            torch.save(blob, tmp)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        atomic_write(path, lambda fh: torch.save(blob, fh))
 
     @classmethod
     def load(
