@@ -72,12 +72,9 @@ def initial_state(params: PlatoonParams, batch: int = 1) -> PlatoonState:
     Followers' speeds and positions follow from the errors (eq5-eq8).
     """
     n = params.n_vehicles
-    _, h, r, length = as_arrays(params)
-    e_p = np.full((batch, n), params.initial_error[0])
+    e_p = np.full((batch, n), params.initial_error[0])  # the leader's errors are zeroed below
     e_v = np.full((batch, n), params.initial_error[1])
     acc = np.full((batch, n), params.initial_error[2])
-    e_p[:, 0] = 0.0
-    e_v[:, 0] = 0.0
     acc[:, 0] = params.leader_acc0
     return state_from_errors(e_p, e_v, acc, params)
 
