@@ -14,10 +14,10 @@ import time
 
 import torch
 
-from v2xplatoon import params
 from v2xplatoon.fhddpg import FHDDPGTrainer
 from v2xplatoon.fhddpg.config import preset
-from v2xplatoon.task import VehicleTask
+from v2xplatoon.sim import params
+from v2xplatoon.sim.task import VehicleTask
 
 
 def one_step(members: int, episodes: int, dtype: str) -> float:

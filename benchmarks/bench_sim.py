@@ -18,7 +18,8 @@ import time
 
 import numpy as np
 
-from v2xplatoon import leader, lqr, params, rollout
+from v2xplatoon.control import lqr
+from v2xplatoon.sim import leader, params, rollout
 
 
 def batched(p: params.PlatoonParams, ctrls: dict, inputs: np.ndarray) -> tuple[float, np.ndarray]:

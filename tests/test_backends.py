@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from v2xplatoon.backends import Job, JobsFailed, run_jobs
+from v2xplatoon.runs.backends import Job, JobsFailed, run_jobs
 
 
 def _jobs(root: Path, fail: bool = False) -> list[Job]:
@@ -13,7 +13,7 @@ def _jobs(root: Path, fail: bool = False) -> list[Job]:
     if fail:
         specs.append({"ssdp": "P3", "episodes": 5, "fail": "on purpose"})
     return [
-        Job(f"job{i}", "v2xplatoon.jobs:evaluate_reference", s, str(root / f"job{i}"))
+        Job(f"job{i}", "v2xplatoon.runs.jobs:evaluate_reference", s, str(root / f"job{i}"))
         for i, s in enumerate(specs)
     ]
 
@@ -43,7 +43,7 @@ def test_failed_job_is_reported_and_others_kept_then_rerun_skips_done(tmp_path):
 def test_changed_spec_in_same_folder_is_an_error(tmp_path):
     run_jobs(_jobs(tmp_path)[:1], backend="serial")
     changed = Job(
-        "job0", "v2xplatoon.jobs:evaluate_reference", {"ssdp": "P2"}, str(tmp_path / "job0")
+        "job0", "v2xplatoon.runs.jobs:evaluate_reference", {"ssdp": "P2"}, str(tmp_path / "job0")
     )
     with pytest.raises(ValueError, match="different settings"):
         run_jobs([changed], backend="serial")

@@ -241,8 +241,9 @@ def test_reference_matches_exact_eq38_on_the_platoon(include_own_state: bool) ->
     Schur complements this gave 0.618 instead of 0.644 nats (P4, k = 50, own state
     included) and 0.115 / 0.163 instead of 0.077 / 0.089 (PF2, k = 50 / 80).
     """
-    from v2xplatoon import lqr, params
+    from v2xplatoon.control import lqr
     from v2xplatoon.control import value_of_information as voi
+    from v2xplatoon.sim import params
 
     p = params.paper_platoon()
     ctrls = {j: lqr.lqr_controller(p, j, "P4") for j in range(1, p.n_vehicles)}

@@ -9,11 +9,11 @@ import pytest
 from scipy import optimize
 
 import v2xplatoon.control as vc
-from v2xplatoon import leader, lqr, params, rollout
-from v2xplatoon.control import cacc, linear_platoon, lqr_full, mpc, optimal_linear
+from v2xplatoon.control import cacc, linear_platoon, lqr, lqr_full, mpc, optimal_linear
 from v2xplatoon.control import value_of_information as voi
-from v2xplatoon.controllers import CONTROLLERS, make_controller
-from v2xplatoon.ssdp import get_ssdp
+from v2xplatoon.control.registry import CONTROLLERS, make_controller
+from v2xplatoon.sim import leader, params, rollout
+from v2xplatoon.sim.ssdp import get_ssdp
 
 
 def _p4_platoon(p):

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from v2xplatoon import params as params_mod
-from v2xplatoon.controllers import make_controller
+from v2xplatoon.control.registry import make_controller
 from v2xplatoon.fhddpg import DDPGConfig, DDPGPolicy, train_ddpg
-from v2xplatoon.leader import make_leader
-from v2xplatoon.rollout import Controller, rollout
-from v2xplatoon.task import VehicleTask
+from v2xplatoon.sim import params as params_mod
+from v2xplatoon.sim.leader import make_leader
+from v2xplatoon.sim.rollout import Controller, rollout
+from v2xplatoon.sim.task import VehicleTask
 
 SMALL = DDPGConfig(
     episodes=100,

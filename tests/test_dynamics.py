@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from v2xplatoon import dynamics, leader, lqr, params, rollout
-from v2xplatoon.ssdp import get_ssdp
+from v2xplatoon.control import lqr
+from v2xplatoon.sim import dynamics, leader, params, rollout
+from v2xplatoon.sim.ssdp import get_ssdp
 
 
 def _state(e_p, e_v, acc, p):

@@ -6,8 +6,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import v2xplatoon  # noqa: F401  (registers the ids)
-from v2xplatoon import evaluation, leader, lqr, params
+from v2xplatoon.control import lqr
 from v2xplatoon.envs import PlatoonEnv, PlatoonVectorEnv
+from v2xplatoon.sim import evaluation, leader, params
 
 
 @pytest.mark.parametrize(

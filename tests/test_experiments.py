@@ -6,7 +6,7 @@ import json
 import pytest
 
 from v2xplatoon.cli import main
-from v2xplatoon.runs import TrainSpec, load_policies, load_spec, train_run
+from v2xplatoon.runs.train import TrainSpec, load_policies, load_spec, train_run
 
 TINY = {
     "scenario": "two-vehicle",

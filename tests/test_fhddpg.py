@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from v2xplatoon import params as params_mod
-from v2xplatoon.controllers import make_controller
+from v2xplatoon.control.lqr import lqr_controller
+from v2xplatoon.control.registry import make_controller
 from v2xplatoon.fhddpg import FHDDPGConfig, FHDDPGPolicy, FHDDPGTrainer, Member
 from v2xplatoon.fhddpg.networks import FINAL_INIT, EnsembleActor, EnsembleCritic, draw_mlp
-from v2xplatoon.leader import make_leader
-from v2xplatoon.lqr import lqr_controller
-from v2xplatoon.rollout import Controller, rollout
-from v2xplatoon.task import StartBox, VehicleTask
+from v2xplatoon.sim import params as params_mod
+from v2xplatoon.sim.leader import make_leader
+from v2xplatoon.sim.rollout import Controller, rollout
+from v2xplatoon.sim.task import StartBox, VehicleTask
 
 TINY = {
     "episodes_per_step": 40,

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from v2xplatoon import evaluation, leader, lqr, params
+from v2xplatoon.control import lqr
+from v2xplatoon.sim import evaluation, leader, params
 
 
 def _score(p, ssdp, std, episodes=200):

@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from v2xplatoon import params
 from v2xplatoon.cli import main
+from v2xplatoon.sim import params
 
 
 @pytest.mark.parametrize(

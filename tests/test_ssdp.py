@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from v2xplatoon import dynamics, params
-from v2xplatoon.ssdp import SSDP, SSDP_REGISTRY, Field, get_ssdp, register_ssdp
+from v2xplatoon.sim import dynamics, params
+from v2xplatoon.sim.ssdp import SSDP, SSDP_REGISTRY, Field, get_ssdp, register_ssdp
 
 TWO_VEHICLE_DIMS = {"P1": 3, "P2": 4, "P3": 5}
 PLATOON_DIMS = {"P4": 5, "PF2": 7, "PLF": 7, "TPF": 9, "TPLF": 11, "P5": 17, "P6": 20}

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from v2xplatoon import evaluation, leader, lqr, params
-from v2xplatoon.control import theorems
+from v2xplatoon.control import lqr, theorems
+from v2xplatoon.sim import evaluation, leader, params
 
 
 @pytest.fixture(scope="module")

@@ -3,13 +3,14 @@
 import numpy as np
 import pytest
 
-from v2xplatoon import leader, lqr, params
 from v2xplatoon.analysis.voi import (
     VoISamples,
     info_columns,
     record_samples,
     value_of_information,
 )
+from v2xplatoon.control import lqr
+from v2xplatoon.sim import leader, params
 
 
 def _chain_samples(n=4000, seed=0):

@@ -30,11 +30,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from v2xplatoon import lqr, params
 from v2xplatoon.analysis import voi as avoi
 from v2xplatoon.analysis.cmi import conditional_mutual_information
+from v2xplatoon.control import lqr
 from v2xplatoon.control import value_of_information as cvoi
-from v2xplatoon.leader import GaussianLeader
+from v2xplatoon.sim import params
+from v2xplatoon.sim.leader import GaussianLeader
 
 VEHICLE = 4
 EPISODES = 4000

@@ -6,14 +6,14 @@ Importing the package registers the Gymnasium ids ``v2xplatoon/TwoVehicle-v0``
 and ``v2xplatoon/Platoon-v0``.
 """
 
-from v2xplatoon.dynamics import PlatoonState
+from v2xplatoon.control.lqr import LinearController, lqr_controller
 from v2xplatoon.envs import PlatoonEnv, PlatoonVectorEnv, register_envs
-from v2xplatoon.leader import GaussianLeader, ProfileLeader
-from v2xplatoon.lqr import LinearController, lqr_controller
-from v2xplatoon.params import PlatoonParams, paper_platoon, two_vehicle
-from v2xplatoon.rollout import Controller, Trajectory
-from v2xplatoon.ssdp import SSDP, SSDP_REGISTRY, Field, get_ssdp, register_ssdp
-from v2xplatoon.task import StartBox, VehicleTask
+from v2xplatoon.sim.dynamics import PlatoonState
+from v2xplatoon.sim.leader import GaussianLeader, ProfileLeader
+from v2xplatoon.sim.params import PlatoonParams, paper_platoon, two_vehicle
+from v2xplatoon.sim.rollout import Controller, Trajectory
+from v2xplatoon.sim.ssdp import SSDP, SSDP_REGISTRY, Field, get_ssdp, register_ssdp
+from v2xplatoon.sim.task import StartBox, VehicleTask
 
 __version__ = "0.1.0"
 

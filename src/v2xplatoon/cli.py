@@ -71,12 +71,12 @@ def _add_evaluate(sub: Any) -> None:
 
 @command("evaluate")
 def _evaluate(args: argparse.Namespace) -> int:
-    from v2xplatoon.controllers import make_task_controller
+    from v2xplatoon.control.registry import make_task_controller
     from v2xplatoon.envs import make_task
-    from v2xplatoon.evaluation import evaluate_task
+    from v2xplatoon.sim.evaluation import evaluate_task
 
     if args.run_dir is not None:
-        from v2xplatoon.runs import evaluate_run_dir
+        from v2xplatoon.runs.train import evaluate_run_dir
 
         result = evaluate_run_dir(args.run_dir, episodes=args.episodes, seed=args.seed_run)
         if args.json:
@@ -124,7 +124,7 @@ def _add_ssdp(sub: Any) -> None:
 
 @command("ssdp")
 def _ssdp(args: argparse.Namespace) -> int:
-    from v2xplatoon.ssdp import SSDP_REGISTRY
+    from v2xplatoon.sim.ssdp import SSDP_REGISTRY
 
     print(f"{'name':<6} {'topology':<17} {'dim 2-veh':>9} {'dim platoon':>11}  fields")
     for name, s in SSDP_REGISTRY.items():
@@ -149,7 +149,7 @@ def _add_controllers(sub: Any) -> None:
 
 @command("controllers")
 def _controllers(args: argparse.Namespace) -> int:
-    from v2xplatoon.controllers import CONTROLLERS
+    from v2xplatoon.control.registry import CONTROLLERS
 
     for name, (_, text) in CONTROLLERS.items():
         print(f"{name:<15} {text}")
@@ -163,7 +163,7 @@ def _add_report(sub: Any) -> None:
 
 @command("report")
 def _report(args: argparse.Namespace) -> int:
-    from v2xplatoon.report import build_report
+    from v2xplatoon.experiments.report import build_report
 
     md, page = build_report(args.dir)
     print(f"wrote {md} and {page}")
@@ -191,8 +191,8 @@ def _add_train(sub: Any) -> None:
 
 @command("train")
 def _train(args: argparse.Namespace) -> int:
-    from v2xplatoon.progress import StepProgress
-    from v2xplatoon.runs import load_spec, train_run
+    from v2xplatoon.runs.progress import StepProgress
+    from v2xplatoon.runs.train import load_spec, train_run
 
     spec = load_spec(args.config)
     steps = spec.platoon_params().horizon - 1
@@ -309,9 +309,9 @@ def _analyze(args: argparse.Namespace) -> int:
     if args.predecessors == "trained":
         params, ctrls, leader, source = trained_predecessors(args.dir, args.seed_run)
     else:
-        from v2xplatoon.leader import make_leader
-        from v2xplatoon.lqr import lqr_controller
-        from v2xplatoon.params import paper_platoon
+        from v2xplatoon.control.lqr import lqr_controller
+        from v2xplatoon.sim.leader import make_leader
+        from v2xplatoon.sim.params import paper_platoon
 
         params = paper_platoon()
         ctrls = {j: lqr_controller(params, j, "P4") for j in (1, 2, 3)}

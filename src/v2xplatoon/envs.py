@@ -21,12 +21,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from v2xplatoon import dynamics
-from v2xplatoon.leader import LeaderModel, make_leader
-from v2xplatoon.params import PlatoonParams, paper_platoon, two_vehicle
-from v2xplatoon.rollout import Controller
-from v2xplatoon.ssdp import SSDP
-from v2xplatoon.task import VehicleTask, default_controllers
+from v2xplatoon.sim import dynamics
+from v2xplatoon.sim.leader import LeaderModel, make_leader
+from v2xplatoon.sim.params import PlatoonParams, paper_platoon, two_vehicle
+from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.ssdp import SSDP
+from v2xplatoon.sim.task import VehicleTask, default_controllers
 
 __all__ = ["PlatoonEnv", "PlatoonVectorEnv", "make_task", "register_envs"]
 

@@ -27,11 +27,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from v2xplatoon.analysis.cmi import conditional_mutual_information, shuffle_baseline
-from v2xplatoon.evaluation import test_leader_inputs
-from v2xplatoon.leader import LeaderModel
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.rollout import Controller, rollout
-from v2xplatoon.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.evaluation import test_leader_inputs
+from v2xplatoon.sim.leader import LeaderModel
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Controller, rollout
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = ["VoISamples", "record_samples", "info_columns", "value_of_information", "VoIResult"]
 
@@ -71,7 +71,7 @@ def record_samples(
     Followers ``>= vehicle`` that are missing run clipped LQR on P4 (they do not
     influence the predecessors, so they do not affect the analysis).
     """
-    from v2xplatoon.task import default_controllers
+    from v2xplatoon.sim.task import default_controllers
 
     missing = [j for j in range(1, vehicle) if j not in controllers]
     if missing:

@@ -2,7 +2,7 @@
 full-information SSDPs, optimal linear feedback, MPC, CACC, lemma checks and exact eq38.
 
 Importing this package registers the controllers ``lqr-full``, ``optimal-linear``,
-``mpc``, ``cacc`` and ``cacc-plf`` in :data:`v2xplatoon.controllers.CONTROLLERS`.
+``mpc``, ``cacc`` and ``cacc-plf`` in :data:`v2xplatoon.control.registry.CONTROLLERS`.
 """
 
 from v2xplatoon.control import (

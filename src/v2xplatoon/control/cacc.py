@@ -38,11 +38,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.controllers import register_controller
-from v2xplatoon.lqr import LinearController
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.rollout import Controller
-from v2xplatoon.ssdp import SSDP, get_ssdp
+from v2xplatoon.control.lqr import LinearController
+from v2xplatoon.control.registry import register_controller
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
     "CACCGains",
@@ -116,7 +116,7 @@ def cacc_controller(
     ssdp: str | SSDP = "P4",
     gains: CACCGains = PLOEG_2011,
 ) -> LinearController:
-    """The CACC law as a clipped, time-invariant :class:`~v2xplatoon.lqr.LinearController`."""
+    """The CACC law as a clipped, time-invariant :class:`~.lqr.LinearController`."""
     s = get_ssdp(ssdp)
     g = np.tile(cacc_gain_vector(params, vehicle, s, gains), (params.horizon, 1))
     return LinearController(s, vehicle, g, params.u_min, params.u_max, name=f"cacc[{s.name}]")

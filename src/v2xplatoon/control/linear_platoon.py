@@ -1,7 +1,7 @@
 r"""Exact moments of a platoon whose followers all run linear feedback (issue 5 item 3).
 
 When every follower applies ``u_j,k = -g_j,k . obs_j,k`` (a
-:class:`~v2xplatoon.lqr.LinearController`, clipping ignored) the closed loop is
+:class:`~v2xplatoon.control.lqr.LinearController`, clipping ignored) the closed loop is
 a linear system driven by the leader's i.i.d. input ``u_0,k``. This module
 builds it *as data* and propagates its mean and covariance exactly.
 
@@ -42,8 +42,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
     "LinearPolicy",
@@ -124,7 +124,7 @@ def as_linear_policy(controller: Any, horizon: int) -> LinearPolicy:
     """The :class:`LinearPolicy` of a controller exposing ``ssdp`` and ``gains (K', dim)``.
 
     Gains shorter than ``horizon`` are extended with their last row, as
-    :meth:`~v2xplatoon.lqr.LinearController.act` does. ``ValueError`` for a
+    :meth:`~v2xplatoon.control.lqr.LinearController.act` does. ``ValueError`` for a
     controller that is not linear (e.g. MPC, a neural network).
     """
     if isinstance(controller, LinearPolicy):
@@ -252,7 +252,7 @@ def leader_moments(
     r"""Mean [m/s^2] and variance [m^2/s^4] of the leader input ``clip(m + sigma z)``.
 
     With ``clipped`` the exact moments of the Gaussian clipped to
-    ``[u_min, u_max]`` (what :class:`~v2xplatoon.leader.GaussianLeader` draws);
+    ``[u_min, u_max]`` (what :class:`~v2xplatoon.sim.leader.GaussianLeader` draws);
     otherwise ``(leader_mean, leader_std**2)``.
     """
     if not (math.isfinite(leader_std) and leader_std >= 0):

@@ -44,11 +44,11 @@ from v2xplatoon.control.linear_platoon import (
     state_index,
     state_layout,
 )
-from v2xplatoon.controllers import register_controller
-from v2xplatoon.lqr import LinearController
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.rollout import Controller
-from v2xplatoon.ssdp import SSDP, get_ssdp
+from v2xplatoon.control.lqr import LinearController
+from v2xplatoon.control.registry import register_controller
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
     "FullInformationModel",
@@ -160,7 +160,7 @@ def linear_others(
     params: PlatoonParams, vehicle: int, others: Mapping[int, Any] | None = None
 ) -> dict[int, Any]:
     """``others`` completed with the paper's default (clipped LQR on P4) for missing followers."""
-    from v2xplatoon.task import default_controllers
+    from v2xplatoon.sim.task import default_controllers
 
     out: dict[int, Any] = dict(default_controllers(params, skip=vehicle))
     if others:

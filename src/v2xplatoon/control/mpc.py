@@ -2,7 +2,7 @@ r"""Certainty-equivalent constrained MPC on the follower model (issue 5 item 3, 
 
 At decision ``k`` follower ``i`` solves, for every episode of the batch, the
 condensed box-constrained QP over ``h = min(H, K - k)`` steps on the augmented
-follower model of :func:`~v2xplatoon.lqr.follower_model`
+follower model of :func:`~v2xplatoon.control.lqr.follower_model`
 (``z = [e_p, e_v, acc, acc_{i-1}, u_{i-1,k}]``, future predecessor inputs set
 to their expectation 0):
 
@@ -30,11 +30,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.controllers import register_controller
-from v2xplatoon.lqr import FOLLOWER_COLUMNS, follower_model
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.rollout import Controller
-from v2xplatoon.ssdp import SSDP, get_ssdp
+from v2xplatoon.control.lqr import FOLLOWER_COLUMNS, follower_model
+from v2xplatoon.control.registry import register_controller
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = ["CondensedQP", "condensed_qp", "solve_box_qp", "MPCController", "mpc_controller"]
 

@@ -13,7 +13,7 @@ exact function of the gains ``g (K, dim)``
   where ``u_i = r X^``, ``r = -g' O``, ``F^ = F0 + b r``.
 
 No sampling is involved. :func:`optimal_linear_gains` starts from the LQR gains
-(:func:`~v2xplatoon.lqr.lqr_controller`'s embedding) and runs exact
+(:func:`~v2xplatoon.control.lqr.lqr_controller`'s embedding) and runs exact
 block-coordinate sweeps (the cost is quadratic in each ``g_k`` given the
 others, so each is minimised in closed form; monotone), optionally polished by
 L-BFGS on the exact gradient. Results are cached in memory per
@@ -40,12 +40,12 @@ from v2xplatoon.control.linear_platoon import (
     platoon_matrices,
     state_index,
 )
+from v2xplatoon.control.lqr import LinearController, lqr_controller
 from v2xplatoon.control.lqr_full import linear_others
-from v2xplatoon.controllers import register_controller
-from v2xplatoon.lqr import LinearController, lqr_controller
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.rollout import Controller
-from v2xplatoon.ssdp import SSDP, get_ssdp
+from v2xplatoon.control.registry import register_controller
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
     "LinearDesignProblem",

@@ -27,16 +27,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from v2xplatoon.analysis.stats import Interval, mean_interval, paired_difference
 from v2xplatoon.control.linear_platoon import expected_returns
+from v2xplatoon.control.lqr import LinearController, lqr_controller
 from v2xplatoon.control.lqr_full import linear_others, lqr_full_controller
 from v2xplatoon.control.optimal_linear import optimal_linear_controller
-from v2xplatoon.evaluation import test_leader_inputs
-from v2xplatoon.leader import make_leader
-from v2xplatoon.lqr import LinearController, lqr_controller
-from v2xplatoon.params import PlatoonParams, paper_platoon, two_vehicle
-from v2xplatoon.rollout import rollout
-from v2xplatoon.ssdp import SSDP, get_ssdp
-from v2xplatoon.stats import Interval, mean_interval, paired_difference
+from v2xplatoon.sim.evaluation import test_leader_inputs
+from v2xplatoon.sim.leader import make_leader
+from v2xplatoon.sim.params import PlatoonParams, paper_platoon, two_vehicle
+from v2xplatoon.sim.rollout import rollout
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
     "PolicyScore",
@@ -84,7 +84,7 @@ def reference_returns(
     """Per-episode returns ``(episodes,)`` on test set ``seed`` and the exact expected return.
 
     ``controller`` overrides :func:`reference_controller`. The leader draws are
-    :func:`~v2xplatoon.evaluation.test_leader_inputs` (``default_rng(seed)``), so
+    :func:`~v2xplatoon.sim.evaluation.test_leader_inputs` (``default_rng(seed)``), so
     the returns pair with any other evaluation on the same seed.
     """
     ctrl = (
@@ -286,8 +286,8 @@ def check_theorems(
 
     Parameters
     ----------
-    two_vehicle_params : scenario of Lemma 1 (default :func:`~v2xplatoon.params.two_vehicle`).
-    platoon_params : scenario of Lemmas 2-3 (default :func:`~v2xplatoon.params.paper_platoon`);
+    two_vehicle_params : scenario of Lemma 1 (default :func:`~v2xplatoon.sim.params.two_vehicle`).
+    platoon_params : scenario of Lemmas 2-3 (default :func:`~v2xplatoon.sim.params.paper_platoon`);
         the other followers run clipped LQR(P4) as in the paper (Sec. VI-C).
     vehicle : the platoon follower under study.
     leader_std : std of the leader's Gaussian input [m/s^2].

@@ -46,8 +46,8 @@ from v2xplatoon.control.linear_platoon import (
     leader_moments,
     propagate,
 )
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = ["eq38_columns", "joint_covariance", "exact_value_of_information"]
 
@@ -114,7 +114,7 @@ def joint_covariance(
     """``(K-1, 1 + d, 1 + d)`` covariance of ``(u_{i-1,k+1}, obs_k)`` for ``k = 0..K-2``.
 
     ``obs_k`` is ``ssdp``'s observation of ``vehicle`` (columns as
-    :meth:`~v2xplatoon.ssdp.SSDP.columns`, own state dropped unless
+    :meth:`~v2xplatoon.sim.ssdp.SSDP.columns`, own state dropped unless
     ``include_own_state``; pass the same flag to :func:`eq38_columns`).
     Followers after ``vehicle`` missing from ``controllers`` get zero input
     (they affect nothing ``vehicle`` observes unless ``ssdp`` includes them).

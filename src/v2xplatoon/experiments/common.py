@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.backends import Job, run_jobs
 from v2xplatoon.io import read_rows, write_csv
-from v2xplatoon.progress import StepProgress
-from v2xplatoon.runs import TrainSpec
+from v2xplatoon.runs.backends import Job, run_jobs
+from v2xplatoon.runs.progress import StepProgress
+from v2xplatoon.runs.train import TrainSpec
 
 __all__ = ["run_stages", "collect_returns", "concat_csv"]
 
@@ -23,7 +23,7 @@ def run_stages(
 
     Progress counts the FH-DDPG steps of the jobs that are training runs.
     """
-    train = [j for st in stages for j in st if j.fn == "v2xplatoon.runs:train_run"]
+    train = [j for st in stages for j in st if j.fn == "v2xplatoon.runs.train:train_run"]
     specs = [TrainSpec.from_dict(j.spec) for j in train]
     steps = specs[0].platoon_params().horizon - 1 if specs else 0
     with StepProgress(

@@ -24,13 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.backends import Job
 from v2xplatoon.experiments.common import collect_returns, run_stages
 from v2xplatoon.experiments.paper import PAPER_RANKING_TABLE6, TABLE6
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import build_table
 from v2xplatoon.io import atomic_write_json, atomic_write_text, write_csv
-from v2xplatoon.runs import TrainSpec, load_policies
+from v2xplatoon.runs.backends import Job
+from v2xplatoon.runs.train import TrainSpec, load_policies
 
 __all__ = ["reproduce_platoon", "stages", "VEHICLE4_SSDPS", "linear_references"]
 
@@ -55,7 +55,7 @@ def stages(out: Path, base: dict[str, Any], others_ssdps: list[str]) -> list[lis
                 "others": {str(k): v for k, v in others.items()},
             }
         )
-        return Job(name, "v2xplatoon.runs:train_run", spec.to_dict(), str(runs / name))
+        return Job(name, "v2xplatoon.runs.train:train_run", spec.to_dict(), str(runs / name))
 
     folder = {j: str(runs / f"vehicle{j}_P4") for j in (1, 2, 3, 4, 5)}
     out_stages = [
@@ -93,8 +93,8 @@ def reproduce_platoon(
 
 def _trained_predecessor_references(spec: TrainSpec) -> np.ndarray:
     """``(seeds, episodes)``: clipped LQR(P4) for vehicle 4 behind seed ``s``'s trained cars."""
-    from v2xplatoon.evaluation import evaluate_task
-    from v2xplatoon.lqr import lqr_controller
+    from v2xplatoon.control.lqr import lqr_controller
+    from v2xplatoon.sim.evaluation import evaluate_task
 
     rows = []
     for seed in spec.seeds:
@@ -114,9 +114,9 @@ def linear_references(
     its SSDP (``optimal-linear`` otherwise). Controllers that are not registered
     are skipped.
     """
-    from v2xplatoon.controllers import CONTROLLERS, make_task_controller
+    from v2xplatoon.control.registry import CONTROLLERS, make_task_controller
     from v2xplatoon.envs import make_task
-    from v2xplatoon.evaluation import evaluate_task
+    from v2xplatoon.sim.evaluation import evaluate_task
 
     p = spec.platoon_params()
     out = {}

@@ -35,10 +35,10 @@ def _member_returns(run: Path) -> dict[tuple[str, int], np.ndarray]:
 
 def drl_gaps(results: str | Path) -> list[dict[str, Any]]:
     """Gap of every finished member under ``results`` to its reference (paired, 95 % CI)."""
+    from v2xplatoon.control.lqr import lqr_controller
     from v2xplatoon.control.theorems import reference_controller, reference_gap
-    from v2xplatoon.evaluation import evaluate_task
-    from v2xplatoon.lqr import lqr_controller
-    from v2xplatoon.runs import _read_spec
+    from v2xplatoon.runs.train import _read_spec
+    from v2xplatoon.sim.evaluation import evaluate_task
 
     root = Path(results)
     runs = sorted(

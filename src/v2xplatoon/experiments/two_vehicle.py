@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.backends import Job
 from v2xplatoon.experiments.common import collect_returns, concat_csv, run_stages
 from v2xplatoon.experiments.paper import TABLE3
 from v2xplatoon.experiments.plots import (
@@ -26,7 +25,8 @@ from v2xplatoon.experiments.plots import (
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import build_table
 from v2xplatoon.io import atomic_write_text, read_rows, write_csv
-from v2xplatoon.runs import TrainSpec
+from v2xplatoon.runs.backends import Job
+from v2xplatoon.runs.train import TrainSpec
 
 __all__ = ["reproduce_two_vehicle", "reference_returns", "write_two_vehicle_results"]
 
@@ -39,8 +39,8 @@ def reference_returns(spec: TrainSpec, ssdps: tuple[str, ...]) -> dict[str, np.n
     ``LQR (P3)`` and ``LQR (P2)`` are optimal before clipping; ``LQR gains on P1``
     applies P3's gains to P1's state (the predecessor terms dropped).
     """
-    from v2xplatoon.evaluation import evaluate_task
-    from v2xplatoon.lqr import lqr_controller
+    from v2xplatoon.control.lqr import lqr_controller
+    from v2xplatoon.sim.evaluation import evaluate_task
 
     out = {}
     for ssdp in ssdps:
@@ -58,7 +58,12 @@ def _jobs(out: Path, base: Mapping[str, Any], groups: list[dict[str, Any]]) -> l
         spec = TrainSpec.from_dict({**base, **g})
         name = "-".join(spec.ssdps) + "_seeds" + "-".join(map(str, spec.seeds))
         jobs.append(
-            Job(name, "v2xplatoon.runs:train_run", spec.to_dict(), str(out / "runs" / name))
+            Job(
+                name,
+                "v2xplatoon.runs.train:train_run",
+                spec.to_dict(),
+                str(out / "runs" / name),
+            )
         )
     return jobs
 
@@ -88,7 +93,7 @@ def reproduce_two_vehicle(
         baseline = [
             Job(
                 "ddpg",
-                "v2xplatoon.runs:train_ddpg_run",
+                "v2xplatoon.runs.train:train_ddpg_run",
                 {"train": train.to_dict(), "ddpg": cfg["ddpg"]["config"]},
                 str(out / "runs" / "ddpg"),
             )

@@ -17,9 +17,9 @@ from v2xplatoon.analysis.cmi import EstimatorBiasWarning
 from v2xplatoon.analysis.voi import DEFAULT_PM, VoIResult, record_samples, value_of_information
 from v2xplatoon.experiments.plots import fig7_kl
 from v2xplatoon.io import atomic_write_text, write_csv
-from v2xplatoon.leader import LeaderModel
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.rollout import Controller
+from v2xplatoon.sim.leader import LeaderModel
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Controller
 
 __all__ = ["run_value_of_information", "paper_readings"]
 
@@ -121,7 +121,7 @@ def trained_predecessors(
 
     Raises ``ValueError`` naming what is missing or inconsistent.
     """
-    from v2xplatoon.runs import _read_spec, policy_for_seed
+    from v2xplatoon.runs.train import _read_spec, policy_for_seed
 
     root = Path(results)
     runs = root / "runs"

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 
-from v2xplatoon.task import VehicleTask
+from v2xplatoon.sim.task import VehicleTask
 
 __all__ = ["Group", "group_members"]
 

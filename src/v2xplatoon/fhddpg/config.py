@@ -15,8 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from v2xplatoon.params import reject_unknown_keys
-from v2xplatoon.task import StartBox
+from v2xplatoon.sim.params import reject_unknown_keys
+from v2xplatoon.sim.task import StartBox
 
 __all__ = ["FHDDPGConfig", "CONFIG_PRESETS", "preset", "box_from_dict", "box_to_dict"]
 

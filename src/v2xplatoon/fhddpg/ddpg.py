@@ -4,7 +4,7 @@ What the finite-horizon framework buys is measured against this: the same
 networks, noise and replay as FH-DDPG, but a single actor ``mu(s)`` for every
 step (time is not in the state), a discounted critic with Polyak-averaged
 target networks (``tau``), and episodes rolled out from the paper's initial
-state on the :class:`~v2xplatoon.task.VehicleTask` instead of swept start
+state on the :class:`~v2xplatoon.sim.task.VehicleTask` instead of swept start
 states. The end of an episode is a time limit, so by default the critic
 bootstraps there (``terminal_at_horizon=False``).
 
@@ -24,7 +24,6 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from v2xplatoon import dynamics
 from v2xplatoon.fhddpg.batch_env import group_members
 from v2xplatoon.fhddpg.networks import (
     EnsembleActor,
@@ -36,9 +35,10 @@ from v2xplatoon.fhddpg.networks import (
 )
 from v2xplatoon.fhddpg.trainer import Member
 from v2xplatoon.fhddpg.update import EnsembleUpdate
-from v2xplatoon.params import reject_unknown_keys
-from v2xplatoon.ssdp import SSDP, get_ssdp
-from v2xplatoon.task import VehicleTask
+from v2xplatoon.sim import dynamics
+from v2xplatoon.sim.params import reject_unknown_keys
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.task import VehicleTask
 
 __all__ = ["DDPGConfig", "DDPGPolicy", "train_ddpg"]
 

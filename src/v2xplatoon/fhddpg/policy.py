@@ -1,6 +1,6 @@
 """A trained FH-DDPG policy: one actor (and critic) per decision step (issue 3 item 1).
 
-:class:`FHDDPGPolicy` implements the :class:`~v2xplatoon.rollout.Controller`
+:class:`FHDDPGPolicy` implements the :class:`~v2xplatoon.sim.rollout.Controller`
 protocol: ``act(obs (B, d), k) -> (B,)`` with numpy in and out on the CPU.
 Step ``K-1`` is the myopic step: ``mu_{K-1} = 0`` and ``Q_{K-1}(s, a) = r(s, a)``
 (SPEC §4 item 1). Weights are stored stacked over steps, ``(K-1, in, out)``.
@@ -23,7 +23,7 @@ from torch import Tensor
 
 from v2xplatoon.fhddpg.networks import Layers, actor_forward, critic_forward
 from v2xplatoon.io import atomic_write
-from v2xplatoon.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = ["FHDDPGPolicy", "POLICY_FORMAT"]
 

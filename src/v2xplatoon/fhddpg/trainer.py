@@ -38,13 +38,13 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
-from v2xplatoon.dynamics import PlatoonState
 from v2xplatoon.fhddpg.batch_env import Group, group_members
 from v2xplatoon.fhddpg.config import FHDDPGConfig
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, Layers, draw_mlp
 from v2xplatoon.fhddpg.policy import FHDDPGPolicy
 from v2xplatoon.fhddpg.update import EnsembleUpdate
-from v2xplatoon.task import StartBox, VehicleTask
+from v2xplatoon.sim.dynamics import PlatoonState
+from v2xplatoon.sim.task import StartBox, VehicleTask
 
 __all__ = [
     "Member",

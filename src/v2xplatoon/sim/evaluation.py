@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.leader import LeaderModel
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.rollout import Controller, Trajectory, rollout
+from v2xplatoon.sim.leader import LeaderModel
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Controller, Trajectory, rollout
 
 __all__ = ["EvalResult", "test_leader_inputs", "evaluate", "evaluate_task"]
 
@@ -63,7 +63,7 @@ def evaluate(
 def evaluate_task(
     task: Any, controller: Controller, episodes: int = 200, seed: int = 0
 ) -> EvalResult:
-    """Evaluate ``controller`` as the controlled follower of a :class:`~v2xplatoon.task.VehicleTask`
+    """Evaluate ``controller`` as the controlled follower of a :class:`~.task.VehicleTask`
     (the task's other followers and leader model unchanged)."""
     ctrls = {**task.controllers, task.vehicle: controller}
     return evaluate(task.params, ctrls, task.vehicle, task.leader, episodes, seed)

@@ -14,7 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from v2xplatoon.params import PlatoonParams
+from v2xplatoon.sim.params import PlatoonParams
 
 __all__ = ["LeaderModel", "GaussianLeader", "ProfileLeader", "make_leader"]
 

@@ -1,7 +1,7 @@
 """Registry of reference controllers selectable by name (``--controller`` in the CLI).
 
 A factory takes ``(params, vehicle, ssdp, context)`` and returns a
-:class:`~v2xplatoon.rollout.Controller` for follower ``vehicle`` acting on
+:class:`~v2xplatoon.sim.rollout.Controller` for follower ``vehicle`` acting on
 ``ssdp``. ``context`` carries what some controllers need: the controllers of
 the other followers (``"others"``: ``dict[int, Controller]``) and the leader's
 input standard deviation (``"leader_std"``).
@@ -12,10 +12,10 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from v2xplatoon.lqr import lqr_controller
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.rollout import Controller
-from v2xplatoon.ssdp import SSDP
+from v2xplatoon.control.lqr import lqr_controller
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.ssdp import SSDP
 
 __all__ = [
     "ControllerFactory",
@@ -80,7 +80,7 @@ def _zero(
 ) -> Controller:
     import numpy as np
 
-    from v2xplatoon.lqr import LinearController
+    from v2xplatoon.control.lqr import LinearController
 
     gains = np.zeros((params.horizon, ssdp.dim(vehicle, params.n_vehicles)))
     return LinearController(ssdp, vehicle, gains, params.u_min, params.u_max, name="zero")

@@ -1,4 +1,4 @@
-"""Job functions for :mod:`v2xplatoon.backends`: pure functions of a JSON spec.
+"""Job functions for :mod:`v2xplatoon.runs.backends`: pure functions of a JSON spec.
 
 Each writes its results into ``out_dir`` and returns a JSON-able summary.
 """
@@ -21,9 +21,9 @@ def evaluate_reference(spec: dict[str, Any], out_dir: str) -> dict[str, Any]:
     ``spec`` keys: ``controller``, ``scenario``, ``ssdp``, ``vehicle``, ``episodes``,
     ``seed``, ``leader_std`` (as ``v2xplatoon evaluate``).
     """
-    from v2xplatoon.controllers import make_task_controller
+    from v2xplatoon.control.registry import make_task_controller
     from v2xplatoon.envs import make_task
-    from v2xplatoon.evaluation import evaluate_task
+    from v2xplatoon.sim.evaluation import evaluate_task
 
     if spec.get("fail"):
         raise ValueError(f"job asked to fail: {spec['fail']}")

@@ -13,7 +13,7 @@ predecessors ``j < i`` (coordinated decision order, paper Sec. IV-B).
 
 A user adds a topology without editing the package::
 
-    from v2xplatoon.ssdp import SSDP, Field, register_ssdp
+    from v2xplatoon.sim.ssdp import SSDP, Field, register_ssdp
     register_ssdp(SSDP("PF3", "PF", (Field("pred", ("acc", "u", "e_p")),), "my variant"))
 """
 
@@ -26,7 +26,7 @@ from functools import cache
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.dynamics import PlatoonState
+from v2xplatoon.sim.dynamics import PlatoonState
 
 __all__ = [
     "Field",

@@ -15,10 +15,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon import dynamics
-from v2xplatoon.dynamics import PlatoonState
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.ssdp import SSDP
+from v2xplatoon.sim import dynamics
+from v2xplatoon.sim.dynamics import PlatoonState
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.ssdp import SSDP
 
 __all__ = ["Controller", "fill_inputs", "iterate", "rollout", "Trajectory", "check_controllers"]
 

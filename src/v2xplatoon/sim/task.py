@@ -22,12 +22,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon import dynamics
-from v2xplatoon.dynamics import PlatoonState
-from v2xplatoon.leader import GaussianLeader, LeaderModel
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.rollout import Controller, check_controllers, fill_inputs
-from v2xplatoon.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim import dynamics
+from v2xplatoon.sim.dynamics import PlatoonState
+from v2xplatoon.sim.leader import GaussianLeader, LeaderModel
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Controller, check_controllers, fill_inputs
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = ["StartBox", "VehicleTask", "default_controllers"]
 
@@ -57,7 +57,7 @@ class StartBox:
 
 def default_controllers(params: PlatoonParams, skip: int | None = None) -> dict[int, Controller]:
     """Clipped LQR on P4 information for every follower except ``skip`` (issue 2 item 4)."""
-    from v2xplatoon.lqr import lqr_controller
+    from v2xplatoon.control.lqr import lqr_controller
 
     return {j: lqr_controller(params, j, "P4") for j in range(1, params.n_vehicles) if j != skip}
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.params import PlatoonParams
-from v2xplatoon.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
     "riccati",

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.params import PlatoonParams
+from v2xplatoon.sim.params import PlatoonParams
 
 __all__ = [
     "PlatoonState",

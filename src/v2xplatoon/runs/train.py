@@ -31,16 +31,16 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.evaluation import evaluate_task, test_leader_inputs
+from v2xplatoon.sim.evaluation import evaluate_task, test_leader_inputs
 from v2xplatoon.io import atomic_write, atomic_write_json, read_json, read_rows, write_csv
-from v2xplatoon.params import (
+from v2xplatoon.sim.params import (
     PlatoonParams,
     from_dict,
     paper_platoon,
     reject_unknown_keys,
     two_vehicle,
 )
-from v2xplatoon.rollout import Controller, rollout
+from v2xplatoon.sim.rollout import Controller, rollout
 
 __all__ = [
     "TrainSpec",
@@ -149,7 +149,7 @@ class TrainSpec:
     def task(self, ssdp: str, seed: int, check_others: bool = True) -> Any:
         """The VehicleTask of member ``(ssdp, seed)``, other followers resolved for ``seed``."""
         from v2xplatoon.envs import make_task
-        from v2xplatoon.task import default_controllers
+        from v2xplatoon.sim.task import default_controllers
 
         p = self.platoon_params()
         others: dict[int, Controller] = dict(default_controllers(p, None))
