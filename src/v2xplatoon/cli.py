@@ -72,7 +72,7 @@ def _add_evaluate(sub: Any) -> None:
 @command("evaluate")
 def _evaluate(args: argparse.Namespace) -> int:
     from v2xplatoon.control.registry import make_task_controller
-    from v2xplatoon.envs import make_task
+    from v2xplatoon.scenarios import make_task
     from v2xplatoon.sim.evaluation import evaluate_task
 
     if args.run_dir is not None:

@@ -11,7 +11,6 @@ batched numpy state, as Gymnasium's ``CartPoleVectorEnv``).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -21,47 +20,13 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from v2xplatoon.sim import dynamics
-from v2xplatoon.sim.leader import LeaderModel, make_leader
-from v2xplatoon.sim.params import PlatoonParams, paper_platoon, two_vehicle
-from v2xplatoon.sim.rollout import Controller
-from v2xplatoon.sim.ssdp import SSDP
-from v2xplatoon.sim.task import VehicleTask, default_controllers
+from v2xplatoon.scenarios import make_task
+from v2xplatoon.sim import dynamics, rollout
+from v2xplatoon.sim.state import SimState
 
-__all__ = ["PlatoonEnv", "PlatoonVectorEnv", "make_task", "register_envs"]
+__all__ = ["PlatoonEnv", "PlatoonVectorEnv", "register_envs"]
 
 Array = NDArray[np.float64]
-
-
-def make_task(
-    scenario: str = "two-vehicle",
-    ssdp: str | SSDP | None = None,
-    vehicle: int | None = None,
-    params: PlatoonParams | None = None,
-    controllers: Mapping[int, Controller] | None = None,
-    leader_std: float = 1.0,
-    leader: LeaderModel | None = None,
-) -> VehicleTask:
-    """Build the :class:`VehicleTask` behind the envs.
-
-    Defaults: two-vehicle -> vehicle 1 on P3; platoon -> vehicle 4 on P4, every
-    other follower on clipped LQR with P4 information.
-    """
-    if scenario not in ("two-vehicle", "platoon"):
-        raise ValueError(f"scenario: must be 'two-vehicle' or 'platoon', got {scenario!r}")
-    if params is None:
-        params = two_vehicle() if scenario == "two-vehicle" else paper_platoon()
-    if vehicle is None:
-        vehicle = 1 if scenario == "two-vehicle" else min(4, params.n_vehicles - 1)
-    if ssdp is None:
-        ssdp = "P3" if scenario == "two-vehicle" else "P4"
-    if not isinstance(vehicle, int | np.integer) or not 1 <= vehicle < params.n_vehicles:
-        raise ValueError(
-            f"vehicle: must be a follower index in 1..{params.n_vehicles - 1}, got {vehicle!r}"
-        )
-    others = dict(controllers) if controllers is not None else default_controllers(params, vehicle)
-    lead = leader if leader is not None else make_leader(params, leader_std)
-    return VehicleTask(params, int(vehicle), ssdp, others, lead)  # type: ignore[arg-type]
 
 
 def _check_action(action: Any, size: int) -> Array:
@@ -122,7 +87,7 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         self.observation_space = spaces.Box(-np.inf, np.inf, (self.task.obs_dim,), np.float64)
         self.action_space = spaces.Box(np.float32(p.u_min), np.float32(p.u_max), (1,), np.float32)
         self.k = 0
-        self._state: dynamics.PlatoonState | None = None
+        self._state: SimState | None = None
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -130,7 +95,7 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         super().reset(seed=seed)
         p = self.task.params
         self._leader_u = self.task.leader.sample(self.np_random, 1, p.horizon)
-        self._state = dynamics.initial_state(p, 1)
+        self._state = self.task.initial_state(1)
         self.k = 0
         self._u, obs = self.task.observe(self._state, self._leader_u[:, 0], 0)
         return obs[0], {"k": 0}
@@ -142,26 +107,24 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         a = _check_action(action, 1)
         state = self._state
         nxt, r, u = self.task.advance(state, self._u, a, self.k)
-        gap = dynamics.gaps(nxt, p)[0, i - 1]
+        gap = dynamics.gaps(nxt.vehicles, p)[0, i - 1]
         terms = {
-            "spacing": -float(state.spacing_error[0, i] ** 2) * p.reward_scale,
-            "speed": -p.alpha * float(state.speed_error[0, i] ** 2) * p.reward_scale,
-            "input": -p.beta * float(u[0, i] ** 2) * p.reward_scale,
+            name: float(v[0, i]) for name, v in dynamics.reward_terms(state.vehicles, u, p).items()
         }
         self.k += 1
         self._state = nxt
         truncated = self.k >= p.horizon
         if truncated:
             # no decision follows the last step: predecessors' inputs read as 0
-            obs = self.task.ssdp.observe(nxt, np.zeros_like(u), i)
+            obs = rollout.observe(nxt, np.zeros_like(u), self.task.ssdp, i)
         else:
             self._u, obs = self.task.observe(nxt, self._leader_u[:, self.k], self.k)
         info = {
             "k": self.k,
             "reward_terms": terms,
-            "min_gap": float(dynamics.gaps(nxt, p)[0].min()),
+            "min_gap": float(dynamics.gaps(nxt.vehicles, p)[0].min()),
             "gap": float(gap),
-            "collision": bool((dynamics.gaps(nxt, p) <= 0).any()),
+            "collision": bool((dynamics.gaps(nxt.vehicles, p) <= 0).any()),
         }
         return obs[0], float(r[0]), False, bool(truncated), info
 
@@ -202,7 +165,7 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
             self._rng = np.random.default_rng(seed)
         p = self.task.params
         self._leader_u = self.task.leader.sample(self._rng, self.num_envs, p.horizon)
-        self._state = dynamics.initial_state(p, self.num_envs)
+        self._state = self.task.initial_state(self.num_envs)
         self.k = 0
         self._needs_reset = False
         self._u, obs = self.task.observe(self._state, self._leader_u[:, 0], 0)
@@ -223,11 +186,11 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
         self._state = nxt
         truncated = self.k >= p.horizon
         if truncated:
-            obs = self.task.ssdp.observe(nxt, np.zeros_like(u), i)
+            obs = rollout.observe(nxt, np.zeros_like(u), self.task.ssdp, i)
             self._needs_reset = True
         else:
             self._u, obs = self.task.observe(nxt, self._leader_u[:, self.k], self.k)
-        gaps = dynamics.gaps(nxt, p)
+        gaps = dynamics.gaps(nxt.vehicles, p)
         info = {
             "k": np.full(n, self.k),
             "min_gap": gaps.min(axis=1),

@@ -71,7 +71,7 @@ def record_samples(
     Followers ``>= vehicle`` that are missing run clipped LQR on P4 (they do not
     influence the predecessors, so they do not affect the analysis).
     """
-    from v2xplatoon.sim.task import default_controllers
+    from v2xplatoon.control.lqr import default_controllers
 
     missing = [j for j in range(1, vehicle) if j not in controllers]
     if missing:

@@ -18,9 +18,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
+    "default_controllers",
     "riccati",
     "follower_model",
     "LinearController",
@@ -146,3 +148,8 @@ def lqr_controller(
     layout = s.columns(vehicle, params.n_vehicles)
     gains = embed_gains(lqr_gains(params, vehicle), layout, vehicle)
     return LinearController(s, vehicle, gains, params.u_min, params.u_max, name=f"lqr[{s.name}]")
+
+
+def default_controllers(params: PlatoonParams, skip: int | None = None) -> dict[int, Controller]:
+    """Clipped LQR on P4 information for every follower except ``skip``."""
+    return {j: lqr_controller(params, j, "P4") for j in range(1, params.n_vehicles) if j != skip}

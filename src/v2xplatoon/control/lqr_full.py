@@ -160,7 +160,7 @@ def linear_others(
     params: PlatoonParams, vehicle: int, others: Mapping[int, Any] | None = None
 ) -> dict[int, Any]:
     """``others`` completed with the paper's default (clipped LQR on P4) for missing followers."""
-    from v2xplatoon.sim.task import default_controllers
+    from v2xplatoon.control.lqr import default_controllers
 
     out: dict[int, Any] = dict(default_controllers(params, skip=vehicle))
     if others:

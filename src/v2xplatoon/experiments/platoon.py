@@ -115,7 +115,7 @@ def linear_references(
     are skipped.
     """
     from v2xplatoon.control.registry import CONTROLLERS, make_task_controller
-    from v2xplatoon.envs import make_task
+    from v2xplatoon.scenarios import make_task
     from v2xplatoon.sim.evaluation import evaluate_task
 
     p = spec.platoon_params()

@@ -35,7 +35,6 @@ from v2xplatoon.fhddpg.networks import (
 )
 from v2xplatoon.fhddpg.trainer import Member
 from v2xplatoon.fhddpg.update import EnsembleUpdate
-from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.params import reject_unknown_keys
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 from v2xplatoon.sim.task import VehicleTask
@@ -211,7 +210,7 @@ def train_ddpg(
         )  # (R, K+1)
         eps = np.stack([g.standard_normal(horizon) for g in rngs])  # (R, K)
         draws = np.stack([g.random((horizon, cfg.batch_size)) for g in rngs])  # (R, K, B)
-        state = [dynamics.initial_state(m.task.params, 1) for m in mem]
+        state = [m.task.initial_state(1) for m in mem]
         obs = _observe(groups, state, lead[:, 0], 0, width, r)
         ou = np.zeros(r)
         for k in range(horizon):

@@ -23,6 +23,7 @@ from torch import Tensor
 
 from v2xplatoon.fhddpg.networks import Layers, actor_forward, critic_forward
 from v2xplatoon.io import atomic_write
+from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = ["FHDDPGPolicy", "POLICY_FORMAT"]
@@ -108,8 +109,7 @@ class FHDDPGPolicy:
             raise ValueError(f"action: needs shape ({x.shape[1]},), got {np.shape(action)}")
         if k == self.horizon - 1:
             o = np.asarray(obs, dtype=np.float64)
-            cost = o[:, 0] ** 2 + self.alpha * o[:, 1] ** 2 + self.beta * a**2  # eq13
-            return -cost * self.reward_scale
+            return -dynamics.cost(o[:, 0], o[:, 1], a, self.alpha, self.beta) * self.reward_scale
         if self.critic is None:
             raise ValueError("critic_value: this policy was built without critics")
         at = torch.from_numpy(a).float().view(1, -1, 1)

@@ -43,7 +43,7 @@ from v2xplatoon.fhddpg.config import FHDDPGConfig
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, Layers, draw_mlp
 from v2xplatoon.fhddpg.policy import FHDDPGPolicy
 from v2xplatoon.fhddpg.update import EnsembleUpdate
-from v2xplatoon.sim.dynamics import PlatoonState
+from v2xplatoon.sim.state import SimState, map_arrays
 from v2xplatoon.sim.task import StartBox, VehicleTask
 
 __all__ = [
@@ -135,7 +135,7 @@ class _Chunk:
     """Pre-drawn randomness and start observations of ``n`` consecutive episodes."""
 
     n: int
-    states: list[PlatoonState]
+    states: list[SimState]
     """Per group: start states, rows ``(episode, member, sample)``."""
     inputs: list[Array]
     """Per group: inputs ``u (rows, N)`` after the predecessors decided."""
@@ -482,7 +482,7 @@ class FHDDPGTrainer:
     def _draw_chunk(self, rngs: list[np.random.Generator], n: int, per_ep: int, k: int) -> _Chunk:
         """Draw ``n`` episodes of randomness per member (fixed order) and observe the starts."""
         cfg, r, m_s = self.config, len(self.members), self.config.target_samples
-        starts: list[PlatoonState] = []
+        starts: list[SimState] = []
         lead = np.empty((n, r, per_ep))
         lead_next = np.empty((n, r, m_s, per_ep))
         noise = np.empty((n, r, per_ep))
@@ -540,7 +540,7 @@ class FHDDPGTrainer:
         for g, st, u in zip(self.groups, chunk.states, chunk.inputs, strict=True):
             idx, size = list(g.members), len(g.members) * per_ep
             rows = slice(c0 * size, c1 * size)
-            state = PlatoonState(*(f[rows] for f in st))
+            state = map_arrays(lambda f: f[rows], st)  # noqa: B023
             nxt, rew, _ = g.task.advance(state, u[rows], actions[:, idx].reshape(-1), k)
             reward[:, idx] = rew.reshape(nc, len(idx), per_ep)
             lead = chunk.leader_next[c0:c1][:, idx]  # (nc, G, M, T)
@@ -618,22 +618,23 @@ class FHDDPGTrainer:
         return torch.stack([loss, objective, q_mean])
 
 
-def _stack_members(states: list[PlatoonState], n: int, per_ep: int) -> PlatoonState:
-    """Member states ``(n*T, N)`` each -> one state with rows ``(episode, member, t)``."""
-    fields = []
-    for parts in zip(*states, strict=True):
-        arr = np.stack([p.reshape(n, per_ep, -1) for p in parts], axis=1)
-        fields.append(arr.reshape(n * len(states) * per_ep, -1))
-    return PlatoonState(*fields)
+def _stack_members(states: list[SimState], n: int, per_ep: int) -> SimState:
+    """Member states ``(n*T, ...)`` each -> one state with rows ``(episode, member, t)``."""
+
+    def stack(*parts: Array) -> Array:
+        arr = np.stack([p.reshape(n, per_ep, *p.shape[1:]) for p in parts], axis=1)
+        return arr.reshape(n * len(parts) * per_ep, *arr.shape[3:])
+
+    return map_arrays(stack, *states)
 
 
-def _repeat_rows(state: PlatoonState, nc: int, size: int, reps: int) -> PlatoonState:
+def _repeat_rows(state: SimState, nc: int, size: int, reps: int) -> SimState:
     """Rows ``(episode, row)`` -> ``(episode, rep, row)``: each episode's block repeated."""
     if reps == 1:
         return state
-    return PlatoonState(
-        *(
-            np.repeat(f.reshape(nc, 1, size, -1), reps, axis=1).reshape(nc * reps * size, -1)
-            for f in state
-        )
-    )
+
+    def repeat(f: Array) -> Array:
+        block = f.reshape(nc, 1, size, *f.shape[1:])
+        return np.repeat(block, reps, axis=1).reshape(nc * reps * size, *f.shape[1:])
+
+    return map_arrays(repeat, state)

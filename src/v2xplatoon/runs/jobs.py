@@ -22,7 +22,7 @@ def evaluate_reference(spec: dict[str, Any], out_dir: str) -> dict[str, Any]:
     ``seed``, ``leader_std`` (as ``v2xplatoon evaluate``).
     """
     from v2xplatoon.control.registry import make_task_controller
-    from v2xplatoon.envs import make_task
+    from v2xplatoon.scenarios import make_task
     from v2xplatoon.sim.evaluation import evaluate_task
 
     if spec.get("fail"):

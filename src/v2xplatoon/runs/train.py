@@ -148,8 +148,8 @@ class TrainSpec:
 
     def task(self, ssdp: str, seed: int, check_others: bool = True) -> Any:
         """The VehicleTask of member ``(ssdp, seed)``, other followers resolved for ``seed``."""
-        from v2xplatoon.envs import make_task
-        from v2xplatoon.sim.task import default_controllers
+        from v2xplatoon.scenarios import make_task
+        from v2xplatoon.control.lqr import default_controllers
 
         p = self.platoon_params()
         others: dict[int, Controller] = dict(default_controllers(p, None))

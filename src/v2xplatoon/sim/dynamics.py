@@ -31,7 +31,9 @@ __all__ = [
     "initial_state",
     "clip_input",
     "step",
+    "cost",
     "reward",
+    "reward_terms",
     "gaps",
     "as_arrays",
 ]
@@ -136,6 +138,11 @@ def step(state: PlatoonState, u: Array, params: PlatoonParams) -> PlatoonState:
     return PlatoonState(e_p, e_v, acc_next, position, velocity)
 
 
+def cost(spacing_error: Array, speed_error: Array, u: Array, alpha: float, beta: float) -> Array:
+    """Unscaled stage cost of eq13, ``e_p^2 + alpha e_v^2 + beta u^2``, elementwise."""
+    return spacing_error**2 + alpha * speed_error**2 + beta * u**2
+
+
 def reward(state: PlatoonState, u: Array, params: PlatoonParams, scaled: bool = True) -> Array:
     """Per-vehicle reward (eq13), ``(B, N)``.
 
@@ -143,8 +150,20 @@ def reward(state: PlatoonState, u: Array, params: PlatoonParams, scaled: bool = 
     applied (eq44); multiplied by ``params.reward_scale`` when ``scaled``.
     """
     u = clip_input(np.asarray(u, dtype=np.float64), params)
-    r = -(state.spacing_error**2 + params.alpha * state.speed_error**2 + params.beta * u**2)
+    r = -cost(state.spacing_error, state.speed_error, u, params.alpha, params.beta)
     return r * params.reward_scale if scaled else r
+
+
+def reward_terms(state: PlatoonState, u: Array, params: PlatoonParams) -> dict[str, Array]:
+    """The three scaled terms of eq13 by name, each ``(B, N)``; they sum to :func:`reward`
+    up to rounding."""
+    u = clip_input(np.asarray(u, dtype=np.float64), params)
+    s = params.reward_scale
+    return {
+        "spacing": -(state.spacing_error**2) * s,
+        "speed": -params.alpha * state.speed_error**2 * s,
+        "input": -params.beta * u**2 * s,
+    }
 
 
 def gaps(state: PlatoonState, params: PlatoonParams) -> Array:

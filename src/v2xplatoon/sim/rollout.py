@@ -1,9 +1,12 @@
-"""Batched closed-loop rollouts of a platoon of controllers (coordinated order).
+"""The coordinated step and batched closed-loop roll-outs of a platoon of controllers.
 
-Within step ``k`` the leader's input is taken from a pre-drawn ``(B, K)``
-array (common random numbers), then followers decide in order 1, 2, ..., N-1,
-each observing its SSDP, which may include the step-``k`` inputs of its
-predecessors (paper Sec. IV-B).
+Within step ``k`` the leader's input comes first (:func:`begin_step`), then
+followers decide in order 1, 2, ..., N-1 (:func:`fill_inputs`), each observing
+its SSDP (:func:`observe`), which may include the step-``k`` inputs of its
+predecessors (paper Sec. IV-B); :func:`advance` then moves the whole
+:class:`~v2xplatoon.sim.state.SimState` one step. These four functions are the
+only step loop of the package: roll-outs, the Gymnasium envs, the trainers'
+transition sampling and evaluation all go through them.
 """
 
 from __future__ import annotations
@@ -19,8 +22,19 @@ from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.dynamics import PlatoonState
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.ssdp import SSDP
+from v2xplatoon.sim.state import SimState, as_sim_state
 
-__all__ = ["Controller", "fill_inputs", "iterate", "rollout", "Trajectory", "check_controllers"]
+__all__ = [
+    "Controller",
+    "begin_step",
+    "fill_inputs",
+    "observe",
+    "advance",
+    "iterate",
+    "rollout",
+    "Trajectory",
+    "check_controllers",
+]
 
 Array = NDArray[np.float64]
 
@@ -39,8 +53,22 @@ class Controller(Protocol):
         ...
 
 
+def begin_step(leader_u: Array, params: PlatoonParams) -> Array:
+    """Inputs ``u (B, N)`` at the start of a step: the leader's (clipped, eq44) in column 0,
+    zeros where the followers have not decided yet."""
+    leader_u = np.asarray(leader_u, dtype=np.float64)
+    u = np.zeros((leader_u.shape[0], params.n_vehicles))
+    u[:, 0] = dynamics.clip_input(leader_u, params)
+    return u
+
+
+def observe(state: SimState, u: Array, ssdp: SSDP, vehicle: int) -> Array:
+    """Observation ``(B, dim)`` of ``vehicle`` on ``ssdp`` given the inputs decided so far."""
+    return ssdp.observe(state.vehicles, u, vehicle)
+
+
 def fill_inputs(
-    state: PlatoonState,
+    state: SimState,
     u: Array,
     k: int,
     controllers: Mapping[int, Controller],
@@ -53,9 +81,15 @@ def fill_inputs(
     """
     for j in vehicles:
         ctrl = controllers[j]
-        obs = ctrl.ssdp.observe(state, u, j)
+        obs = observe(state, u, ctrl.ssdp, j)
         u[:, j] = dynamics.clip_input(np.asarray(ctrl.act(obs, k), dtype=np.float64), params)
     return u
+
+
+def advance(state: SimState, u: Array, params: PlatoonParams) -> tuple[SimState, Array]:
+    """Apply the inputs ``u (B, N)`` of one step: ``(next state, scaled rewards (B, N))`` (eq13)."""
+    rewards = dynamics.reward(state.vehicles, u, params)
+    return SimState(dynamics.step(state.vehicles, u, params)), rewards
 
 
 def check_controllers(
@@ -135,24 +169,23 @@ def iterate(
     params: PlatoonParams,
     controllers: Mapping[int, Controller],
     leader_inputs: Array,
-    initial: PlatoonState | None = None,
-) -> Iterator[tuple[int, PlatoonState, Array, Array]]:
+    initial: SimState | PlatoonState | None = None,
+) -> Iterator[tuple[int, SimState, Array, Array]]:
     """Yield ``(k, state_k, u_k (B, N), scaled reward_k (B, N))`` for k = 0..K-1, then
     ``(K, state_K, empty, empty)``; the closed loop without recording (for long batches).
     """
     leader_inputs = np.asarray(leader_inputs, dtype=np.float64)
     batch, horizon = leader_inputs.shape
-    n = params.n_vehicles
     check_controllers(controllers, params)
-    state = dynamics.initial_state(params, batch) if initial is None else initial
-    followers = range(1, n)
+    state = as_sim_state(dynamics.initial_state(params, batch) if initial is None else initial)
+    followers = range(1, params.n_vehicles)
     for k in range(horizon):
-        u = np.zeros((batch, n))
-        u[:, 0] = dynamics.clip_input(leader_inputs[:, k], params)
-        fill_inputs(state, u, k, controllers, followers, params)
-        r = dynamics.reward(state, u, params)
+        u = fill_inputs(
+            state, begin_step(leader_inputs[:, k], params), k, controllers, followers, params
+        )
+        nxt, r = advance(state, u, params)
         yield k, state, u, r
-        state = dynamics.step(state, u, params)
+        state = nxt
     yield horizon, state, np.empty((batch, 0)), np.empty((batch, 0))
 
 
@@ -160,7 +193,7 @@ def rollout(
     params: PlatoonParams,
     controllers: Mapping[int, Controller],
     leader_inputs: Array,
-    initial: PlatoonState | None = None,
+    initial: SimState | PlatoonState | None = None,
 ) -> Trajectory:
     """Simulate and record ``B`` episodes of ``K = leader_inputs.shape[1]`` steps.
 
@@ -177,9 +210,9 @@ def rollout(
     inputs, rewards = np.empty((horizon, batch, n)), np.empty((horizon, batch, n))
     min_gap = np.full((batch, n - 1), np.inf)
     for k, state, u, r in iterate(params, controllers, leader_inputs, initial):
-        for name, arr in zip(PlatoonState._fields, state, strict=True):
+        for name, arr in zip(PlatoonState._fields, state.vehicles, strict=True):
             rec[name][k] = arr
-        min_gap = np.minimum(min_gap, dynamics.gaps(state, params))
+        min_gap = np.minimum(min_gap, dynamics.gaps(state.vehicles, params))
         if k < horizon:
             inputs[k], rewards[k] = u, r
     return Trajectory(**rec, inputs=inputs, rewards=rewards, min_gap=min_gap)

@@ -22,14 +22,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.sim import dynamics
-from v2xplatoon.sim.dynamics import PlatoonState
+from v2xplatoon.sim import dynamics, rollout
 from v2xplatoon.sim.leader import GaussianLeader, LeaderModel
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.rollout import Controller, check_controllers, fill_inputs
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.state import SimState
 
-__all__ = ["StartBox", "VehicleTask", "default_controllers"]
+__all__ = ["StartBox", "VehicleTask"]
 
 Array = NDArray[np.float64]
 
@@ -55,13 +55,6 @@ class StartBox:
                 raise ValueError(f"box.{name}: needs [low, high] with low <= high, got {lo_hi}")
 
 
-def default_controllers(params: PlatoonParams, skip: int | None = None) -> dict[int, Controller]:
-    """Clipped LQR on P4 information for every follower except ``skip`` (issue 2 item 4)."""
-    from v2xplatoon.control.lqr import lqr_controller
-
-    return {j: lqr_controller(params, j, "P4") for j in range(1, params.n_vehicles) if j != skip}
-
-
 @dataclass(frozen=True)
 class VehicleTask:
     """Follower ``vehicle`` learning on ``ssdp`` while the other followers run ``controllers``."""
@@ -83,38 +76,34 @@ class VehicleTask:
         """Observation dimension of the controlled vehicle."""
         return self.ssdp.dim(self.vehicle, self.params.n_vehicles)
 
-    def observe(self, state: PlatoonState, leader_u: Array, k: int) -> tuple[Array, Array]:
+    def observe(self, state: SimState, leader_u: Array, k: int) -> tuple[Array, Array]:
         """Predecessors decide at step ``k``; returns ``(u (B, N), obs (B, dim))``.
 
         ``leader_u`` is ``(B,)``; columns ``> i - 1`` of ``u`` are still 0.
         """
-        batch = state.acc.shape[0]
-        u = np.zeros((batch, self.params.n_vehicles))
-        u[:, 0] = dynamics.clip_input(np.asarray(leader_u, dtype=np.float64), self.params)
+        u = rollout.begin_step(leader_u, self.params)
         fill_inputs(state, u, k, self.controllers, range(1, self.vehicle), self.params)
-        return u, self.ssdp.observe(state, u, self.vehicle)
+        return u, rollout.observe(state, u, self.ssdp, self.vehicle)
 
     def advance(
-        self, state: PlatoonState, u: Array, action: Array, k: int
-    ) -> tuple[PlatoonState, Array, Array]:
+        self, state: SimState, u: Array, action: Array, k: int
+    ) -> tuple[SimState, Array, Array]:
         """Apply ``action (B,)`` for vehicle ``i``, let the rest decide, step once.
 
         Returns ``(next_state, reward (B,) scaled, u (B, N) applied)``.
         """
         u = u.copy()
         u[:, self.vehicle] = dynamics.clip_input(np.asarray(action, dtype=np.float64), self.params)
-        fill_inputs(
-            state,
-            u,
-            k,
-            self.controllers,
-            range(self.vehicle + 1, self.params.n_vehicles),
-            self.params,
-        )
-        r = dynamics.reward(state, u, self.params)[:, self.vehicle]
-        return dynamics.step(state, u, self.params), r, u
+        followers = range(self.vehicle + 1, self.params.n_vehicles)
+        fill_inputs(state, u, k, self.controllers, followers, self.params)
+        nxt, rewards = rollout.advance(state, u, self.params)
+        return nxt, rewards[:, self.vehicle], u
 
-    def sample_start(self, rng: np.random.Generator, batch: int, box: StartBox) -> PlatoonState:
+    def initial_state(self, batch: int) -> SimState:
+        """The paper's start state (docs/model.md §4), repeated over ``batch`` episodes."""
+        return SimState(dynamics.initial_state(self.params, batch))
+
+    def sample_start(self, rng: np.random.Generator, batch: int, box: StartBox) -> SimState:
         """``batch`` start states with every vehicle's errors and acc uniform in ``box``."""
         n = self.params.n_vehicles
         own = box.acc if box.acc is not None else (self.params.acc_min, self.params.acc_max)
@@ -124,7 +113,7 @@ class VehicleTask:
         lo, hi = np.full(n, float(other[0])), np.full(n, float(other[1]))
         lo[self.vehicle], hi[self.vehicle] = own
         acc = rng.uniform(lo, hi, size=(batch, n))
-        return dynamics.state_from_errors(e_p, e_v, acc, self.params)
+        return SimState(dynamics.state_from_errors(e_p, e_v, acc, self.params))
 
     def sample_leader(self, rng: np.random.Generator, batch: int) -> Array:
         """``(batch,)`` leader inputs for one step from the leader model."""
