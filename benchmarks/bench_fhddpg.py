@@ -1,4 +1,4 @@
-"""Benchmark one FH-DDPG update (target, critic step, actor step) of an ensemble (issue 3).
+"""Benchmark one FH-DDPG update (target, critic step, actor step) of an ensemble.
 
 For R = 1, 5, 15, 35 network pairs (paper sizes 400-300-100 and small 64-64,
 batch 128, state dimension 5) it reports, side by side in one run:
@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_mlp
+from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
 from v2xplatoon.fhddpg.update import EnsembleUpdate
 
 SIZES = {"paper": (400, 300, 100), "small": (64, 64)}
@@ -82,25 +82,15 @@ def matmul_peak(m: int, k: int, n: int, dtype: torch.dtype, min_time: float) -> 
 
 def ensemble_case(members: int, hidden: Sequence[int], bf16: bool) -> Callable[[], None]:
     """One stacked-ensemble update of ``members`` pairs (closure over preallocated data)."""
-    gen = torch.Generator().manual_seed(0)
     dims = [OBS_DIM] * members
-    nets = []
-    for _ in range(2):
-        actor = EnsembleActor(dims, hidden, [U_MAX] * members)
-        critic = EnsembleCritic(dims, hidden)
-        for r in range(members):
-            actor.load_member(r, draw_mlp(gen, actor.true_fan_ins(r), actor.widths()))
-            critic.load_member(r, draw_mlp(gen, critic.true_fan_ins(r), critic.widths()))
-        nets.append((actor, critic))
-    (actor, critic), (t_actor, t_critic) = nets
-    engine = EnsembleUpdate(actor, critic, t_actor, t_critic, 1e-5, 1e-4, bf16=bf16)
+    actor, critic = EnsembleActor(dims, hidden, [U_MAX] * members), EnsembleCritic(dims, hidden)
+    draw_initial(actor, critic, [torch.Generator().manual_seed(0)] * members)
+    engine = EnsembleUpdate(actor, critic, 1e-5, 1e-4, bf16=bf16)
     obs, obs2 = torch.randn(members, BATCH, OBS_DIM), torch.randn(members, BATCH, OBS_DIM)
     action, reward = torch.rand(members, BATCH, 1) * 5 - 2.5, -torch.rand(members, BATCH, 1)
 
     def update() -> None:
-        target = reward + engine.target_value(obs2)
-        engine.critic_step(obs, action, target)
-        engine.actor_step(obs)
+        engine.update(obs, action, reward + engine.target_value(obs2))
 
     return update
 

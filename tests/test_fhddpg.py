@@ -10,8 +10,17 @@ import torch
 
 from v2xplatoon.control.lqr import lqr_controller
 from v2xplatoon.control.registry import make_controller
-from v2xplatoon.fhddpg import FHDDPGConfig, FHDDPGPolicy, FHDDPGTrainer, Member
-from v2xplatoon.fhddpg.networks import FINAL_INIT, EnsembleActor, EnsembleCritic, draw_mlp
+from v2xplatoon.fhddpg import FHDDPGConfig, FHDDPGPolicy, FHDDPGTrainer, Member, preset
+from v2xplatoon.fhddpg.members import Ensemble
+from v2xplatoon.fhddpg.networks import (
+    FINAL_INIT,
+    EnsembleActor,
+    EnsembleCritic,
+    draw_initial,
+    draw_mlp,
+)
+from v2xplatoon.fhddpg.noise import OUNoise
+from v2xplatoon.fhddpg.sampling import Sampler
 from v2xplatoon.sim import params as params_mod
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.rollout import Controller, rollout
@@ -47,17 +56,39 @@ def _max_diff(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> float:
 # --- config ------------------------------------------------------------------------------
 
 
-def test_config_defaults_are_paper_table2() -> None:
-    cfg = FHDDPGConfig()
-    assert cfg.actor_hidden == cfg.critic_hidden == (400, 300, 100)
-    assert (cfg.lr_actor, cfg.lr_critic, cfg.batch_size, cfg.buffer_size) == (
-        1e-5,
-        1e-4,
-        128,
-        20000,
-    )
-    assert (cfg.ou_theta, cfg.ou_sigma, cfg.episodes_per_step) == (0.15, 0.5, 5000)
-    assert (cfg.sampling, cfg.exploration, cfg.weight_transfer) == ("replay", "ou", False)
+@pytest.mark.parametrize("cfg", [preset("paper"), FHDDPGConfig()], ids=["preset", "defaults"])
+def test_paper_preset_and_defaults_are_table2(cfg: FHDDPGConfig) -> None:
+    assert cfg.actor_hidden == (400, 300, 100) and cfg.critic_hidden == (400, 300, 100)
+    assert cfg.lr_actor == 1e-5 and cfg.lr_critic == 1e-4
+    assert cfg.batch_size == 128 and cfg.buffer_size == 20000
+    assert cfg.ou_theta == 0.15 and cfg.ou_sigma == 0.5
+    assert cfg.episodes_per_step == 5000
+    assert cfg.sampling == "replay" and cfg.exploration == "ou"
+    assert cfg.weight_transfer is False and cfg.normalize_inputs is False
+    assert cfg.lr_schedule == "constant" and cfg.dtype == "float32"
+
+
+def test_networks_are_relu_mlps_with_the_action_at_the_second_layer() -> None:
+    """Table 2: relu hidden layers, tanh actor output scaled by u_max, linear critic output."""
+    hidden = preset("paper").actor_hidden
+    actor, critic = EnsembleActor([5], hidden, [2.6]), EnsembleCritic([5], hidden)
+    draw_initial(actor, critic, [torch.Generator().manual_seed(0)])
+    obs, action = torch.randn(1, 7, 5), torch.rand(1, 7, 1) * 5.2 - 2.6
+
+    def mlp(layers: list[tuple[torch.Tensor, torch.Tensor]], h: torch.Tensor) -> torch.Tensor:
+        for i, (w, b) in enumerate(layers):
+            h = h @ w + b
+            h = torch.relu(h) if i < len(layers) - 1 else h
+        return h
+
+    a_layers = actor.member_layers(0)
+    assert [w.shape[1] for w, _ in a_layers] == [400, 300, 100, 1]
+    want_mu = torch.tanh(mlp(a_layers, obs[0])) * 2.6
+    assert torch.allclose(actor(obs)[0], want_mu, atol=1e-6)
+    (w0, b0), *rest = critic.member_layers(0)
+    assert rest[0][0].shape == (401, 300)  # the action joins the second hidden layer
+    h = torch.cat([torch.relu(obs[0] @ w0 + b0), action[0]], dim=-1)
+    assert torch.allclose(critic(obs, action)[0], mlp(rest, h), atol=1e-6)
 
 
 @pytest.mark.parametrize(
@@ -78,9 +109,6 @@ def test_config_defaults_are_paper_table2() -> None:
         ("lr_schedule", "linear"),
         ("device", "tpu"),
         ("dtype", "float16"),
-        ("average_last", 1.0),
-        ("critic_updates", 0),
-        ("target_samples", 0),
         ("weight_transfer", "yes"),
         ("eval_every", 0),
     ],
@@ -154,9 +182,6 @@ def test_member_layers_round_trip() -> None:
             "exploration": "uniform",
             "weight_transfer": True,
             "normalize_inputs": True,
-            "target_samples": 2,
-            "critic_updates": 2,
-            "average_last": 0.25,
             "lr_schedule": "cosine",
             "batch_size": 8,
         },
@@ -291,6 +316,53 @@ def test_bfloat16_mode_trains() -> None:
     assert np.isfinite(trainer.policy(0).act(np.zeros((2, 5)), 0)).all()
 
 
+# --- transitions and exploration noise ---------------------------------------------------
+
+
+@pytest.mark.parametrize("k", [1, 2], ids=["bootstrap", "myopic"])
+def test_transitions_are_the_simulators_step(k: int) -> None:
+    """Start states, transitions and targets are VehicleTask.observe/advance on the draws."""
+    task, n = _task("P3"), 6  # K = 4: step 2's targets use the myopic step 3
+    cfg = FHDDPGConfig.from_dict(TINY)
+    sampler = Sampler(Ensemble.of([(task, 0)]), cfg, torch.device("cpu"))
+    chunk = sampler.draw([np.random.default_rng(5)], n, k)
+    actions = np.linspace(-2.0, 2.0, n).reshape(n, 1, 1)
+
+    def next_value(next_obs: torch.Tensor) -> torch.Tensor:  # stands in for Q_k+1(s', mu_k+1)
+        return next_obs[..., :1] - 2.0 * next_obs[..., 1:2]
+
+    y = sampler.targets(chunk, slice(0, n), actions, k, next_value)[:, 0, 0].double().numpy()
+    rng = np.random.default_rng(5)  # the same draws, in the documented order
+    start = task.sample_start(rng, n, cfg.box)
+    lead, lead_next = task.sample_leader(rng, n), task.sample_leader(rng, n)
+    u, obs = task.observe(start, lead, k)
+    nxt, reward, _ = task.advance(start, u, actions.reshape(-1), k)
+    u_next, obs_next = task.observe(nxt, lead_next, k + 1)
+    if k + 1 == task.params.horizon - 1:  # Q_K-1(s', a') = r(s', a'), mu_K-1 = 0
+        want = reward + task.advance(nxt, u_next, np.zeros(n), k + 1)[1]
+    else:
+        want = reward + obs_next[:, 0] - 2.0 * obs_next[:, 1]
+    assert np.allclose(chunk.obs[:, 0, 0].double().numpy(), obs, rtol=1e-6, atol=1e-6)
+    assert np.allclose(y, want, rtol=1e-5, atol=1e-5)
+
+
+def test_ou_noise_recursion_and_reset() -> None:
+    eps = np.random.default_rng(0).standard_normal((6, 2, 3))
+    ou = OUNoise(0.15, 0.5, (2, 3))
+    path = ou.path(eps)
+    x, want = np.zeros((2, 3)), []
+    for e in eps:  # x_t+1 = (1 - theta) x_t + sigma eps_t from x_0 = 0
+        x = 0.85 * x + 0.5 * e
+        want.append(x)
+    assert np.allclose(path, want) and np.array_equal(ou.state, path[-1])
+    ou.reset()
+    assert np.array_equal(ou.state, np.zeros((2, 3)))
+    first, rest = ou.path(eps[:2]), ou.path(eps[2:])  # consecutive calls continue one path
+    assert np.array_equal(np.concatenate([first, rest]), path)
+    ou.reset()
+    assert np.array_equal(ou.path(eps[:1])[0], 0.5 * eps[0])
+
+
 # --- policy files ------------------------------------------------------------------------
 
 
@@ -314,7 +386,23 @@ def test_policy_save_load_round_trip(trained_policy: FHDDPGPolicy, tmp_path) -> 
             loaded.critic_value(k, obs, obs[:, 0]), trained_policy.critic_value(k, obs, obs[:, 0])
         )
     assert loaded.header == trained_policy.header
-    assert json.dumps(loaded.header)
+    header = json.loads(json.dumps(loaded.header))
+    p = _params()
+    assert header == {
+        "ssdp": "P2",
+        "vehicle": 1,
+        "n_vehicles": 2,
+        "horizon": 4,
+        "obs_dim": 4,
+        "actor_hidden": [16, 16],
+        "critic_hidden": [16, 16],
+        "u_bounds": [p.u_min, p.u_max],
+        "reward": [p.alpha, p.beta, p.reward_scale],
+        # P2 columns e_p, e_v, acc, predecessor acc over the default box [m, m/s, m/s^2]
+        "input_scale": pytest.approx([1 / 5, 1 / 3, 1 / 2.6, 1 / 2.6]),
+        "action_input_scale": pytest.approx(1 / 2.6),
+        "config": FHDDPGConfig.from_dict({**TINY, "normalize_inputs": True}).to_dict(),
+    }
 
 
 def test_policy_load_mismatch_and_corruption(trained_policy: FHDDPGPolicy, tmp_path) -> None:
@@ -343,9 +431,6 @@ def test_policy_load_mismatch_and_corruption(trained_policy: FHDDPGPolicy, tmp_p
 
 
 def test_presets_are_valid() -> None:
-    from v2xplatoon.fhddpg import preset
-
-    assert preset("paper") == FHDDPGConfig()
     assert preset("quick").episodes_per_step == 500
     assert preset("smoke", episodes_per_step=3).episodes_per_step == 3
     with pytest.raises(ValueError, match="unknown preset"):
@@ -354,9 +439,7 @@ def test_presets_are_valid() -> None:
 
 @pytest.mark.slow
 def test_quick_preset_within_three_percent_of_lqr_on_p3() -> None:
-    """About 1-2 minutes: the quick preset on P3 x 3 seeds, K = 100 (issue 3 item 7)."""
-    from v2xplatoon.fhddpg import preset
-
+    """About 1-2 minutes: the quick preset on P3 x 3 seeds, K = 100."""
     p = params_mod.two_vehicle()
     trainer = FHDDPGTrainer([(VehicleTask(p, 1, "P3"), s) for s in range(3)], preset("quick"))
     trainer.train()

@@ -1,4 +1,4 @@
-"""FH-DDPG (finite-horizon DDPG, SPEC §4) with batched ensembles, and a DDPG baseline.
+"""FH-DDPG (finite-horizon DDPG, docs/fhddpg.md) with batched ensembles, and a DDPG baseline.
 
 * :class:`FHDDPGConfig` - validated hyper-parameters (paper Table 2 defaults);
 * :class:`FHDDPGTrainer` - backward-induction training of an ensemble of
@@ -9,8 +9,9 @@
 
 from v2xplatoon.fhddpg.config import CONFIG_PRESETS, FHDDPGConfig, preset
 from v2xplatoon.fhddpg.ddpg import DDPGConfig, DDPGPolicy, train_ddpg
+from v2xplatoon.fhddpg.members import Member
 from v2xplatoon.fhddpg.policy import FHDDPGPolicy
-from v2xplatoon.fhddpg.trainer import EvalHook, FHDDPGTrainer, Member, ProgressFn, StepMetrics
+from v2xplatoon.fhddpg.trainer import EvalHook, FHDDPGTrainer, ProgressFn, StepMetrics
 
 __all__ = [
     "CONFIG_PRESETS",

@@ -1,9 +1,9 @@
-"""Typed, frozen, validated FH-DDPG configuration (SPEC §4; paper Table 2).
+"""Typed, frozen, validated FH-DDPG configuration (docs/fhddpg.md; paper Table 2).
 
 Defaults are the paper's Table 2 hyper-parameters with ``E = 5000`` episodes
-per step (Liu2022), i.e. the SPEC-faithful ``paper`` setting. Options beyond
-the paper (``sampling="fresh"``, ``exploration="uniform"``, schedules,
-iterate averaging, ...) are off by default and say so in their docstrings.
+per step (Liu2022), i.e. the ``paper`` setting of docs/fhddpg.md. Options beyond
+the paper (``sampling="fresh"``, ``exploration="uniform"``, schedules, weight
+transfer, input scaling) are off by default and say so in their docstrings.
 Seeds are not part of the config: each ensemble member carries its own.
 """
 
@@ -24,7 +24,6 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "sampling": ("replay", "fresh"),
     "exploration": ("ou", "uniform"),
     "lr_schedule": ("constant", "cosine"),
-    "critic_loss": ("mse", "huber"),
     "device": ("cpu", "cuda"),
     "dtype": ("float32", "bfloat16"),
 }
@@ -57,10 +56,10 @@ class FHDDPGConfig:
     """Scale of the Ornstein-Uhlenbeck exploration noise [m/s^2] (Table 2). >= 0."""
     sampling: str = "replay"
     """``"replay"``: one transition per episode into a replay buffer, minibatches drawn
-    from it (SPEC §4). ``"fresh"``: every update draws a fresh batch of swept start
+    from it (docs/fhddpg.md §3, §6). ``"fresh"``: every update draws a fresh batch of swept start
     states and simulates it, no replay (beyond the paper)."""
     exploration: str = "ou"
-    """Behaviour action: ``"ou"`` = clip(mu_k(s) + OU noise) (SPEC §4; with
+    """Behaviour action: ``"ou"`` = clip(mu_k(s) + OU noise) (docs/fhddpg.md §5; with
     ``sampling="fresh"`` every batch slot runs its own OU process); ``"uniform"`` =
     actions uniform over [u_min, u_max], independent of the actor (beyond the paper)."""
     lr_schedule: str = "constant"
@@ -69,23 +68,10 @@ class FHDDPGConfig:
     """Initialise step k from the trained step k+1 instead of the run's initial weights
     (Liu2022's FH-DDPG-SS idea)."""
     box: StartBox = field(default_factory=StartBox)
-    """Box from which start states are swept (SPEC §4 item 3)."""
-    critic_updates: int = 1
-    """Critic updates per episode (each on its own minibatch) before the actor update;
-    SPEC §4: 1. >= 1."""
-    target_samples: int = 1
-    """Draws of the leader's next input u_0,k+1 averaged in each critic target
-    y = r + Q_k+1(s', mu_k+1(s')); SPEC §4: 1. >= 1."""
-    average_last: float = 0.0
-    """Fraction of each step's episodes over which actor and critic weights are averaged
-    (Polyak/SWA iterate averaging; the average is the trained step). 0 = off. In [0, 1)."""
+    """Box from which start states are swept (docs/fhddpg.md §4)."""
     normalize_inputs: bool = False
     """Scale observations (and the critic's action) to about [-1, 1] by the box and the
     input bounds before the first layer (beyond the paper)."""
-    critic_loss: str = "mse"
-    """Critic regression loss: ``"mse"`` (SPEC §4) or ``"huber"``."""
-    huber_delta: float = 1.0
-    """Transition point of the Huber loss (in units of the scaled return). > 0."""
     eval_every: int = 100
     """Episodes between calls of the evaluation hook while step 0 trains (paper Fig 4:
     100). >= 1."""
@@ -99,8 +85,6 @@ class FHDDPGConfig:
         _int_at_least("episodes_per_step", self.episodes_per_step, 1)
         _int_at_least("batch_size", self.batch_size, 1)
         _int_at_least("buffer_size", self.buffer_size, 1)
-        _int_at_least("critic_updates", self.critic_updates, 1)
-        _int_at_least("target_samples", self.target_samples, 1)
         _int_at_least("eval_every", self.eval_every, 1)
         for name in ("actor_hidden", "critic_hidden"):
             widths = getattr(self, name)
@@ -112,16 +96,12 @@ class FHDDPGConfig:
                 raise ValueError(
                     f"FHDDPGConfig.{name}: needs a non-empty tuple of integers >= 1, got {widths!r}"
                 )
-        for name in ("lr_actor", "lr_critic", "huber_delta"):
+        for name in ("lr_actor", "lr_critic"):
             _positive(name, getattr(self, name))
         if not (_is_real(self.ou_theta) and 0.0 <= self.ou_theta <= 1.0):
             raise ValueError(f"FHDDPGConfig.ou_theta: must be in [0, 1], got {self.ou_theta!r}")
         if not (_is_real(self.ou_sigma) and self.ou_sigma >= 0.0):
             raise ValueError(f"FHDDPGConfig.ou_sigma: must be >= 0, got {self.ou_sigma!r}")
-        if not (_is_real(self.average_last) and 0.0 <= self.average_last < 1.0):
-            raise ValueError(
-                f"FHDDPGConfig.average_last: must be in [0, 1), got {self.average_last!r}"
-            )
         for name, allowed in _CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(
@@ -240,7 +220,7 @@ CONFIG_PRESETS: dict[str, dict[str, Any]] = {
         "eval_every": 10,
     },
 }
-"""Overrides of the defaults by preset name. ``paper``: Table 2, E = 5000, SPEC §4 replay.
+"""Overrides of the defaults by preset name. ``paper``: Table 2, E = 5000, replay (docs/fhddpg.md).
 ``quick``: departs from the paper (fresh swept batches every update, actions uniform over
 the input range for the critic, inputs scaled by the box, cosine learning-rate decay within
 each step, weight transfer, 64-64 networks, E = 500). ``smoke``: tiny, for CI."""

@@ -1,4 +1,4 @@
-"""Standard DDPG baseline: one stationary actor/critic, soft targets (issue 3 item 3).
+"""Standard DDPG baseline: one stationary actor/critic, soft targets (docs/fhddpg.md §13).
 
 What the finite-horizon framework buys is measured against this: the same
 networks, noise and replay as FH-DDPG, but a single actor ``mu(s)`` for every
@@ -24,25 +24,26 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from v2xplatoon.fhddpg.batch_env import group_members
+from v2xplatoon.fhddpg.buffer import ReplayBuffer
+from v2xplatoon.fhddpg.members import Ensemble, Member, ddpg_rng
 from v2xplatoon.fhddpg.networks import (
     EnsembleActor,
     EnsembleCritic,
     Layers,
     actor_forward,
     critic_forward,
-    draw_mlp,
+    draw_initial,
 )
-from v2xplatoon.fhddpg.trainer import Member
+from v2xplatoon.fhddpg.noise import OUNoise
 from v2xplatoon.fhddpg.update import EnsembleUpdate
 from v2xplatoon.sim.params import reject_unknown_keys
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.state import SimState
 from v2xplatoon.sim.task import VehicleTask
 
 __all__ = ["DDPGConfig", "DDPGPolicy", "train_ddpg"]
 
 Array = NDArray[np.float64]
-_TAG_INIT, _TAG_RUN = 0, 2
 
 
 @dataclass(frozen=True)
@@ -158,113 +159,67 @@ def train_ddpg(
 
     Every member plays ``config.episodes`` episodes of ``K`` steps from the paper's
     initial state with its own leader inputs; all randomness comes from
-    ``SeedSequence(seed, spawn_key=(2,))`` (weights: the same initial draw as FH-DDPG).
-    ``progress(episode)`` is called after each episode.
+    :func:`~v2xplatoon.fhddpg.members.ddpg_rng` (weights: the same initial draw as
+    FH-DDPG). ``progress(episode)`` is called after each episode.
     """
-    mem = [m if isinstance(m, Member) else Member(*m) for m in members]
-    if not mem:
-        raise ValueError("members: needs at least one (task, seed) pair")
-    cfg, dev = config, torch.device(config.device)
-    r, horizon = len(mem), mem[0].task.params.horizon
-    if any(m.task.params.horizon != horizon for m in mem):
-        raise ValueError("members: all tasks must share the horizon K")
-    dims = [m.task.obs_dim for m in mem]
-    width = max(dims)
-    bounds = np.array([[m.task.params.u_min, m.task.params.u_max] for m in mem])
-    groups = group_members([m.task for m in mem])
-
-    def nets() -> tuple[EnsembleActor, EnsembleCritic]:
-        return (
-            EnsembleActor(dims, cfg.actor_hidden, bounds[:, 1].tolist(), device=dev),
-            EnsembleCritic(dims, cfg.critic_hidden, device=dev),
-        )
-
-    actor, critic = nets()
-    for i, m in enumerate(mem):
-        seed_state = np.random.SeedSequence(int(m.seed), spawn_key=(_TAG_INIT,))
-        gen = torch.Generator().manual_seed(
-            int(seed_state.generate_state(1, np.uint64)[0]) & (2**63 - 1)
-        )
-        actor.load_member(i, draw_mlp(gen, actor.true_fan_ins(i), actor.widths()))
-        critic.load_member(i, draw_mlp(gen, critic.true_fan_ins(i), critic.widths()))
-    target_actor, target_critic = nets()
-    target_actor.load_state_dict(actor.state_dict())
-    target_critic.load_state_dict(critic.state_dict())
-    engine = EnsembleUpdate(actor, critic, target_actor, target_critic, cfg.lr_actor, cfg.lr_critic)
-    online = [*actor.parameters(), *critic.parameters()]
-    targets = [*target_actor.parameters(), *target_critic.parameters()]
-    rngs = [
-        np.random.default_rng(np.random.SeedSequence(int(m.seed), spawn_key=(_TAG_RUN,)))
-        for m in mem
-    ]
-    cap = cfg.buffer_size
-    buf = {
-        name: torch.zeros(r, cap, w, device=dev)
-        for name, w in (("obs", width), ("next", width), ("action", 1), ("reward", 1), ("cont", 1))
-    }
-    rows = torch.arange(r, device=dev).view(-1, 1)
-    stored = 0
+    ens, cfg, dev = Ensemble.of(members), config, torch.device(config.device)
+    r, horizon, lo, hi = len(ens), ens.horizon, ens.bounds[:, 0], ens.bounds[:, 1]
+    actor = EnsembleActor(ens.obs_dims, cfg.actor_hidden, hi.tolist(), device=dev)
+    critic = EnsembleCritic(ens.obs_dims, cfg.critic_hidden, device=dev)
+    draw_initial(actor, critic, ens.init_generators())
+    engine = EnsembleUpdate(actor, critic, cfg.lr_actor, cfg.lr_critic)
+    rngs = [ddpg_rng(int(m.seed)) for m in ens.members]
+    widths = {"obs": ens.width, "next": ens.width, "action": 1, "reward": 1, "cont": 1}
+    buffer = ReplayBuffer(r, cfg.buffer_size, widths, dev)
+    ou = OUNoise(cfg.ou_theta, cfg.ou_sigma, (r,))
     for episode in range(cfg.episodes):
         lead = np.stack(
-            [m.task.leader.sample(g, 1, horizon + 1)[0] for m, g in zip(mem, rngs, strict=True)]
+            [
+                m.task.leader.sample(g, 1, horizon + 1)[0]
+                for m, g in zip(ens.members, rngs, strict=True)
+            ]
         )  # (R, K+1)
         eps = np.stack([g.standard_normal(horizon) for g in rngs])  # (R, K)
         draws = np.stack([g.random((horizon, cfg.batch_size)) for g in rngs])  # (R, K, B)
-        state = [m.task.initial_state(1) for m in mem]
-        obs = _observe(groups, state, lead[:, 0], 0, width, r)
-        ou = np.zeros(r)
+        ou.reset()
+        noise = ou.path(eps.T)  # (K, R)
+        states = [m.task.initial_state(1) for m in ens.members]
+        inputs, obs = _observe(ens, states, lead[:, 0], 0)
         for k in range(horizon):
-            ou = (1.0 - cfg.ou_theta) * ou + cfg.ou_sigma * eps[:, k]
             x = torch.as_tensor(obs, dtype=torch.float32, device=dev).unsqueeze(1)
-            with torch.inference_mode():
-                mu = actor(x)[:, 0, 0].cpu().double().numpy()
-            action = np.clip(mu + ou, bounds[:, 0], bounds[:, 1])
+            mu = engine.act(x)[:, 0, 0].cpu().double().numpy()
+            action = np.clip(mu + noise[k], lo, hi)
             reward = np.empty(r)
-            for g in groups:
-                for i in g.members:
-                    u, _ = g.task.observe(state[i], lead[i, k : k + 1], k)
-                    state[i], rew, _ = g.task.advance(state[i], u, action[i : i + 1], k)
-                    reward[i] = rew[0]
-            k_next = min(k + 1, horizon - 1)
-            obs_next = _observe(groups, state, lead[:, k + 1], k_next, width, r)
-            pos = stored % cap
+            for i, m in enumerate(ens.members):
+                states[i], rew, _ = m.task.advance(states[i], inputs[i], action[i : i + 1], k)
+                reward[i] = rew[0]
+            inputs, obs_next = _observe(ens, states, lead[:, k + 1], min(k + 1, horizon - 1))
             done = cfg.terminal_at_horizon and k == horizon - 1
-            cont = np.full((r, 1), 0.0 if done else 1.0)
-            for name, val in (
-                ("obs", obs),
-                ("next", obs_next),
-                ("action", action[:, None]),
-                ("reward", reward[:, None]),
-                ("cont", cont),
-            ):
-                buf[name][:, pos] = torch.as_tensor(val, dtype=torch.float32, device=dev)
-            stored += 1
-            obs = obs_next
-            if stored < cfg.learning_starts:
-                continue
-            filled = min(stored, cap)
-            idx = torch.as_tensor(np.floor(draws[:, k] * filled).astype(np.int64), device=dev)
-            s, s2, a, rew_t, cont_t = (
-                buf[n][rows, idx] for n in ("obs", "next", "action", "reward", "cont")
+            buffer.add(
+                obs=obs,
+                next=obs_next,
+                action=action[:, None],
+                reward=reward[:, None],
+                cont=np.full((r, 1), 0.0 if done else 1.0),
             )
-            engine.critic_step(s, a, rew_t + cfg.gamma * cont_t * engine.target_value(s2))
-            engine.actor_step(s)
-            with torch.no_grad():
-                for t, p in zip(targets, online, strict=True):
-                    t.lerp_(p, cfg.tau)
+            obs = obs_next
+            if buffer.stored < cfg.learning_starts:
+                continue
+            b = buffer.sample(draws[:, k])
+            target = b["reward"] + cfg.gamma * b["cont"] * engine.target_value(b["next"])
+            engine.update(b["obs"], b["action"], target)
+            engine.soft_update(cfg.tau)
         if progress is not None:
             progress(episode + 1)
-    out = []
-    for i, m in enumerate(mem):
-        out.append(
-            DDPGPolicy(
-                m.task.ssdp,
-                _unsqueeze(actor.member_layers(i)),
-                _unsqueeze(critic.member_layers(i)),
-                (m.task.params.u_min, m.task.params.u_max),
-            )
+    return [
+        DDPGPolicy(
+            m.task.ssdp,
+            _unsqueeze(actor.member_layers(i)),
+            _unsqueeze(critic.member_layers(i)),
+            (m.task.params.u_min, m.task.params.u_max),
         )
-    return out
+        for i, m in enumerate(ens.members)
+    ]
 
 
 def _unsqueeze(layers: Layers) -> Layers:
@@ -272,11 +227,12 @@ def _unsqueeze(layers: Layers) -> Layers:
 
 
 def _observe(
-    groups: Sequence[Any], state: list[Any], lead: Array, k: int, width: int, r: int
-) -> Array:
-    obs = np.zeros((r, width))
-    for g in groups:
-        for i in g.members:
-            _, o = g.task.observe(state[i], lead[i : i + 1], k)
-            obs[i, : o.shape[1]] = o[0]
-    return obs
+    ens: Ensemble, states: list[SimState], leader_u: Array, k: int
+) -> tuple[list[Array], Array]:
+    """Predecessors decide at ``k``: each member's inputs ``u (1, N)``, padded ``obs (R, D)``."""
+    inputs, obs = [], np.zeros((len(ens), ens.width))
+    for i, m in enumerate(ens.members):
+        u, o = m.task.observe(states[i], leader_u[i : i + 1], k)
+        inputs.append(u)
+        obs[i, : o.shape[1]] = o[0]
+    return inputs, obs

@@ -1,4 +1,4 @@
-"""Ensembles of actor and critic MLPs with stacked weights (issue 3 item 2).
+"""Ensembles of actor and critic MLPs with stacked weights (docs/fhddpg.md §8-9).
 
 ``R`` independent networks are one module: layer weights are ``(R, in, out)``
 and biases ``(R, 1, out)``, applied with one :func:`torch.baddbmm`, so an update
@@ -29,6 +29,7 @@ __all__ = [
     "EnsembleCritic",
     "Layers",
     "draw_mlp",
+    "draw_initial",
     "actor_forward",
     "critic_forward",
     "FINAL_INIT",
@@ -237,3 +238,13 @@ class EnsembleCritic(_EnsembleMLP):
         return critic_forward(
             self.stacked(), obs, action, self.input_scale, self.action_input_scale
         )
+
+
+def draw_initial(
+    actor: EnsembleActor, critic: EnsembleCritic, generators: Sequence[torch.Generator]
+) -> None:
+    """Load every member's initial weights: member ``r``'s actor, then its critic, from
+    ``generators[r]`` (:func:`draw_mlp`'s order)."""
+    for r, gen in enumerate(generators):
+        actor.load_member(r, draw_mlp(gen, actor.true_fan_ins(r), actor.widths()))
+        critic.load_member(r, draw_mlp(gen, critic.true_fan_ins(r), critic.widths()))

@@ -1,9 +1,9 @@
-"""A trained FH-DDPG policy: one actor (and critic) per decision step (issue 3 item 1).
+"""A trained FH-DDPG policy: one actor (and critic) per decision step (docs/fhddpg.md §1).
 
 :class:`FHDDPGPolicy` implements the :class:`~v2xplatoon.sim.rollout.Controller`
 protocol: ``act(obs (B, d), k) -> (B,)`` with numpy in and out on the CPU.
 Step ``K-1`` is the myopic step: ``mu_{K-1} = 0`` and ``Q_{K-1}(s, a) = r(s, a)``
-(SPEC §4 item 1). Weights are stored stacked over steps, ``(K-1, in, out)``.
+(docs/fhddpg.md §2). Weights are stored stacked over steps, ``(K-1, in, out)``.
 
 Files hold ``torch.save`` of plain tensors plus a JSON-able header; loading
 (``weights_only``) checks the format, the shapes against the header and,

@@ -1,4 +1,4 @@
-"""The three pieces of a (FH-)DDPG update for a whole ensemble at once.
+"""The pieces of a (FH-)DDPG update for a whole ensemble at once (docs/fhddpg.md §7, §9).
 
 :class:`EnsembleUpdate` owns an ensemble's online and target networks and one
 Adam per network kind over the stacked parameters. The ensemble loss is the
@@ -10,6 +10,7 @@ would get alone. The trainer, the DDPG baseline and the benchmark share it.
 from __future__ import annotations
 
 import contextlib
+import copy
 from collections.abc import Sequence
 from typing import Any
 
@@ -35,30 +36,27 @@ class EnsembleUpdate:
     Parameters
     ----------
     actor, critic : online networks (trained).
-    target_actor, target_critic : networks used for the critic targets (no gradients).
     lr_actor, lr_critic : base Adam learning rates.
     bf16 : run the matmuls under bfloat16 autocast (weights, Adam and losses stay float32).
-    huber_delta : ``None`` for the squared loss, else the Huber transition point.
+
+    The target networks ``target_actor``, ``target_critic`` (no gradients) start as
+    copies of the online ones; FH-DDPG overwrites them with the trained step ``k+1``,
+    DDPG moves them with :meth:`soft_update`.
     """
 
     def __init__(
         self,
         actor: EnsembleActor,
         critic: EnsembleCritic,
-        target_actor: EnsembleActor,
-        target_critic: EnsembleCritic,
         lr_actor: float,
         lr_critic: float,
         bf16: bool = False,
-        huber_delta: float | None = None,
     ) -> None:
         self.actor, self.critic = actor, critic
-        self.target_actor, self.target_critic = target_actor, target_critic
-        for net in (target_actor, target_critic):
-            net.requires_grad_(False)
+        self.target_actor = copy.deepcopy(actor).requires_grad_(False)
+        self.target_critic = copy.deepcopy(critic).requires_grad_(False)
         self.lr_actor, self.lr_critic = lr_actor, lr_critic
         self.bf16 = bf16
-        self.huber_delta = huber_delta
         self.actor_params = list(actor.parameters())
         self.critic_params = list(critic.parameters())
         self.reset_optimizers()
@@ -95,12 +93,7 @@ class EnsembleUpdate:
         """One critic step on ``(R, B, D), (R, B, 1), (R, B, 1)``; returns loss, mean Q ``(R,)``."""
         with self.autocast():
             q = self.critic(obs, action).float()
-        if self.huber_delta is None:
-            loss = (q - target).square().mean(dim=(1, 2))
-        else:
-            loss = torch.nn.functional.huber_loss(
-                q, target, reduction="none", delta=self.huber_delta
-            ).mean(dim=(1, 2))
+        loss = (q - target).square().mean(dim=(1, 2))
         self.critic_opt.zero_grad(set_to_none=True)
         loss.sum().backward()
         self.critic_opt.step()
@@ -115,3 +108,20 @@ class EnsembleUpdate:
         (-objective.sum()).backward(inputs=self.actor_params)  # no critic weight gradients
         self.actor_opt.step()
         return objective.detach()
+
+    def update(self, obs: Tensor, action: Tensor, target: Tensor) -> Tensor:
+        """One critic step, then one actor step on the same ``obs`` (docs/fhddpg.md §7).
+
+        Returns ``(3, R)``: critic loss, actor objective and mean ``Q(s, a)`` per member.
+        """
+        loss, q_mean = self.critic_step(obs, action, target)
+        objective = self.actor_step(obs)
+        return torch.stack([loss, objective, q_mean])
+
+    @torch.no_grad()
+    def soft_update(self, tau: float) -> None:
+        """Polyak-average the targets: ``target <- (1 - tau) target + tau online``."""
+        online = [*self.actor.parameters(), *self.critic.parameters()]
+        targets = [*self.target_actor.parameters(), *self.target_critic.parameters()]
+        for t, p in zip(targets, online, strict=True):
+            t.lerp_(p, tau)

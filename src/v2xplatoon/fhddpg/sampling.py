@@ -1,0 +1,195 @@
+"""The transitions of one FH-DDPG step for a whole ensemble (docs/fhddpg.md §3-5, §7).
+
+One DDPG-FT episode of step ``k`` gives every member ``T`` transitions
+(``T = 1`` with replay, one minibatch with ``sampling="fresh"``) from start
+states swept from the box, through the simulator's coordinated step
+(:meth:`VehicleTask.observe` / :meth:`VehicleTask.advance`)::
+
+    s = observe(sample_start(box), u_0,k, k)      a = clip(mu_k(s) + OU) or uniform
+    s', r = advance(s, a, k); observe(s', u_0,k+1, k+1)
+    y = r + Q_k+1(s', mu_k+1(s'))                  (k+1 = K-1: y = r + r(s', 0))
+
+Because the targets are frozen within a step, ``y`` is computed once, when the
+transition is generated. Randomness is drawn a chunk of episodes at a time
+(the chunk length depends on the config only), per member in a fixed order:
+start states, ``u_0,k``, ``u_0,k+1``, behaviour noise, minibatch uniforms.
+Members of one :class:`~v2xplatoon.fhddpg.members.Group` are simulated in one
+call, their rows ordered ``(episode, member, t)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor
+
+from v2xplatoon.fhddpg.config import FHDDPGConfig
+from v2xplatoon.fhddpg.members import Ensemble
+from v2xplatoon.fhddpg.noise import OUNoise
+from v2xplatoon.sim.state import SimState, map_arrays
+
+__all__ = ["Chunk", "Episode", "Sampler"]
+
+Array = NDArray[np.float64]
+Net = Callable[[Tensor], Tensor]
+"""Stacked observations ``(R, B, D)`` -> ``(R, B, 1)`` (an actor, or ``Q'(s', mu'(s'))``)."""
+
+_CHUNK_ROWS = 4096
+"""Transitions drawn per chunk; fixed so the draws never depend on R."""
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """Pre-drawn randomness and start observations of ``n`` consecutive episodes."""
+
+    n: int
+    states: list[SimState]
+    """Per group: start states, rows ``(episode, member, t)``."""
+    inputs: list[Array]
+    """Per group: inputs ``u (rows, N)`` after the predecessors decided at ``k``."""
+    obs: Tensor
+    """``(n, R, T, D)`` padded start observations on the training device."""
+    leader_next: Array
+    """``(n, R, T)`` the leader's inputs ``u_0,k+1`` [m/s^2] for the targets."""
+    noise: Array
+    """``(n, R, T)``: standard normals (``ou``) or the actions themselves (``uniform``)."""
+    minibatch: Array | None
+    """``(n, R, B)`` uniforms in [0, 1) for the replay minibatch rows (replay only)."""
+
+
+class Episode(NamedTuple):
+    """One episode's transitions of every member, on the training device."""
+
+    obs: Tensor
+    """``(R, T, D)`` padded observations ``s``."""
+    action: Tensor
+    """``(R, T, 1)`` behaviour actions [m/s^2] (clipped)."""
+    target: Tensor
+    """``(R, T, 1)`` critic targets ``y``."""
+    minibatch: Array | None
+    """``(R, B)`` uniforms for the replay minibatch rows (replay only)."""
+
+
+class Sampler:
+    """Draws and simulates the episodes of FH-DDPG steps for ``ensemble`` under ``config``."""
+
+    def __init__(self, ensemble: Ensemble, config: FHDDPGConfig, device: torch.device) -> None:
+        self.ensemble, self.config, self.device = ensemble, config, device
+        self.per_episode = 1 if config.sampling == "replay" else config.batch_size
+        """Transitions T per member and episode."""
+        self.chunk_len = max(1, min(config.episodes_per_step, _CHUNK_ROWS // self.per_episode))
+
+    def episodes(
+        self, rngs: Sequence[np.random.Generator], k: int, actor: Net, target_value: Net
+    ) -> Iterator[Episode]:
+        """The ``E`` episodes of step ``k``, drawn from the members' ``rngs``.
+
+        Lazy: with OU exploration the behaviour action of episode ``e`` is taken by
+        ``actor`` when the episode is requested, i.e. after the updates of episodes ``< e``.
+        """
+        cfg, e_total = self.config, self.config.episodes_per_step
+        ou = OUNoise(cfg.ou_theta, cfg.ou_sigma, (len(self.ensemble), self.per_episode))
+        for first in range(0, e_total, self.chunk_len):
+            chunk = self.draw(rngs, min(self.chunk_len, e_total - first), k)
+            if cfg.exploration == "uniform":  # actions known up front: simulate the chunk at once
+                targets = self.targets(chunk, slice(0, chunk.n), chunk.noise, k, target_value)
+                for c in range(chunk.n):
+                    yield self._episode(chunk, c, chunk.noise[c], targets[c])
+                continue
+            noise = ou.path(chunk.noise)
+            for c in range(chunk.n):
+                action = self.behaviour(actor(chunk.obs[c]), noise[c])
+                target = self.targets(chunk, slice(c, c + 1), action[None], k, target_value)
+                yield self._episode(chunk, c, action, target[0])
+
+    def behaviour(self, mu: Tensor, noise: Array) -> Array:
+        """``clip(mu_k(s) + noise)`` as ``(R, T)`` numpy from actions ``mu (R, T, 1)``."""
+        a = mu[..., 0].cpu().double().numpy() + noise
+        return np.clip(a, self.ensemble.bounds[:, :1], self.ensemble.bounds[:, 1:])
+
+    def _episode(self, chunk: Chunk, c: int, action: Array, target: Tensor) -> Episode:
+        act = torch.as_tensor(action, dtype=torch.float32, device=self.device)
+        minibatch = None if chunk.minibatch is None else chunk.minibatch[c]
+        return Episode(chunk.obs[c], act.unsqueeze(-1), target.unsqueeze(-1), minibatch)
+
+    def draw(self, rngs: Sequence[np.random.Generator], n: int, k: int) -> Chunk:
+        """Draw ``n`` episodes of randomness per member (fixed order) and observe the starts."""
+        cfg, ens, per_ep = self.config, self.ensemble, self.per_episode
+        r = len(ens)
+        starts: list[SimState] = []
+        lead, lead_next, noise = (np.empty((n, r, per_ep)) for _ in range(3))
+        minibatch = np.empty((n, r, cfg.batch_size)) if cfg.sampling == "replay" else None
+        for i, (member, rng) in enumerate(zip(ens.members, rngs, strict=True)):
+            task = member.task
+            starts.append(task.sample_start(rng, n * per_ep, cfg.box))
+            lead[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
+            lead_next[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
+            if cfg.exploration == "uniform":
+                lo, hi = ens.bounds[i]
+                noise[:, i] = rng.uniform(lo, hi, size=(n, per_ep))
+            else:
+                noise[:, i] = rng.standard_normal((n, per_ep))
+            if minibatch is not None:
+                minibatch[:, i] = rng.random((n, cfg.batch_size))
+        obs = np.zeros((n, r, per_ep, ens.width))
+        states, inputs = [], []
+        for g in ens.groups:
+            idx = list(g.members)
+            state = _stack_members([starts[i] for i in idx], n, per_ep)
+            u, o = g.task.observe(state, lead[:, idx].reshape(-1), k)
+            obs[:, idx, :, : o.shape[1]] = o.reshape(n, len(idx), per_ep, -1)
+            states.append(state)
+            inputs.append(u)
+        obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        return Chunk(n, states, inputs, obs_t, lead_next, noise, minibatch)
+
+    def targets(
+        self, chunk: Chunk, episodes: slice, actions: Array, k: int, target_value: Net
+    ) -> Tensor:
+        """Simulate ``episodes`` of ``chunk`` with ``actions (n, R, T)``; targets ``y (n, R, T)``.
+
+        ``target_value`` is ``Q_k+1(s', mu_k+1(s'))``; it is not called when step
+        ``k+1 = K-1`` is the myopic one (docs/fhddpg.md §2).
+        """
+        ens = self.ensemble
+        c0, c1 = episodes.start, episodes.stop
+        n, r, per_ep = c1 - c0, len(ens), actions.shape[-1]
+        myopic = k + 1 == ens.horizon - 1
+        reward = np.empty((n, r, per_ep))
+        last_reward = np.zeros((n, r, per_ep))  # r(s', 0) when k+1 = K-1
+        next_obs = None if myopic else np.zeros((r, n, per_ep, ens.width))
+        for g, start, u in zip(ens.groups, chunk.states, chunk.inputs, strict=True):
+            idx, size = list(g.members), len(g.members) * per_ep
+            rows = slice(c0 * size, c1 * size)
+            state = map_arrays(lambda f: f[rows], start)  # noqa: B023
+            nxt, rew, _ = g.task.advance(state, u[rows], actions[:, idx].reshape(-1), k)
+            reward[:, idx] = rew.reshape(n, len(idx), per_ep)
+            u_next, o = g.task.observe(nxt, chunk.leader_next[c0:c1][:, idx].reshape(-1), k + 1)
+            if next_obs is None:  # Q_K-1(s', a') = r(s', a') and mu_K-1 = 0
+                _, r_next, _ = g.task.advance(nxt, u_next, np.zeros(n * size), k + 1)
+                last_reward[:, idx] = r_next.reshape(n, len(idx), per_ep)
+            else:
+                o = o.reshape(n, len(idx), per_ep, -1).transpose(1, 0, 2, 3)
+                next_obs[idx, ..., : o.shape[-1]] = o
+        y = torch.as_tensor(reward + last_reward, dtype=torch.float32, device=self.device)
+        if next_obs is not None:
+            s2 = torch.as_tensor(
+                next_obs.reshape(r, -1, ens.width), dtype=torch.float32, device=self.device
+            )
+            y = y + target_value(s2).view(r, n, per_ep).transpose(0, 1)
+        return y
+
+
+def _stack_members(states: list[SimState], n: int, per_ep: int) -> SimState:
+    """Member states ``(n*T, ...)`` each -> one state with rows ``(episode, member, t)``."""
+
+    def stack(*parts: Array) -> Array:
+        arr = np.stack([p.reshape(n, per_ep, *p.shape[1:]) for p in parts], axis=1)
+        return arr.reshape(n * len(parts) * per_ep, *arr.shape[3:])
+
+    return map_arrays(stack, *states)
