@@ -1,17 +1,17 @@
-"""Optimal-control references: exact linear-platoon moments, LQR-full, optimal linear, MPC, CACC,
-exact eq38 (issue 5 items 3-4, issue 4)."""
+"""Optimal-control references (docs/references.md): exact linear-platoon moments, LQR-full,
+optimal linear feedback, MPC, CACC, the controller registry and exact eq38."""
 
-import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from scipy import optimize
 
-import v2xplatoon.control as vc
 from v2xplatoon.control import cacc, linear_platoon, lqr, lqr_full, mpc, optimal_linear
 from v2xplatoon.control import value_of_information as voi
-from v2xplatoon.control.registry import CONTROLLERS, make_controller
+from v2xplatoon.control.registry import CONTROLLERS, make_controller, register_controller
 from v2xplatoon.sim import leader, params, rollout
 from v2xplatoon.sim.ssdp import get_ssdp
 
@@ -98,12 +98,17 @@ def test_non_linear_controller_is_rejected():
 # ----------------------------------------------------------------- LQR on full information
 
 
-def test_riccati_tv_matches_time_invariant_riccati():
+def test_riccati_time_varying_form_equals_time_invariant_form():
     a, b, q, r = lqr.follower_model(params.two_vehicle(), 1)
     g1, p1 = lqr.riccati(a, b, q, r, 50)
-    g2, p2 = lqr_full.riccati_tv(np.repeat(a[None], 50, 0), np.repeat(b[None], 50, 0), q, r)
-    np.testing.assert_allclose(g2, g1, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(p2, p1, rtol=1e-12, atol=1e-12)
+    g2, p2 = lqr.riccati(np.repeat(a[None], 50, 0), np.repeat(b[None], 50, 0), q, r)
+    assert g1.shape == (50, 1, 5) and p1.shape == (51, 5, 5)
+    np.testing.assert_array_equal(g2, g1)  # the same recursion, the same operations
+    np.testing.assert_array_equal(p2, p1)
+    with pytest.raises(ValueError, match="horizon"):
+        lqr.riccati(a, b, q, r)
+    with pytest.raises(ValueError, match="horizon"):
+        lqr.riccati(np.repeat(a[None], 50, 0), np.repeat(b[None], 50, 0), q, r, 40)
 
 
 def test_lqr_full_on_p3_is_the_two_vehicle_lqr():
@@ -119,7 +124,7 @@ def test_p5_lqr_beats_lqr_p4_in_exact_expectation():
     p5 = {**ctrls, 4: lqr_full.lqr_full_controller(p, 4, "P5", ctrls)}
     best = linear_platoon.expected_returns(p, p5)[4]
     assert best > base
-    assert 0.01 < (best - base) / abs(base) < 0.06  # issue note: about 3 %
+    assert 0.01 < (best - base) / abs(base) < 0.06  # about 3 % (docs/references.md §2)
     # optimal over every linear P5 policy: perturbing the gains never helps
     prob = optimal_linear.design_problem(p, 4, "P5", ctrls)
     _, grad = optimal_linear.cost_and_gradient(prob, p5[4].gains)
@@ -177,7 +182,7 @@ def test_optimal_linear_p1_between_lqr_on_p1_and_p3():
     p1_lqr = linear_platoon.expected_returns(p, {1: lqr.lqr_controller(p, 1, "P1")})[1]
     assert res.initial_return == pytest.approx(p1_lqr, rel=1e-12)
     assert p1_lqr < res.expected_return < p3
-    assert 0.002 < p3 - res.expected_return < 0.008  # issue note: about 0.005 at sigma = 1
+    assert 0.002 < p3 - res.expected_return < 0.008  # about 0.005 at sigma = 1
     ctrl = optimal_linear.optimal_linear_controller(p, 1, "P1", {}, 1.0)
     assert linear_platoon.expected_returns(p, {1: ctrl})[1] == pytest.approx(res.expected_return)
     assert optimal_linear.optimal_linear_gains(p, 1, "P1", {}, 1.0) is res  # cached
@@ -245,7 +250,7 @@ def test_mpc_box_qp_matches_scipy_and_respects_bounds():
 
 @pytest.mark.slow
 def test_long_horizon_mpc_reaches_the_constrained_deterministic_optimum():
-    # SPEC §6: at sigma = 0 the constrained optimum equals clipped LQR's -1.834
+    # docs/model.md §12: at sigma = 0 the constrained optimum equals clipped LQR's -1.834
     p = params.two_vehicle()
     ret = rollout.rollout(
         p, {1: mpc.mpc_controller(p, 1, "P3", p.horizon)}, np.zeros((1, p.horizon))
@@ -306,9 +311,39 @@ def test_cacc_is_linear_and_its_exact_value_matches_monte_carlo():
 # ----------------------------------------------------------------- registry
 
 
-def test_controllers_registered_on_import():
-    assert vc.lqr_full is lqr_full
-    assert {"lqr-full", "optimal-linear", "mpc", "cacc", "cacc-plf"} <= set(CONTROLLERS)
+BUILTIN = ["cacc", "cacc-plf", "lqr", "lqr-full", "mpc", "optimal-linear", "zero"]
+
+
+def test_registry_lists_every_builtin_without_importing_other_modules():
+    # a fresh interpreter: nothing may depend on which modules happen to be imported
+    code = "from v2xplatoon.control.registry import CONTROLLERS; print(sorted(CONTROLLERS))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == str(BUILTIN)
+    assert set(BUILTIN) <= set(CONTROLLERS)
+
+
+def test_register_controller_adds_a_user_factory():
+    p = params.two_vehicle()
+
+    def factory(params, vehicle, ssdp, context):
+        return lqr.LinearController(ssdp, vehicle, np.full((params.horizon, 3), context["g"]))
+
+    assert register_controller("test-constant", "a test gain", factory) is factory
+    try:
+        assert CONTROLLERS["test-constant"] == (factory, "a test gain")
+        ctrl = make_controller("test-constant", p, 1, get_ssdp("P1"), {"g": -0.5})
+        np.testing.assert_array_equal(ctrl.act(np.ones((2, 3)), 0), [1.5, 1.5])
+        with pytest.raises(ValueError, match="already registered"):
+            register_controller("test-constant", "again", factory)
+        with pytest.raises(ValueError, match="already registered"):
+            register_controller("lqr", "shadowing a built-in", factory)
+    finally:
+        del CONTROLLERS["test-constant"]
+    with pytest.raises(ValueError, match="unknown controller 'test-constant'"):
+        make_controller("test-constant", p, 1, get_ssdp("P1"))
+
+
+def test_builtin_controllers_act_on_their_ssdp():
     p = params.paper_platoon()
     ctx = {"others": _p4_platoon(p), "leader_std": 1.0}
     for name, ssdp in [
@@ -376,4 +411,6 @@ def test_eq38_matches_regression_on_simulated_samples_and_chain_rule():
     vt = voi.exact_value_of_information(p, ctrls, 4, "TPF", "P5")
     vtl = voi.exact_value_of_information(p, ctrls, 4, "TPLF", "P5")
     assert np.all(v4 >= vt - 1e-12) and np.all(vt >= vtl - 1e-12)  # forced by the chain rule
-    assert json.dumps(v4.tolist())  # finite, plain floats
+    assert np.all(np.isfinite(v4))  # every predecessor observes an input: no exact prediction
+    assert v4[50] == pytest.approx(1.040, abs=1e-3)  # value_of_information's module doc
+    assert np.all(v4[-2:] == 0.0)  # the last two LQR steps have zero gains: u_3 is known

@@ -1,4 +1,4 @@
-"""LQR reference: the SPEC's sanity numbers and the optimality of the Riccati gains."""
+"""LQR reference: docs/model.md §12's sanity values and the optimality of the Riccati gains."""
 
 import numpy as np
 import pytest
@@ -20,7 +20,7 @@ def test_two_vehicle_clipped_lqr_deterministic_score():
 def test_two_vehicle_lqr_scale_and_ordering():
     p = params.two_vehicle()
     r = {s: _score(p, s, 1.0).returns for s in ("P1", "P2", "P3")}
-    assert -1.87 < r["P3"].mean() < -1.82  # SPEC §2: about -1.83 to -1.86
+    assert -1.87 < r["P3"].mean() < -1.82  # docs/model.md §12: about -1.83 to -1.86
     # paired on common episodes: more information does not hurt the LQR family here
     assert (r["P3"] - r["P2"]).mean() > 0 and (r["P2"] - r["P1"]).mean() > 0
 

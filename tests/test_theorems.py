@@ -1,4 +1,4 @@
-"""Numerical checks of Lemmas 1-3 and the DRL-to-reference gap (issue 5 item 4)."""
+"""Numerical checks of Lemmas 1-3 and the DRL-to-reference gap (docs/references.md §7)."""
 
 import json
 
@@ -54,7 +54,12 @@ def test_reference_gap_is_paired():
     assert gap.gap.mean == pytest.approx(-0.01)
     assert gap.gap.high - gap.gap.low < 1e-12  # common episodes: no sampling noise left
     assert gap.relative == pytest.approx(-0.01 / abs(ref.mean()))
-    assert json.dumps(gap.to_dict())
+    d = json.loads(json.dumps(gap.to_dict()))
+    assert set(d) == {"gap", "drl", "reference", "exact_reference", "relative"}
+    assert d["gap"] == gap.gap.to_dict() and d["gap"]["mean"] == pytest.approx(-0.01)
+    assert d["drl"]["mean"] == pytest.approx(ref.mean() - 0.01)
+    assert d["reference"]["mean"] == pytest.approx(ref.mean())
+    assert d["exact_reference"] == -1.8 and d["relative"] == gap.relative
 
 
 def test_unknown_lemma_is_rejected():

@@ -1,4 +1,4 @@
-"""Estimators of eq38 against the exact value for a platoon of linear controllers (issue 4).
+"""Estimators of eq38 against the exact value for a platoon of linear controllers.
 
 Predecessors 1-3 of vehicle 4 in the paper platoon run clipped LQR(P4). For a Gaussian
 leader and no clipping, ``u_{3,k+1}`` and the V2X information at step ``k`` are jointly
@@ -143,7 +143,7 @@ def test_knn_is_biased_low_when_the_value_is_large(
     samples: avoi.VoISamples, exact: dict[str, np.ndarray]
 ) -> None:
     # KSG in dy = 14 (P4: nothing conditioned) or dy = 10 given dz = 4 (PLF) is biased
-    # low (SPEC §5); here it recovers about 1/6 of P4's 1 nat and half of PLF's 0.18.
+    # low (docs/ssdps.md §8); here it recovers about 1/6 of P4's 1 nat and half of PLF's 0.18.
     for pm, steps in (("P4", [30, 80]), ("PLF", [50, 80])):
         res = avoi.value_of_information(samples, [pm], method="knn", shuffles=1, steps=steps)
         knn, truth = res.values[pm], exact[pm][steps]

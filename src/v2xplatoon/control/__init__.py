@@ -1,78 +1,18 @@
-"""Optimal-control references (SPEC §6, issue 5): exact linear-platoon analysis, LQR for
-full-information SSDPs, optimal linear feedback, MPC, CACC, lemma checks and exact eq38.
+"""Optimal-control references beyond the paper (docs/references.md).
 
-Importing this package registers the controllers ``lqr-full``, ``optimal-linear``,
-``mpc``, ``cacc`` and ``cacc-plf`` in :data:`v2xplatoon.control.registry.CONTROLLERS`.
+Modules (import them directly; this package imports nothing on its own):
+
+* :mod:`~v2xplatoon.control.lqr`: the Riccati recursion, clipped finite-horizon LQR
+  on the predecessor-follower state, :class:`~v2xplatoon.control.lqr.LinearController`;
+* :mod:`~v2xplatoon.control.lqr_full`: exact LQR for full-information SSDPs (P5, P6)
+  given linear other followers;
+* :mod:`~v2xplatoon.control.optimal_linear`: optimal linear time-varying feedback
+  for partial-information SSDPs;
+* :mod:`~v2xplatoon.control.mpc`: certainty-equivalent constrained MPC;
+* :mod:`~v2xplatoon.control.cacc`: classical CACC and its string stability;
+* :mod:`~v2xplatoon.control.linear_platoon`: exact moments and expected returns of a
+  platoon of linear controllers;
+* :mod:`~v2xplatoon.control.theorems`: numerical checks of Lemmas 1-3;
+* :mod:`~v2xplatoon.control.value_of_information`: exact eq38 for linear platoons;
+* :mod:`~v2xplatoon.control.registry`: the controllers selectable by name.
 """
-
-from v2xplatoon.control import (
-    cacc,
-    linear_platoon,
-    lqr_full,
-    mpc,
-    optimal_linear,
-    theorems,
-    value_of_information,
-)
-from v2xplatoon.control.cacc import (
-    CACCGains,
-    cacc_controller,
-    closed_loop_poles,
-    string_stability_peak,
-    string_stability_tf,
-)
-from v2xplatoon.control.linear_platoon import (
-    ClosedLoop,
-    Moments,
-    closed_loop,
-    expected_returns,
-    expected_rewards,
-    leader_moments,
-    propagate,
-)
-from v2xplatoon.control.lqr_full import lqr_full_controller, lqr_full_gains, riccati_tv
-from v2xplatoon.control.mpc import MPCController, mpc_controller
-from v2xplatoon.control.optimal_linear import optimal_linear_controller, optimal_linear_gains
-from v2xplatoon.control.theorems import (
-    TheoremResult,
-    check_theorems,
-    reference_controller,
-    reference_gap,
-    reference_returns,
-)
-from v2xplatoon.control.value_of_information import exact_value_of_information
-
-__all__ = [
-    "CACCGains",
-    "ClosedLoop",
-    "MPCController",
-    "Moments",
-    "TheoremResult",
-    "cacc",
-    "cacc_controller",
-    "check_theorems",
-    "closed_loop",
-    "closed_loop_poles",
-    "exact_value_of_information",
-    "expected_returns",
-    "expected_rewards",
-    "leader_moments",
-    "linear_platoon",
-    "lqr_full",
-    "lqr_full_controller",
-    "lqr_full_gains",
-    "mpc",
-    "mpc_controller",
-    "optimal_linear",
-    "optimal_linear_controller",
-    "optimal_linear_gains",
-    "propagate",
-    "reference_controller",
-    "reference_gap",
-    "reference_returns",
-    "riccati_tv",
-    "string_stability_peak",
-    "string_stability_tf",
-    "theorems",
-    "value_of_information",
-]

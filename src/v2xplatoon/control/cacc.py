@@ -1,4 +1,4 @@
-r"""Classical linear CACC (issue 5 item 3, SPEC §6): PD on the spacing error plus feed-forward.
+r"""Classical linear CACC (docs/references.md §5): PD on the spacing error plus feed-forward.
 
 PF law of follower ``i`` (static version of the CACC of Ploeg et al. 2011,
 "Design and experimental evaluation of cooperative adaptive cruise control",
@@ -31,17 +31,13 @@ time or for the simulator's forward-Euler model (``s -> (z - 1) / T``).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from v2xplatoon.control.lqr import LinearController
-from v2xplatoon.control.registry import register_controller
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
@@ -83,6 +79,9 @@ class CACCGains:
 
 PLOEG_2011 = CACCGains()
 """``k_p = 0.2, k_d = 0.7, k_ff = 1`` (Ploeg et al. 2011)."""
+
+PLF_DEFAULT = CACCGains(k_ff=0.5, k_leader=0.5)
+"""PLF variant: the feed-forward split equally between predecessor and leader (our choice)."""
 
 
 def cacc_gain_vector(
@@ -193,31 +192,3 @@ def closed_loop_poles(
     k = np.array([gains.k_p, gains.k_d, -gains.k_d * h])  # u = k @ [e_p, e_v, acc] + ff
     a_cl = a + np.outer([0.0, 0.0, t / tau], k)
     return np.linalg.eigvals(a_cl).astype(np.complex128)
-
-
-PLF_DEFAULT = CACCGains(k_ff=0.5, k_leader=0.5)
-"""PLF variant: the feed-forward split equally between predecessor and leader (our choice)."""
-
-
-@register_controller(
-    "cacc",
-    "classical PF CACC: PD on the spacing error + predecessor input "
-    "feed-forward, Ploeg et al. 2011 gains (context 'cacc_gains')",
-)
-def _cacc_factory(
-    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
-) -> Controller:
-    return cacc_controller(params, vehicle, ssdp, context.get("cacc_gains", PLOEG_2011))
-
-
-@register_controller(
-    "cacc-plf",
-    "PLF CACC: as 'cacc' with the feed-forward split between "
-    "predecessor and leader input (needs u of the leader, e.g. PLF)",
-)
-def _cacc_plf_factory(
-    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
-) -> Controller:
-    if (0, "u") not in ssdp.columns(vehicle, params.n_vehicles):
-        raise ValueError(f"cacc-plf: ssdp {ssdp.name} does not observe the leader's input u[0]")
-    return cacc_controller(params, vehicle, ssdp, context.get("cacc_gains", PLF_DEFAULT))

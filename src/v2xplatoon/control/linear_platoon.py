@@ -1,4 +1,4 @@
-r"""Exact moments of a platoon whose followers all run linear feedback (issue 5 item 3).
+r"""Exact moments of a platoon whose followers all run linear feedback (docs/references.md §6).
 
 When every follower applies ``u_j,k = -g_j,k . obs_j,k`` (a
 :class:`~v2xplatoon.control.lqr.LinearController`, clipping ignored) the closed loop is
@@ -15,7 +15,7 @@ and the closed-loop state of step ``k`` is ``X_k = [s_k, u_0,k]`` (``n_x = n_s +
 In the coordinated decision order (paper Sec. IV-B) follower ``j`` may observe
 the step-``k`` inputs of its predecessors, so its input is built recursively:
 ``u_k = U_k X_k`` with ``U_k`` from :func:`input_map`, and the Euler step
-(eq30, eq4, SPEC §1) is ``s_{k+1} = A s_k + B u_k = F_k X_k``.
+(eq30, eq4, docs/model.md §4) is ``s_{k+1} = A s_k + B u_k = F_k X_k``.
 
 Moments
 -------
@@ -90,7 +90,7 @@ def state_index(n_vehicles: int) -> dict[tuple[int, str], int]:
 
 
 def platoon_matrices(params: PlatoonParams) -> tuple[Array, Array]:
-    """Forward-Euler platoon model ``s_{k+1} = A s_k + B u_k`` (eq30, eq4, SPEC §1).
+    """Forward-Euler platoon model ``s_{k+1} = A s_k + B u_k`` (eq30, eq4, docs/model.md §4).
 
     Returns
     -------

@@ -1,4 +1,4 @@
-"""Finite-horizon LQR references (SPEC §6).
+"""Finite-horizon LQR references (docs/references.md §1).
 
 The follower's error dynamics are linear and the reward (eq13) quadratic, so
 for the predecessor-follower information structure (P2, P3, and P4 in the
@@ -22,13 +22,15 @@ from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
-    "default_controllers",
-    "riccati",
-    "follower_model",
-    "LinearController",
-    "lqr_gains",
-    "lqr_controller",
     "FOLLOWER_COLUMNS",
+    "LinearController",
+    "default_controllers",
+    "embed_gains",
+    "follower_model",
+    "follower_positions",
+    "lqr_controller",
+    "lqr_gains",
+    "riccati",
 ]
 
 Array = NDArray[np.float64]
@@ -37,27 +39,52 @@ FOLLOWER_COLUMNS = ("e_p@0", "e_v@0", "acc@0", "acc@-1", "u@-1")
 """Augmented-state layout: own errors/acc, then predecessor acc and input (offsets rel. to i)."""
 
 
-def riccati(a: Array, b: Array, q: Array, r: Array, horizon: int) -> tuple[Array, Array]:
-    """Backward Riccati recursion for ``min E sum_{k<K} z'Qz + u'Ru``, ``z' = Az + Bu + w``.
+def riccati(
+    a: Array, b: Array, q: Array, r: Array, horizon: int | None = None
+) -> tuple[Array, Array]:
+    r"""Backward Riccati recursion of the finite-horizon LQ problem.
+
+    .. math::
+
+        \min\ E \sum_{k<K} z_k' Q z_k + u_k' R u_k, \qquad
+        z_{k+1} = A_k z_k + B_k u_k + w_k,
+
+    with zero-mean noise ``w_k`` independent of the past. The one recursion of
+    the package: the augmented predecessor-follower model (:func:`lqr_gains`,
+    time-invariant) and the full-information model of
+    :mod:`~v2xplatoon.control.lqr_full` (time-varying) both call it.
 
     Parameters
     ----------
-    a : (n, n), b : (n, m), q : (n, n) PSD, r : (m, m) PD, horizon : K.
+    a : (K, n, n) time-varying ``A_k``, or (n, n) for a time-invariant model.
+    b : (K, n, m) or (n, m), with the same number of dimensions as ``a``.
+    q : (n, n) PSD state cost; r : (m, m) PD input cost.
+    horizon : K; required for a time-invariant model, else ``a.shape[0]`` (may be given).
 
     Returns
     -------
     gains : (K, m, n) with the optimal ``u_k = -gains[k] @ z_k``;
-    cost : (K+1, n, n) cost-to-go matrices, ``cost[K] = 0``.
-    Additive zero-mean noise does not change the gains (certainty equivalence).
+    cost : (K+1, n, n) cost-to-go matrices, ``E[cost from k] = z_k' cost[k] z_k + const``,
+    ``cost[K] = 0``. The noise does not change the gains (certainty equivalence).
     """
-    n, m = b.shape
+    if a.ndim != b.ndim or a.ndim not in (2, 3):
+        raise ValueError(f"riccati: a and b must both be 2-D or 3-D, got {a.shape}, {b.shape}")
+    if a.ndim == 2:
+        if horizon is None:
+            raise ValueError("riccati: horizon is required for a time-invariant (2-D) model")
+        a = np.broadcast_to(a, (horizon, *a.shape))
+        b = np.broadcast_to(b, (horizon, *b.shape))
+    elif horizon is not None and horizon != a.shape[0]:
+        raise ValueError(f"riccati: horizon {horizon} != a.shape[0] = {a.shape[0]}")
+    horizon, n, _ = a.shape
+    m = b.shape[2]
     gains = np.zeros((horizon, m, n))
     cost = np.zeros((horizon + 1, n, n))
     p = np.zeros((n, n))
     for k in range(horizon - 1, -1, -1):
-        bp = b.T @ p
-        gain = np.linalg.solve(r + bp @ b, bp @ a)
-        p = q + a.T @ p @ (a - b @ gain)
+        bp = b[k].T @ p
+        gain = np.linalg.solve(r + bp @ b[k], bp @ a[k])
+        p = q + a[k].T @ p @ (a[k] - b[k] @ gain)
         p = 0.5 * (p + p.T)
         gains[k] = gain
         cost[k] = p
@@ -95,9 +122,10 @@ def follower_model(params: PlatoonParams, vehicle: int) -> tuple[Array, Array, A
 
 @dataclass(frozen=True)
 class LinearController:
-    """Time-varying linear feedback ``u_k = clip(-gains[k] @ obs + offset[k])`` on an SSDP.
+    """Time-varying linear feedback ``u_k = clip(-gains[k] @ obs_k, u_min, u_max)`` on an SSDP.
 
-    ``gains`` is ``(K, dim)`` in the SSDP's observation layout for ``vehicle``.
+    ``gains`` is ``(K, dim)`` in the SSDP's observation layout for ``vehicle``;
+    past the last row the last gains are reused. Bounds in m/s^2.
     """
 
     ssdp: SSDP
@@ -120,18 +148,30 @@ def lqr_gains(params: PlatoonParams, vehicle: int) -> Array:
     return gains[:, 0, :]
 
 
+def follower_positions(layout: list[tuple[int, str]], vehicle: int) -> list[tuple[int, int]]:
+    """Pairs ``(c, p)``: model coordinate ``FOLLOWER_COLUMNS[c]`` is column ``p`` of ``layout``.
+
+    ``layout`` is an SSDP's column layout (:meth:`~v2xplatoon.sim.ssdp.SSDP.columns`);
+    model coordinates it does not observe are left out.
+    """
+    out = []
+    for c, name in enumerate(FOLLOWER_COLUMNS):
+        q, off = name.split("@")
+        key = (vehicle + int(off), q)
+        if key in layout:
+            out.append((c, layout.index(key)))
+    return out
+
+
 def embed_gains(gains: Array, layout: list[tuple[int, str]], vehicle: int) -> Array:
-    """Map gains on :data:`FOLLOWER_COLUMNS` into an SSDP's column layout ``(K, dim)``.
+    """Map gains ``(K, 5)`` on :data:`FOLLOWER_COLUMNS` into an SSDP's column layout ``(K, dim)``.
 
     Columns of the layout that the gains do not cover get 0; gains on quantities
     the SSDP does not observe are dropped (e.g. LQR gains applied to P1's state).
     """
     out = np.zeros((gains.shape[0], len(layout)))
-    for c, name in enumerate(FOLLOWER_COLUMNS):
-        q, off = name.split("@")
-        key = (vehicle + int(off), q)
-        if key in layout:
-            out[:, layout.index(key)] = gains[:, c]
+    for c, pos in follower_positions(layout, vehicle):
+        out[:, pos] = gains[:, c]
     return out
 
 

@@ -1,6 +1,8 @@
 r"""Exact finite-horizon LQR for full-information SSDPs (P5, P6) given linear predecessors.
 
-When the other followers run linear feedback (issue 5 item 4), vehicle ``i``
+See docs/references.md §2.
+
+When the other followers run linear feedback, vehicle ``i``
 faces a linear-quadratic problem on the augmented state
 
 .. math::
@@ -18,8 +20,8 @@ observes in the coordinated decision order (paper Sec. IV-B). Its transition
 is exact for the unclipped system: ``s_{k+1}`` uses the *observed* predecessor
 inputs, the followers' inputs are their linear functions of ``(Z_k, u_i,k)``,
 and ``u_{j,k+1}`` (``j < i``) are the predecessors' policies applied to
-``s_{k+1}`` and the fresh i.i.d. leader input. A time-varying Riccati recursion
-(:func:`riccati_tv`) gives the optimal ``u_i,k = -G_k Z_k`` for any SSDP that
+``s_{k+1}`` and the fresh i.i.d. leader input. The time-varying Riccati recursion
+(:func:`~v2xplatoon.control.lqr.riccati`) gives the optimal ``u_i,k = -G_k Z_k`` for any SSDP that
 observes every ``Z`` coordinate with a non-zero gain.
 
 Lemma 3 (P6 = P5) is visible in the structure: followers' states neither drive
@@ -44,15 +46,12 @@ from v2xplatoon.control.linear_platoon import (
     state_index,
     state_layout,
 )
-from v2xplatoon.control.lqr import LinearController
-from v2xplatoon.control.registry import register_controller
+from v2xplatoon.control.lqr import LinearController, default_controllers, riccati
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
     "FullInformationModel",
-    "riccati_tv",
     "full_information_model",
     "lqr_full_gains",
     "lqr_full_controller",
@@ -63,35 +62,6 @@ Array = NDArray[np.float64]
 
 _ZERO_TOL = 1e-9
 """Relative size below which a gain on an unobserved coordinate counts as zero."""
-
-
-def riccati_tv(a: Array, b: Array, q: Array, r: Array) -> tuple[Array, Array]:
-    """Time-varying backward Riccati recursion for ``min E sum_k z'Qz + u'Ru``.
-
-    Parameters
-    ----------
-    a : (K, n, n), b : (K, n, m)
-        ``z_{k+1} = a[k] z_k + b[k] u_k + w_k`` (zero-mean noise ``w_k``).
-    q : (n, n) PSD, r : (m, m) PD.
-
-    Returns
-    -------
-    gains : (K, m, n), optimal ``u_k = -gains[k] @ z_k`` (certainty equivalence);
-    cost : (K+1, n, n) cost-to-go matrices, ``cost[K] = 0``.
-    """
-    horizon, n, _ = a.shape
-    m = b.shape[2]
-    gains = np.zeros((horizon, m, n))
-    cost = np.zeros((horizon + 1, n, n))
-    p = np.zeros((n, n))
-    for k in range(horizon - 1, -1, -1):
-        bp = b[k].T @ p
-        gain = np.linalg.solve(r + bp @ b[k], bp @ a[k])
-        p = q + a[k].T @ p @ (a[k] - b[k] @ gain)
-        p = 0.5 * (p + p.T)
-        gains[k] = gain
-        cost[k] = p
-    return gains, cost
 
 
 @dataclass(frozen=True)
@@ -160,8 +130,6 @@ def linear_others(
     params: PlatoonParams, vehicle: int, others: Mapping[int, Any] | None = None
 ) -> dict[int, Any]:
     """``others`` completed with the paper's default (clipped LQR on P4) for missing followers."""
-    from v2xplatoon.control.lqr import default_controllers
-
     out: dict[int, Any] = dict(default_controllers(params, skip=vehicle))
     if others:
         out.update({j: c for j, c in others.items() if j != vehicle})
@@ -183,7 +151,7 @@ def lqr_full_gains(
     s = get_ssdp(ssdp)
     n = params.n_vehicles
     model = full_information_model(params, vehicle, linear_others(params, vehicle, others))
-    g, _ = riccati_tv(model.a, model.b, model.q, model.r)
+    g, _ = riccati(model.a, model.b, model.q, model.r)
     g = g[:, 0, :]
     cols = s.columns(vehicle, n)
     pos = {c: p for p, c in enumerate(cols)}
@@ -215,15 +183,3 @@ def lqr_full_controller(
     return LinearController(
         s, vehicle, gains, params.u_min, params.u_max, name=f"lqr-full[{s.name}]"
     )
-
-
-@register_controller(
-    "lqr-full",
-    "exact LQR on a full-information SSDP (P5, P6, P3) given the "
-    "other followers' linear controllers (context 'others', "
-    "default clipped LQR(P4)), clipped",
-)
-def _lqr_full_factory(
-    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
-) -> Controller:
-    return lqr_full_controller(params, vehicle, ssdp, context.get("others"))

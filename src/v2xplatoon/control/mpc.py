@@ -1,4 +1,4 @@
-r"""Certainty-equivalent constrained MPC on the follower model (issue 5 item 3, SPEC §6).
+r"""Certainty-equivalent constrained MPC on the follower model (docs/references.md §4).
 
 At decision ``k`` follower ``i`` solves, for every episode of the batch, the
 condensed box-constrained QP over ``h = min(H, K - k)`` steps on the augmented
@@ -23,17 +23,13 @@ bounds equal to the input bounds it cannot bind once ``u`` is clipped.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.control.lqr import FOLLOWER_COLUMNS, follower_model
-from v2xplatoon.control.registry import register_controller
+from v2xplatoon.control.lqr import FOLLOWER_COLUMNS, follower_model, follower_positions
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = ["CondensedQP", "condensed_qp", "solve_box_qp", "MPCController", "mpc_controller"]
@@ -139,11 +135,8 @@ class MPCController:
             raise ValueError(f"horizon: must be an integer >= 1, got {self.horizon!r}")
         layout = self.ssdp.columns(self.vehicle, self.params.n_vehicles)
         sel = np.zeros((len(layout), len(FOLLOWER_COLUMNS)))
-        for c, col in enumerate(FOLLOWER_COLUMNS):
-            qty, off = col.split("@")
-            key = (self.vehicle + int(off), qty)
-            if key in layout:
-                sel[layout.index(key), c] = 1.0
+        for c, pos in follower_positions(layout, self.vehicle):
+            sel[pos, c] = 1.0
         self._select = sel
         self._model = follower_model(self.params, self.vehicle)
 
@@ -174,14 +167,3 @@ def mpc_controller(
     return MPCController(
         params, vehicle, get_ssdp(ssdp), horizon, name=f"mpc[{get_ssdp(ssdp).name},H={horizon}]"
     )
-
-
-@register_controller(
-    "mpc",
-    "certainty-equivalent constrained MPC on the predecessor-follower "
-    "model (context 'mpc_horizon', default 20)",
-)
-def _mpc_factory(
-    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
-) -> Controller:
-    return mpc_controller(params, vehicle, ssdp, int(context.get("mpc_horizon", 20)))

@@ -1,4 +1,4 @@
-r"""Optimal linear time-varying feedback for partial-information SSDPs (issue 5 item 3).
+r"""Optimal linear time-varying feedback for partial-information SSDPs (docs/references.md §3).
 
 For an SSDP that is not full-information (P1, P4 in a platoon, PF2, PLF, TPF,
 TPLF, user topologies) the optimal policy is not an LQR. Within the class of
@@ -42,9 +42,7 @@ from v2xplatoon.control.linear_platoon import (
 )
 from v2xplatoon.control.lqr import LinearController, lqr_controller
 from v2xplatoon.control.lqr_full import linear_others
-from v2xplatoon.control.registry import register_controller
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
@@ -156,6 +154,19 @@ def _marginalise(h: Array, m: float, v: float) -> Array:
     return p
 
 
+def _closed_loop(prob: LinearDesignProblem, k: int, gain: Array) -> tuple[Array, Array]:
+    """``(r, F^_k)``: ``u_i,k = r @ X^_k`` and ``x^_{k+1} = F^_k X^_k`` under ``gain (dim,)``."""
+    r = -gain @ prob.obs[k]
+    return r, prob.drift[k] + np.outer(prob.input_effect[k], r)
+
+
+def _cost_to_go(prob: LinearDesignProblem, k: int, gain: Array, p_next: Array) -> Array:
+    """Adjoint step: ``P_k`` on ``x^_k`` from ``P_{k+1}`` when step ``k`` uses ``gain (dim,)``."""
+    r, f = _closed_loop(prob, k, gain)
+    h = prob.q + prob.params.beta * np.outer(r, r) + f.T @ p_next @ f
+    return _marginalise(0.5 * (h + h.T), prob.leader_mean, prob.leader_var)
+
+
 def _forward(prob: LinearDesignProblem, gains: Array) -> tuple[Array, float]:
     """Second moments ``Z_k (K, n, n)`` and the cost ``J`` (unscaled) for ``gains (K, dim)``."""
     horizon = gains.shape[0]
@@ -166,9 +177,8 @@ def _forward(prob: LinearDesignProblem, gains: Array) -> tuple[Array, float]:
     for k in range(horizon):
         z = _augment(second, prob.leader_mean, prob.leader_var)
         zs[k] = z
-        r = -gains[k] @ prob.obs[k]
+        r, f = _closed_loop(prob, k, gains[k])
         total += float(np.sum(prob.q * z) + beta * r @ z @ r)
-        f = prob.drift[k] + np.outer(prob.input_effect[k], r)
         second = f @ z @ f.T
         second = 0.5 * (second + second.T)
     return zs, total
@@ -191,10 +201,7 @@ def cost_and_gradient(prob: LinearDesignProblem, gains: Array) -> tuple[float, A
         pb = p @ b
         ozo = o @ z @ o.T
         grad[k] = 2.0 * (beta + b @ pb) * ozo @ gains[k] - 2.0 * o @ z @ f0.T @ pb
-        r = -gains[k] @ o
-        f = f0 + np.outer(b, r)
-        h = prob.q + beta * np.outer(r, r) + f.T @ p @ f
-        p = _marginalise(0.5 * (h + h.T), prob.leader_mean, prob.leader_var)
+        p = _cost_to_go(prob, k, gains[k], p)
     return total, grad
 
 
@@ -218,10 +225,7 @@ def _sweep(
         if ridge and anchor is not None:
             rhs = rhs + ridge * anchor[k]
         out[k] = np.linalg.lstsq(lhs, rhs, rcond=1e-12)[0]
-        r = -out[k] @ o
-        f = f0 + np.outer(b, r)
-        h = prob.q + beta * np.outer(r, r) + f.T @ p @ f
-        p = _marginalise(0.5 * (h + h.T), prob.leader_mean, prob.leader_var)
+        p = _cost_to_go(prob, k, out[k], p)
     return out
 
 
@@ -401,18 +405,4 @@ def optimal_linear_controller(
     res = optimal_linear_gains(params, vehicle, s, others, leader_std, **options)
     return LinearController(
         s, vehicle, res.gains, params.u_min, params.u_max, name=f"optimal-linear[{s.name}]"
-    )
-
-
-@register_controller(
-    "optimal-linear",
-    "time-varying linear feedback maximising the exact "
-    "expected return on any SSDP (context 'others', "
-    "'leader_std'), clipped",
-)
-def _optimal_linear_factory(
-    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
-) -> Controller:
-    return optimal_linear_controller(
-        params, vehicle, ssdp, context.get("others"), float(context.get("leader_std", 1.0))
     )

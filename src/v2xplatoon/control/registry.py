@@ -1,10 +1,19 @@
 """Registry of reference controllers selectable by name (``--controller`` in the CLI).
 
-A factory takes ``(params, vehicle, ssdp, context)`` and returns a
+:data:`CONTROLLERS` is an explicit table: every built-in controller is listed
+below, and nothing registers itself when a module is imported. A factory takes
+``(params, vehicle, ssdp, context)`` and returns a
 :class:`~v2xplatoon.sim.rollout.Controller` for follower ``vehicle`` acting on
-``ssdp``. ``context`` carries what some controllers need: the controllers of
-the other followers (``"others"``: ``dict[int, Controller]``) and the leader's
-input standard deviation (``"leader_std"``).
+``ssdp``. ``context`` carries what some controllers need:
+
+* ``"others"``: ``dict[int, Controller]``, the other followers' controllers
+  (lqr-full, optimal-linear; default clipped LQR(P4));
+* ``"leader_std"``: ``float``, std of the leader's input [m/s^2] (optimal-linear; default 1);
+* ``"mpc_horizon"``: ``int``, prediction horizon (mpc; default 20);
+* ``"cacc_gains"``: :class:`~v2xplatoon.control.cacc.CACCGains` (cacc, cacc-plf).
+
+What each built-in computes is described in docs/references.md (§10: this
+registry). Add your own with :func:`register_controller`.
 """
 
 from __future__ import annotations
@@ -12,35 +21,123 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from v2xplatoon.control.lqr import lqr_controller
+import numpy as np
+
+from v2xplatoon.control.cacc import PLF_DEFAULT, PLOEG_2011, cacc_controller
+from v2xplatoon.control.lqr import LinearController, lqr_controller
+from v2xplatoon.control.lqr_full import lqr_full_controller
+from v2xplatoon.control.mpc import mpc_controller
+from v2xplatoon.control.optimal_linear import optimal_linear_controller
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import SSDP
 
 __all__ = [
-    "ControllerFactory",
     "CONTROLLERS",
-    "register_controller",
+    "ControllerFactory",
     "make_controller",
     "make_task_controller",
+    "register_controller",
 ]
 
 ControllerFactory = Callable[[PlatoonParams, int, SSDP, Mapping[str, Any]], Controller]
 
-CONTROLLERS: dict[str, tuple[ControllerFactory, str]] = {}
-"""name -> (factory, one-line description)."""
+
+def _lqr(params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]) -> Controller:
+    return lqr_controller(params, vehicle, ssdp)
+
+
+def _lqr_full(
+    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
+) -> Controller:
+    return lqr_full_controller(params, vehicle, ssdp, context.get("others"))
+
+
+def _optimal_linear(
+    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
+) -> Controller:
+    leader_std = float(context.get("leader_std", 1.0))
+    return optimal_linear_controller(params, vehicle, ssdp, context.get("others"), leader_std)
+
+
+def _mpc(params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]) -> Controller:
+    return mpc_controller(params, vehicle, ssdp, int(context.get("mpc_horizon", 20)))
+
+
+def _cacc(
+    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
+) -> Controller:
+    return cacc_controller(params, vehicle, ssdp, context.get("cacc_gains", PLOEG_2011))
+
+
+def _cacc_plf(
+    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
+) -> Controller:
+    if (0, "u") not in ssdp.columns(vehicle, params.n_vehicles):
+        raise ValueError(f"cacc-plf: ssdp {ssdp.name} does not observe the leader's input u[0]")
+    return cacc_controller(params, vehicle, ssdp, context.get("cacc_gains", PLF_DEFAULT))
+
+
+def _zero(
+    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
+) -> Controller:
+    gains = np.zeros((params.horizon, ssdp.dim(vehicle, params.n_vehicles)))
+    return LinearController(ssdp, vehicle, gains, params.u_min, params.u_max, name="zero")
+
+
+CONTROLLERS: dict[str, tuple[ControllerFactory, str]] = {
+    "lqr": (
+        _lqr,
+        "clipped finite-horizon LQR on the predecessor-follower state "
+        "(optimal for P2/P3; P3 gains on the shared columns otherwise)",
+    ),
+    "lqr-full": (
+        _lqr_full,
+        "exact LQR on a full-information SSDP (P5, P6, P3) given the "
+        "other followers' linear controllers (context 'others', "
+        "default clipped LQR(P4)), clipped",
+    ),
+    "optimal-linear": (
+        _optimal_linear,
+        "time-varying linear feedback maximising the exact "
+        "expected return on any SSDP (context 'others', "
+        "'leader_std'), clipped",
+    ),
+    "mpc": (
+        _mpc,
+        "certainty-equivalent constrained MPC on the predecessor-follower "
+        "model (context 'mpc_horizon', default 20)",
+    ),
+    "cacc": (
+        _cacc,
+        "classical PF CACC: PD on the spacing error + predecessor input "
+        "feed-forward, Ploeg et al. 2011 gains (context 'cacc_gains')",
+    ),
+    "cacc-plf": (
+        _cacc_plf,
+        "PLF CACC: as 'cacc' with the feed-forward split between "
+        "predecessor and leader input (needs u of the leader, e.g. PLF)",
+    ),
+    "zero": (_zero, "u = 0 at every step (the myopic policy; a floor)"),
+}
+"""name -> (factory, one-line description), in the order ``v2xplatoon controllers list`` shows."""
 
 
 def register_controller(
-    name: str, description: str
-) -> Callable[[ControllerFactory], ControllerFactory]:
-    """Decorator adding a controller factory to :data:`CONTROLLERS`."""
+    name: str, description: str, factory: ControllerFactory, overwrite: bool = False
+) -> ControllerFactory:
+    """Add ``factory`` to :data:`CONTROLLERS` under ``name``; returns ``factory``.
 
-    def deco(fn: ControllerFactory) -> ControllerFactory:
-        CONTROLLERS[name] = (fn, description)
-        return fn
-
-    return deco
+    Refuses to replace an existing name (a built-in included) unless ``overwrite``.
+    """
+    if not (isinstance(name, str) and name):
+        raise ValueError(f"controller: name must be a non-empty string, got {name!r}")
+    if not callable(factory):
+        raise ValueError(f"controller {name!r}: factory must be callable, got {factory!r}")
+    if name in CONTROLLERS and not overwrite:
+        raise ValueError(f"controller: {name!r} is already registered (pass overwrite=True)")
+    CONTROLLERS[name] = (factory, description)
+    return factory
 
 
 def make_controller(
@@ -63,24 +160,3 @@ def make_task_controller(name: str, task: Any, leader_std: float) -> Controller:
     the task's other followers and ``leader_std``."""
     context = {"others": dict(task.controllers), "leader_std": leader_std}
     return make_controller(name, task.params, task.vehicle, task.ssdp, context)
-
-
-@register_controller(
-    "lqr",
-    "clipped finite-horizon LQR on the predecessor-follower state "
-    "(optimal for P2/P3; P3 gains on the shared columns otherwise)",
-)
-def _lqr(params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]) -> Controller:
-    return lqr_controller(params, vehicle, ssdp)
-
-
-@register_controller("zero", "u = 0 at every step (the myopic policy; a floor)")
-def _zero(
-    params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
-) -> Controller:
-    import numpy as np
-
-    from v2xplatoon.control.lqr import LinearController
-
-    gains = np.zeros((params.horizon, ssdp.dim(vehicle, params.n_vehicles)))
-    return LinearController(ssdp, vehicle, gains, params.u_min, params.u_max, name="zero")

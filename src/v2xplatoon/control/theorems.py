@@ -1,6 +1,6 @@
 """Numerical checks of the paper's Lemmas 1-3 and distances of DRL results to their references.
 
-The numerical core of ``v2xplatoon theorems`` (issue 5 item 4). Each SSDP is
+The numerical core of ``v2xplatoon theorems`` (docs/references.md §7). Each SSDP is
 evaluated under its optimal policy where one is computable exactly (LQR for
 full-information SSDPs: P3, P5, P6, via :mod:`~v2xplatoon.control.lqr_full`)
 and under the optimal *linear* feedback otherwise (P1, P2, P4 in the platoon,

@@ -1,7 +1,7 @@
-r"""Exact value of V2X information (eq38) for a platoon of linear controllers (issue 4).
+r"""Exact value of V2X information (eq38) for a platoon of linear controllers.
 
 Eq38 for a richer information set ``I_n`` over ``I_m ⊂ I_n`` at step ``k`` is the
-conditional mutual information (SPEC §5)
+conditional mutual information (docs/ssdps.md §7, docs/references.md §8)
 
 .. math::
 
@@ -54,6 +54,15 @@ __all__ = ["eq38_columns", "joint_covariance", "exact_value_of_information"]
 Array = NDArray[np.float64]
 
 
+def _eq38_positions(
+    ssdp: SSDP, vehicle: int, n_vehicles: int, include_own_state: bool
+) -> list[int]:
+    """Positions of ``ssdp``'s columns that enter eq38: all, or the V2X part (own state dropped)."""
+    own = {(vehicle, q) for q in ("e_p", "e_v", "acc")}
+    cols = ssdp.columns(vehicle, n_vehicles)
+    return [c for c, col in enumerate(cols) if include_own_state or col not in own]
+
+
 def eq38_columns(
     params: PlatoonParams,
     vehicle: int,
@@ -71,9 +80,9 @@ def eq38_columns(
     """
     n = params.n_vehicles
     sm, sn = get_ssdp(ssdp_m), get_ssdp(ssdp_n)
-    own = {(vehicle, q) for q in ("e_p", "e_v", "acc")}
-    cols_m = [c for c in sm.columns(vehicle, n) if include_own_state or c not in own]
-    cols_n = [c for c in sn.columns(vehicle, n) if include_own_state or c not in own]
+    all_m, all_n = sm.columns(vehicle, n), sn.columns(vehicle, n)
+    cols_m = [all_m[c] for c in _eq38_positions(sm, vehicle, n, include_own_state)]
+    cols_n = [all_n[c] for c in _eq38_positions(sn, vehicle, n, include_own_state)]
     extra = sorted(set(cols_m) - set(cols_n))
     if extra:
         raise ValueError(
@@ -125,9 +134,7 @@ def joint_covariance(
     loop = closed_loop(params, _complete(params, controllers, i))
     m, v = leader_moments(params, leader_std, 0.0, clipped_leader)
     mom = propagate(loop, m, v)
-    own = {(i, q) for q in ("e_p", "e_v", "acc")}
-    cols = s.columns(i, n)
-    keep = [c for c, col in enumerate(cols) if include_own_state or col not in own]
+    keep = _eq38_positions(s, i, n, include_own_state)
     ns = loop.n_state
     horizon = params.horizon
     out = np.empty((horizon - 1, 1 + len(keep), 1 + len(keep)))
@@ -235,8 +242,7 @@ def exact_value_of_information(
     s = get_ssdp(ssdp_n)
     loop, factors = _noise_factors(params, controllers, i)
     ns = loop.n_state
-    own = {(i, q) for q in ("e_p", "e_v", "acc")}
-    keep = [c for c, col in enumerate(s.columns(i, n)) if include_own_state or col not in own]
+    keep = _eq38_positions(s, i, n, include_own_state)
     for k in range(horizon - 1):
         x = np.zeros((ns + 1, k + 2))  # X_k over w_0..w_{k+1}
         x[:ns, :k] = factors[k]
