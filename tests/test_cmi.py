@@ -1,4 +1,4 @@
-"""Tests of the conditional-mutual-information estimators (SPEC §5, eq38).
+"""Tests of the conditional-mutual-information estimators (docs/ssdps.md §8, eq38).
 
 Every accuracy test uses jointly Gaussian data whose CMI is known exactly from its
 covariance (``gaussian_cmi_from_covariance``), which is itself checked against
@@ -234,7 +234,7 @@ PLATOON_STEPS = [10, 30, 50, 80]
 
 @pytest.mark.parametrize("include_own_state", [True, False])
 def test_reference_matches_exact_eq38_on_the_platoon(include_own_state: bool) -> None:
-    """The covariance route agrees with the square-root exact eq38 (issue 4).
+    """The covariance route agrees with the square-root exact eq38.
 
     The platoon's covariances are rank-deficient (at step k everything is linear in
     k + 2 leader noises) with variances over six decades; before the rank-revealing
@@ -424,7 +424,7 @@ def test_knn_local_permutation_null() -> None:
 
 
 def test_knn_is_biased_low_in_high_dimension() -> None:
-    # SPEC §5: KSG is biased low in high dimensions (-0.25 at dy = 12, n = 2000),
+    # docs/ssdps.md §8: KSG is biased low in high dimensions (-0.25 at dy = 12, n = 2000),
     # while the Gaussian estimator stays close to the truth on the same data.
     x, y, z, truth = gaussian_case(1, 12, 2, 0.4, n=2000, seed=14)
     knn = conditional_mutual_information(x, y, z, "knn").value
@@ -461,7 +461,7 @@ def test_histogram_is_exact_plug_in_on_discrete_low_dimensional_data() -> None:
 
 
 def test_histogram_bias_at_paper_sample_size() -> None:
-    # SPEC §5 finding: at n = 200 and ~14 dimensions every (y, z) cell holds one
+    # docs/ssdps.md §8: at n = 200 and ~14 dimensions every (y, z) cell holds one
     # sample, and the 5-bin plug-in reads about 1 nat whether the truth is 0 or 1.
     values = {}
     for target in (0.0, 1.0):

@@ -35,7 +35,7 @@ def test_leader_step_by_hand():
 
 
 def test_tau_equal_dt_gives_acc_equal_previous_input():
-    # SPEC §1 correction of eq12: with tau = T, acc_{k+1} = u_k exactly.
+    # docs/model.md §4: correction of eq12: with tau = T, acc_{k+1} = u_k exactly.
     p = params.two_vehicle(driveline_tau=(0.1, 0.1))
     s = _state([0.0, 1.0], [0.0, 0.5], [0.7, -0.3], p)
     u = np.array([[-1.1, 2.0]])

@@ -12,18 +12,20 @@ from v2xplatoon.sim import evaluation, leader, params
 
 
 @pytest.mark.parametrize(
-    "env_id,kwargs",
+    "env_id,kwargs,dim",
     [
-        ("v2xplatoon/TwoVehicle-v0", {}),
-        ("v2xplatoon/TwoVehicle-v0", {"ssdp": "P1"}),
-        ("v2xplatoon/Platoon-v0", {}),
-        ("v2xplatoon/Platoon-v0", {"ssdp": "P6"}),
+        ("v2xplatoon/TwoVehicle-v0", {}, 5),  # P3 by default
+        ("v2xplatoon/TwoVehicle-v0", {"ssdp": "P1"}, 3),
+        ("v2xplatoon/Platoon-v0", {}, 5),  # vehicle 4 on P4 by default
+        ("v2xplatoon/Platoon-v0", {"ssdp": "P6"}, 20),
     ],
 )
-def test_check_env(env_id, kwargs):
+def test_check_env(env_id, kwargs, dim):
     env = gym.make(env_id, **kwargs)
     check_env(env.unwrapped, skip_render_check=True)
-    assert env.observation_space.shape[0] in (3, 5, 20)
+    assert env.observation_space.shape == (dim,)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (dim,)
 
 
 def test_episode_length_spaces_and_truncation():

@@ -1,4 +1,4 @@
-"""SSDP registry: dimensions (SPEC §3), layout, user-defined topologies."""
+"""SSDP registry: dimensions (docs/ssdps.md §2), layout, user-defined topologies."""
 
 import numpy as np
 import pytest

@@ -40,5 +40,3 @@ __all__ = [
     "register_ssdp",
     "two_vehicle",
 ]
-
-import v2xplatoon.control  # noqa: E402,F401  (registers the optimal-control references)

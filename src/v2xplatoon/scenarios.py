@@ -26,7 +26,7 @@ SCENARIOS = ("two-vehicle", "platoon")
 
 
 def scenario_params(scenario: str) -> PlatoonParams:
-    """The paper's parameters of ``scenario`` (docs/model.md §5)."""
+    """The paper's parameters of ``scenario`` (docs/model.md §9)."""
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario: must be one of {list(SCENARIOS)}, got {scenario!r}")
     return two_vehicle() if scenario == "two-vehicle" else paper_platoon()

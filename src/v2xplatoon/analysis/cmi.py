@@ -11,7 +11,7 @@ the topology ``P_m`` already provides. It equals the conditional mutual informat
 
 so in this module ``x = u_{i-1,k+1}``, ``y = I_n \ I_m`` and ``z = I_m``.
 
-Two consequences of the chain rule (SPEC §5) matter when reading results:
+Two consequences of the chain rule (docs/ssdps.md §7) matter when reading results:
 
 * the value is *decreasing* in ``I_m``: if ``I_a ⊆ I_b`` then
   ``eq38(P_a) >= eq38(P_b)``. Since P4's information set is contained in every
@@ -653,7 +653,7 @@ def knn_cmi(
     clipped and may be slightly negative (variance), so that it can be compared with
     its permutation null.
 
-    The estimator is biased *low* in high dimensions (SPEC §5 measured -0.25 at
+    The estimator is biased *low* in high dimensions (docs/ssdps.md §8: measured -0.25 at
     ``dy = 12``, ``n = 2000``) and needs continuous data: tied samples make the
     neighbour counts ill-defined (use ``jitter``).
 
@@ -786,7 +786,7 @@ def histogram_cmi(
     with plug-in entropies of the joint cell counts. When every occupied ``(y, z)``
     cell holds a single sample, ``H(X,Y,Z) = H(Y,Z) = log n`` and the estimate is the
     plug-in ``H(X|Z)``: it depends on cell occupancy, not on the information, and an
-    :class:`EstimatorBiasWarning` is emitted. SPEC §5: at ``n = 200`` and ~14
+    :class:`EstimatorBiasWarning` is emitted. docs/ssdps.md §8: at ``n = 200`` and ~14
     dimensions the 5-bin plug-in reads about 1 nat whatever the truth (0 ... 1).
 
     Parameters

@@ -1,10 +1,10 @@
-"""Pure, batched longitudinal platoon dynamics (paper Sec. II, SPEC §1).
+"""Pure, batched longitudinal platoon dynamics (paper Sec. II; docs/model.md).
 
 All arrays are batch-first: ``(B, N)`` for ``B`` episodes of ``N`` vehicles,
 vehicle 0 being the leader. The state is held as control errors (what the
 controllers see) plus absolute position and speed (for plots and safety).
 
-Discretisation is forward Euler with step ``T`` (SPEC §1 corrects eq12):
+Discretisation is forward Euler with step ``T`` (docs/model.md §4 corrects eq12):
 
 * follower (eq30/eq31)::
 

@@ -1,4 +1,4 @@
-"""Test-episode evaluation with common random numbers (paper Sec. VI, SPEC §2)."""
+"""Test-episode evaluation with common random numbers (paper Sec. VI; docs/model.md §11)."""
 
 from __future__ import annotations
 

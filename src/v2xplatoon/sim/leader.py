@@ -1,4 +1,4 @@
-"""Leader (or two-vehicle predecessor) input models (SPEC §1).
+"""Leader (or two-vehicle predecessor) input models (docs/model.md §8).
 
 A model draws a whole episode's leader inputs at once, ``(B, K)`` [m/s^2], from
 an explicit ``numpy.random.Generator``: the same generator state gives the same
@@ -30,7 +30,7 @@ class LeaderModel(Protocol):
 
 @dataclass(frozen=True)
 class GaussianLeader:
-    """I.i.d. Gaussian inputs per step, clipped to ``[u_min, u_max]`` (SPEC §1 default)."""
+    """I.i.d. Gaussian inputs per step, clipped to ``[u_min, u_max]`` (docs/model.md §8)."""
 
     mean: float = 0.0
     """Mean of the input [m/s^2]."""

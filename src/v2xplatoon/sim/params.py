@@ -1,4 +1,4 @@
-"""Frozen, validated platoon parameters (SPEC §2; paper Tables 1 and 5).
+"""Frozen, validated platoon parameters (paper Tables 1 and 5; docs/model.md §9).
 
 Every physical constant carries its unit. Two presets reproduce the paper's
 scenarios: :func:`two_vehicle` (Sec. VI-B) and :func:`paper_platoon`

@@ -1,4 +1,4 @@
-"""SSDP state spaces as data (paper Sec. IV, SPEC §3).
+"""SSDP state spaces as data (paper Sec. IV; docs/ssdps.md).
 
 An SSDP says which *fields* of which *vehicles* vehicle ``i`` observes. A field
 is a vehicle selector (``self``, ``pred`` = i-1, ``pred2`` = i-2, ``leader``,

@@ -11,7 +11,7 @@ around the controlled vehicle's decision:
   ``i+1..N-1`` decide, every vehicle moves one step and ``i``'s reward is returned.
 
 :meth:`VehicleTask.sample_start` sweeps start states uniformly from a box, as
-backward induction needs (SPEC §4 item 3).
+backward induction needs (docs/fhddpg.md §4).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class StartBox:
-    """Uniform box from which start states are swept (SPEC §4 item 3)."""
+    """Uniform box from which start states are swept (docs/fhddpg.md §4)."""
 
     spacing_error: tuple[float, float] = (-5.0, 5.0)
     """Range of e_p [m] for every follower."""
@@ -100,7 +100,7 @@ class VehicleTask:
         return nxt, rewards[:, self.vehicle], u
 
     def initial_state(self, batch: int) -> SimState:
-        """The paper's start state (docs/model.md §4), repeated over ``batch`` episodes."""
+        """The paper's start state (docs/model.md §10), repeated over ``batch`` episodes."""
         return SimState(dynamics.initial_state(self.params, batch))
 
     def sample_start(self, rng: np.random.Generator, batch: int, box: StartBox) -> SimState:
