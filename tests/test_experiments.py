@@ -3,10 +3,16 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 
+from markdown_tables import table_problems
 from v2xplatoon.cli import main
-from v2xplatoon.runs.train import TrainSpec, load_policies, load_spec, train_run
+from v2xplatoon.fhddpg.trainer import FHDDPGTrainer
+from v2xplatoon.runs import backends
+from v2xplatoon.runs.folder import RunFolder
+from v2xplatoon.runs.spec import TrainSpec, load_policies, load_spec
+from v2xplatoon.runs.train import train_run
 
 TINY = {
     "scenario": "two-vehicle",
@@ -37,20 +43,58 @@ def _stop_after(n):
     return progress
 
 
-def _bytes(folder, name):
-    return (folder / name).read_bytes()
+TINY_TOML = """scenario = "two-vehicle"
+ssdps = ["P1", "P3"]
+seeds = [0, 1]
+eval_episodes = 8
+convergence_episodes = 2
+[params]
+horizon = 8
+[fhddpg]
+episodes_per_step = 12
+actor_hidden = [8, 8]
+critic_hidden = [8, 8]
+batch_size = 8
+eval_every = 6
+"""
+
+RUN_FILES = {
+    "config.json",
+    "checkpoints",
+    "metrics.csv",
+    "progress.json",
+    "convergence.csv",
+    "policies",
+    "eval_returns.csv",
+    "eval.json",
+}
+"""What a training run writes (no figure data beyond Fig 4's)."""
+
+
+def _forbid_training(monkeypatch):
+    """Make any job or FH-DDPG step that would run now fail the test."""
+
+    def boom(*args, **kwargs):
+        raise AssertionError("something was trained")
+
+    monkeypatch.setattr(backends, "execute", boom)
+    monkeypatch.setattr(FHDDPGTrainer, "train_step", boom)
 
 
 def test_interrupted_run_resumes_to_identical_results(tmp_path):
     full, cut = tmp_path / "full", tmp_path / "cut"
     train_run(TINY, full)
+    assert {p.name for p in full.iterdir()} == RUN_FILES
     with pytest.raises(_Stop):
         train_run(TINY, cut, progress=_stop_after(3))
     assert len(list((cut / "checkpoints").glob("step_*.pt"))) == 3
-    assert not (cut / "eval.json").exists()
+    assert not RunFolder(cut).eval_summary.exists()
     train_run(TINY, cut)
-    for name in ("eval_returns.csv", "q_scatter.csv", "trajectory.csv", "convergence.csv"):
-        assert _bytes(full, name) == _bytes(cut, name), name
+    for name in ("eval_returns.csv", "eval.json", "convergence.csv", "progress.json"):
+        assert (full / name).read_bytes() == (cut / name).read_bytes(), name
+    steps = RunFolder(full).read_metrics()
+    assert sorted({int(r["k"]) for r in steps}) == list(range(7))  # K - 1 trained steps
+    assert len(steps) == 7 * 4  # one row per step and member
     a, b = load_policies(full), load_policies(cut)
     for key in a:
         for (wa, _), (wb, _) in zip(a[key].actor, b[key].actor, strict=True):
@@ -67,6 +111,22 @@ def test_mismatched_settings_and_corrupt_checkpoint_are_errors(tmp_path):
     ckpt.write_bytes(b"garbage")
     with pytest.raises(ValueError, match="corrupt"):
         train_run(TINY, tmp_path)
+
+
+def test_cli_train_runs_one_job_through_the_backends_and_resumes(tmp_path, capsys, monkeypatch):
+    cfg, out = tmp_path / "tiny.toml", tmp_path / "run"
+    cfg.write_text(TINY_TOML)
+    argv = ["train", "--config", str(cfg), "--out", str(out), "--backend", "serial", "--quiet"]
+    assert main(argv) == 0
+    first = capsys.readouterr().out
+    assert "P1_seed0: performance" in first and "P3_seed1: performance" in first
+    marker = json.loads(RunFolder(out).job_marker.read_text())
+    assert marker["fn"] == "v2xplatoon.runs.train:train_run"
+    assert marker["spec"] == TrainSpec.from_dict(TINY).to_dict()
+    assert len(RunFolder(out).read_eval_returns()) == 4  # 2 SSDPs x 2 seeds
+    _forbid_training(monkeypatch)
+    assert main(argv) == 0  # finished: the cached summary, nothing trained
+    assert capsys.readouterr().out == first
 
 
 def test_train_config_validation(tmp_path):
@@ -95,6 +155,16 @@ def two_vehicle_smoke(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def platoon_smoke(tmp_path_factory):
+    """A smoke platoon reproduction followed by the value-of-information analysis."""
+    out = tmp_path_factory.mktemp("platoon")
+    assert main(["reproduce", "platoon", "--preset", "smoke", "--out", str(out), "--quiet"]) == 0
+    voi = ["analyze", "value-of-information", str(out), "--episodes", "30", "--shuffles", "1"]
+    assert main([*voi, "--methods", "gaussian,histogram"]) == 0
+    return out
+
+
 def test_two_vehicle_smoke_writes_table_and_figures(two_vehicle_smoke):
     out = two_vehicle_smoke
     for name in (
@@ -114,25 +184,39 @@ def test_two_vehicle_smoke_writes_table_and_figures(two_vehicle_smoke):
     assert "P3 - P2" in md and "P2 - P1" in md
 
 
-def test_rerun_of_finished_reproduction_trains_nothing(two_vehicle_smoke, capsys):
+def test_figure_data_comes_from_the_finished_runs_on_the_common_test_set(two_vehicle_smoke):
+    out = two_vehicle_smoke
+    (run,) = (p for p in (out / "runs").iterdir() if p.name != "ddpg")
+    assert {p.name for p in run.iterdir()} == RUN_FILES | {"job.json"}
+    returns = RunFolder(run).read_eval_returns()
+    assert len(returns) == 15  # P1-P3 x 5 seeds; horizon 20, 20 test episodes
+    with (out / "fig5_q_scatter.csv").open() as fh:
+        q = list(csv.DictReader(fh))
+    assert len(q) == 15 * 20 * 10  # members x steps x the first 10 test episodes
+    # the return-to-go from k = 0 is the whole test episode's return
+    start = {(r["ssdp"], int(r["run"]), int(r["episode"])): r for r in q if r["k"] == "0"}
+    for (ssdp, seed), ret in returns.items():
+        for b in range(10):
+            to_go = float(start[(ssdp, seed + 1, b)]["return_to_go"])
+            assert to_go == pytest.approx(ret[b], rel=1e-9, abs=1e-12)
+    with (out / "fig6_trajectory.csv").open() as fh:
+        traj = list(csv.DictReader(fh))
+    assert len(traj) == 3 * 20 and {r["run"] for r in traj} == {"1"}
+    first = [r for r in traj if r["k"] == "0"]
+    np.testing.assert_allclose([[float(r["e_p"]), float(r["e_v"])] for r in first], 2.5)
+    with (out / "fig6_trajectory_all.csv").open() as fh:
+        assert sum(1 for _ in fh) == 1 + 15 * 20
+
+
+def test_rerun_of_finished_reproduction_trains_nothing(two_vehicle_smoke, monkeypatch):
     before = (two_vehicle_smoke / "table3.csv").read_bytes()
-    assert (
-        main(
-            [
-                "reproduce",
-                "two-vehicle",
-                "--preset",
-                "smoke",
-                "--out",
-                str(two_vehicle_smoke),
-                "--quiet",
-                "--backend",
-                "serial",
-            ]
-        )
-        == 0
-    )
+    markers = {p: p.stat().st_mtime_ns for p in two_vehicle_smoke.rglob("job.json")}
+    assert len(markers) == 2  # the FH-DDPG ensemble and the DDPG baseline
+    _forbid_training(monkeypatch)
+    argv = ["reproduce", "two-vehicle", "--preset", "smoke", "--out", str(two_vehicle_smoke)]
+    assert main([*argv, "--quiet", "--backend", "serial"]) == 0
     assert (two_vehicle_smoke / "table3.csv").read_bytes() == before
+    assert {p: p.stat().st_mtime_ns for p in two_vehicle_smoke.rglob("job.json")} == markers
 
 
 def test_report_and_theorems_on_results(two_vehicle_smoke, capsys):
@@ -150,34 +234,55 @@ def test_report_and_theorems_on_results(two_vehicle_smoke, capsys):
     )
 
 
-def test_platoon_smoke_end_to_end_and_value_of_information(tmp_path, capsys):
-    assert (
-        main(["reproduce", "platoon", "--preset", "smoke", "--out", str(tmp_path), "--quiet"]) == 0
-    )
-    with (tmp_path / "table6.csv").open() as fh:
+def test_platoon_smoke_end_to_end_and_value_of_information(platoon_smoke):
+    with (platoon_smoke / "table6.csv").open() as fh:
         names = [r["name"] for r in csv.DictReader(fh)]
     assert names[:7] == ["P4", "PF2", "PLF", "TPF", "TPLF", "P5", "P6"]
     assert "LQR (P4), trained predecessors" in names
-    assert (
-        main(
-            [
-                "analyze",
-                "value-of-information",
-                str(tmp_path),
-                "--episodes",
-                "30",
-                "--shuffles",
-                "1",
-                "--methods",
-                "gaussian,histogram",
-            ]
-        )
-        == 0
-    )
-    with (tmp_path / "fig7_kl.csv").open() as fh:
+    stages = {p.name for p in (platoon_smoke / "runs").iterdir()}
+    assert stages == {f"vehicle{j}_P4" for j in range(1, 6)} | {"vehicle4_others"}
+    for stage in stages:  # a platoon stage writes no two-vehicle figure data
+        files = {p.name for p in (platoon_smoke / "runs" / stage).iterdir()}
+        assert files == RUN_FILES | {"job.json"}, stage
+    with (platoon_smoke / "fig7_kl.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert {r["pm"] for r in rows} == {"P4", "PF2", "PLF", "TPF", "TPLF"}
-    assert (tmp_path / "fig7_kl.png").exists()
+    assert {r["method"] for r in rows} == {"gaussian", "histogram"}
+    assert (platoon_smoke / "fig7_kl.png").exists()
+
+
+def test_every_markdown_table_written_is_well_formed(two_vehicle_smoke, platoon_smoke, capsys):
+    for results in (two_vehicle_smoke, platoon_smoke):
+        assert main(["report", str(results)]) == 0
+    capsys.readouterr()
+    assert main(["theorems", "--episodes", "20", "--results", str(two_vehicle_smoke)]) == 0
+    documents = {"theorems output": capsys.readouterr().out}
+    for results in (two_vehicle_smoke, platoon_smoke):
+        documents.update({str(p): p.read_text() for p in results.rglob("*.md")})
+    names = {name.rsplit("/", 1)[-1] for name in documents}
+    assert {"table3.md", "table6.md", "fig7_readings.md", "report.md"} <= names
+    for name, text in documents.items():
+        assert "|---" in text, name  # every one of them has a table
+        assert table_problems(text) == [], name
+
+
+def test_publish_copies_the_small_top_level_results(two_vehicle_smoke, tmp_path, capsys):
+    dest = tmp_path / "docs" / "results" / "two-vehicle"
+    assert main(["publish", str(two_vehicle_smoke), str(dest), "--max-mb", "0.14"]) == 0
+    printed = capsys.readouterr().out
+    kinds = ("md", "csv", "png", "json")  # report.html is not among them
+    top = {p.name: p for p in two_vehicle_smoke.iterdir() if p.name.rsplit(".", 1)[-1] in kinds}
+    big = {n for n, p in top.items() if p.stat().st_size > 140_000}
+    assert "fig5_q_scatter.csv" in big  # 3000 rows, about 150 kB
+    for name in big:
+        assert f"skipped {name}" in printed
+    shared = set(top) - big
+    assert {"table3.md", "table3.csv", "fig4_convergence.csv"} <= shared
+    assert {p.name for p in dest.iterdir()} == shared  # no runs/, no report.html
+    for name in shared:
+        assert (dest / name).read_bytes() == top[name].read_bytes(), name
+    assert main(["publish", str(tmp_path / "missing"), str(dest)]) == 2
+    assert "is not a folder" in capsys.readouterr().err
 
 
 def test_analysis_without_trained_vehicles_says_what_is_missing(tmp_path, capsys):

@@ -2,10 +2,15 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from v2xplatoon.cli import main
+from v2xplatoon.control.lqr import lqr_controller
 from v2xplatoon.sim import params
+from v2xplatoon.sim.leader import make_leader
+from v2xplatoon.sim.rollout import rollout
+from v2xplatoon.sim.ssdp import get_ssdp
 
 
 @pytest.mark.parametrize(
@@ -56,12 +61,37 @@ def test_cli_evaluate_json(capsys):
     assert out["episodes"] == 20 and -2.5 < out["mean"] < -1.5 and out["std"] > 0
 
 
+class _Zero:
+    """u = 0 at every step: the follower's returns depend on the leader's inputs alone."""
+
+    ssdp = get_ssdp("P3")
+
+    def act(self, obs, k):
+        return np.zeros(obs.shape[0])
+
+
 def test_cli_evaluate_is_paired_across_controllers(capsys):
-    means = []
-    for ctrl in ("lqr", "zero"):
-        main(["evaluate", "--controller", ctrl, "--episodes", "5", "--seed", "3", "--json"])
-        means.append(json.loads(capsys.readouterr().out)["mean"])
-    assert means[0] > means[1]
+    """Every controller evaluated with one --seed sees that seed's leader inputs: each
+    CLI result equals a direct roll-out on the inputs drawn from that seed."""
+    p = params.two_vehicle()
+
+    def cli(controller, seed):
+        argv = ["evaluate", "--controller", controller, "--episodes", "5", "--seed", str(seed)]
+        assert main([*argv, "--json"]) == 0
+        return json.loads(capsys.readouterr().out)
+
+    def direct(controller, seed):
+        inputs = make_leader(p, 1.0).sample(np.random.default_rng(seed), 5, p.horizon)
+        ret = rollout(p, {1: controller}, inputs).returns(1)
+        return ret.mean(), ret.std(ddof=1)
+
+    for name, controller in (("zero", _Zero()), ("lqr", lqr_controller(p, 1, "P3"))):
+        got, (mean, std) = cli(name, 3), direct(controller, 3)
+        assert got["mean"] == pytest.approx(mean, rel=1e-12), name
+        assert got["std"] == pytest.approx(std, rel=1e-12), name
+    other = cli("zero", 4)  # another seed: other episodes
+    assert other["mean"] == pytest.approx(direct(_Zero(), 4)[0], rel=1e-12)
+    assert abs(other["mean"] - direct(_Zero(), 3)[0]) > 1e-3
 
 
 @pytest.mark.parametrize(

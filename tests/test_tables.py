@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from markdown_tables import table_problems
 from v2xplatoon.experiments.paper import TABLE3
 from v2xplatoon.experiments.tables import build_table
 
@@ -29,3 +30,4 @@ def test_table_rows_statistics_and_paired_differences():
     assert abs(comp.drl_episodes.mean - 0.01) < 0.02 and comp.reference.mean > 0
     md = t.markdown(("P3", "P2", "P1"))
     assert "| P3 |" in md and "Ranking by average (paper): P3 > P2 > P1" in md
+    assert table_problems(md) == []

@@ -1,7 +1,9 @@
 """Command-line interface: ``v2xplatoon <command> ...`` (see ``v2xplatoon --help``).
 
 Every command turns a ``ValueError`` (bad input) into a one-line message on
-stderr and exit status 2, without a traceback.
+stderr and exit status 2, without a traceback; jobs that failed
+(:class:`~v2xplatoon.runs.backends.JobsFailed`) are listed with their errors,
+exit status 1.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
+
+from v2xplatoon.runs.backends import JobsFailed
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
@@ -186,19 +190,19 @@ def _add_train(sub: Any) -> None:
     p = sub.add_parser("train", help="train an FH-DDPG ensemble from a TOML config (resumable)")
     p.add_argument("--config", required=True, help="TOML file (see README: train config)")
     p.add_argument("--out", required=True, help="run folder; rerun to resume")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_backend_args(p)
 
 
 @command("train")
 def _train(args: argparse.Namespace) -> int:
-    from v2xplatoon.runs.progress import StepProgress
-    from v2xplatoon.runs.train import load_spec, train_run
+    from v2xplatoon.experiments.common import run_stages
+    from v2xplatoon.runs.spec import load_spec
+    from v2xplatoon.runs.train import train_job
 
     spec = load_spec(args.config)
-    steps = spec.platoon_params().horizon - 1
-    with StepProgress([args.out], steps, len(spec.members), "FH-DDPG", args.quiet):
-        summary = train_run(spec, args.out)
-    for name, s in summary.items():
+    job = train_job("train", spec, args.out)
+    (outcome,) = run_stages([[job]], "FH-DDPG", args.backend, args.workers, args.quiet)
+    for name, s in outcome.summary.items():
         print(f"{name}: performance {s['mean']:.4f} (std {s['std']:.4f})")
     print(f"results in {args.out}")
     return 0
@@ -336,6 +340,32 @@ def _analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_publish(sub: Any) -> None:
+    p = sub.add_parser(
+        "publish",
+        help="copy a results folder's small tables, figures and data into a shareable folder",
+        description="Copy the top-level *.md, *.csv, *.png and *.json files of RESULTS_DIR "
+        "(not runs/) into DEST, e.g. docs/results/two-vehicle; larger files are skipped.",
+    )
+    p.add_argument("results", help="a results folder (e.g. a reproduce --out folder)")
+    p.add_argument("dest", help="destination folder (created if missing)")
+    p.add_argument(
+        "--max-mb", type=float, default=1.0, help="skip files larger than this (default 1 MB)"
+    )
+
+
+@command("publish")
+def _publish(args: argparse.Namespace) -> int:
+    from v2xplatoon.experiments.publish import publish
+
+    done = publish(args.results, args.dest, max_bytes=int(args.max_mb * 1e6))
+    for path, size in done.skipped:
+        print(f"skipped {path.name}: {size / 1e6:.3g} MB > {args.max_mb:g} MB")
+    names = ", ".join(p.name for p in done.copied)
+    print(f"copied {len(done.copied)} file(s) to {args.dest}: {names}")
+    return 0
+
+
 PARSER_BUILDERS: list[Callable[[Any], None]] = [
     _add_analyze,
     _add_theorems,
@@ -345,6 +375,7 @@ PARSER_BUILDERS: list[Callable[[Any], None]] = [
     _add_ssdp,
     _add_controllers,
     _add_report,
+    _add_publish,
 ]
 """Functions adding sub-parsers; other modules may append their own."""
 
@@ -369,6 +400,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"v2xplatoon {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except JobsFailed as exc:
+        print(f"v2xplatoon {args.command}: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted; rerun the same command to resume", file=sys.stderr)
         return 130

@@ -1,17 +1,23 @@
-"""Atomic file writes (write to a temporary file in the same folder, then rename)."""
+"""Atomic file writes (write to a temporary file in the same folder, then rename).
+
+Files come out with the permissions a plain ``open()`` gives them
+(``0o666 & ~umask``), so results can be shared; ``tempfile.mkstemp`` would make
+every one ``0o600``.
+"""
 
 from __future__ import annotations
 
 import csv
 import json
 import os
-import tempfile
+import secrets
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 __all__ = [
     "atomic_write",
+    "atomic_write_bytes",
     "atomic_write_text",
     "atomic_write_json",
     "write_csv",
@@ -27,7 +33,7 @@ def atomic_write(path: str | os.PathLike[str], writer: Callable[[IO[bytes]], Any
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    fd, tmp = _create_temporary(target)
     try:
         with os.fdopen(fd, "wb") as fh:
             writer(fh)
@@ -40,9 +46,31 @@ def atomic_write(path: str | os.PathLike[str], writer: Callable[[IO[bytes]], Any
     return target
 
 
+def _create_temporary(target: Path) -> tuple[int, Path]:
+    """Create a new, empty temporary file beside ``target``; return its descriptor and path.
+
+    ``O_CREAT | O_EXCL`` with mode ``0o666``: the kernel applies the umask at
+    creation, as for ``open()``, with no process-wide umask read (which would race
+    with other threads).
+    """
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    for _ in range(100):
+        tmp = target.parent / f".{target.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{target}: no free temporary file name beside it")
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Atomically write ``data``."""
+    return atomic_write(path, lambda fh: fh.write(data))
+
+
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Atomically write ``text`` (UTF-8)."""
-    return atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
+    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def atomic_write_json(path: str | os.PathLike[str], data: Any) -> Path:

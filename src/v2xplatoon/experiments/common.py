@@ -9,50 +9,50 @@ from typing import Any
 import numpy as np
 
 from v2xplatoon.io import read_rows, write_csv
-from v2xplatoon.runs.backends import Job, run_jobs
+from v2xplatoon.runs.backends import Job, JobOutcome, run_jobs
+from v2xplatoon.runs.folder import RunFolder
 from v2xplatoon.runs.progress import StepProgress
-from v2xplatoon.runs.train import TrainSpec
+from v2xplatoon.runs.spec import TrainSpec
+from v2xplatoon.runs.train import TRAIN_JOB
 
 __all__ = ["run_stages", "collect_returns", "concat_csv"]
 
 
 def run_stages(
     stages: Sequence[Sequence[Job]], desc: str, backend: str, workers: int | None, quiet: bool
-) -> None:
+) -> list[JobOutcome]:
     """Run stages in order (the jobs of one stage in parallel) under one step progress bar.
 
-    Progress counts the FH-DDPG steps of the jobs that are training runs.
+    Progress counts the FH-DDPG steps of the jobs that are training runs. Returns
+    every job's outcome, in stage and job order.
     """
-    train = [j for st in stages for j in st if j.fn == "v2xplatoon.runs.train:train_run"]
+    train = [j for st in stages for j in st if j.fn == TRAIN_JOB]
     specs = [TrainSpec.from_dict(j.spec) for j in train]
     steps = specs[0].platoon_params().horizon - 1 if specs else 0
+    outcomes: list[JobOutcome] = []
     with StepProgress(
         [j.out_dir for j in train], steps, sum(len(s.members) for s in specs), desc, quiet
     ):
         for st in stages:
-            run_jobs(st, backend=backend, workers=workers)
+            outcomes += run_jobs(st, backend=backend, workers=workers)
+    return outcomes
 
 
 def collect_returns(run_dirs: list[Path]) -> dict[str, np.ndarray]:
     """SSDP -> ``(runs, episodes)`` from the runs' ``eval_returns.csv`` (runs ordered by seed)."""
-    by: dict[str, dict[int, dict[int, float]]] = {}
+    by: dict[str, dict[int, np.ndarray]] = {}
     for d in run_dirs:
-        for r in read_rows(d / "eval_returns.csv"):
-            by.setdefault(r["ssdp"], {}).setdefault(int(r["seed"]), {})[int(r["episode"])] = float(
-                r["return"]
-            )
-    return {
-        s: np.array([[eps[e] for e in sorted(eps)] for _, eps in sorted(seeds.items())])
-        for s, seeds in by.items()
-    }
+        for (ssdp, seed), returns in RunFolder(d).read_eval_returns().items():
+            by.setdefault(ssdp, {})[seed] = returns
+    return {s: np.array([r for _, r in sorted(seeds.items())]) for s, seeds in by.items()}
 
 
-def concat_csv(run_dirs: list[Path], name: str, out: Path) -> Path:
-    """Concatenate the runs' ``name`` CSV files into ``out``."""
+def concat_csv(parts: Sequence[Path], out: Path) -> Path:
+    """Concatenate the CSV files ``parts`` (header of the first non-empty one) into ``out``."""
     rows: list[dict[str, Any]] = []
     columns: list[str] = []
-    for d in run_dirs:
-        part = read_rows(d / name)
+    for path in parts:
+        part = read_rows(path)
         if part and not columns:
             columns = list(part[0])
         rows += part

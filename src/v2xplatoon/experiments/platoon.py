@@ -1,6 +1,6 @@
 """``v2xplatoon reproduce platoon``: paper Table 6 (Sec. VI-C) for vehicle 4.
 
-Training protocol (SPEC §5), each stage one resumable job, seed ``s`` of every
+Training protocol (docs/experiments.md §2), each stage one resumable job, seed ``s`` of every
 vehicle trained beside seed ``s`` of its predecessors:
 
 1. vehicles 1, 2, 3 under P4, in order, each with its trained predecessors;
@@ -30,7 +30,9 @@ from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import build_table
 from v2xplatoon.io import atomic_write_json, atomic_write_text, write_csv
 from v2xplatoon.runs.backends import Job
-from v2xplatoon.runs.train import TrainSpec, load_policies
+from v2xplatoon.runs.folder import run_dir, vehicle_run_name
+from v2xplatoon.runs.spec import TrainSpec, load_policies
+from v2xplatoon.runs.train import train_job
 
 __all__ = ["reproduce_platoon", "stages", "VEHICLE4_SSDPS", "linear_references"]
 
@@ -43,9 +45,9 @@ REFERENCE_FOR = {"P4": "lqr", "P5": "lqr-full", "P6": "lqr-full"}
 
 def stages(out: Path, base: dict[str, Any], others_ssdps: list[str]) -> list[list[Job]]:
     """The training stages as lists of jobs (jobs of one stage are independent)."""
-    runs = out / "runs"
 
-    def job(name: str, vehicle: int, ssdps: list[str], others: dict[int, str]) -> Job:
+    def job(vehicle: int, ssdps: list[str], others: dict[int, str], what: str = "P4") -> Job:
+        name = vehicle_run_name(vehicle, what)
         spec = TrainSpec.from_dict(
             {
                 **base,
@@ -55,18 +57,17 @@ def stages(out: Path, base: dict[str, Any], others_ssdps: list[str]) -> list[lis
                 "others": {str(k): v for k, v in others.items()},
             }
         )
-        return Job(name, "v2xplatoon.runs.train:train_run", spec.to_dict(), str(runs / name))
+        return train_job(name, spec, run_dir(out, name))
 
-    folder = {j: str(runs / f"vehicle{j}_P4") for j in (1, 2, 3, 4, 5)}
-    out_stages = [
-        [job("vehicle1_P4", 1, ["P4"], {})],
-        [job("vehicle2_P4", 2, ["P4"], {1: folder[1]})],
-        [job("vehicle3_P4", 3, ["P4"], {1: folder[1], 2: folder[2]})],
-        [job("vehicle4_P4", 4, ["P4"], {j: folder[j] for j in (1, 2, 3)})],
-        [job("vehicle5_P4", 5, ["P4"], {j: folder[j] for j in (1, 2, 3, 4)})],
-        [job("vehicle4_others", 4, others_ssdps, {j: folder[j] for j in (1, 2, 3, 5)})],
+    folder = {j: str(run_dir(out, vehicle_run_name(j))) for j in (1, 2, 3, 4, 5)}
+    return [
+        [job(1, ["P4"], {})],
+        [job(2, ["P4"], {1: folder[1]})],
+        [job(3, ["P4"], {1: folder[1], 2: folder[2]})],
+        [job(4, ["P4"], {j: folder[j] for j in (1, 2, 3)})],
+        [job(5, ["P4"], {j: folder[j] for j in (1, 2, 3, 4)})],
+        [job(4, others_ssdps, {j: folder[j] for j in (1, 2, 3, 5)}, what="others")],
     ]
-    return out_stages
 
 
 def reproduce_platoon(
@@ -137,7 +138,6 @@ def write_platoon_results(
     out: Path, v4_dirs: list[Path], spec: TrainSpec, preset_name: str
 ) -> dict[str, Any]:
     """Table 6 (md + csv) from vehicle 4's finished run folders."""
-    import v2xplatoon.control  # noqa: F401  (registers the optimal-control references)
 
     for d in v4_dirs:
         load_policies(d)  # clear error if a run is unfinished

@@ -1,9 +1,9 @@
 """Presets of the reproductions: ``smoke`` (tests, <= 2 min), ``quick`` (a laptop), ``paper``.
 
-A preset is data: the shared :class:`~v2xplatoon.runs.train.TrainSpec` fields and the
+A preset is data: the shared :class:`~v2xplatoon.runs.spec.TrainSpec` fields and the
 grouping of members into jobs (each job trains one ensemble). The grouping is
 part of the preset, not of the backend, so every backend writes the same files.
-``paper`` is faithful to SPEC §4 (Table 2 hyper-parameters, E = 5000, replay,
+``paper`` is faithful to docs/fhddpg.md (Table 2 hyper-parameters, E = 5000, replay,
 OU noise, no weight transfer); ``quick`` departs from it where the README says.
 """
 

@@ -18,6 +18,7 @@ from importlib import metadata
 from pathlib import Path
 
 from v2xplatoon.io import atomic_write_text
+from v2xplatoon.runs.folder import CONFIG, EVAL_SUMMARY, JOB_MARKER
 
 __all__ = ["build_report", "versions", "markdown_to_html"]
 
@@ -38,13 +39,13 @@ def versions() -> dict[str, str]:
 def _configs(root: Path) -> list[tuple[Path, str]]:
     found = []
     for path in sorted(root.rglob("*.json")):
-        if path.name not in ("config.json", "job.json"):
+        if path.name not in (CONFIG, JOB_MARKER):
             continue
         try:
             data = json.loads(path.read_text())
         except json.JSONDecodeError:
             continue
-        if path.name == "job.json":
+        if path.name == JOB_MARKER:
             data = {"fn": data.get("fn"), "spec": data.get("spec")}
         found.append((path, json.dumps(data, indent=1, sort_keys=True)))
     return found
@@ -53,7 +54,7 @@ def _configs(root: Path) -> list[tuple[Path, str]]:
 def _safety_section(root: Path) -> list[str]:
     """Minimum gap, collisions and spacing-error amplification of every evaluated member."""
     rows = []
-    for path in sorted(root.rglob("eval.json")):
+    for path in sorted(root.rglob(EVAL_SUMMARY)):
         try:
             data = json.loads(path.read_text())
         except json.JSONDecodeError:

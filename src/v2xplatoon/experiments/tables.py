@@ -20,6 +20,14 @@ __all__ = ["PerformanceTable", "build_table", "Comparison"]
 
 Array = NDArray[np.float64]
 
+PAIRED_HEADER = (
+    "difference",
+    "FH-DDPG across runs",
+    "FH-DDPG across episodes",
+    "reference",
+    "reference across episodes",
+)
+
 
 @dataclass(frozen=True)
 class Comparison:
@@ -100,20 +108,22 @@ class PerformanceTable:
 
     def markdown(self, paper_ranking: Sequence[str] = ()) -> str:
         """The table, the ranking and the paired comparisons as Markdown."""
+        header = ["SSDP", *(f"Run {r}" for r in range(1, 6)), "Max", "Average", "Std Error"]
+        header += [f"gap to {self.gap_reference or '-'}", "paper Average", "paper Std Error"]
         lines = [
             f"### {self.title}",
             "",
-            "| SSDP | Run 1 | Run 2 | Run 3 | Run 4 | Run 5 | Max | Average | Std Error "
-            "| gap to " + (self.gap_reference or "-") + " | paper Average | paper Std Error |",
-            "|---|" + "---:|" * 12,
+            _row(header),
+            _delimiter(["---"] + ["---:"] * (len(header) - 1)),
         ]
         for row in self.rows():
-            runs = " | ".join(_f(row.get(f"run{r}")) for r in range(1, 6))
             gap = f"{row['gap_pct']:.2f} %" if "gap_pct" in row else ""
             lines.append(
-                f"| {row['name']} | {runs} | {_f(row['max'])} | {_f(row['average'])} | "
-                f"{_f(row['std_error'])} | {gap} | {_f(row.get('paper_average'))} | "
-                f"{_f(row.get('paper_std_error'))} |"
+                _row(
+                    [row["name"], *(_f(row.get(f"run{r}")) for r in range(1, 6))]
+                    + [_f(row["max"]), _f(row["average"]), _f(row["std_error"]), gap]
+                    + [_f(row.get("paper_average")), _f(row.get("paper_std_error"))]
+                )
             )
         lines += [
             "",
@@ -128,17 +138,24 @@ class PerformanceTable:
                 "",
                 "Paired differences on common test episodes (95 % CI):",
                 "",
-                "| difference | FH-DDPG across runs | FH-DDPG across episodes "
-                "| reference | reference across episodes |",
-                "|---|---|---|---|---|",
+                _row(PAIRED_HEADER),
+                _delimiter(["---"] * len(PAIRED_HEADER)),
             ]
             for c in self.comparisons:
-                lines.append(
-                    f"| {c.label} | {_i(c.drl)} | {_i(c.drl_episodes)} | "
-                    f"{c.reference_label} | {_i(c.reference)} |"
-                )
+                cells = [c.label, _i(c.drl), _i(c.drl_episodes), c.reference_label, _i(c.reference)]
+                lines.append(_row(cells))
         lines += [""] + self.notes
         return "\n".join(lines).rstrip() + "\n"
+
+
+def _row(cells: Sequence[str]) -> str:
+    """One Markdown table row."""
+    return "| " + " | ".join(cells) + " |"
+
+
+def _delimiter(cells: Sequence[str]) -> str:
+    """A Markdown delimiter row (``---`` left, ``---:`` right-aligned columns)."""
+    return "|" + "|".join(cells) + "|"
 
 
 def _f(v: Any) -> str:

@@ -12,9 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from v2xplatoon.io import read_json, read_rows
+from v2xplatoon.runs.folder import CONFIG, EVAL_SUMMARY, RunFolder, finished_runs
 
 __all__ = ["drl_gaps", "gaps_markdown", "EXACT_NOTE"]
 
@@ -26,34 +24,23 @@ EXACT_NOTE = (
 )
 
 
-def _member_returns(run: Path) -> dict[tuple[str, int], np.ndarray]:
-    out: dict[tuple[str, int], dict[int, float]] = {}
-    for r in read_rows(run / "eval_returns.csv"):
-        out.setdefault((r["ssdp"], int(r["seed"])), {})[int(r["episode"])] = float(r["return"])
-    return {k: np.array([v[e] for e in sorted(v)]) for k, v in out.items()}
-
-
 def drl_gaps(results: str | Path) -> list[dict[str, Any]]:
     """Gap of every finished member under ``results`` to its reference (paired, 95 % CI)."""
     from v2xplatoon.control.lqr import lqr_controller
     from v2xplatoon.control.theorems import reference_controller, reference_gap
-    from v2xplatoon.runs.train import _read_spec
+    from v2xplatoon.runs.spec import read_spec
     from v2xplatoon.sim.evaluation import evaluate_task
 
     root = Path(results)
-    runs = sorted(
-        p.parent
-        for p in root.rglob("config.json")
-        if (p.parent / "eval.json").exists() and "spec" in read_json(p)  # FH-DDPG runs only
-    )
+    runs = finished_runs(root)
     if not runs:
         raise ValueError(
-            f"theorems: no finished run folders (config.json + eval.json) under {root}"
+            f"theorems: no finished run folders ({CONFIG} + {EVAL_SUMMARY}) under {root}"
         )
     rows = []
     for run in runs:
-        spec = _read_spec(run)
-        for (ssdp, seed), drl in _member_returns(run).items():
+        spec = read_spec(run)
+        for (ssdp, seed), drl in RunFolder(run).read_eval_returns().items():
             task = spec.task(ssdp, seed)
             p, i = task.params, task.vehicle
             candidates = {"lqr": lqr_controller(p, i, ssdp)}

@@ -2,9 +2,11 @@
 
 P1, P2, P3 x 5 seeds are trained as FH-DDPG ensembles (one job per group of
 the preset), evaluated on one common test set, and compared with the
-clipped-LQR references on the same episodes. Files written into ``--out``:
-``table3.md``, ``table3.csv``, ``fig4_convergence.png``, ``fig5_q_scatter.png``,
-``fig6_trajectory.png`` and, per job, a resumable run folder under ``runs/``.
+clipped-LQR references on the same episodes (docs/experiments.md §1). Files
+written into ``--out``: ``table3.md``, ``table3.csv``, ``fig4_convergence.*``
+(the runs' convergence data), ``fig5_q_scatter.*`` and ``fig6_trajectory.*``
+(extracted here from the finished runs' policies) and, per job, a resumable
+run folder under ``runs/``.
 """
 
 from __future__ import annotations
@@ -24,11 +26,19 @@ from v2xplatoon.experiments.plots import (
 )
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import build_table
-from v2xplatoon.io import atomic_write_text, read_rows, write_csv
+from v2xplatoon.io import atomic_write_text, write_csv
 from v2xplatoon.runs.backends import Job
-from v2xplatoon.runs.train import TrainSpec
+from v2xplatoon.runs.folder import DDPG_RUN, RunFolder, ensemble_run_name, run_dir
+from v2xplatoon.runs.spec import TrainSpec, read_spec
+from v2xplatoon.runs.train import ddpg_job, train_job
+from v2xplatoon.sim.evaluation import evaluate_task
 
-__all__ = ["reproduce_two_vehicle", "reference_returns", "write_two_vehicle_results"]
+__all__ = [
+    "reproduce_two_vehicle",
+    "reference_returns",
+    "member_figure_rows",
+    "write_two_vehicle_results",
+]
 
 SSDPS = ("P1", "P2", "P3")
 
@@ -40,7 +50,6 @@ def reference_returns(spec: TrainSpec, ssdps: tuple[str, ...]) -> dict[str, np.n
     applies P3's gains to P1's state (the predecessor terms dropped).
     """
     from v2xplatoon.control.lqr import lqr_controller
-    from v2xplatoon.sim.evaluation import evaluate_task
 
     out = {}
     for ssdp in ssdps:
@@ -56,16 +65,74 @@ def _jobs(out: Path, base: Mapping[str, Any], groups: list[dict[str, Any]]) -> l
     jobs = []
     for g in groups:
         spec = TrainSpec.from_dict({**base, **g})
-        name = "-".join(spec.ssdps) + "_seeds" + "-".join(map(str, spec.seeds))
-        jobs.append(
-            Job(
-                name,
-                "v2xplatoon.runs.train:train_run",
-                spec.to_dict(),
-                str(out / "runs" / name),
-            )
-        )
+        name = ensemble_run_name(spec.ssdps, spec.seeds)
+        jobs.append(train_job(name, spec, run_dir(out, name)))
     return jobs
+
+
+FIG5_EPISODES = 10
+"""Test episodes per member in the Fig 5 scatter."""
+FIG5_COLUMNS = ["ssdp", "run", "episode", "k", "q", "return_to_go"]
+FIG6_COLUMNS = ["ssdp", "run", "seed", "k", "e_p", "e_v", "acc", "u"]
+
+
+def member_figure_rows(
+    spec: TrainSpec, ssdp: str, seed: int, policy: Any
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Fig 5 and Fig 6 rows of member ``(ssdp, seed)`` on the run's common test set.
+
+    Fig 5: the critic's ``Q_k(s_k, a_k)`` against the observed scaled return-to-go
+    from step ``k`` on the first :data:`FIG5_EPISODES` test episodes. Fig 6: the
+    first test episode's ``e_p, e_v, acc, u`` per step.
+    """
+    task = spec.task(ssdp, seed)
+    res = evaluate_task(task, policy, spec.eval_episodes, spec.eval_seed)
+    tr, i, run = res.trajectory, spec.controlled, spec.run_index(seed)
+    rewards = tr.rewards[:, :, i]  # (K, B)
+    to_go = np.cumsum(rewards[::-1], axis=0)[::-1]
+    n_q = min(FIG5_EPISODES, rewards.shape[1])
+    q_rows: list[dict[str, Any]] = []
+    traj_rows: list[dict[str, Any]] = []
+    for k in range(task.params.horizon):
+        obs = policy.ssdp.observe(tr.state_at(k), tr.inputs[k], i)[:n_q]
+        q = policy.critic_value(k, obs, tr.inputs[k, :n_q, i])
+        q_rows += [
+            {
+                "ssdp": ssdp,
+                "run": run,
+                "episode": b,
+                "k": k,
+                "q": float(q[b]),
+                "return_to_go": float(to_go[k, b]),
+            }
+            for b in range(n_q)
+        ]
+        traj_rows.append(
+            {
+                "ssdp": ssdp,
+                "run": run,
+                "seed": seed,
+                "k": k,
+                "e_p": float(tr.spacing_error[k, 0, i]),
+                "e_v": float(tr.speed_error[k, 0, i]),
+                "acc": float(tr.acc[k, 0, i]),
+                "u": float(tr.inputs[k, 0, i]),
+            }
+        )
+    return q_rows, traj_rows
+
+
+def _figure_rows(run_dirs: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Fig 5 and Fig 6 rows of every member of the finished runs, in run and member order."""
+    q_rows: list[dict[str, Any]] = []
+    traj_rows: list[dict[str, Any]] = []
+    for d in run_dirs:
+        spec, folder = read_spec(d), RunFolder(d)
+        for ssdp, seed in spec.members:
+            q, traj = member_figure_rows(spec, ssdp, seed, folder.load_policy(ssdp, seed))
+            q_rows += q
+            traj_rows += traj
+    return q_rows, traj_rows
 
 
 def reproduce_two_vehicle(
@@ -90,14 +157,7 @@ def reproduce_two_vehicle(
         train = TrainSpec.from_dict(
             {**cfg["spec"], "ssdps": cfg["ddpg"]["ssdps"], "seeds": cfg["ddpg"]["seeds"]}
         )
-        baseline = [
-            Job(
-                "ddpg",
-                "v2xplatoon.runs.train:train_ddpg_run",
-                {"train": train.to_dict(), "ddpg": cfg["ddpg"]["config"]},
-                str(out / "runs" / "ddpg"),
-            )
-        ]
+        baseline = [ddpg_job(DDPG_RUN, train, cfg["ddpg"]["config"], run_dir(out, DDPG_RUN))]
     run_stages([jobs + baseline], "two-vehicle FH-DDPG", backend, workers, quiet)
     return write_two_vehicle_results(
         out,
@@ -141,16 +201,16 @@ def write_two_vehicle_results(
     rows = [{**r, "name": "LQR" if r["name"] == "LQR (P3)" else r["name"]} for r in table.rows()]
     write_csv(out / "table3.csv", rows, table.columns)
     fig4_convergence(
-        concat_csv(run_dirs, "convergence.csv", out / "fig4_convergence.csv"),
+        concat_csv([RunFolder(d).convergence for d in run_dirs], out / "fig4_convergence.csv"),
         out / "fig4_convergence.png",
     )
+    q_rows, traj_rows = _figure_rows(run_dirs)
     fig5_q_scatter(
-        concat_csv(run_dirs, "q_scatter.csv", out / "fig5_q_scatter.csv"),
-        out / "fig5_q_scatter.png",
+        write_csv(out / "fig5_q_scatter.csv", q_rows, FIG5_COLUMNS), out / "fig5_q_scatter.png"
     )
-    traj = concat_csv(run_dirs, "trajectory.csv", out / "fig6_trajectory_all.csv")
-    first = [r for r in read_rows(traj) if r["run"] == "1"]
+    write_csv(out / "fig6_trajectory_all.csv", traj_rows, FIG6_COLUMNS)
+    first = [r for r in traj_rows if r["run"] == 1]
     fig6_trajectory(
-        write_csv(out / "fig6_trajectory.csv", first, list(first[0])), out / "fig6_trajectory.png"
+        write_csv(out / "fig6_trajectory.csv", first, FIG6_COLUMNS), out / "fig6_trajectory.png"
     )
     return {"table": rows, "out": str(out)}

@@ -121,19 +121,19 @@ def trained_predecessors(
 
     Raises ``ValueError`` naming what is missing or inconsistent.
     """
-    from v2xplatoon.runs.train import _read_spec, policy_for_seed
+    from v2xplatoon.runs.folder import RUNS, RunFolder, run_dir, vehicle_run_name
+    from v2xplatoon.runs.spec import policy_for_seed, read_spec
 
     root = Path(results)
-    runs = root / "runs"
-    missing = [
-        j for j in range(1, vehicle) if not (runs / f"vehicle{j}_P4" / "config.json").exists()
-    ]
+    dirs = {j: run_dir(root, vehicle_run_name(j)) for j in range(1, vehicle)}
+    missing = [j for j, d in dirs.items() if not RunFolder(d).config.exists()]
     if missing:
         raise ValueError(
-            f"analyze: {root} lacks trained vehicles {missing} (expected runs/vehicle<j>_P4 from "
-            "`v2xplatoon reproduce platoon --out " + str(root) + "`), or use --predecessors lqr"
+            f"analyze: {root} lacks trained vehicles {missing} (expected "
+            f"{RUNS}/{vehicle_run_name('<j>')} from `v2xplatoon reproduce platoon --out {root}`), "
+            "or use --predecessors lqr"
         )
-    specs = {j: _read_spec(runs / f"vehicle{j}_P4") for j in range(1, vehicle)}
+    specs = {j: read_spec(d) for j, d in dirs.items()}
     first = specs[1]
     for j, s in specs.items():
         if s.platoon_params() != first.platoon_params() or s.leader_std != first.leader_std:
@@ -142,6 +142,6 @@ def trained_predecessors(
                 "vehicle 1's (params or leader_std differ)"
             )
     use_seed = first.seeds[0] if seed is None else seed
-    ctrls = {j: policy_for_seed(runs / f"vehicle{j}_P4", use_seed, j) for j in specs}
+    ctrls = {j: policy_for_seed(dirs[j], use_seed, j) for j in specs}
     task = first.task("P4", use_seed)
     return first.platoon_params(), ctrls, task.leader, f"trained FH-DDPG (seed {use_seed})"

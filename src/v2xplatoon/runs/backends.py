@@ -7,6 +7,7 @@ yields identical result files. A finished job leaves ``job.json`` (its spec
 and summary) in its folder; rerunning skips it, so an interrupted or partly
 failed command redoes only what is missing. A failed job is reported with its
 error (and ``error.txt`` in its folder) without losing the others' results.
+The file names are those of :mod:`v2xplatoon.runs.folder`.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from v2xplatoon.io import atomic_write_text
+from v2xplatoon.runs.folder import RunFolder
 
 __all__ = [
     "Job",
@@ -78,13 +80,9 @@ class JobsFailed(RuntimeError):
         )
 
 
-def _marker(job: Job) -> Path:
-    return Path(job.out_dir) / "job.json"
-
-
 def cached_summary(job: Job) -> dict[str, Any] | None:
     """The summary of a job finished earlier with the same spec, else ``None``."""
-    path = _marker(job)
+    path = RunFolder(job.out_dir).job_marker
     if not path.exists():
         return None
     try:
@@ -109,7 +107,9 @@ def execute(job: Job) -> dict[str, Any]:
     Path(job.out_dir).mkdir(parents=True, exist_ok=True)
     summary = fn(job.spec, job.out_dir)
     record = {"name": job.name, "fn": job.fn, "key": job.key, "spec": job.spec, "summary": summary}
-    atomic_write_text(_marker(job), json.dumps(record, indent=2, sort_keys=True))
+    atomic_write_text(
+        RunFolder(job.out_dir).job_marker, json.dumps(record, indent=2, sort_keys=True)
+    )
     return summary
 
 
@@ -118,8 +118,7 @@ def _safe_execute(job: Job) -> tuple[str, dict[str, Any], str]:
         return "done", execute(job), ""
     except Exception:  # noqa: BLE001 - reported per job, never lost
         err = traceback.format_exc()
-        Path(job.out_dir).mkdir(parents=True, exist_ok=True)
-        atomic_write_text(Path(job.out_dir) / "error.txt", err)
+        atomic_write_text(RunFolder(job.out_dir).job_error, err)
         return "failed", {}, err
 
 

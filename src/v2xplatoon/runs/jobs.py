@@ -5,18 +5,18 @@ Each writes its results into ``out_dir`` and returns a JSON-able summary.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from v2xplatoon.io import atomic_write_json, write_csv
+from v2xplatoon.io import write_csv
+from v2xplatoon.runs.folder import REFERENCE_RETURNS, RunFolder
 
 __all__ = ["evaluate_reference"]
 
 
 def evaluate_reference(spec: dict[str, Any], out_dir: str) -> dict[str, Any]:
-    """Evaluate a reference controller; writes ``eval.json`` and ``returns.csv``.
+    """Evaluate a reference controller; writes ``eval.json`` and ``returns.csv`` into ``out_dir``.
 
     ``spec`` keys: ``controller``, ``scenario``, ``ssdp``, ``vehicle``, ``episodes``,
     ``seed``, ``leader_std`` (as ``v2xplatoon evaluate``).
@@ -36,10 +36,10 @@ def evaluate_reference(spec: dict[str, Any], out_dir: str) -> dict[str, Any]:
     ctrl = make_task_controller(spec.get("controller", "lqr"), task, spec.get("leader_std", 1.0))
     res = evaluate_task(task, ctrl, spec.get("episodes", 200), spec.get("seed", 0))
     summary = {**res.summary(), "controller": spec.get("controller", "lqr"), "ssdp": task.ssdp.name}
-    out = Path(out_dir)
-    atomic_write_json(out / "eval.json", summary)
+    folder = RunFolder(out_dir)
+    folder.write_eval_summary(summary)
     write_csv(
-        out / "returns.csv",
+        folder.root / REFERENCE_RETURNS,
         ({"episode": i, "return": repr(float(r))} for i, r in enumerate(res.returns)),
         ["episode", "return"],
     )

@@ -6,11 +6,12 @@ the bar polls the files the runs write after every finished step.
 
 from __future__ import annotations
 
-import json
 import threading
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
+
+from v2xplatoon.runs.folder import RunFolder
 
 __all__ = ["StepProgress"]
 
@@ -27,8 +28,8 @@ class StepProgress:
         quiet: bool = False,
         interval: float = 1.0,
     ) -> None:
-        self.dirs = [Path(d) for d in dirs]
-        self.total = steps_each * len(self.dirs)
+        self.folders = [RunFolder(d) for d in dirs]
+        self.total = steps_each * len(self.folders)
         self.runs = runs
         self.desc = desc
         self.quiet = quiet
@@ -38,13 +39,7 @@ class StepProgress:
         self._bar = None
 
     def _done(self) -> int:
-        n = 0
-        for d in self.dirs:
-            try:
-                n += int(json.loads((d / "progress.json").read_text())["steps_done"])
-            except (OSError, ValueError, KeyError):
-                continue
-        return n
+        return sum(f.steps_done() for f in self.folders)
 
     def _poll(self) -> None:
         while not self._stop.wait(self.interval):

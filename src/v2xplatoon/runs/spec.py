@@ -1,0 +1,207 @@
+"""What one training run does: :class:`TrainSpec`, read from a TOML file or a run folder.
+
+A spec names the scenario, the controlled follower, its SSDPs and seeds (one
+ensemble member per pair), the test set, and the run folders of trained
+other followers. :func:`read_spec` reads it back from a run folder's
+``config.json``, :func:`load_policies` and :func:`policy_for_seed` the
+policies a finished run folder holds (docs/experiments.md §6).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from v2xplatoon.control.lqr import default_controllers
+from v2xplatoon.runs.folder import RunFolder
+from v2xplatoon.scenarios import SCENARIOS, make_task, scenario_params
+from v2xplatoon.sim.params import PlatoonParams, from_dict, reject_unknown_keys
+from v2xplatoon.sim.rollout import Controller
+
+__all__ = [
+    "TrainSpec",
+    "load_spec",
+    "spec_record",
+    "read_spec",
+    "load_policies",
+    "policy_for_seed",
+    "SPEC_VERSION",
+]
+
+SPEC_VERSION = 1
+"""Version of the ``config.json`` record; a folder of another version is refused."""
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """What one training run does (``v2xplatoon train --config FILE.toml``).
+
+    TOML layout: top-level keys below, plus tables ``[params]`` (PlatoonParams
+    overrides), ``[fhddpg]`` (FHDDPGConfig fields, e.g. ``episodes_per_step``)
+    and ``[others]`` (``vehicle = "run folder"`` of trained other followers).
+    """
+
+    scenario: str = "two-vehicle"
+    """``"two-vehicle"`` or ``"platoon"`` (the paper's 5-follower platoon)."""
+    vehicle: int | None = None
+    """Controlled follower; default 1 (two-vehicle) or 4 (platoon)."""
+    ssdps: tuple[str, ...] = ("P3",)
+    """SSDPs to train (one ensemble member per SSDP and seed)."""
+    seeds: tuple[int, ...] = (0,)
+    """Training seeds (>= 0)."""
+    leader_std: float = 1.0
+    """Std of the leader's Gaussian input [m/s^2]."""
+    params: dict[str, Any] = field(default_factory=dict)
+    """Overrides of the scenario's PlatoonParams (e.g. ``horizon``)."""
+    fhddpg: dict[str, Any] = field(default_factory=dict)
+    """FHDDPGConfig fields; unset fields keep the paper's Table 2 defaults."""
+    others: dict[str, str] = field(default_factory=dict)
+    """Follower index -> run folder of its trained policies (matched by seed); followers not
+    listed run clipped LQR on P4."""
+    eval_episodes: int = 200
+    """Test episodes per member (paper: 200)."""
+    eval_seed: int = 2022
+    """Seed of the common test set: the same episodes for every SSDP, seed and reference."""
+    convergence_episodes: int = 10
+    """Test episodes of each Fig 4 point (paper: 10)."""
+    threads: int = 0
+    """torch threads for this run (0: leave the process default)."""
+
+    def __post_init__(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"scenario: must be one of {list(SCENARIOS)}, got {self.scenario!r}")
+        if not self.ssdps:
+            raise ValueError("ssdps: needs at least one SSDP")
+        if not self.seeds or any(not isinstance(s, int) or s < 0 for s in self.seeds):
+            raise ValueError(f"seeds: needs integers >= 0, got {list(self.seeds)}")
+        if len(set(self.seeds)) != len(self.seeds) or len(set(self.ssdps)) != len(self.ssdps):
+            raise ValueError("seeds/ssdps: entries must be unique")
+        for name in ("eval_episodes", "convergence_episodes"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name}: must be an integer >= 1, got {getattr(self, name)!r}")
+        if not isinstance(self.threads, int) or self.threads < 0:
+            raise ValueError(f"threads: must be an integer >= 0, got {self.threads!r}")
+        self.fhddpg_config()  # validates the table
+        self.platoon_params()
+        for s in self.ssdps:  # validates vehicle and SSDPs
+            self.task(s, self.seeds[0], check_others=False)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainSpec:
+        """Build from a dict (TOML); unknown keys rejected, lists become tuples."""
+        reject_unknown_keys(cls, data, "train config")
+        conv = dict(data)
+        for key in ("ssdps", "seeds"):
+            if key in conv:
+                conv[key] = tuple(conv[key])
+        if "others" in conv:
+            conv["others"] = {str(k): str(v) for k, v in conv["others"].items()}
+        return cls(**conv)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        out = dataclasses.asdict(self)
+        out["ssdps"], out["seeds"] = list(self.ssdps), list(self.seeds)
+        return out
+
+    def platoon_params(self) -> PlatoonParams:
+        """The scenario preset with ``params`` overrides applied."""
+        return from_dict({**scenario_params(self.scenario).to_dict(), **self.params})
+
+    def fhddpg_config(self) -> Any:
+        """The validated FHDDPGConfig."""
+        from v2xplatoon.fhddpg.config import FHDDPGConfig
+
+        return FHDDPGConfig.from_dict(self.fhddpg)
+
+    @property
+    def controlled(self) -> int:
+        """The controlled follower's index."""
+        if self.vehicle is not None:
+            return self.vehicle
+        return 1 if self.scenario == "two-vehicle" else 4
+
+    def task(self, ssdp: str, seed: int, check_others: bool = True) -> Any:
+        """The VehicleTask of member ``(ssdp, seed)``, other followers resolved for ``seed``."""
+        p = self.platoon_params()
+        others: dict[int, Controller] = dict(default_controllers(p, None))
+        if check_others:
+            for key, folder in self.others.items():
+                others[int(key)] = policy_for_seed(folder, seed, int(key))
+        return make_task(
+            self.scenario,
+            ssdp=ssdp,
+            vehicle=self.controlled,
+            params=p,
+            controllers={j: c for j, c in others.items() if j != self.controlled},
+            leader_std=self.leader_std,
+        )
+
+    @property
+    def members(self) -> list[tuple[str, int]]:
+        """``(ssdp, seed)`` of every member, SSDP-major."""
+        return [(s, seed) for s in self.ssdps for seed in self.seeds]
+
+    def run_index(self, seed: int) -> int:
+        """The table's "Run r" column of ``seed`` (1-based, in the order of ``seeds``)."""
+        return self.seeds.index(seed) + 1
+
+
+def load_spec(path: str | Path) -> TrainSpec:
+    """Read a TOML (or JSON) train config; errors name the file and the field."""
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"config: {p} does not exist")
+    try:
+        data = tomllib.loads(p.read_text()) if p.suffix != ".json" else json.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"config: {p} is not valid TOML/JSON ({exc})") from None
+    try:
+        return TrainSpec.from_dict(data)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"config {p}: {exc}") from None
+
+
+def spec_record(spec: TrainSpec) -> dict[str, Any]:
+    """The ``config.json`` record of a run: the spec and the settings it resolves to."""
+    return {
+        "version": SPEC_VERSION,
+        "spec": spec.to_dict(),
+        "fhddpg_resolved": spec.fhddpg_config().to_dict(),
+        "params_resolved": spec.platoon_params().to_dict(),
+    }
+
+
+def read_spec(run_dir: str | Path) -> TrainSpec:
+    """The spec in ``run_dir``'s config.json; ``ValueError`` for no run or another version."""
+    folder = RunFolder(run_dir)
+    data = folder.read_config()
+    if data.get("version") != SPEC_VERSION:
+        raise ValueError(f"{folder.config}: written by another version ({data.get('version')})")
+    if "spec" not in data:
+        raise ValueError(f"{folder.config}: not an FH-DDPG training run")
+    return TrainSpec.from_dict(data["spec"])
+
+
+def load_policies(run_dir: str | Path) -> dict[tuple[str, int], Any]:
+    """Every trained member policy of a finished run: ``(ssdp, seed) -> FHDDPGPolicy``."""
+    folder = RunFolder(run_dir)
+    return {(s, seed): folder.load_policy(s, seed) for s, seed in read_spec(run_dir).members}
+
+
+def policy_for_seed(run_dir: str | Path, seed: int, vehicle: int) -> Any:
+    """The policy of follower ``vehicle`` trained with ``seed`` in ``run_dir`` (its P4 member
+    if it has one, else its first SSDP's)."""
+    root = Path(run_dir)
+    spec = read_spec(root)
+    if spec.controlled != vehicle:
+        raise ValueError(f"others: {root} trained vehicle {spec.controlled}, not {vehicle}")
+    if seed not in spec.seeds:
+        raise ValueError(f"others: {root} has no run with seed {seed} (seeds {list(spec.seeds)})")
+    ssdp = "P4" if "P4" in spec.ssdps else spec.ssdps[0]
+    return RunFolder(root).load_policy(ssdp, seed)
