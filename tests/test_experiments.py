@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from markdown_tables import table_problems
 from v2xplatoon.cli import main
@@ -98,6 +99,41 @@ def test_interrupted_run_resumes_to_identical_results(tmp_path):
     a, b = load_policies(full), load_policies(cut)
     for key in a:
         for (wa, _), (wb, _) in zip(a[key].actor, b[key].actor, strict=True):
+            assert (wa == wb).all()
+
+
+def test_two_pass_run_resumes_to_identical_results_from_either_pass(tmp_path):
+    """start_states="rollout" with target_norm: interrupted in pass 1, then in pass 2."""
+    levers = {
+        "target_norm": "std",
+        "target_norm_samples": 64,
+        "start_states": "rollout",
+        "rollout_episodes": 16,
+        "rollout_pass_episodes": 6,
+    }
+    spec = {**TINY, "seeds": [0], "fhddpg": {**TINY["fhddpg"], **levers}}
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    train_run(spec, full)
+    with pytest.raises(_Stop):
+        train_run(spec, cut, progress=_stop_after(3))  # pass 1: steps 6, 5, 4
+    with pytest.raises(_Stop):
+        train_run(spec, cut, progress=_stop_after(10))  # pass 2: steps 6, 5, 4
+    assert len(list((cut / "checkpoints").glob("step_*.pt"))) == 7
+    assert len(list((cut / "checkpoints").glob("pass2_step_*.pt"))) == 3
+    train_run(spec, cut)
+    for name in ("eval_returns.csv", "eval.json", "convergence.csv", "progress.json"):
+        assert (full / name).read_bytes() == (cut / name).read_bytes(), name
+    assert json.loads((full / "progress.json").read_text())["steps_total"] == 14
+    rows = RunFolder(full).read_metrics()
+    assert sorted((int(r["pass"]), int(r["k"])) for r in rows) == sorted(
+        (p, k) for p in (1, 2) for k in range(7) for _ in range(2)
+    )
+    assert {int(r["episodes"]) for r in rows if r["pass"] == "2"} == {6}
+    a, b = load_policies(full), load_policies(cut)
+    for key in a:
+        assert a[key].value_affine is not None and b[key].value_affine is not None
+        assert torch.equal(a[key].value_affine, b[key].value_affine)
+        for (wa, _), (wb, _) in zip(a[key].critic, b[key].critic, strict=True):
             assert (wa == wb).all()
 
 

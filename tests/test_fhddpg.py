@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 import torch
 
+from v2xplatoon.control import lqr as lqr_mod
 from v2xplatoon.control.lqr import lqr_controller
 from v2xplatoon.control.registry import make_controller
 from v2xplatoon.fhddpg import FHDDPGConfig, FHDDPGPolicy, FHDDPGTrainer, Member, preset
-from v2xplatoon.fhddpg.members import Ensemble
+from v2xplatoon.fhddpg.members import Ensemble, rollout_rng
 from v2xplatoon.fhddpg.networks import (
     FINAL_INIT,
     EnsembleActor,
@@ -21,6 +22,7 @@ from v2xplatoon.fhddpg.networks import (
 )
 from v2xplatoon.fhddpg.noise import OUNoise
 from v2xplatoon.fhddpg.sampling import Sampler
+from v2xplatoon.fhddpg.starts import record_states
 from v2xplatoon.sim import params as params_mod
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.rollout import Controller, rollout
@@ -34,6 +36,16 @@ TINY = {
     "lr_critic": 1e-3,
     "batch_size": 16,
 }
+
+
+LEVERS = {
+    "target_norm": "std",
+    "target_norm_samples": 256,
+    "start_states": "rollout",
+    "rollout_episodes": 32,
+    "rollout_pass_episodes": 20,
+}
+"""Both training levers of docs/fhddpg.md §14 at smoke size."""
 
 
 @pytest.fixture(autouse=True)
@@ -185,8 +197,9 @@ def test_member_layers_round_trip() -> None:
             "lr_schedule": "cosine",
             "batch_size": 8,
         },
+        {"weight_transfer": True, **LEVERS},
     ],
-    ids=["spec", "options"],
+    ids=["spec", "options", "levers"],
 )
 def test_ensemble_member_equals_run_alone(extra: dict[str, object]) -> None:
     cfg = FHDDPGConfig.from_dict({**TINY, **extra})
@@ -200,6 +213,9 @@ def test_ensemble_member_equals_run_alone(extra: dict[str, object]) -> None:
         for (w, b), (w2, b2) in zip(mine.actor + mine.critic, ref.actor + ref.critic, strict=True):
             assert w.shape == w2.shape
             assert float((w - w2).abs().max()) < 1e-5 and float((b - b2).abs().max()) < 1e-5
+        if mine.value_affine is not None:
+            assert ref.value_affine is not None
+            assert torch.allclose(mine.value_affine, ref.value_affine, rtol=1e-5, atol=1e-7)
     padded = ensemble.get_step_state(0)["actor.0.weight"][1]  # P1 member, rows 3..4 padded
     assert float(padded[3:].abs().max()) == 0.0
     # a member's own checkpoint is unpadded and loads into a trainer of another shape
@@ -236,6 +252,112 @@ def test_same_seed_same_weights_and_resume_equals_uninterrupted() -> None:
     other_seed = FHDDPGTrainer([Member(members[0].task, 99), members[1]], cfg)
     other_seed.train_step(3)
     assert _max_diff(full.get_step_state(3), other_seed.get_step_state(3)) > 0.0
+
+
+def test_levers_off_by_default_and_validated() -> None:
+    cfg = FHDDPGConfig()
+    assert (cfg.target_norm, cfg.start_states) == ("none", "box")
+    trainer = FHDDPGTrainer([(_task("P3"), 0)], FHDDPGConfig.from_dict(TINY))
+    trainer.train_step(2)
+    assert "critic.value_affine" not in trainer.get_step_state(2)
+    assert trainer.passes == 1 and trainer.start_boxes is None
+    with pytest.raises(ValueError, match="start_states='rollout'"):
+        trainer.begin_second_pass()
+    for key, value in (("target_norm", "rms"), ("rollout_widen", -1.0), ("rollout_episodes", 1)):
+        with pytest.raises(ValueError, match=f"FHDDPGConfig.{key}"):
+            FHDDPGConfig.from_dict({key: value})
+
+
+def test_target_norm_scale_is_the_targets_std_and_values_are_true(tmp_path) -> None:
+    """scale_k = std(y), shift_k = mean(y) of step k's targets; Q_k's value is in true units."""
+    task = _task("P3")
+    cfg = FHDDPGConfig.from_dict(
+        {
+            **TINY,
+            "episodes_per_step": 150,
+            "batch_size": 32,
+            "sampling": "fresh",
+            "exploration": "uniform",
+            "weight_transfer": True,
+            "target_norm": "std",
+        }
+    )
+    trainer = FHDDPGTrainer([(task, 2)], cfg)
+    trainer.train()
+    policy = trainer.policy(0)
+    assert policy.value_affine is not None
+    rng, n, p = np.random.default_rng(123), 20000, task.params
+    for k in range(p.horizon - 1):
+        start = task.sample_start(rng, n, cfg.box)  # a fresh batch, drawn here
+        action = rng.uniform(p.u_min, p.u_max, size=n)
+        u, obs = task.observe(start, task.sample_leader(rng, n), k)
+        nxt, reward, _ = task.advance(start, u, action, k)
+        _, obs_next = task.observe(nxt, task.sample_leader(rng, n), k + 1)
+        y = reward + policy.critic_value(k + 1, obs_next, policy.act(obs_next, k + 1))
+        scale, shift = trainer.get_step_state(k, member=0)["critic.value_affine"].tolist()
+        assert abs(scale - y.std()) < 0.05 * y.std(), (k, scale, y.std())
+        assert abs(shift - y.mean()) < 0.05 * y.std(), (k, shift, y.mean())
+        q = policy.critic_value(k, obs, action)
+        assert abs(q.mean() - y.mean()) < 0.25 * y.std(), (k, q.mean(), y.mean())
+    policy.save(tmp_path / "p.pt")
+    loaded = FHDDPGPolicy.load(tmp_path / "p.pt")
+    obs = np.random.default_rng(0).normal(size=(4, policy.obs_dim))
+    a = np.zeros(4)
+    assert np.array_equal(loaded.critic_value(0, obs, a), policy.critic_value(0, obs, a))
+
+
+def test_pass_two_starts_from_the_box_of_the_members_own_roll_outs(monkeypatch) -> None:
+    task, seed = _task("P3"), 4
+    cfg = FHDDPGConfig.from_dict({**TINY, **LEVERS, "rollout_widen": 1.5})
+
+    def no_reference(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a reference controller was used in training")
+
+    monkeypatch.setattr(lqr_mod, "lqr_controller", no_reference)
+    trainer = FHDDPGTrainer([(task, seed)], cfg)
+    for k in trainer.pending_steps:
+        trainer.train_step(k)
+    pass1 = trainer.policy(0, critics=False)
+    calls: list[tuple[int, int]] = []
+    act = FHDDPGPolicy.act
+
+    def spy(self: FHDDPGPolicy, obs: np.ndarray, k: int) -> np.ndarray:
+        calls.append((self.vehicle, k))
+        return act(self, obs, k)
+
+    monkeypatch.setattr(FHDDPGPolicy, "act", spy)
+    trainer.begin_second_pass()
+    monkeypatch.setattr(FHDDPGPolicy, "act", act)
+    horizon = task.params.horizon
+    assert calls == [(1, k) for k in range(horizon)]  # the member's policy drove every step
+    assert trainer.pending_steps == [2, 1, 0] and trainer.steps_done == 3
+    recorded = record_states(task, pass1, rollout_rng(seed), cfg.rollout_episodes)
+    assert recorded.shape == (3, horizon, cfg.rollout_episodes, 2)
+    boxes = trainer.start_boxes
+    assert boxes is not None
+    box = boxes[0]
+    assert np.allclose(box.centre, recorded.mean(axis=(1, 2)))
+    assert np.allclose(box.half_width, 1.5 * np.sqrt(3.0) * recorded.std(axis=(1, 2)))
+    assert box.half_width[0, 1] > 0.0
+    sampler = Sampler(Ensemble.of([(task, seed)]), cfg, torch.device("cpu"))
+    sampler.start_boxes = boxes
+    state = sampler.draw([np.random.default_rng(0)], 64, 1).states[0].vehicles
+    for row, got in enumerate((state.spacing_error, state.speed_error)):
+        lo, hi = (
+            box.centre[row, 1] - box.half_width[row, 1],
+            box.centre[row, 1] + box.half_width[row, 1],
+        )
+        assert lo <= got[:, 1].min() and got[:, 1].max() <= hi
+        assert got[:, 1].max() - got[:, 1].min() > 0.5 * (hi - lo)  # spans the box
+    acc = state.acc[:, 1]  # the controlled vehicle's acc still sweeps the training range
+    assert acc.min() < 0.8 * task.params.acc_min and acc.max() > 0.8 * task.params.acc_max
+    trainer.train()  # pass 2, from the recorded box
+    assert trainer.trained_steps == [0, 1, 2] and trainer.steps_done == 6
+    pass2 = trainer.policy(0, critics=False)
+    assert all(
+        float((w - w1).abs().max()) > 0.0
+        for (w, _), (w1, _) in zip(pass2.actor, pass1.actor, strict=True)
+    )
 
 
 def test_tiny_budget_beats_zero_policy() -> None:

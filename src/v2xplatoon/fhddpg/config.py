@@ -3,7 +3,8 @@
 Defaults are the paper's Table 2 hyper-parameters with ``E = 5000`` episodes
 per step (Liu2022), i.e. the ``paper`` setting of docs/fhddpg.md. Options beyond
 the paper (``sampling="fresh"``, ``exploration="uniform"``, schedules, weight
-transfer, input scaling) are off by default and say so in their docstrings.
+transfer, input scaling, target normalisation, roll-out start states) are off by
+default and say so in their docstrings.
 Seeds are not part of the config: each ensemble member carries its own.
 """
 
@@ -26,6 +27,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "lr_schedule": ("constant", "cosine"),
     "device": ("cpu", "cuda"),
     "dtype": ("float32", "bfloat16"),
+    "target_norm": ("none", "std"),
+    "start_states": ("box", "rollout"),
 }
 
 
@@ -80,12 +83,42 @@ class FHDDPGConfig:
     dtype: str = "float32"
     """``"float32"``, or ``"bfloat16"``: bf16 autocast for the matmuls (weights, Adam
     state and losses stay float32)."""
+    target_norm: str = "none"
+    """Critic-target normalisation per step (beyond the paper, docs/fhddpg.md §14).
+    ``"none"``: the critic regresses the targets y. ``"std"``: before step k trains,
+    ``target_norm_samples`` fresh targets give shift_k = mean(y) and scale_k = std(y);
+    Q_k regresses (y - shift_k) / scale_k and its true value is scale_k * output + shift_k
+    (stored with the step's weights)."""
+    target_norm_samples: int = 4096
+    """Transitions drawn (own random stream) to estimate each step's shift and scale
+    (``target_norm="std"`` only). >= 2."""
+    start_states: str = "box"
+    """``"box"``: start states swept from ``box`` (docs/fhddpg.md §4). ``"rollout"``: two
+    backward passes (beyond the paper, docs/fhddpg.md §14): pass 1 sweeps ``box``; each
+    member then rolls out its pass-1 policy ``rollout_episodes`` times from the paper's
+    initial state (training leader model), and pass 2 retrains every step with start
+    states uniform in the box of the recorded states' per-column mean +- ``rollout_widen``
+    x sqrt(3) x std (pooled over all steps)."""
+    rollout_widen: float = 1.0
+    """Half-width of pass 2's box in units of sqrt(3) x the recorded std (1 = a uniform
+    box with the recorded std). ``start_states="rollout"`` only. >= 0."""
+    rollout_episodes: int = 1024
+    """Roll-outs of the pass-1 policy recorded per member between the passes. >= 2."""
+    rollout_pass_episodes: int = 0
+    """Episodes per step E of pass 2; 0 = ``episodes_per_step``. >= 0."""
 
     def __post_init__(self) -> None:
         _int_at_least("episodes_per_step", self.episodes_per_step, 1)
         _int_at_least("batch_size", self.batch_size, 1)
         _int_at_least("buffer_size", self.buffer_size, 1)
         _int_at_least("eval_every", self.eval_every, 1)
+        _int_at_least("target_norm_samples", self.target_norm_samples, 2)
+        _int_at_least("rollout_episodes", self.rollout_episodes, 2)
+        _int_at_least("rollout_pass_episodes", self.rollout_pass_episodes, 0)
+        if not (_is_real(self.rollout_widen) and self.rollout_widen >= 0.0):
+            raise ValueError(
+                f"FHDDPGConfig.rollout_widen: must be >= 0, got {self.rollout_widen!r}"
+            )
         for name in ("actor_hidden", "critic_hidden"):
             widths = getattr(self, name)
             if (

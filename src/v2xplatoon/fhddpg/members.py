@@ -15,6 +15,10 @@ the same alone or in any ensemble, and a resumed run equals an uninterrupted one
 ``(0,)``           initial weights (FH-DDPG and the DDPG baseline)
 ``(1, k)``         step ``k`` of FH-DDPG
 ``(2,)``           the DDPG baseline's episodes
+``(3, k, p)``      step ``k``'s target statistics in pass ``p``
+                   (``target_norm``, docs/fhddpg.md §14)
+``(4, k)``         step ``k`` of pass 2 (``start_states="rollout"``)
+``(5,)``           the roll-outs recorded between the passes
 =================  ==============================================
 """
 
@@ -38,10 +42,12 @@ __all__ = [
     "init_generator",
     "step_rng",
     "ddpg_rng",
+    "norm_rng",
+    "rollout_rng",
 ]
 
 Array = NDArray[np.float64]
-_INIT, _STEP, _DDPG = 0, 1, 2  # spawn_key tags, one per kind of stream
+_INIT, _STEP, _DDPG, _NORM, _PASS2, _ROLLOUT = range(6)  # spawn_key tags, one per stream
 
 
 @dataclass(frozen=True)
@@ -136,9 +142,22 @@ def init_generator(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(state[0]) & (2**63 - 1))
 
 
-def step_rng(seed: int, k: int) -> np.random.Generator:
-    """The generator of all randomness of FH-DDPG step ``k`` (``spawn_key=(1, k)``)."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_STEP, k)))
+def step_rng(seed: int, k: int, second_pass: bool = False) -> np.random.Generator:
+    """The generator of all randomness of FH-DDPG step ``k`` (``spawn_key=(1, k)``; of
+    pass 2 of ``start_states="rollout"``, ``(4, k)``, when ``second_pass``)."""
+    key = (_PASS2 if second_pass else _STEP, k)
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+
+
+def norm_rng(seed: int, k: int, second_pass: bool = False) -> np.random.Generator:
+    """The generator of step ``k``'s target-statistics batch (``spawn_key=(3, k, pass)``)."""
+    key = (_NORM, k, int(second_pass))
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+
+
+def rollout_rng(seed: int) -> np.random.Generator:
+    """The generator of the leader inputs of the recorded roll-outs (``spawn_key=(5,)``)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_ROLLOUT,)))
 
 
 def ddpg_rng(seed: int) -> np.random.Generator:

@@ -50,6 +50,8 @@ class FHDDPGPolicy:
     input_scale : optional ``(d,)`` factor applied to observations (``normalize_inputs``).
     action_input_scale : optional factor applied to the critic's action input.
     config : the JSON-able training config, kept in the header.
+    value_affine : optional ``(K-1, 2)`` ``(scale, shift)`` per step (``target_norm``): the
+        critic's true value is ``scale * output + shift``; ``None`` = the output itself.
     """
 
     def __init__(
@@ -65,6 +67,7 @@ class FHDDPGPolicy:
         input_scale: Tensor | None = None,
         action_input_scale: float | None = None,
         config: Mapping[str, Any] | None = None,
+        value_affine: Tensor | None = None,
     ) -> None:
         self.ssdp = get_ssdp(ssdp)
         self.vehicle = int(vehicle)
@@ -78,6 +81,12 @@ class FHDDPGPolicy:
         self.input_scale = input_scale
         self.action_input_scale = action_input_scale
         self.config = dict(config) if config is not None else None
+        self.value_affine = value_affine
+        if value_affine is not None and tuple(value_affine.shape) != (self.horizon - 1, 2):
+            raise ValueError(
+                f"value_affine: needs shape ({self.horizon - 1}, 2), "
+                f"got {tuple(value_affine.shape)}"
+            )
         self._action_scale = torch.full((1, 1, 1), self.u_max)
         _check_layers("actor", actor, self.horizon - 1, self.obs_dim, 0)
         if critic is not None:
@@ -116,7 +125,11 @@ class FHDDPGPolicy:
         a_scale = None if self.action_input_scale is None else torch.tensor(self.action_input_scale)
         with torch.inference_mode():
             q = critic_forward(_at(self.critic, k), x, at, self._in_scale(), a_scale)
-        return q[0, :, 0].double().numpy()
+        value = q[0, :, 0].double().numpy()
+        if self.value_affine is not None:  # the critic regressed normalised targets
+            scale, shift = (float(v) for v in self.value_affine[k])
+            value = value * scale + shift
+        return value
 
     def _obs_tensor(self, obs: Array, k: int) -> Tensor:
         if not 0 <= k < self.horizon:
@@ -141,8 +154,11 @@ class FHDDPGPolicy:
     # --- files --------------------------------------------------------------------------
     @property
     def header(self) -> dict[str, Any]:
-        """JSON-able description of the policy (written into its file)."""
-        return {
+        """JSON-able description of the policy (written into its file).
+
+        ``value_affine`` is present only when the critics were trained with ``target_norm``.
+        """
+        header: dict[str, Any] = {
             "ssdp": self.ssdp.name,
             "vehicle": self.vehicle,
             "n_vehicles": self.n_vehicles,
@@ -158,6 +174,9 @@ class FHDDPGPolicy:
             "action_input_scale": self.action_input_scale,
             "config": self.config,
         }
+        if self.value_affine is not None:
+            header["value_affine"] = self.value_affine.tolist()
+        return header
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the policy atomically (temporary file, then rename)."""
@@ -228,6 +247,7 @@ class FHDDPGPolicy:
                 None if scale is None else torch.tensor(scale, dtype=torch.float32),
                 h["action_input_scale"],
                 h["config"],
+                _affine_from(h.get("value_affine")),
             )
         except (KeyError, TypeError, IndexError) as exc:
             raise ValueError(f"policy file {path}: missing or malformed entry ({exc!r})") from None
@@ -249,6 +269,10 @@ class FHDDPGPolicy:
             diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
             raise ValueError(f"policy file {path}: config differs from the expected one in {diff}")
         return policy
+
+
+def _affine_from(value: Any) -> Tensor | None:
+    return None if value is None else torch.tensor(value, dtype=torch.float32)
 
 
 def _at(layers: Layers, k: int) -> Layers:

@@ -2,7 +2,8 @@
 
 One DDPG-FT episode of step ``k`` gives every member ``T`` transitions
 (``T = 1`` with replay, one minibatch with ``sampling="fresh"``) from start
-states swept from the box, through the simulator's coordinated step
+states swept from the box (or, in pass 2 of ``start_states="rollout"``, from
+the roll-outs' box of :mod:`.starts`), through the simulator's coordinated step
 (:meth:`VehicleTask.observe` / :meth:`VehicleTask.advance`)::
 
     s = observe(sample_start(box), u_0,k, k)      a = clip(mu_k(s) + OU) or uniform
@@ -31,6 +32,7 @@ from torch import Tensor
 from v2xplatoon.fhddpg.config import FHDDPGConfig
 from v2xplatoon.fhddpg.members import Ensemble
 from v2xplatoon.fhddpg.noise import OUNoise
+from v2xplatoon.fhddpg.starts import RolloutBox
 from v2xplatoon.sim.state import SimState, map_arrays
 
 __all__ = ["Chunk", "Episode", "Sampler"]
@@ -82,20 +84,29 @@ class Sampler:
         self.ensemble, self.config, self.device = ensemble, config, device
         self.per_episode = 1 if config.sampling == "replay" else config.batch_size
         """Transitions T per member and episode."""
-        self.chunk_len = max(1, min(config.episodes_per_step, _CHUNK_ROWS // self.per_episode))
+        self.start_boxes: Sequence[RolloutBox] | None = None
+        """Per member, the box start states are drawn from instead of ``config.box``
+        (pass 2 of ``start_states="rollout"``, :mod:`.starts`)."""
 
     def episodes(
-        self, rngs: Sequence[np.random.Generator], k: int, actor: Net, target_value: Net
+        self,
+        rngs: Sequence[np.random.Generator],
+        k: int,
+        actor: Net,
+        target_value: Net,
+        total: int | None = None,
     ) -> Iterator[Episode]:
-        """The ``E`` episodes of step ``k``, drawn from the members' ``rngs``.
+        """The ``total`` (default ``episodes_per_step``) episodes of step ``k`` from ``rngs``.
 
         Lazy: with OU exploration the behaviour action of episode ``e`` is taken by
         ``actor`` when the episode is requested, i.e. after the updates of episodes ``< e``.
         """
-        cfg, e_total = self.config, self.config.episodes_per_step
+        cfg = self.config
+        e_total = cfg.episodes_per_step if total is None else total
+        chunk_len = max(1, min(e_total, _CHUNK_ROWS // self.per_episode))
         ou = OUNoise(cfg.ou_theta, cfg.ou_sigma, (len(self.ensemble), self.per_episode))
-        for first in range(0, e_total, self.chunk_len):
-            chunk = self.draw(rngs, min(self.chunk_len, e_total - first), k)
+        for first in range(0, e_total, chunk_len):
+            chunk = self.draw(rngs, min(chunk_len, e_total - first), k)
             if cfg.exploration == "uniform":  # actions known up front: simulate the chunk at once
                 targets = self.targets(chunk, slice(0, chunk.n), chunk.noise, k, target_value)
                 for c in range(chunk.n):
@@ -117,16 +128,45 @@ class Sampler:
         minibatch = None if chunk.minibatch is None else chunk.minibatch[c]
         return Episode(chunk.obs[c], act.unsqueeze(-1), target.unsqueeze(-1), minibatch)
 
-    def draw(self, rngs: Sequence[np.random.Generator], n: int, k: int) -> Chunk:
-        """Draw ``n`` episodes of randomness per member (fixed order) and observe the starts."""
-        cfg, ens, per_ep = self.config, self.ensemble, self.per_episode
+    def target_batch(
+        self,
+        rngs: Sequence[np.random.Generator],
+        k: int,
+        samples: int,
+        actor: Net,
+        target_value: Net,
+    ) -> Tensor:
+        """``(R, samples)`` targets ``y`` of one batch of ``samples`` behaviour transitions.
+
+        Drawn like an episode with ``T = samples`` (its own ``rngs``); with OU exploration the
+        action is ``clip(mu_k(s) + ou_sigma * z)``, the OU process's stationary spread.
+        """
+        chunk = self.draw(rngs, 1, k, samples)
+        actions = chunk.noise
+        if self.config.exploration == "ou":
+            actions = self.behaviour(actor(chunk.obs[0]), self.config.ou_sigma * chunk.noise[0])
+            actions = actions[None]
+        return self.targets(chunk, slice(0, 1), actions, k, target_value)[0]
+
+    def draw(
+        self, rngs: Sequence[np.random.Generator], n: int, k: int, per_episode: int | None = None
+    ) -> Chunk:
+        """Draw ``n`` episodes of randomness per member (fixed order) and observe the starts.
+
+        ``per_episode`` overrides the transitions ``T`` per member and episode.
+        """
+        cfg, ens = self.config, self.ensemble
+        per_ep = self.per_episode if per_episode is None else per_episode
         r = len(ens)
         starts: list[SimState] = []
         lead, lead_next, noise = (np.empty((n, r, per_ep)) for _ in range(3))
         minibatch = np.empty((n, r, cfg.batch_size)) if cfg.sampling == "replay" else None
         for i, (member, rng) in enumerate(zip(ens.members, rngs, strict=True)):
             task = member.task
-            starts.append(task.sample_start(rng, n * per_ep, cfg.box))
+            if self.start_boxes is None:
+                starts.append(task.sample_start(rng, n * per_ep, cfg.box))
+            else:
+                starts.append(self.start_boxes[i].sample(task, rng, n * per_ep, cfg.box))
             lead[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
             lead_next[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
             if cfg.exploration == "uniform":

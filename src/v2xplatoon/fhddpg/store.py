@@ -7,7 +7,10 @@ networks frozen to the trained step ``k+1`` (docs/fhddpg.md §1). A
 one tensor ``(R, K-1, ...)`` per parameter, named ``actor.{layer}.weight``,
 ``critic.{layer}.bias``, ...: the checkpoint format of a step. Members are
 stored in the ensemble's padded layout; a single member's state is unpadded, so
-it does not depend on the ensemble it was trained in.
+it does not depend on the ensemble it was trained in. With ``target_norm`` the
+store also keeps ``critic.value_affine`` ``(R, K-1, 2)``: each step's
+``(scale, shift)``, the critic's true value being ``scale * output + shift``
+(docs/fhddpg.md §14).
 """
 
 from __future__ import annotations
@@ -24,7 +27,10 @@ from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, Layers
 from v2xplatoon.fhddpg.policy import FHDDPGPolicy
 from v2xplatoon.fhddpg.update import EnsembleUpdate
 
-__all__ = ["StepStore", "named_layers"]
+__all__ = ["StepStore", "named_layers", "VALUE_AFFINE"]
+
+VALUE_AFFINE = "critic.value_affine"
+"""Store and checkpoint key of the per-step ``(scale, shift)`` of the critics (``target_norm``)."""
 
 
 def named_layers(actor: EnsembleActor, critic: EnsembleCritic) -> Iterator[tuple[str, Tensor]]:
@@ -49,6 +55,8 @@ class StepStore:
         self._weights = {
             name: torch.zeros((len(ensemble), steps, *t.shape[1:])) for name, t in online.items()
         }
+        if config.target_norm != "none":  # identity until a step is fitted
+            self._weights[VALUE_AFFINE] = torch.tensor([1.0, 0.0]).repeat(len(ensemble), steps, 1)
         self._done: dict[int, set[int]] = {}  # step -> members trained or loaded there
 
     # --- the networks of a step -------------------------------------------------------------
@@ -64,6 +72,30 @@ class StepStore:
                 for name, p in named_layers(eng.target_actor, eng.target_critic):
                     p.copy_(self._weights[name][:, k + 1])
 
+    def value_affine(self, k: int) -> Tensor | None:
+        """Step ``k``'s ``(R, 2)`` ``(scale, shift)``; ``None`` without ``target_norm``."""
+        affine = self._weights.get(VALUE_AFFINE)
+        return None if affine is None else affine[:, k]
+
+    def set_value_affine(self, k: int, affine: Tensor) -> None:
+        """Step ``k``'s ``(scale, shift)`` := ``affine (R, 2)``, after :meth:`load_start`.
+
+        With weight transfer the online critic holds step ``k+1``'s weights; its last
+        layer is rescaled so that it represents the same true values under the new
+        ``(scale, shift)``: ``out' = (s_k+1 * out + h_k+1 - h_k) / s_k``.
+        """
+        store = self._weights[VALUE_AFFINE]
+        if self.config.weight_transfer and k + 1 <= self.ensemble.horizon - 2:
+            old = store[:, k + 1]
+            device = self.engine.critic.stacked()[-1][0].device
+            ratio = (old[:, 0] / affine[:, 0]).to(device).view(-1, 1, 1)
+            offset = ((old[:, 1] - affine[:, 1]) / affine[:, 0]).to(device).view(-1, 1, 1)
+            w, b = self.engine.critic.stacked()[-1]
+            with torch.no_grad():
+                w.mul_(ratio)
+                b.mul_(ratio).add_(offset)
+        store[:, k] = affine
+
     def save(self, k: int) -> None:
         """Step ``k`` := the online networks (in place: policies with ``copy=False`` see it)."""
         with torch.no_grad():
@@ -73,6 +105,10 @@ class StepStore:
     def mark_trained(self, k: int) -> None:
         """Record that every member has step ``k``."""
         self._done[k] = set(range(len(self.ensemble)))
+
+    def reset_trained(self) -> None:
+        """Mark every step pending again, keeping the weights (pass 2 overwrites them)."""
+        self._done = {}
 
     # --- which steps are done ---------------------------------------------------------------
     @property
@@ -181,4 +217,11 @@ class StepStore:
             None if in_scale is None else in_scale.cpu().clone(),
             None if a_scale is None else float(a_scale[member]),
             self.config.to_dict(),
+            self._member_affine(member, copy) if critics else None,
         )
+
+    def _member_affine(self, member: int, copy: bool) -> Tensor | None:
+        affine = self._weights.get(VALUE_AFFINE)
+        if affine is None:
+            return None
+        return affine[member].clone() if copy else affine[member]

@@ -13,6 +13,11 @@ one critic step on ``(y - Q_k(s, a))^2``, one actor step on ``-Q_k(s, mu_k(s))``
 train as one ensemble (:mod:`.members`, :mod:`.update`) and every member gets
 exactly the update it would get alone; its randomness comes from its seed
 only, so resuming at step ``k`` equals the uninterrupted run.
+
+Two options beyond the paper (docs/fhddpg.md §14): ``target_norm="std"`` fits
+each step's ``(scale, shift)`` to a fresh batch of its targets before it trains;
+``start_states="rollout"`` trains a second backward pass from start states in the
+box of roll-outs of the first pass's policies (:meth:`FHDDPGTrainer.begin_second_pass`).
 """
 
 from __future__ import annotations
@@ -29,10 +34,18 @@ from torch import Tensor
 
 from v2xplatoon.fhddpg.buffer import ReplayBuffer
 from v2xplatoon.fhddpg.config import FHDDPGConfig
-from v2xplatoon.fhddpg.members import Ensemble, Member, input_scale, step_rng
+from v2xplatoon.fhddpg.members import (
+    Ensemble,
+    Member,
+    input_scale,
+    norm_rng,
+    rollout_rng,
+    step_rng,
+)
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
 from v2xplatoon.fhddpg.policy import FHDDPGPolicy
-from v2xplatoon.fhddpg.sampling import Sampler
+from v2xplatoon.fhddpg.sampling import Net, Sampler
+from v2xplatoon.fhddpg.starts import RolloutBox, record_box
 from v2xplatoon.fhddpg.store import StepStore
 from v2xplatoon.fhddpg.update import EnsembleUpdate
 from v2xplatoon.sim.task import VehicleTask
@@ -57,11 +70,12 @@ class StepMetrics:
     seconds: float
     """Wall time of the step [s] (whole ensemble)."""
     critic_loss: tuple[float, ...]
-    """Critic mean squared error (in scaled-return units squared)."""
+    """Critic mean squared error (in scaled-return units squared; with ``target_norm``
+    in the step's normalised units)."""
     actor_objective: tuple[float, ...]
-    """Mean ``Q_k(s, mu_k(s))`` on the actor's batches."""
+    """Mean ``Q_k(s, mu_k(s))`` on the actor's batches (critic output units)."""
     q_mean: tuple[float, ...]
-    """Mean ``Q_k(s, a)`` on the critic's batches."""
+    """Mean ``Q_k(s, a)`` on the critic's batches (critic output units)."""
 
     def rows(self) -> list[dict[str, Any]]:
         """One dict per member, ready for a CSV writer."""
@@ -93,6 +107,8 @@ class FHDDPGTrainer:
     with :meth:`train`), checkpoints each finished step with
     :meth:`get_step_state` and resumes by :meth:`set_step_state` of every
     finished step in a new trainer built with the same members and config.
+    With ``start_states="rollout"`` the runner then calls :meth:`begin_second_pass`
+    and does the same for pass 2 (``pending_steps`` are then pass 2's).
     """
 
     def __init__(
@@ -108,6 +124,59 @@ class FHDDPGTrainer:
         self._engine = _build_engine(self.ensemble, config, self.device)
         self._store = StepStore(self.ensemble, self._engine, config)
         self._sampler = Sampler(self.ensemble, config, self.device)
+        self._second_pass = False
+
+    # --- passes (start_states="rollout") -----------------------------------------------------
+    @property
+    def passes(self) -> int:
+        """Backward passes of the run: 2 with ``start_states="rollout"``, else 1."""
+        return 2 if self.config.start_states == "rollout" else 1
+
+    @property
+    def second_pass(self) -> bool:
+        """Whether pass 2 has begun (:meth:`begin_second_pass`)."""
+        return self._second_pass
+
+    @property
+    def start_boxes(self) -> list[RolloutBox] | None:
+        """Per member, pass 2's start-state box; ``None`` before :meth:`begin_second_pass`."""
+        boxes = self._sampler.start_boxes
+        return None if boxes is None else list(boxes)
+
+    @property
+    def steps_done(self) -> int:
+        """Steps trained over all passes so far (for progress reports)."""
+        return (self.horizon - 1 if self._second_pass else 0) + len(self.trained_steps)
+
+    @property
+    def steps_total(self) -> int:
+        """Steps to train over all passes."""
+        return self.passes * (self.horizon - 1)
+
+    def begin_second_pass(self) -> None:
+        """Record roll-outs of the trained pass-1 policies; every step is pending again.
+
+        Each member rolls out its own pass-1 policy ``rollout_episodes`` times from the
+        paper's initial state (training leader model, the member's own stream); the
+        recorded states set its pass-2 start box (:mod:`.starts`).
+        """
+        if self.config.start_states != "rollout":
+            raise ValueError("begin_second_pass: needs FHDDPGConfig.start_states='rollout'")
+        if self._second_pass or self.pending_steps:
+            raise ValueError("begin_second_pass: pass 1 must be complete and pass 2 not begun")
+        cfg = self.config
+        self._sampler.start_boxes = [
+            record_box(
+                m.task,
+                self.policy(i, critics=False),
+                rollout_rng(int(m.seed)),
+                cfg.rollout_episodes,
+                cfg.rollout_widen,
+            )
+            for i, m in enumerate(self.members)
+        ]
+        self._store.reset_trained()
+        self._second_pass = True
 
     # --- trained steps, checkpoints and policies (kept by the StepStore) ---------------------
     @property
@@ -152,12 +221,15 @@ class FHDDPGTrainer:
     ) -> list[StepMetrics]:
         """Train every pending step in backward order; ``on_step`` after each (checkpoint there)."""
         out = []
-        for k in self.pending_steps:
-            metrics = self.train_step(k, progress, eval_hook)
-            if on_step is not None:
-                on_step(metrics)
-            out.append(metrics)
-        return out
+        while True:
+            for k in self.pending_steps:
+                metrics = self.train_step(k, progress, eval_hook)
+                if on_step is not None:
+                    on_step(metrics)
+                out.append(metrics)
+            if self.passes == 1 or self._second_pass:
+                return out
+            self.begin_second_pass()
 
     def train_step(
         self, k: int, progress: ProgressFn | None = None, eval_hook: EvalHook | None = None
@@ -170,9 +242,18 @@ class FHDDPGTrainer:
             raise ValueError(
                 f"k: step {k} needs steps {missing} trained first (backward induction)"
             )
-        cfg, r, e_total = self.config, len(self.members), self.config.episodes_per_step
+        cfg, r, e_total = self.config, len(self.members), self.episodes
         start = time.perf_counter()
         self._store.load_start(k)
+        target_value = self._true_target_value(k)
+        if cfg.target_norm == "std":
+            rngs = [norm_rng(int(m.seed), k, self._second_pass) for m in self.members]
+            y = self._sampler.target_batch(
+                rngs, k, cfg.target_norm_samples, self._engine.act, target_value
+            )
+            y = y.double().cpu()
+            affine = torch.stack([y.std(dim=1).clamp_min(1e-12), y.mean(dim=1)], dim=1)
+            self._store.set_value_affine(k, affine.float())
         self._engine.reset_optimizers()
         buffer = None
         if cfg.sampling == "replay":
@@ -183,16 +264,20 @@ class FHDDPGTrainer:
         if hook is not None:
             hook_policies = [self.policy(i, copy=False, critics=False) for i in range(r)]
         window, sums = max(1, e_total // 10), torch.zeros(3, r, device=self.device)
-        rngs = [step_rng(int(m.seed), k) for m in self.members]
-        episodes = self._sampler.episodes(rngs, k, self._engine.act, self._engine.target_value)
+        rngs = [step_rng(int(m.seed), k, self._second_pass) for m in self.members]
+        episodes = self._sampler.episodes(rngs, k, self._engine.act, target_value, e_total)
+        norm = self._store.value_affine(k)
+        if norm is not None:
+            norm = norm.to(self.device).view(r, 1, 2)
         for e, ep in enumerate(episodes):
-            batch = ep.obs, ep.action, ep.target  # fresh: the episode's own transitions
+            target = ep.target if norm is None else (ep.target - norm[..., 1:]) / norm[..., :1]
+            batch = ep.obs, ep.action, target  # fresh: the episode's own transitions
             if buffer is not None:
-                buffer.add(obs=ep.obs[:, 0], action=ep.action[:, 0], target=ep.target[:, 0])
+                buffer.add(obs=ep.obs[:, 0], action=ep.action[:, 0], target=target[:, 0])
                 assert ep.minibatch is not None
                 mb = buffer.sample(ep.minibatch)
                 batch = mb["obs"], mb["action"], mb["target"]
-            self._engine.set_lr_factor(_lr_factor(cfg, e))
+            self._engine.set_lr_factor(_lr_factor(cfg, e, e_total))
             stats = self._engine.update(*batch)
             if e >= e_total - window:
                 sums += stats
@@ -213,12 +298,32 @@ class FHDDPGTrainer:
             tuple(means[2].tolist()),
         )
 
+    @property
+    def episodes(self) -> int:
+        """Episodes per step E of the current pass (``rollout_pass_episodes`` in pass 2)."""
+        cfg = self.config
+        if self._second_pass and cfg.rollout_pass_episodes > 0:
+            return cfg.rollout_pass_episodes
+        return cfg.episodes_per_step
 
-def _lr_factor(config: FHDDPGConfig, episode: int) -> float:
-    """Learning-rate factor of ``episode``: 1, or a cosine decay to 0 over the step."""
+    def _true_target_value(self, k: int) -> Net:
+        """``Q_k+1(s', mu_k+1(s'))`` in true units (step ``k+1``'s affine, ``target_norm``)."""
+        nxt = self._store.value_affine(k + 1) if k + 1 <= self.horizon - 2 else None
+        if nxt is None:
+            return self._engine.target_value
+        scale, shift = (t.to(self.device).view(-1, 1, 1) for t in nxt.unbind(dim=1))
+
+        def value(next_obs: Tensor) -> Tensor:
+            return self._engine.target_value(next_obs) * scale + shift
+
+        return value
+
+
+def _lr_factor(config: FHDDPGConfig, episode: int, total: int) -> float:
+    """Learning-rate factor of ``episode`` of ``total``: 1, or a cosine decay to 0."""
     if config.lr_schedule == "constant":
         return 1.0
-    return 0.5 * (1.0 + math.cos(math.pi * episode / config.episodes_per_step))
+    return 0.5 * (1.0 + math.cos(math.pi * episode / total))
 
 
 def _build_engine(ens: Ensemble, cfg: FHDDPGConfig, device: torch.device) -> EnsembleUpdate:

@@ -5,6 +5,7 @@ folder (docs/experiments.md §6)::
 
     config.json               the resolved spec (checked on resume)
     checkpoints/step_KKK.pt   every member's weights after step KKK (written atomically)
+    checkpoints/pass2_step_KKK.pt  the same for pass 2 (``start_states="rollout"``)
     metrics.csv               per step and member: critic loss, actor objective, mean Q
     progress.json             steps done / total (read by progress bars)
     convergence.csv           Fig 4 data, measured while step 0 trains
@@ -81,6 +82,8 @@ METRIC_COLUMNS = (
     "episodes",
     "seconds",
 )
+PASS_COLUMN = "pass"
+"""Extra ``metrics.csv`` column (1 or 2) of two-pass runs (``start_states="rollout"``)."""
 CONVERGENCE_COLUMNS = ("ssdp", "run", "seed", "episode", "performance")
 EVAL_RETURN_COLUMNS = ("ssdp", "seed", "run", "episode", "return")
 
@@ -136,9 +139,10 @@ class RunFolder:
     def __repr__(self) -> str:
         return f"RunFolder({str(self.root)!r})"
 
-    def checkpoint(self, k: int) -> Path:
-        """``checkpoints/step_KKK.pt`` of step ``k``."""
-        return self.root / CHECKPOINTS / f"step_{k:03d}.pt"
+    def checkpoint(self, k: int, second_pass: bool = False) -> Path:
+        """``checkpoints/step_KKK.pt`` of step ``k`` (``pass2_step_KKK.pt`` of pass 2)."""
+        prefix = "pass2_" if second_pass else ""
+        return self.root / CHECKPOINTS / f"{prefix}step_{k:03d}.pt"
 
     def policy(self, ssdp: str, seed: int) -> Path:
         """``policies/SSDP_seedS.pt`` of member ``(ssdp, seed)``."""
@@ -158,17 +162,17 @@ class RunFolder:
         atomic_write_json(self.config, dict(record))
 
     # --- checkpoints --------------------------------------------------------------------
-    def save_checkpoint(self, k: int, state: Mapping[str, Any]) -> None:
-        """Write step ``k``'s weights atomically."""
+    def save_checkpoint(self, k: int, state: Mapping[str, Any], second_pass: bool = False) -> None:
+        """Write step ``k``'s weights (of pass 2 when ``second_pass``) atomically."""
         import torch
 
-        atomic_write(self.checkpoint(k), lambda fh: torch.save(dict(state), fh))
+        atomic_write(self.checkpoint(k, second_pass), lambda fh: torch.save(dict(state), fh))
 
-    def load_checkpoint(self, k: int) -> dict[str, Any]:
+    def load_checkpoint(self, k: int, second_pass: bool = False) -> dict[str, Any]:
         """Step ``k``'s weights; ``ValueError`` naming the file when it is corrupt."""
         import torch
 
-        path = self.checkpoint(k)
+        path = self.checkpoint(k, second_pass)
         try:
             data = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # noqa: BLE001 - torch raises many types on corrupt files
@@ -184,8 +188,11 @@ class RunFolder:
         """Rows of ``metrics.csv`` (none before the first finished step)."""
         return list(read_rows(self.metrics)) if self.metrics.exists() else []
 
-    def write_metrics(self, rows: Iterable[Mapping[str, Any]]) -> None:
-        write_csv(self.metrics, rows, METRIC_COLUMNS)
+    def write_metrics(self, rows: Iterable[Mapping[str, Any]], two_pass: bool = False) -> None:
+        """``metrics.csv``; ``two_pass`` adds the ``pass`` column."""
+        write_csv(
+            self.metrics, rows, (*METRIC_COLUMNS, PASS_COLUMN) if two_pass else METRIC_COLUMNS
+        )
 
     def write_progress(self, done: int, total: int) -> None:
         atomic_write_json(self.progress, {"steps_done": done, "steps_total": total})

@@ -9,7 +9,11 @@ the experiments from the finished runs' policies.
 
 Rerunning :func:`train_run` on the same folder resumes after the last finished
 step and ends with the same files as an uninterrupted run (each step's
-randomness is derived from ``(seed, k)``, docs/fhddpg.md §10). A folder holding
+randomness is derived from ``(seed, k)``, docs/fhddpg.md §10). With
+``start_states="rollout"`` (docs/fhddpg.md §14) pass 1 checkpoints to
+``step_KKK.pt``, pass 2 to ``pass2_step_KKK.pt``; a resume past pass 1 records
+the roll-outs again from the pass-1 checkpoints, and the exported policies are
+pass 2's. A folder holding
 another spec, or a corrupt checkpoint, raises ``ValueError``: never a silent
 restart.
 """
@@ -96,12 +100,13 @@ def train_run(
     trainer = FHDDPGTrainer(
         [(t, seed) for t, (_, seed) in zip(tasks, members, strict=True)], spec.fhddpg_config()
     )
-    for k in range(trainer.horizon - 2, -1, -1):
-        if not folder.checkpoint(k).exists():
-            break  # backward induction: later checkpoints are useless without this one
-        trainer.set_step_state(k, folder.load_checkpoint(k))
-    metrics = [m for m in folder.read_metrics() if int(m["k"]) in trainer.trained_steps]
-    total = trainer.horizon - 1
+    two_pass = trainer.passes == 2
+    _load_checkpoints(trainer, folder, second_pass=False)
+    if two_pass and not trainer.pending_steps:
+        trainer.begin_second_pass()
+        _load_checkpoints(trainer, folder, second_pass=True)
+    metrics = [m for m in folder.read_metrics() if _kept(m, trainer)]
+    total = trainer.steps_total
     p = tasks[0].params
     conv_rows: list[dict[str, Any]] = []
     conv_inputs = test_leader_inputs(
@@ -122,23 +127,47 @@ def train_run(
                 }
             )
 
-    folder.write_progress(len(trainer.trained_steps), total)
-    for k in trainer.pending_steps:
-        step = trainer.train_step(k, eval_hook=convergence_hook if k == 0 else None)
-        folder.save_checkpoint(k, trainer.get_step_state(k))
-        for row in step.rows():
-            i = int(row["member"])
-            metrics.append({**row, "ssdp": members[i][0], "seed": members[i][1]})
-        folder.write_metrics(metrics)
-        if k == 0:
-            folder.write_convergence(conv_rows)
-        folder.write_progress(len(trainer.trained_steps), total)
-        if progress is not None:
-            progress(len(trainer.trained_steps), total)
+    folder.write_progress(trainer.steps_done, total)
+    while True:
+        last_pass = trainer.second_pass or not two_pass  # Fig 4 follows the exported policies
+        for k in trainer.pending_steps:
+            hook = convergence_hook if k == 0 and last_pass else None
+            step = trainer.train_step(k, eval_hook=hook)
+            folder.save_checkpoint(k, trainer.get_step_state(k), trainer.second_pass)
+            for row in step.rows():
+                i = int(row["member"])
+                extra = {"pass": 2 if trainer.second_pass else 1} if two_pass else {}
+                metrics.append({**row, "ssdp": members[i][0], "seed": members[i][1], **extra})
+            folder.write_metrics(metrics, two_pass)
+            if hook is not None:
+                folder.write_convergence(conv_rows)
+            folder.write_progress(trainer.steps_done, total)
+            if progress is not None:
+                progress(trainer.steps_done, total)
+        if last_pass:
+            break
+        trainer.begin_second_pass()
     policies = trainer.policies()
     for (ssdp, seed), pol in zip(members, policies, strict=True):
         pol.save(folder.policy(ssdp, seed))
     return _evaluate_members(folder, spec, tasks, policies)
+
+
+def _load_checkpoints(trainer: Any, folder: RunFolder, second_pass: bool) -> None:
+    """Install the consecutive checkpoints of one pass from ``K-2`` down."""
+    for k in range(trainer.horizon - 2, -1, -1):
+        if not folder.checkpoint(k, second_pass).exists():
+            break  # backward induction: later checkpoints are useless without this one
+        trainer.set_step_state(k, folder.load_checkpoint(k, second_pass))
+
+
+def _kept(row: Mapping[str, Any], trainer: Any) -> bool:
+    """Whether a ``metrics.csv`` row belongs to a step the resumed trainer has."""
+    row_pass = int(row.get("pass") or 1)
+    if trainer.second_pass and row_pass == 1:
+        return True  # pass 1 is complete once pass 2 has begun
+    current = 2 if trainer.second_pass else 1
+    return row_pass == current and int(row["k"]) in trainer.trained_steps
 
 
 def _evaluate_members(

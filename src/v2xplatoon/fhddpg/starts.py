@@ -1,0 +1,86 @@
+"""Start states of pass 2 of ``start_states="rollout"`` (docs/fhddpg.md §14).
+
+Pass 1 sweeps the fixed box of docs/fhddpg.md §4. Each member then rolls out its
+own pass-1 policy from the paper's initial state, with leader inputs drawn from
+the training leader model (the member's own stream, never the test seed), and
+records every vehicle's ``e_p``, ``e_v`` and ``acc`` at steps ``0 .. K-1``.
+Pooled over steps and roll-outs, their per-column mean and std give pass 2's
+box: uniform in ``mean +- widen * sqrt(3) * std`` (``widen = 1``: a uniform box
+with the recorded std). The controlled vehicle's acc stays uniform over the
+training box's range, so the consequences of every action are still explored;
+the other vehicles' acc are clipped to ``[acc_min, acc_max]``. Only the
+simulator and the member's own policy are used: the learner stays model-free.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from v2xplatoon.sim import dynamics, rollout
+from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.state import SimState
+from v2xplatoon.sim.task import StartBox, VehicleTask
+
+__all__ = ["RolloutBox", "record_states", "record_box"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RolloutBox:
+    """Uniform start-state box per vehicle, rows ``e_p`` [m], ``e_v`` [m/s], ``acc`` [m/s^2]."""
+
+    centre: Array
+    """``(3, N)`` centre of each quantity and vehicle."""
+    half_width: Array
+    """``(3, N)`` half-width of each quantity and vehicle (>= 0)."""
+
+    @classmethod
+    def of(cls, recorded: Array, widen: float) -> RolloutBox:
+        """The box of recorded states ``(3, K, M, N)`` pooled over steps and roll-outs."""
+        centre = recorded.mean(axis=(1, 2))
+        return cls(centre, widen * math.sqrt(3.0) * recorded.std(axis=(1, 2)))
+
+    def sample(
+        self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox
+    ) -> SimState:
+        """``batch`` start states of ``task``; the controlled acc uniform over ``box.acc``."""
+        p = task.params
+        e_p, e_v, acc = (
+            rng.uniform(c - h, c + h, size=(batch, c.shape[0]))
+            for c, h in zip(self.centre, self.half_width, strict=True)
+        )
+        own = box.acc if box.acc is not None else (p.acc_min, p.acc_max)
+        acc[:, task.vehicle] = rng.uniform(*own, size=batch)
+        acc = np.clip(acc, p.acc_min, p.acc_max)
+        return SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
+
+
+def record_states(
+    task: VehicleTask, policy: Controller, rng: np.random.Generator, episodes: int
+) -> Array:
+    """``(3, K, M, N)`` ``e_p``, ``e_v``, ``acc`` of ``M = episodes`` roll-outs of ``policy``.
+
+    ``policy`` drives ``task``'s vehicle, the task's controllers the other followers;
+    the leader's inputs come from ``task.leader`` and ``rng``.
+    """
+    p = task.params
+    leader_inputs = task.leader.sample(rng, episodes, p.horizon)
+    controllers = {**task.controllers, task.vehicle: policy}
+    out = np.empty((3, p.horizon, episodes, p.n_vehicles))
+    for k, state, _, _ in rollout.iterate(p, controllers, leader_inputs):
+        if k < p.horizon:  # the final state K is never a decision state
+            v = state.vehicles
+            out[:, k] = v.spacing_error, v.speed_error, v.acc
+    return out
+
+
+def record_box(
+    task: VehicleTask, policy: Controller, rng: np.random.Generator, episodes: int, widen: float
+) -> RolloutBox:
+    """Pass 2's box from ``episodes`` roll-outs of ``policy`` (:func:`record_states`)."""
+    return RolloutBox.of(record_states(task, policy, rng, episodes), widen)
