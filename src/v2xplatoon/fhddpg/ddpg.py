@@ -1,11 +1,10 @@
 """Standard DDPG baseline: one stationary actor/critic, soft targets (docs/fhddpg.md §13).
 
-What the finite-horizon framework buys is measured against this: the same
-networks, noise and replay as FH-DDPG, but a single actor ``mu(s)`` for every
-step (time is not in the state), a discounted critic with Polyak-averaged
-target networks (``tau``), and episodes rolled out from the paper's initial
-state on the :class:`~v2xplatoon.sim.task.VehicleTask` instead of swept start
-states. The end of an episode is a time limit, so by default the critic
+The same networks, noise and replay as FH-DDPG's ``paper`` protocol, but a
+single actor ``mu(s)`` for every step (time is not in the state), a discounted
+critic with Polyak-averaged target networks (``tau``), and episodes rolled out
+from the paper's initial state on the :class:`~v2xplatoon.sim.task.VehicleTask`
+instead of swept start states. The end of an episode is a time limit, so by default the critic
 bootstraps there (``terminal_at_horizon=False``).
 
 Several members ``(task, seed)`` train at once as an ensemble (one episode
