@@ -27,10 +27,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from v2xplatoon.analysis.cmi import conditional_mutual_information, shuffle_baseline
-from v2xplatoon.sim.evaluation import test_leader_inputs
+from v2xplatoon.sim.evaluation import evaluate
 from v2xplatoon.sim.leader import LeaderModel
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.rollout import Controller, rollout
+from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = ["VoISamples", "record_samples", "info_columns", "value_of_information", "VoIResult"]
@@ -80,7 +80,7 @@ def record_samples(
             f"predecessors {missing}"
         )
     full = {**default_controllers(params), **controllers}
-    traj = rollout(params, full, test_leader_inputs(leader, episodes, params.horizon, seed))
+    traj = evaluate(params, full, vehicle, leader, episodes, seed).trajectory
     k = params.horizon
     q = {
         "e_p": traj.spacing_error[:k],

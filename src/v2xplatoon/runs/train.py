@@ -27,8 +27,7 @@ from typing import Any
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import RunFolder, member_name
 from v2xplatoon.runs.spec import SPEC_VERSION, TrainSpec, load_policies, read_spec, spec_record
-from v2xplatoon.sim.evaluation import evaluate_task, test_leader_inputs
-from v2xplatoon.sim.rollout import rollout
+from v2xplatoon.sim.evaluation import evaluate_task
 
 __all__ = [
     "train_run",
@@ -85,7 +84,6 @@ def train_run(
     ``progress(steps_done, steps_total)`` is called after every finished step.
     Returns per-member summaries ``{member: {mean, std, ssdp, seed}}``.
     """
-    import torch
 
     from v2xplatoon.fhddpg.trainer import FHDDPGTrainer
 
@@ -93,8 +91,7 @@ def train_run(
     folder = RunFolder(out_dir)
     folder.root.mkdir(parents=True, exist_ok=True)
     _check_or_write_config(folder, spec)
-    if spec.threads:
-        torch.set_num_threads(spec.threads)
+    _set_threads(spec)
     members = spec.members
     tasks = [spec.task(s, seed) for s, seed in members]
     trainer = FHDDPGTrainer(
@@ -107,16 +104,12 @@ def train_run(
         _load_checkpoints(trainer, folder, second_pass=True)
     metrics = [m for m in folder.read_metrics() if _kept(m, trainer)]
     total = trainer.steps_total
-    p = tasks[0].params
     conv_rows: list[dict[str, Any]] = []
-    conv_inputs = test_leader_inputs(
-        tasks[0].leader, spec.convergence_episodes, p.horizon, spec.eval_seed + 1
-    )
 
     def convergence_hook(episode: int, policies: Any) -> None:  # Fig 4, while step 0 trains
         for i, ((ssdp, seed), pol) in enumerate(zip(members, policies, strict=True)):
-            ctrls = {**tasks[i].controllers, spec.controlled: pol}
-            perf = float(rollout(p, ctrls, conv_inputs).returns(spec.controlled).mean())
+            res = evaluate_task(tasks[i], pol, spec.convergence_episodes, spec.eval_seed + 1)
+            perf = float(res.returns.mean())
             conv_rows.append(
                 {
                     "ssdp": ssdp,
@@ -151,6 +144,14 @@ def train_run(
     for (ssdp, seed), pol in zip(members, policies, strict=True):
         pol.save(folder.policy(ssdp, seed))
     return _evaluate_members(folder, spec, tasks, policies)
+
+
+def _set_threads(spec: TrainSpec) -> None:
+    """Apply the spec's torch thread count (0: leave the process default)."""
+    if spec.threads:
+        import torch
+
+        torch.set_num_threads(spec.threads)
 
 
 def _load_checkpoints(trainer: Any, folder: RunFolder, second_pass: bool) -> None:
@@ -216,10 +217,7 @@ def train_ddpg_run(spec_data: Mapping[str, Any], out_dir: str | Path) -> dict[st
     folder = RunFolder(out_dir)
     folder.root.mkdir(parents=True, exist_ok=True)
     folder.write_config({"version": SPEC_VERSION, "ddpg": dict(spec_data)})
-    if spec.threads:
-        import torch
-
-        torch.set_num_threads(spec.threads)
+    _set_threads(spec)
     tasks = [spec.task(s, seed) for s, seed in spec.members]
     policies = train_ddpg(
         [(t, seed) for t, (_, seed) in zip(tasks, spec.members, strict=True)], cfg
