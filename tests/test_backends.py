@@ -59,3 +59,24 @@ def test_ray_matches_serial(tmp_path):
     run_jobs(_jobs(tmp_path / "serial"), backend="serial")
     run_jobs(_jobs(tmp_path / "ray"), backend="ray", workers=2)
     assert _files(tmp_path / "serial") == _files(tmp_path / "ray")
+
+
+def test_chain_job_runs_its_jobs_in_order_and_stops_at_a_failure(tmp_path):
+    from v2xplatoon.runs.jobs import chain_job, chained_jobs
+
+    inner = _jobs(tmp_path / "a")
+    chain = chain_job("chain", inner, str(tmp_path / "chain"))
+    assert chained_jobs(chain) == inner and chained_jobs(inner[0]) == [inner[0]]
+    (out,) = run_jobs([chain], backend="process", workers=2)
+    assert out.status == "done" and list(out.summary) == ["job0", "job1", "job2"]
+    direct = run_jobs(_jobs(tmp_path / "b"), backend="serial")
+    assert [o.status for o in direct] == ["done"] * 3
+    strip = {str(p.relative_to(tmp_path / "a")) for p in (tmp_path / "a").rglob("*.csv")}
+    assert _files(tmp_path / "a") == {k: v for k, v in _files(tmp_path / "b").items() if k in strip}
+    # inner jobs finished before are skipped; a failing link stops the chain before the next
+    bad = _jobs(tmp_path / "c", fail=True)
+    bad = [bad[0], bad[3], bad[1]]
+    with pytest.raises(JobsFailed, match="job asked to fail"):
+        run_jobs([chain_job("bad", bad, str(tmp_path / "badchain"))], backend="serial")
+    assert (tmp_path / "c" / "job0" / "job.json").exists()
+    assert not (tmp_path / "c" / "job1").exists()

@@ -275,9 +275,16 @@ def test_platoon_smoke_end_to_end_and_value_of_information(platoon_smoke):
         names = [r["name"] for r in csv.DictReader(fh)]
     assert names[:7] == ["P4", "PF2", "PLF", "TPF", "TPLF", "P5", "P6"]
     assert "LQR (P4), trained predecessors" in names
-    stages = {p.name for p in (platoon_smoke / "runs").iterdir()}
-    assert stages == {f"vehicle{j}_P4" for j in range(1, 6)} | {"vehicle4_others"}
-    for stage in stages:  # a platoon stage writes no two-vehicle figure data
+    runs = {p.name for p in (platoon_smoke / "runs").iterdir()} - {"chain"}
+    assert runs == {f"vehicle{j}_P4" for j in range(1, 6)} | {"vehicle4_others", "vehicle4_linear"}
+    assert (platoon_smoke / "runs" / "chain" / "job.json").exists()
+    with (platoon_smoke / "followers.csv").open() as fh:
+        assert [int(r["vehicle"]) for r in csv.DictReader(fh)] == [1, 2, 3, 4, 5]
+    with (platoon_smoke / "linear.csv").open() as fh:
+        linear = {r["ssdp"]: r for r in csv.DictReader(fh)}
+    assert set(linear) == {"P4", "PF2", "PLF", "TPF", "TPLF", "P5", "P6", "P5-P4"}
+    assert float(linear["P4"]["worst_ratio"]) >= 1.0 - 1e-9  # nothing beats the optimum
+    for stage in runs:  # a platoon stage writes no two-vehicle figure data
         files = {p.name for p in (platoon_smoke / "runs" / stage).iterdir()}
         assert files == RUN_FILES | {"job.json"}, stage
     with (platoon_smoke / "fig7_kl.csv").open() as fh:
@@ -296,7 +303,8 @@ def test_every_markdown_table_written_is_well_formed(two_vehicle_smoke, platoon_
     for results in (two_vehicle_smoke, platoon_smoke):
         documents.update({str(p): p.read_text() for p in results.rglob("*.md")})
     names = {name.rsplit("/", 1)[-1] for name in documents}
-    assert {"table3.md", "table6.md", "fig7_readings.md", "report.md"} <= names
+    assert {"table3.md", "table6.md", "followers.md", "linear.md", "fig7_readings.md"} <= names
+    assert "report.md" in names
     for name, text in documents.items():
         assert "|---" in text, name  # every one of them has a table
         assert table_problems(text) == [], name
@@ -324,3 +332,27 @@ def test_publish_copies_the_small_top_level_results(two_vehicle_smoke, tmp_path,
 def test_analysis_without_trained_vehicles_says_what_is_missing(tmp_path, capsys):
     assert main(["analyze", "value-of-information", str(tmp_path)]) == 2
     assert "lacks trained vehicles [1, 2, 3]" in capsys.readouterr().err
+
+
+def test_platoon_ablation_smoke_writes_every_row(tmp_path, capsys):
+    out = tmp_path / "ablation"
+    cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]
+    assert main([*cmd, "--rows", "none,preset,hand-tuned", "--backend", "serial"]) == 0
+    assert "| both (the preset) |" in capsys.readouterr().out
+    with (out / "ablation.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["row"], r["ssdp"]) for r in rows] == [
+        (row, s) for row in ("none", "preset", "hand-tuned") for s in ("P4", "P5", "P5-P4")
+    ]
+    gaps = {(r["row"], r["ssdp"]): r for r in rows}
+    # the hand-tuned row trains on rewards x20 but reports on the preset's scale
+    ref = [float(r["reference_mean"]) for (row, s), r in gaps.items() if s == "P4"]
+    assert ref[2] == pytest.approx(ref[0], rel=1e-9) and ref[0] == ref[1]
+    assert {p.name for p in (out / "runs").iterdir()} == {
+        "ablation-none",
+        "ablation-preset",
+        "ablation-hand-tuned",
+    }
+    assert not table_problems((out / "ablation.md").read_text())
+    assert main([*cmd, "--rows", "nonsense"]) != 0
+    assert "unknown ['nonsense']" in capsys.readouterr().err

@@ -198,8 +198,9 @@ def test_member_layers_round_trip() -> None:
             "batch_size": 8,
         },
         {"weight_transfer": True, **LEVERS},
+        {"weight_transfer": True, "critic_form": "quadratic", **LEVERS},
     ],
-    ids=["spec", "options", "levers"],
+    ids=["spec", "options", "levers", "quadratic"],
 )
 def test_ensemble_member_equals_run_alone(extra: dict[str, object]) -> None:
     cfg = FHDDPGConfig.from_dict({**TINY, **extra})
@@ -263,9 +264,49 @@ def test_levers_off_by_default_and_validated() -> None:
     assert trainer.passes == 1 and trainer.start_boxes is None
     with pytest.raises(ValueError, match="start_states='rollout'"):
         trainer.begin_second_pass()
-    for key, value in (("target_norm", "rms"), ("rollout_widen", -1.0), ("rollout_episodes", 1)):
+    assert cfg.critic_form == "mlp"
+    bad = (
+        ("target_norm", "rms"),
+        ("rollout_widen", -1.0),
+        ("rollout_episodes", 1),
+        ("critic_form", "cubic"),
+    )
+    for key, value in bad:
         with pytest.raises(ValueError, match=f"FHDDPGConfig.{key}"):
             FHDDPGConfig.from_dict({key: value})
+
+
+def test_quadratic_critic_is_concave_in_the_action_and_round_trips(tmp_path) -> None:
+    """Q = v + g a - softplus(c) a^2 / 2 from a state-only MLP; policy files keep the form."""
+    critic = EnsembleCritic([3, 5], [8, 8], quadratic=True)
+    draw_initial(
+        EnsembleActor([3, 5], [8, 8], [2.6, 2.6]),
+        critic,
+        [torch.Generator().manual_seed(i) for i in (0, 1)],
+    )
+    (w1, _), (w_out, _) = critic.stacked()[1], critic.stacked()[-1]
+    assert w1.shape == (2, 8, 8) and w_out.shape == (2, 8, 3)  # no action input at layer 1
+    obs = torch.randn(2, 6, 5)
+    a = torch.linspace(-2.0, 2.0, 6).view(1, 6, 1).expand(2, 6, 1)
+    q = critic(obs, a)
+    x = obs
+    for i, (w, b) in enumerate(critic.stacked()):
+        x = torch.baddbmm(b, x, w)
+        x = torch.relu(x) if i < 2 else x
+    v, g, c = x.unbind(-1)
+    want = v + g * a[..., 0] - 0.5 * torch.nn.functional.softplus(c) * a[..., 0] ** 2
+    assert torch.allclose(q[..., 0], want, atol=1e-6)
+    second = q[:, 2:, 0] - 2 * q[:, 1:-1, 0] + q[:, :-2, 0]  # equal steps in a: concave
+    assert bool((second < 0).all())
+    cfg = FHDDPGConfig.from_dict({**TINY, "critic_form": "quadratic"})
+    trainer = FHDDPGTrainer([(_task("P3"), 0)], cfg)
+    trainer.train()
+    policy = trainer.policy(0)
+    policy.save(tmp_path / "p.pt")
+    back = FHDDPGPolicy.load(tmp_path / "p.pt")
+    o = np.random.default_rng(1).normal(size=(4, policy.obs_dim))
+    u = np.array([-1.0, 0.0, 0.5, 2.0])
+    assert np.array_equal(back.critic_value(1, o, u), policy.critic_value(1, o, u))
 
 
 def test_target_norm_scale_is_the_targets_std_and_values_are_true(tmp_path) -> None:

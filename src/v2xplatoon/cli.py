@@ -210,7 +210,7 @@ def _train(args: argparse.Namespace) -> int:
 
 def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce a table of the paper with its figures")
-    p.add_argument("experiment", choices=["two-vehicle", "platoon"])
+    p.add_argument("experiment", choices=["two-vehicle", "platoon", "platoon-ablation"])
     p.add_argument("--preset", default="quick", choices=["smoke", "quick", "paper"])
     p.add_argument("--out", required=True, help="results folder; rerun to resume")
     p.add_argument(
@@ -219,6 +219,12 @@ def _add_reproduce(sub: Any) -> None:
         metavar="KEY=VALUE",
         help="override an FH-DDPG field of the preset, e.g. --set dtype=bfloat16",
     )
+    p.add_argument(
+        "--rows",
+        default=None,
+        help="platoon-ablation only: comma-separated row names (default all)",
+    )
+    p.add_argument("--ssdps", default="P4,P5", help="platoon-ablation only: vehicle 4's SSDPs")
     _add_backend_args(p)
 
 
@@ -238,20 +244,29 @@ def _parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 @command("reproduce")
 def _reproduce(args: argparse.Namespace) -> int:
-    if args.experiment == "two-vehicle":
-        from v2xplatoon.experiments.two_vehicle import reproduce_two_vehicle as run
-    else:
-        from v2xplatoon.experiments.platoon import reproduce_platoon as run
     overrides = _parse_overrides(args.set)
-    run(
-        args.out,
-        args.preset,
-        backend=args.backend,
-        workers=args.workers,
-        quiet=args.quiet,
-        overrides=overrides,
-    )
-    table = "table3.md" if args.experiment == "two-vehicle" else "table6.md"
+    common = {
+        "backend": args.backend,
+        "workers": args.workers,
+        "quiet": args.quiet,
+        "overrides": overrides,
+    }
+    if args.experiment == "two-vehicle":
+        from v2xplatoon.experiments.two_vehicle import reproduce_two_vehicle
+
+        reproduce_two_vehicle(args.out, args.preset, **common)
+        table = "table3.md"
+    elif args.experiment == "platoon":
+        from v2xplatoon.experiments.platoon import reproduce_platoon
+
+        reproduce_platoon(args.out, args.preset, **common)
+        table = "table6.md"
+    else:
+        from v2xplatoon.experiments.ablation import reproduce_ablation
+
+        rows = None if args.rows is None else args.rows.split(",")
+        reproduce_ablation(args.out, args.preset, rows=rows, ssdps=args.ssdps.split(","), **common)
+        table = "ablation.md"
     from pathlib import Path
 
     print(Path(args.out, table).read_text())

@@ -11,6 +11,7 @@ import numpy as np
 from v2xplatoon.io import read_rows, write_csv
 from v2xplatoon.runs.backends import Job, JobOutcome, run_jobs
 from v2xplatoon.runs.folder import RunFolder
+from v2xplatoon.runs.jobs import chained_jobs
 from v2xplatoon.runs.progress import StepProgress
 from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.runs.train import TRAIN_JOB
@@ -26,7 +27,7 @@ def run_stages(
     Progress counts the FH-DDPG steps of the jobs that are training runs. Returns
     every job's outcome, in stage and job order.
     """
-    train = [j for st in stages for j in st if j.fn == TRAIN_JOB]
+    train = [c for st in stages for j in st for c in chained_jobs(j) if c.fn == TRAIN_JOB]
     specs = [TrainSpec.from_dict(j.spec) for j in train]
     steps = specs[0].platoon_params().horizon - 1 if specs else 0
     outcomes: list[JobOutcome] = []

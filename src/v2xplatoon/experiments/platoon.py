@@ -1,50 +1,70 @@
 """``v2xplatoon reproduce platoon``: paper Table 6 (Sec. VI-C) for vehicle 4.
 
-Training protocol (docs/experiments.md §2), each stage one resumable job, seed ``s`` of every
-vehicle trained beside seed ``s`` of its predecessors:
+Training protocol (docs/experiments.md §2): a chain of resumable runs, seed ``s`` of every
+vehicle trained behind seed ``s`` of its predecessors,
 
 1. vehicles 1, 2, 3 under P4, in order, each with its trained predecessors;
 2. vehicle 4 under P4, then vehicle 5 under P4 (P6 observes it);
-3. vehicle 4 under PF2, PLF, TPF, TPLF, P5 and P6 as one ensemble.
+3. vehicle 4 under PF2, PLF, TPF, TPLF, P5 and P6 as one ensemble;
+
+and beside the chain, independent of it, vehicle 4 under all seven SSDPs in the linear
+platoon.
 
 Vehicle 4's members are evaluated on one common test set. References on the
 same test set: clipped LQR(P4) for vehicle 4 behind the *trained* predecessors
-(per seed, paired with the DRL runs), and the optimal-control references of a
-*linear* platoon (predecessors on clipped LQR(P4)): LQR(P4), exact LQR for
-P5/P6 and the optimal linear feedback for the partial-information SSDPs, when
-those controllers are registered. Files: ``table6.md``, ``table6.csv`` and the
-run folders under ``runs/``.
+(per seed, paired with the DRL runs), and the optima of a *linear* platoon
+(predecessors on clipped LQR(P4)): exact LQR for P5/P6 and the optimal linear
+feedback for P4 and the partial-information SSDPs (and the heuristic LQR(P4)).
+Beside it, vehicle 4 trained in the linear platoon against those optima
+(``linear.md``) and every P4 follower against clipped LQR(P4) behind the same
+predecessors (``followers.md``). Files: ``table6.md``, ``table6.csv``, those
+tables and the run folders under ``runs/``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from v2xplatoon.experiments.common import collect_returns, run_stages
+from v2xplatoon.experiments.optimum import (
+    REFERENCE_FOR,
+    VEHICLE4_SSDPS,
+    gap_markdown,
+    linear_references,
+    optimum_gap_rows,
+)
 from v2xplatoon.experiments.paper import PAPER_RANKING_TABLE6, TABLE6
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import build_table
 from v2xplatoon.io import atomic_write_json, atomic_write_text, write_csv
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import run_dir, vehicle_run_name
+from v2xplatoon.runs.jobs import chain_job
 from v2xplatoon.runs.spec import TrainSpec, load_policies
 from v2xplatoon.runs.train import train_job
 
-__all__ = ["reproduce_platoon", "stages", "VEHICLE4_SSDPS", "linear_references"]
+__all__ = ["reproduce_platoon", "plan", "Plan", "write_platoon_results"]
 
-VEHICLE4_SSDPS = ("P4", "PF2", "PLF", "TPF", "TPLF", "P5", "P6")
-
-REFERENCE_FOR = {"P4": "lqr", "P5": "lqr-full", "P6": "lqr-full"}
-"""Optimal-control reference controller per SSDP in the linear platoon; others:
-``optimal-linear`` (optimal linear time-varying feedback)."""
+FOLLOWERS = (1, 2, 3, 4, 5)
+"""The followers trained under P4 in the chain."""
 
 
-def stages(out: Path, base: dict[str, Any], others_ssdps: list[str]) -> list[list[Job]]:
-    """The training stages as lists of jobs (jobs of one stage are independent)."""
+class Plan(NamedTuple):
+    """The training runs of the reproduction."""
+
+    chain: list[Job]
+    """Vehicles 1..5 under P4, then vehicle 4's other SSDPs: each behind its trained
+    predecessors, so they run in this order."""
+    linear: Job
+    """Vehicle 4 under every SSDP behind clipped-LQR(P4) followers (independent)."""
+
+
+def plan(out: Path, base: Mapping[str, Any]) -> Plan:
+    """Every training run of a reproduction into ``out`` with the preset's ``base`` spec."""
 
     def job(vehicle: int, ssdps: list[str], others: dict[int, str], what: str = "P4") -> Job:
         name = vehicle_run_name(vehicle, what)
@@ -59,15 +79,11 @@ def stages(out: Path, base: dict[str, Any], others_ssdps: list[str]) -> list[lis
         )
         return train_job(name, spec, run_dir(out, name))
 
-    folder = {j: str(run_dir(out, vehicle_run_name(j))) for j in (1, 2, 3, 4, 5)}
-    return [
-        [job(1, ["P4"], {})],
-        [job(2, ["P4"], {1: folder[1]})],
-        [job(3, ["P4"], {1: folder[1], 2: folder[2]})],
-        [job(4, ["P4"], {j: folder[j] for j in (1, 2, 3)})],
-        [job(5, ["P4"], {j: folder[j] for j in (1, 2, 3, 4)})],
-        [job(4, others_ssdps, {j: folder[j] for j in (1, 2, 3, 5)}, what="others")],
-    ]
+    folder = {j: str(run_dir(out, vehicle_run_name(j))) for j in FOLLOWERS}
+    others = [s for s in VEHICLE4_SSDPS if s != "P4"]
+    chain = [job(j, ["P4"], {i: folder[i] for i in range(1, j)}) for j in FOLLOWERS]
+    chain.append(job(4, others, {j: folder[j] for j in (1, 2, 3, 5)}, what="others"))
+    return Plan(chain, job(4, list(VEHICLE4_SSDPS), {}, what="linear"))
 
 
 def reproduce_platoon(
@@ -78,22 +94,24 @@ def reproduce_platoon(
     quiet: bool = False,
     overrides: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Run every stage (resuming finished ones), then write Table 6.
+    """Run every training run (resuming finished ones), then write Table 6.
 
-    ``overrides`` replace FHDDPGConfig fields of the preset (e.g. ``dtype``).
+    The chain of trained vehicles and the linear-platoon run are two jobs of one
+    pool, so they share the cores. ``overrides`` replace FHDDPGConfig fields of the
+    preset (e.g. ``dtype``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = preset("platoon", preset_name, overrides)
-    plan = stages(out, cfg["spec"], [s for s in VEHICLE4_SSDPS if s != "P4"])
-    all_jobs = [j for st in plan for j in st]
-    run_stages(plan, "platoon FH-DDPG", backend, workers, quiet)
-    v4_dirs = [Path(all_jobs[3].out_dir), Path(all_jobs[5].out_dir)]
-    return write_platoon_results(out, v4_dirs, TrainSpec.from_dict(all_jobs[5].spec), preset_name)
+    runs = plan(out, cfg["spec"])
+    chain = chain_job("platoon chain", runs.chain, str(run_dir(out, "chain")))
+    run_stages([[chain, runs.linear]], "platoon FH-DDPG", backend, workers, quiet)
+    return write_platoon_results(out, runs, preset_name)
 
 
-def _trained_predecessor_references(spec: TrainSpec) -> np.ndarray:
-    """``(seeds, episodes)``: clipped LQR(P4) for vehicle 4 behind seed ``s``'s trained cars."""
+def _lqr_behind_trained(spec: TrainSpec) -> np.ndarray:
+    """``(seeds, episodes)``: clipped LQR(P4) for the spec's vehicle behind seed ``s``'s
+    trained predecessors (the followers' reference, paired with their DRL runs)."""
     from v2xplatoon.control.lqr import lqr_controller
     from v2xplatoon.sim.evaluation import evaluate_task
 
@@ -106,48 +124,85 @@ def _trained_predecessor_references(spec: TrainSpec) -> np.ndarray:
     return np.array(rows)
 
 
-def linear_references(
-    spec: TrainSpec, ssdps: tuple[str, ...] = VEHICLE4_SSDPS
-) -> dict[str, np.ndarray]:
-    """Per-episode returns of the optimal-control references in the linear platoon.
-
-    Every other follower runs clipped LQR(P4); vehicle 4 runs ``REFERENCE_FOR``
-    its SSDP (``optimal-linear`` otherwise). Controllers that are not registered
-    are skipped.
-    """
-    from v2xplatoon.control.registry import CONTROLLERS, make_task_controller
-    from v2xplatoon.scenarios import make_task
-    from v2xplatoon.sim.evaluation import evaluate_task
-
-    p = spec.platoon_params()
-    out = {}
-    for ssdp in ssdps:
-        name = REFERENCE_FOR.get(ssdp, "optimal-linear")
-        if name not in CONTROLLERS:
-            continue
-        task = make_task(
-            "platoon", ssdp=ssdp, vehicle=spec.controlled, params=p, leader_std=spec.leader_std
+def _follower_rows(runs: Plan) -> list[dict[str, Any]]:
+    """Every P4 follower of the chain against clipped LQR(P4) behind the same predecessors."""
+    out = []
+    for job in runs.chain[: len(FOLLOWERS)]:
+        spec = TrainSpec.from_dict(job.spec)
+        drl = collect_returns([Path(job.out_dir)])["P4"].mean(axis=1)
+        ref = _lqr_behind_trained(spec).mean(axis=1)
+        gaps = 100.0 * (ref - drl) / np.abs(ref)
+        out.append(
+            {
+                "vehicle": spec.controlled,
+                "drl_mean": float(drl.mean()),
+                "lqr_mean": float(ref.mean()),
+                "gap_mean_pct": float(gaps.mean()),
+                "gap_min_pct": float(gaps.min()),
+                "gap_max_pct": float(gaps.max()),
+                "worst_ratio": float((drl / ref).max()),
+            }
         )
-        ctrl = make_task_controller(name, task, spec.leader_std)
-        res = evaluate_task(task, ctrl, spec.eval_episodes, spec.eval_seed)
-        out[f"{name} ({ssdp}), linear platoon"] = res.returns
     return out
 
 
-def write_platoon_results(
-    out: Path, v4_dirs: list[Path], spec: TrainSpec, preset_name: str
-) -> dict[str, Any]:
-    """Table 6 (md + csv) from vehicle 4's finished run folders."""
+def _followers_markdown(rows: list[dict[str, Any]]) -> str:
+    head = ["vehicle", "FH-DDPG (P4)", "clipped LQR (P4)", "gap % (min..max)", "worst run / ref"]
+    lines = [
+        "# Followers under P4, each behind its trained predecessors",
+        "",
+        "Per seed, the trained follower and clipped LQR(P4) in its place behind the same trained "
+        "predecessors, on the common test set; averages over seeds.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(["---"] * len(head)) + "|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['vehicle']} | {r['drl_mean']:.4f} | {r['lqr_mean']:.4f} | "
+            f"{r['gap_mean_pct']:.2f} ({r['gap_min_pct']:.1f}..{r['gap_max_pct']:.1f}) | "
+            f"{r['worst_ratio']:.3f} |"
+        )
+    return "\n".join(lines) + "\n"
 
-    for d in v4_dirs:
-        load_policies(d)  # clear error if a run is unfinished
+
+def _write_linear(out: Path, job: Job, preset_name: str) -> None:
+    """``linear.md``/``.csv``: the linear-platoon run against each SSDP's optimum."""
+    spec = TrainSpec.from_dict(job.spec)
+    drl = collect_returns([Path(job.out_dir)])
+    ssdps = tuple(s for s in VEHICLE4_SSDPS if s in drl)
+    refs = dict(zip(ssdps, linear_references(spec, ssdps).values(), strict=True))
+    rows = optimum_gap_rows(preset_name, {s: drl[s] for s in ssdps}, refs)
+    note = (
+        f"Preset `{preset_name}`; vehicle 4 trained behind clipped-LQR(P4) followers, "
+        f"{len(spec.seeds)} seeds, {spec.eval_episodes} common test episodes (seed "
+        f"{spec.eval_seed}). gap = distance of a seed's average below the SSDP's optimum "
+        "(optimal-linear for P4..TPLF, lqr-full for P5/P6), mean over seeds (range in brackets)."
+    )
+    title = "Vehicle 4 of the linear platoon against each SSDP's optimum"
+    md = gap_markdown(title, rows, {preset_name: f"FH-DDPG, `{preset_name}`"}, note)
+    atomic_write_text(out / "linear.md", md)
+    columns = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("row", "ssdp"), k))
+    write_csv(out / "linear.csv", rows, columns)
+
+
+def write_platoon_results(out: Path, runs: Plan, preset_name: str) -> dict[str, Any]:
+    """Table 6 (md + csv), the followers' and the linear platoon's tables from finished runs."""
+    v4_dirs = [Path(runs.chain[3].out_dir), Path(runs.chain[-1].out_dir)]
+    for job in [*runs.chain, runs.linear]:
+        load_policies(Path(job.out_dir))  # clear error if a run is unfinished
+    spec = TrainSpec.from_dict(runs.chain[-1].spec)
+    followers = _follower_rows(runs)
+    atomic_write_text(out / "followers.md", _followers_markdown(followers))
+    write_csv(out / "followers.csv", followers, list(followers[0]))
+    _write_linear(out, runs.linear, preset_name)
     drl = collect_returns(v4_dirs)
     drl = {s: drl[s] for s in VEHICLE4_SSDPS if s in drl}
-    trained_ref = _trained_predecessor_references(spec)
+    trained_ref = _lqr_behind_trained(spec)
     refs: dict[str, np.ndarray] = {"LQR (P4), trained predecessors": trained_ref.mean(axis=0)}
-    linear = linear_references(spec)
-    refs.update(linear)
-    lin_p4 = "lqr (P4), linear platoon"
+    refs.update(linear_references(spec))
+    refs.update(linear_references(spec, ("P4",), {"P4": "lqr"}))  # the heuristic, for scale
+    lin_p4 = "optimal-linear (P4), linear platoon"
     pairs = []
     for s in drl:
         if s == "P4":

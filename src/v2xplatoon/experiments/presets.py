@@ -84,19 +84,31 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                 "params": {"horizon": 10},
                 "eval_episodes": 10,
                 "convergence_episodes": 3,
-                "fhddpg": {**_SMOKE_FH, "episodes_per_step": 10, "eval_every": 5},
+                "fhddpg": {
+                    **_SMOKE_FH,
+                    "episodes_per_step": 10,
+                    "eval_every": 5,
+                    "target_norm": "std",
+                    "target_norm_samples": 64,
+                    "start_states": "rollout",
+                    "rollout_widen": 1.5,
+                    "rollout_episodes": 16,
+                },
             },
         },
         "quick": {
-            # the platoon's returns are ~20x smaller than the two-vehicle ones, so the critic
-            # must be accurate on a smaller region: a box just containing the test
-            # trajectories (|e_p| <= 1.5, |e_v| <= 1.5) and other vehicles' acc within +-1.5;
-            # measured on vehicle 1 (3 seeds, E = 300): -0.131 -> -0.103 below LQR's -0.079
+            # pass 1 sweeps a box around the paper's initial errors; pass 2 draws start
+            # states from the member's own pass-1 roll-outs (widened 1.5x), and every step's
+            # critic regresses targets normalised by their own mean and std (docs/fhddpg.md
+            # §14; the README's ablation measures each piece)
             "spec": {
                 "seeds": SEEDS,
                 "fhddpg": {
                     **_QUICK_FH,
                     "episodes_per_step": 300,
+                    "target_norm": "std",
+                    "start_states": "rollout",
+                    "rollout_widen": 1.5,
                     "box": {
                         "spacing_error": [-2.0, 2.0],
                         "speed_error": [-1.5, 1.5],

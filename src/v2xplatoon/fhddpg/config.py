@@ -29,6 +29,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "dtype": ("float32", "bfloat16"),
     "target_norm": ("none", "std"),
     "start_states": ("box", "rollout"),
+    "critic_form": ("mlp", "quadratic"),
 }
 
 
@@ -106,6 +107,11 @@ class FHDDPGConfig:
     """Roll-outs of the pass-1 policy recorded per member between the passes. >= 2."""
     rollout_pass_episodes: int = 0
     """Episodes per step E of pass 2; 0 = ``episodes_per_step``. >= 0."""
+    critic_form: str = "mlp"
+    """``"mlp"``: the action joins the critic's second hidden layer (Table 2).
+    ``"quadratic"``: the critic's MLP sees the observation only and outputs
+    ``(v, g, c)``; ``Q = v + g a - softplus(c) a^2 / 2`` (beyond the paper,
+    docs/fhddpg.md §14)."""
 
     def __post_init__(self) -> None:
         _int_at_least("episodes_per_step", self.episodes_per_step, 1)

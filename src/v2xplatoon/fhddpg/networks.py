@@ -33,6 +33,7 @@ __all__ = [
     "actor_forward",
     "critic_forward",
     "FINAL_INIT",
+    "QUADRATIC_OUTPUTS",
 ]
 
 FINAL_INIT = 3e-3
@@ -113,6 +114,10 @@ def actor_forward(
     return torch.tanh(_relu_mlp(layers, x, None)) * action_scale
 
 
+QUADRATIC_OUTPUTS = 3
+"""Output width of a critic quadratic in the action: ``(v, g, c)`` per state."""
+
+
 def critic_forward(
     layers: Sequence[tuple[Tensor, Tensor]],
     obs: Tensor,
@@ -120,9 +125,19 @@ def critic_forward(
     input_scale: Tensor | None = None,
     action_input_scale: Tensor | None = None,
 ) -> Tensor:
-    """Q-values ``(R, B, 1)``: ``obs (R, B, D)`` enters layer 0, ``action (R, B, 1)`` layer 1."""
+    """Q-values ``(R, B, 1)`` of ``obs (R, B, D)`` and ``action (R, B, 1)``.
+
+    The form follows from the output width. One output (Table 2): ``obs`` enters
+    layer 0, the action joins layer 1. :data:`QUADRATIC_OUTPUTS` outputs: the MLP
+    sees ``obs`` only and ``Q = v(s) + g(s) a - softplus(c(s)) a^2 / 2``, concave in
+    the (scaled) action ``a`` with its maximum at ``g / softplus(c)`` (docs/fhddpg.md §14).
+    """
     x = obs if input_scale is None else obs * input_scale
     a = action if action_input_scale is None else action * action_input_scale
+    if layers[-1][0].shape[-1] == QUADRATIC_OUTPUTS:
+        v, g, c = _relu_mlp(layers, x, None).unbind(dim=-1)
+        q = v + g * a[..., 0] - 0.5 * nn.functional.softplus(c) * a[..., 0].square()
+        return q.unsqueeze(-1)
     return _relu_mlp(layers, x, a)
 
 
@@ -135,12 +150,14 @@ class _EnsembleMLP(nn.Module):
         hidden: Sequence[int],
         extra_at_1: int,
         device: torch.device | str,
+        outputs: int = 1,
     ) -> None:
         super().__init__()
         self.obs_dims = tuple(int(d) for d in obs_dims)
         self.hidden = tuple(int(h) for h in hidden)
+        self.outputs = int(outputs)
         width = max(self.obs_dims)
-        widths = [*self.hidden, 1]
+        widths = [*self.hidden, self.outputs]
         ins = [width, *self.hidden]
         ins[1] += extra_at_1
         self._extra = extra_at_1
@@ -162,7 +179,7 @@ class _EnsembleMLP(nn.Module):
 
     def widths(self) -> list[int]:
         """Output width of every layer."""
-        return [*self.hidden, 1]
+        return [*self.hidden, self.outputs]
 
     def stacked(self) -> Layers:
         """``[(W, b)]`` of all members (the parameters themselves, not copies)."""
@@ -217,7 +234,9 @@ class EnsembleActor(_EnsembleMLP):
 
 
 class EnsembleCritic(_EnsembleMLP):
-    """``R`` critics ``Q(s, a)``: state to the first hidden layer, action joins the second."""
+    """``R`` critics ``Q(s, a)``: state to the first hidden layer, action joins the second;
+    with ``quadratic`` the MLP sees the state only and Q is quadratic in the action
+    (:func:`critic_forward`)."""
 
     def __init__(
         self,
@@ -226,8 +245,12 @@ class EnsembleCritic(_EnsembleMLP):
         input_scale: Tensor | None = None,
         action_input_scale: Tensor | None = None,
         device: torch.device | str = "cpu",
+        quadratic: bool = False,
     ) -> None:
-        super().__init__(obs_dims, hidden, 1, device)
+        if quadratic:
+            super().__init__(obs_dims, hidden, 0, device, QUADRATIC_OUTPUTS)
+        else:
+            super().__init__(obs_dims, hidden, 1, device)
         self.input_scale = None if input_scale is None else input_scale.to(device)
         self.action_input_scale = (
             None if action_input_scale is None else action_input_scale.to(device)

@@ -21,7 +21,7 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
-from v2xplatoon.fhddpg.networks import Layers, actor_forward, critic_forward
+from v2xplatoon.fhddpg.networks import QUADRATIC_OUTPUTS, Layers, actor_forward, critic_forward
 from v2xplatoon.io import atomic_write
 from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
@@ -89,8 +89,10 @@ class FHDDPGPolicy:
             )
         self._action_scale = torch.full((1, 1, 1), self.u_max)
         _check_layers("actor", actor, self.horizon - 1, self.obs_dim, 0)
-        if critic is not None:
-            _check_layers("critic", critic, self.horizon - 1, self.obs_dim, 1)
+        if critic is not None:  # the action joins layer 1 unless the critic is quadratic
+            quadratic = int(critic[-1][0].shape[-1]) == QUADRATIC_OUTPUTS
+            extra, outputs = (0, QUADRATIC_OUTPUTS) if quadratic else (1, 1)
+            _check_layers("critic", critic, self.horizon - 1, self.obs_dim, extra, outputs)
         if input_scale is not None and tuple(input_scale.shape) != (self.obs_dim,):
             raise ValueError(
                 f"input_scale: needs shape ({self.obs_dim},), got {tuple(input_scale.shape)}"
@@ -280,7 +282,12 @@ def _at(layers: Layers, k: int) -> Layers:
 
 
 def _check_layers(
-    name: str, layers: Sequence[tuple[Tensor, Tensor]], steps: int, obs_dim: int, extra: int
+    name: str,
+    layers: Sequence[tuple[Tensor, Tensor]],
+    steps: int,
+    obs_dim: int,
+    extra: int,
+    outputs: int = 1,
 ) -> None:
     if len(layers) < 2:
         raise ValueError(f"{name}: needs at least one hidden layer, got {len(layers) - 1}")
@@ -298,8 +305,8 @@ def _check_layers(
                 f"({steps}, 1, {w.shape[2]})"
             )
         prev = int(w.shape[2])
-    if prev != 1:
-        raise ValueError(f"{name}: output width {prev}, expected 1")
+    if prev != outputs:
+        raise ValueError(f"{name}: output width {prev}, expected {outputs}")
 
 
 def _check_hidden(name: str, layers: Layers, hidden: Sequence[int]) -> None:

@@ -342,6 +342,8 @@ def _build_engine(ens: Ensemble, cfg: FHDDPGConfig, device: torch.device) -> Ens
         a_scale = a_scale.view(-1, 1, 1)
     u_max = ens.bounds[:, 1].tolist()
     actor = EnsembleActor(ens.obs_dims, cfg.actor_hidden, u_max, in_scale, device)
-    critic = EnsembleCritic(ens.obs_dims, cfg.critic_hidden, in_scale, a_scale, device)
+    critic = EnsembleCritic(
+        ens.obs_dims, cfg.critic_hidden, in_scale, a_scale, device, cfg.critic_form == "quadratic"
+    )
     draw_initial(actor, critic, ens.init_generators())
     return EnsembleUpdate(actor, critic, cfg.lr_actor, cfg.lr_critic, bf16=cfg.dtype == "bfloat16")

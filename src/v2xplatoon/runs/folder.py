@@ -20,8 +20,11 @@ the run folders under ``runs/``::
 
     runs/P1-P2-P3_seeds0-1-2-3-4   a two-vehicle FH-DDPG ensemble (one per preset group)
     runs/ddpg                      the two-vehicle DDPG baseline
-    runs/vehicle{j}_P4             platoon stages 1-5: follower j under P4
-    runs/vehicle4_others           platoon stage 6: vehicle 4 under the other SSDPs
+    runs/vehicle{j}_P4             platoon chain 1-5: follower j under P4
+    runs/vehicle4_others           platoon chain 6: vehicle 4 under the other SSDPs
+    runs/chain                     the platoon chain's own job.json
+    runs/vehicle4_linear           platoon: vehicle 4 under every SSDP, linear platoon
+    runs/ablation-{row}            one row of the platoon ablation
 
 Nothing here knows what a spec means; :mod:`v2xplatoon.runs.spec` reads
 ``config.json`` into a :class:`~v2xplatoon.runs.spec.TrainSpec`.

@@ -1,0 +1,135 @@
+"""``v2xplatoon reproduce platoon-ablation``: what each FH-DDPG option buys in the platoon.
+
+Vehicle 4 of the *linear* platoon (every other follower on clipped LQR(P4)), where
+each SSDP's optimum is known (docs/references.md): one training run per ablation
+row, every row the platoon preset with some options switched, the same members
+(``ssdps`` x seeds) and the same common test set. Per row and SSDP: the gap of each
+seed's average to the SSDP's optimum, their mean and range, the worst run /
+reference ratio, and with P4 and P5 the paired P5 - P4 difference across seeds
+with its 95 % t-interval (its half-width is the "spread" that must be small for
+Table 6 to resolve information). Files: ``ablation.md``, ``ablation.csv`` and the
+run folders under ``runs/`` (rerun to resume).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from v2xplatoon.experiments.common import collect_returns, run_stages
+from v2xplatoon.experiments.optimum import gap_markdown, linear_references, optimum_gap_rows
+from v2xplatoon.experiments.presets import preset
+from v2xplatoon.io import atomic_write_text, write_csv
+from v2xplatoon.runs.folder import run_dir
+from v2xplatoon.runs.spec import TrainSpec
+from v2xplatoon.runs.train import train_job
+
+__all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation"]
+
+_OFF = {"target_norm": "none", "start_states": "box", "critic_form": "mlp"}
+"""The options beyond the paper's protocol, all off."""
+
+
+@dataclass(frozen=True)
+class AblationRow:
+    """One row: a name, a label and the FH-DDPG / PlatoonParams overrides of the preset."""
+
+    name: str
+    label: str
+    fhddpg: Mapping[str, Any] = field(default_factory=dict)
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+
+ABLATION_ROWS: tuple[AblationRow, ...] = (
+    AblationRow("none", "box start states, raw targets (the paper's protocol)", _OFF),
+    AblationRow("target-norm", "targets normalised per step", {**_OFF, "target_norm": "std"}),
+    AblationRow("rollout", "start states from own roll-outs", {**_OFF, "start_states": "rollout"}),
+    AblationRow("preset", "both (the preset)", {}),
+    AblationRow("quadratic", "both + critic quadratic in the action", {"critic_form": "quadratic"}),
+    AblationRow(
+        "hand-tuned",
+        "hand-tuned box e_p +-0.5, e_v +-1.0 and reward x20 (fitted to test episodes)",
+        {
+            **_OFF,
+            "box": {
+                "spacing_error": [-0.5, 0.5],
+                "speed_error": [-1.0, 1.0],
+                "other_acc": [-1.5, 1.5],
+            },
+        },
+        {"reward_scale": 0.1},
+    ),
+)
+"""The rows of the README's ablation table, first to last."""
+
+
+def _spec(base: Mapping[str, Any], row: AblationRow, ssdps: Sequence[str]) -> TrainSpec:
+    spec = dict(base)
+    return TrainSpec.from_dict(
+        {
+            **spec,
+            "scenario": "platoon",
+            "vehicle": 4,
+            "ssdps": list(ssdps),
+            "params": {**spec.get("params", {}), **row.params},
+            "fhddpg": {**spec.get("fhddpg", {}), **row.fhddpg},
+            "others": {},
+        }
+    )
+
+
+def reproduce_ablation(
+    out_dir: str | Path,
+    preset_name: str = "quick",
+    backend: str = "process",
+    workers: int | None = None,
+    quiet: bool = False,
+    overrides: Mapping[str, Any] | None = None,
+    rows: Sequence[str] | None = None,
+    ssdps: Sequence[str] = ("P4", "P5"),
+) -> dict[str, Any]:
+    """Train every ablation row (resuming finished ones), then write the ablation table.
+
+    ``rows`` picks rows by name (default all); ``overrides`` replace FH-DDPG fields of
+    the preset in every row before the row's own settings.
+    """
+    known = {r.name: r for r in ABLATION_ROWS}
+    chosen = list(known) if rows is None else list(rows)
+    unknown = [r for r in chosen if r not in known]
+    if unknown:
+        raise ValueError(f"rows: unknown {unknown}; available: {list(known)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    base = preset("platoon", preset_name, overrides)["spec"]
+    base_scale = _spec(base, AblationRow("", ""), ssdps).platoon_params().reward_scale
+    specs = {name: _spec(base, known[name], ssdps) for name in chosen}
+    jobs = [train_job(f"ablation-{n}", s, run_dir(out, f"ablation-{n}")) for n, s in specs.items()]
+    run_stages([jobs], "platoon ablation", backend, workers, quiet)
+    table: list[dict[str, Any]] = []
+    for job, (name, spec) in zip(jobs, specs.items(), strict=True):
+        # returns on the preset's reward scale, whatever the row's (the hand-tuned row x20)
+        unit = base_scale / spec.platoon_params().reward_scale
+        drl = collect_returns([Path(job.out_dir)])
+        refs = linear_references(spec, tuple(ssdps)).values()
+        table += optimum_gap_rows(
+            name,
+            {s: drl[s] * unit for s in ssdps},
+            {s: r * unit for s, r in zip(ssdps, refs, strict=True)},
+        )
+    seeds = len(base.get("seeds", [0]))
+    note = (
+        f"Preset `{preset_name}`; {seeds} seeds per row, one common test set "
+        f"({base.get('eval_episodes', 200)} episodes). gap = distance of a seed's average below "
+        "the SSDP's optimum (optimal-linear for P4..TPLF, lqr-full for P5/P6), mean over seeds "
+        "(range in brackets); worst run / ref: the largest ratio of a run's average to its "
+        "reference (1 = optimal); P5 - P4: the paired difference of the seeds' averages, on the "
+        "preset's reward scale in every row."
+    )
+    labels = {n: known[n].label for n in chosen}
+    title = "Ablation: FH-DDPG options, vehicle 4 of the linear platoon"
+    atomic_write_text(out / "ablation.md", gap_markdown(title, table, labels, note))
+    columns = sorted({k for r in table for k in r}, key=lambda k: (k not in ("row", "ssdp"), k))
+    write_csv(out / "ablation.csv", table, columns)
+    return {"rows": table}
