@@ -70,6 +70,14 @@ def _add_evaluate(sub: Any) -> None:
     p.add_argument(
         "--leader-std", type=float, default=1.0, help="std of the leader's Gaussian input [m/s^2]"
     )
+    p.add_argument(
+        "--leader-profile",
+        default=None,
+        metavar="NAME|FILE.csv",
+        help="leader drives a speed profile (us06, udds, hwfet, wltc3b, sine, step, brake, "
+        "stop-and-go, or a CSV of time [s], speed [m/s]); the episode lasts the profile, "
+        "one deterministic episode (docs/driving.md)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -89,6 +97,8 @@ def _evaluate(args: argparse.Namespace) -> int:
             for name, s in result["members"].items():
                 _emit({**s, "controller": "FH-DDPG", "ssdp": name}, False)
         return 0
+    if args.leader_profile is not None:
+        return _evaluate_profile(args)
     task = make_task(
         args.scenario, ssdp=args.ssdp, vehicle=args.vehicle, leader_std=args.leader_std
     )
@@ -101,6 +111,35 @@ def _evaluate(args: argparse.Namespace) -> int:
         **res.summary(),
     }
     _emit(out, args.json)
+    return 0
+
+
+def _evaluate_profile(args: argparse.Namespace) -> int:
+    """``evaluate --leader-profile``: one episode of the profile's length (docs/driving.md)."""
+    from v2xplatoon.driving import evaluate_profile
+
+    out = evaluate_profile(
+        args.scenario, args.leader_profile, args.controller, ssdp=args.ssdp, vehicle=args.vehicle
+    )
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    _emit(out, False)
+    lead = out["leader"]
+    print(
+        f"  profile {out['profile']}: {out['steps']} steps ({out['steps'] * out['dt']:.0f} s); "
+        f"leader input clipped on {100 * lead['clipped_fraction']:.1f} % of steps, "
+        f"leader speed error RMS {lead['speed_error_rms']:.3f} m/s "
+        f"(max {lead['speed_error_max']:.3f} m/s)"
+    )
+    print(f"  wall time of the roll-out {out['wall_s']:.2f} s")
+    for row in out["vehicles"]:
+        print(
+            f"  vehicle {row['vehicle']}: return {row['return']:.4f}, RMS e_p "
+            f"{row['spacing_rms']:.3f} m, max |e_p| {row['spacing_max']:.3f} m, min gap "
+            f"{row['min_gap']:.2f} m, min time gap {row['min_time_gap']:.2f} s, max jerk "
+            f"{row['jerk_max']:.2f} m/s^3, min speed {row['min_speed']:.3f} m/s"
+        )
     return 0
 
 

@@ -29,6 +29,18 @@ __all__ = ["PlatoonEnv", "PlatoonVectorEnv", "register_envs"]
 Array = NDArray[np.float64]
 
 
+def _make_task(scenario: str, kwargs: dict[str, Any]) -> Any:
+    """The env's task; ``leader_profile=NAME|FILE.csv`` drives the leader on a speed profile
+    and sets the episode to its length (docs/driving.md)."""
+    if kwargs.get("leader_profile") is not None:
+        from v2xplatoon.driving import profile_task
+
+        rest = {k: v for k, v in kwargs.items() if k != "leader_profile"}
+        return profile_task(scenario, kwargs["leader_profile"], **rest)[0]
+    kwargs = {k: v for k, v in kwargs.items() if k != "leader_profile"}
+    return make_task(scenario, **kwargs)
+
+
 def _check_action(action: Any, size: int) -> Array:
     a = np.asarray(action, dtype=np.float64).reshape(-1)
     if a.size != size:
@@ -76,13 +88,15 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
     ## Arguments
     ``scenario``, ``ssdp``, ``vehicle``, ``params``, ``controllers`` (other
     followers), ``leader_std`` [m/s^2] or ``leader`` (a LeaderModel, e.g. a
-    recorded profile).
+    recorded profile), or ``leader_profile`` (a drive cycle or manoeuvre name, or a CSV
+    of time [s] and speed [m/s]: the episode then lasts the profile, starts in formation at
+    its first speed, other followers on stationary LQR(P4); docs/driving.md).
     """
 
     metadata = {"render_modes": []}  # noqa: RUF012
 
     def __init__(self, scenario: str = "two-vehicle", **kwargs: Any) -> None:
-        self.task = make_task(scenario, **kwargs)
+        self.task = _make_task(scenario, kwargs)
         p = self.task.params
         self.observation_space = spaces.Box(-np.inf, np.inf, (self.task.obs_dim,), np.float64)
         self.action_space = spaces.Box(np.float32(p.u_min), np.float32(p.u_max), (1,), np.float32)
@@ -144,7 +158,7 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
         if num_envs < 1:
             raise ValueError(f"num_envs: must be >= 1, got {num_envs}")
         self.num_envs = num_envs
-        self.task = make_task(scenario, **kwargs)
+        self.task = _make_task(scenario, kwargs)
         p = self.task.params
         self.single_observation_space = spaces.Box(
             -np.inf, np.inf, (self.task.obs_dim,), np.float64
