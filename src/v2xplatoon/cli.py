@@ -249,7 +249,7 @@ def _train(args: argparse.Namespace) -> int:
 
 def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce a table of the paper with its figures")
-    p.add_argument("experiment", choices=["two-vehicle", "platoon"])
+    p.add_argument("experiment", choices=["two-vehicle", "platoon", "drive-cycles"])
     p.add_argument("--preset", default="quick", choices=["smoke", "quick", "paper"])
     p.add_argument("--out", required=True, help="results folder; rerun to resume")
     p.add_argument(
@@ -257,6 +257,12 @@ def _add_reproduce(sub: Any) -> None:
         action="append",
         metavar="KEY=VALUE",
         help="override an FH-DDPG field of the preset, e.g. --set dtype=bfloat16",
+    )
+    p.add_argument(
+        "--platoon-dir",
+        default=None,
+        help="drive-cycles: an existing `reproduce platoon` results folder whose vehicle 1-5 "
+        "P4 policies are driven (default: train them in OUT/platoon with the platoon preset)",
     )
     _add_backend_args(p)
 
@@ -277,6 +283,8 @@ def _parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 @command("reproduce")
 def _reproduce(args: argparse.Namespace) -> int:
+    if args.experiment == "drive-cycles":
+        return _reproduce_drive_cycles(args)
     if args.experiment == "two-vehicle":
         from v2xplatoon.experiments.two_vehicle import reproduce_two_vehicle as run
     else:
@@ -294,6 +302,26 @@ def _reproduce(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     print(Path(args.out, table).read_text())
+    print(f"results in {args.out}")
+    return 0
+
+
+def _reproduce_drive_cycles(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from v2xplatoon.experiments.drive_cycles import reproduce_drive_cycles
+
+    if args.set:
+        raise ValueError("--set: drive-cycles trains with the platoon preset as it is")
+    reproduce_drive_cycles(
+        args.out,
+        args.preset,
+        platoon_dir=args.platoon_dir,
+        backend=args.backend,
+        workers=args.workers,
+        quiet=args.quiet,
+    )
+    print(Path(args.out, "drive_cycles.md").read_text())
     print(f"results in {args.out}")
     return 0
 
