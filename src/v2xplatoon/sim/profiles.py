@@ -157,13 +157,14 @@ def drive_cycle(name: str) -> SpeedProfile:
 def _trace(
     name: str, pieces: list[tuple[float, float]], v0: float, dt: float = 0.1
 ) -> SpeedProfile:
-    """A trace from ``v0`` through ``(duration [s], acceleration [m/s^2])`` pieces."""
+    """A trace from ``v0`` through ``(duration [s], acceleration [m/s^2])`` pieces, the speed
+    kept within ``[0, v0]`` (so a ramp of rounded length ends exactly at 0 or ``v0``)."""
     t, v = [0.0], [v0]
     for duration, acc in pieces:
         n = max(1, round(duration / dt))
         for _ in range(n):
             t.append(t[-1] + dt)
-            v.append(max(0.0, v[-1] + acc * dt))
+            v.append(min(max(0.0, v[-1] + acc * dt), v0))
     return SpeedProfile(name, np.round(np.array(t), 9), np.array(v), source="generated")
 
 

@@ -1,0 +1,284 @@
+"""Leader speed profiles, the derived leader inputs, driving metrics and long episodes."""
+
+import json
+
+import numpy as np
+import pytest
+
+from markdown_tables import table_problems
+from v2xplatoon.cli import main
+from v2xplatoon.control.deploy import (
+    RecedingActor,
+    platoon_controllers,
+    select_k_star,
+    stationary_lqr_controller,
+    stationary_lqr_gains,
+)
+from v2xplatoon.control.lqr import lqr_gains
+from v2xplatoon.driving import profile_task
+from v2xplatoon.envs import PlatoonEnv
+from v2xplatoon.sim.leader import GaussianLeader
+from v2xplatoon.sim.metrics import amplification, driving_metrics, per_vehicle_rows
+from v2xplatoon.sim.params import paper_platoon, two_vehicle
+from v2xplatoon.sim.profiles import (
+    DRIVE_CYCLES,
+    PROFILE_NAMES,
+    SpeedProfile,
+    derive_leader_inputs,
+    drive_cycle,
+    get_profile,
+    leader_drive,
+    load_speed_csv,
+    profile_params,
+    resample,
+    smooth,
+)
+from v2xplatoon.sim.rollout import rollout
+
+
+@pytest.mark.parametrize(
+    ("name", "duration", "vmax_kmh"),
+    [("us06", 600, 129.2), ("udds", 1369, 91.2), ("hwfet", 765, 96.4), ("wltc3b", 1800, 131.3)],
+)
+def test_vendored_cycles_have_their_published_length_and_top_speed(name, duration, vmax_kmh):
+    prof = drive_cycle(name)
+    assert prof.duration == duration
+    assert np.all(np.diff(prof.time) == 1.0)  # 1 Hz
+    assert prof.speed[0] == 0.0 and prof.speed[-1] == 0.0
+    assert prof.speed.max() * 3.6 == pytest.approx(vmax_kmh, abs=0.1)
+
+
+def test_every_builtin_profile_loads_by_name():
+    assert set(DRIVE_CYCLES) <= set(PROFILE_NAMES)
+    for name in PROFILE_NAMES:
+        assert get_profile(name).name == name
+
+
+def test_unknown_profile_lists_the_names():
+    with pytest.raises(ValueError, match="unknown profile 'nope'.*wltc3b"):
+        get_profile("nope")
+
+
+def test_user_csv_is_read_like_the_vendored_ones(tmp_path):
+    f = tmp_path / "mine.csv"
+    f.write_text("time_s,speed_mps\n0,5\n1,6\n2,6.5\n")
+    prof = get_profile(str(f))
+    assert prof.name == "mine" and prof.duration == 2.0
+    np.testing.assert_array_equal(prof.speed, [5.0, 6.0, 6.5])
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("time_s,speed_mps\n0,5\n1,abc\n", "line 3: not numbers"),
+        ("time_s,speed_mps\n0,5\n1\n", "line 3: needs time and speed"),
+        ("time_s,speed_mps\n0,5\n0,6\n", "strictly increasing"),
+        ("time_s,speed_mps\n1,5\n2,6\n", "first time must be 0"),
+        ("time_s,speed_mps\n0,5\n1,-1\n", "speeds must be >= 0"),
+        ("time_s,speed_mps\n0,5\n", ">= 2 samples"),
+        ("", "needs a header"),
+    ],
+)
+def test_malformed_csv_names_file_and_problem(tmp_path, text, needle):
+    f = tmp_path / "bad.csv"
+    f.write_text(text)
+    with pytest.raises(ValueError, match=needle) as err:
+        load_speed_csv(f)
+    assert "bad.csv" in str(err.value)
+
+
+def test_missing_csv_file_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="is not a file"):
+        get_profile(str(tmp_path / "absent.csv"))
+
+
+def test_resample_and_smooth():
+    prof = SpeedProfile("ramp", np.array([0.0, 1.0, 2.0]), np.array([0.0, 1.0, 1.0]))
+    v = resample(prof, 0.1)
+    assert v.shape == (21,) and v[5] == pytest.approx(0.5) and v[15] == 1.0
+    s = smooth(v, 11)
+    assert s.shape == v.shape and 0.0 < s[0] < 0.5 and s[-1] == pytest.approx(1.0)  # padded
+    assert smooth(np.ones(7), 5) == pytest.approx(np.ones(7))  # constants stay
+
+
+def test_leader_tracks_a_smooth_profile_exactly_and_simulation_matches_the_plan():
+    p = paper_platoon()
+    t = np.arange(0.0, 60.0 + 1e-9, 1.0)
+    prof = SpeedProfile("smooth", t, 15.0 - 3.0 * np.cos(2 * np.pi * t / 30.0))
+    drive = derive_leader_inputs(prof, p, smoothing=0.0)
+    assert drive.horizon == 600 and drive.clipped_fraction == 0.0
+    assert drive.tracking()["speed_error_max"] < 0.02  # 1-s linear pieces, lag inverted
+    params = profile_params(p, drive)
+    assert params.horizon == 600 and params.initial_speed == 12.0
+    assert params.initial_error == (0.0, 0.0, 0.0)
+    traj = rollout(params, platoon_controllers("lqr", params), drive.inputs[None])
+    np.testing.assert_allclose(traj.velocity[:, 0, 0], drive.speed, atol=1e-12)
+    np.testing.assert_allclose(traj.acc[:, 0, 0], drive.acc, atol=1e-12)
+
+
+def test_us06_exceeds_the_input_bound_and_the_clipping_is_reported():
+    _, drive = leader_drive("us06", paper_platoon())
+    tr = drive.tracking()
+    assert tr["clipped_fraction"] > 0.01 and tr["raw_input_peak"] > 2.6
+    assert np.all(np.abs(drive.inputs) <= 2.6)
+    # the speed feedback brings the leader back to the cycle after clipping
+    assert abs(tr["distance_error_end"]) < 20.0 and tr["speed_error_rms"] < 0.3
+
+
+def test_wltc_leader_inputs_stay_within_the_bound():
+    _, drive = leader_drive("wltc3b", paper_platoon())
+    assert drive.horizon == 18000 and drive.clipped_fraction == 0.0
+    assert drive.tracking()["speed_error_max"] < 0.3
+
+
+def test_bad_derivation_settings_are_rejected():
+    with pytest.raises(ValueError, match="speed_time_constant"):
+        derive_leader_inputs(get_profile("step"), paper_platoon(), speed_time_constant=0.0)
+    with pytest.raises(ValueError, match="smoothing"):
+        derive_leader_inputs(get_profile("step"), paper_platoon(), smoothing=-1.0)
+
+
+def test_brake_manoeuvre_brakes_at_the_input_bound_to_standstill():
+    prof = get_profile("brake")
+    assert prof.speed.min() == 0.0 and prof.speed[0] == 20.0 and prof.speed[-1] == 20.0
+    _, drive = leader_drive("brake", paper_platoon())
+    assert drive.inputs.min() == pytest.approx(-2.6)
+    assert drive.speed.min() == pytest.approx(0.0, abs=0.05)
+
+
+def test_sine_manoeuvre_is_72_plus_minus_10_kmh_at_02_hz():
+    prof = get_profile("sine")
+    assert prof.speed.max() * 3.6 == pytest.approx(82.0, abs=0.05)
+    assert prof.speed.min() * 3.6 == pytest.approx(62.0, abs=0.05)
+
+
+def test_stationary_lqr_is_the_riccati_limit():
+    p = paper_platoon()
+    g = stationary_lqr_gains(p, 4)
+    np.testing.assert_allclose(g, lqr_gains(p, 4)[0], atol=1e-8)  # K = 100 is long enough
+    ctrl = stationary_lqr_controller(p.replace(horizon=18000), 4)
+    obs = np.ones((2, ctrl.ssdp.dim(4, 6)))
+    np.testing.assert_array_equal(ctrl.act(obs, 0), ctrl.act(obs, 17999))
+
+
+class _Indexed:
+    """A time-indexed policy whose output is its step index (checks which actor is used)."""
+
+    horizon = 10
+
+    def __init__(self):
+        from v2xplatoon.sim.ssdp import get_ssdp
+
+        self.ssdp = get_ssdp("P4")
+        self.calls = []
+
+    def act(self, obs, k):
+        if not 0 <= k < self.horizon:
+            raise ValueError("k out of range")
+        self.calls.append(k)
+        return np.full(obs.shape[0], 0.01 * k)
+
+
+def test_receding_actor_uses_one_actor_at_every_step():
+    pol = _Indexed()
+    ctrl = RecedingActor(pol, 3)
+    assert ctrl.act(np.zeros((2, 4)), 5000).tolist() == [0.03, 0.03]
+    assert pol.calls == [3]
+    with pytest.raises(ValueError, match="k_star"):
+        RecedingActor(pol, 9)  # step K-1 is the myopic one, no actor
+
+
+def test_select_k_star_picks_the_best_measured_actor():
+    p = paper_platoon(horizon=10)
+    pols = {j: _Indexed() for j in range(1, 6)}
+    k, rows = select_k_star(p, pols, GaussianLeader(), [0, 5, 8], episodes=3, horizon=50)
+    assert [r["k"] for r in rows] == [0, 5, 8]
+    best = max(rows, key=lambda r: r["platoon_return_per_10s"])
+    assert k == best["k"]
+
+
+def test_driving_metrics_shapes_and_values_on_the_wltc():
+    params, drive = leader_drive("wltc3b", paper_platoon())
+    traj = rollout(params, platoon_controllers("lqr", params), drive.inputs[None])
+    m = driving_metrics(traj, params)
+    for name, arr in m.items():
+        assert arr.shape == (1, 5), name
+    assert np.isnan(m["error_amplification"][0, 0])
+    assert np.all(m["collision"] == 0) and np.all(m["min_gap"] > 1.0)
+    assert np.all(m["min_time_gap"] >= 0.3)  # r + h v over v, h = 0.3 s
+    np.testing.assert_allclose(m["return"][0, 3], traj.returns(4)[0])
+    # the paper's model has no standstill constraint: followers roll back at the stops
+    assert m["min_speed"].min() < 0.0
+    rows = per_vehicle_rows(m, profile="wltc3b")
+    assert [r["vehicle"] for r in rows] == [1, 2, 3, 4, 5] and rows[0]["profile"] == "wltc3b"
+
+
+def test_amplification_of_a_growing_signal():
+    x = np.ones((4, 1, 3)) * np.array([1.0, 2.0, 2.0])
+    np.testing.assert_allclose(amplification(x), [[2.0, 1.0]])
+    np.testing.assert_allclose(amplification(x, peak=True), [[2.0, 1.0]])
+    assert np.isnan(amplification(np.zeros((3, 1, 2))))[0, 0]
+
+
+def test_profile_task_and_env_run_the_whole_profile():
+    task, drive = profile_task("platoon", "brake")
+    assert task.params.horizon == drive.horizon == 554 and task.vehicle == 4
+    env = PlatoonEnv("platoon", leader_profile="step", vehicle=2)
+    env.reset(seed=0)
+    steps, truncated = 0, False
+    while not truncated:
+        _, _, _, truncated, _ = env.step(np.zeros(1, dtype=np.float32))
+        steps += 1
+    assert steps == 600
+    with pytest.raises(ValueError, match="cannot be combined"):
+        profile_task("platoon", "brake", leader_std=0.5)
+
+
+def test_two_vehicle_profile_task():
+    task, _ = profile_task("two-vehicle", "hwfet", params=two_vehicle())
+    assert task.params.n_vehicles == 2 and task.params.horizon == 7650
+
+
+def test_cli_evaluate_drives_the_whole_wltc(capsys):
+    argv = ["evaluate", "--controller", "lqr", "--scenario", "platoon", "--vehicle", "5"]
+    assert main([*argv, "--ssdp", "P4", "--leader-profile", "wltc3b", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["steps"] == 18000 and out["vehicle"] == 5 and out["episodes"] == 1
+    assert out["collisions"] == 0 and len(out["vehicles"]) == 5
+    assert out["leader"]["clipped_fraction"] == 0.0
+
+
+def test_cli_unknown_profile_exits_2(capsys):
+    assert main(["evaluate", "--scenario", "platoon", "--leader-profile", "nope"]) == 2
+    assert "unknown profile 'nope'" in capsys.readouterr().err
+
+
+def test_default_evaluate_is_unchanged_by_the_profile_option(capsys):
+    assert main(["evaluate", "--scenario", "platoon", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["mean"] == pytest.approx(-0.1098, abs=5e-5)  # docs/model.md §12
+
+
+@pytest.mark.slow
+def test_reproduce_drive_cycles_smoke(tmp_path, capsys):
+    out = tmp_path / "dc"
+    argv = ["reproduce", "drive-cycles", "--preset", "smoke", "--out", str(out)]
+    assert main([*argv, "--backend", "serial", "--quiet"]) == 0
+    md = (out / "drive_cycles.md").read_text()
+    assert table_problems(md) == []
+    assert "## Reading" in md and "FH-DDPG" in md
+    for name in ("drive_cycles.csv", "drive_cycles_summary.csv", "fig_wltc3b.png", "fig_brake.png"):
+        assert (out / name).exists(), name
+    rows = (out / "drive_cycles_summary.csv").read_text().splitlines()
+    assert len(rows) == 1 + len(PROFILE_NAMES) * 5
+    # reuse of the trained platoon folder: no training the second time
+    again = tmp_path / "again"
+    argv2 = ["reproduce", "drive-cycles", "--preset", "smoke", "--out", str(again)]
+    assert main([*argv2, "--platoon-dir", str(out / "platoon"), "--quiet"]) == 0
+    assert not (again / "platoon").exists()
+    assert (again / "drive_cycles.md").exists()
+
+
+def test_platoon_dir_without_runs_is_a_clear_error(tmp_path):
+    argv = ["reproduce", "drive-cycles", "--preset", "smoke", "--out", str(tmp_path / "o")]
+    assert main([*argv, "--platoon-dir", str(tmp_path), "--quiet"]) == 2
