@@ -134,6 +134,7 @@ def _evaluate_profile(args: argparse.Namespace) -> int:
     )
     print(f"  wall time of the roll-out {out['wall_s']:.2f} s")
     for row in out["vehicles"]:
+        row = {k: float("nan") if v is None else v for k, v in row.items()}
         print(
             f"  vehicle {row['vehicle']}: return {row['return']:.4f}, RMS e_p "
             f"{row['spacing_rms']:.3f} m, max |e_p| {row['spacing_max']:.3f} m, min gap "

@@ -9,6 +9,7 @@ CLI (``evaluate --leader-profile``) and the Gymnasium envs (``leader_profile=``)
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -94,7 +95,7 @@ def evaluate_profile(
     res = evaluate_task(task, ctrl, episodes=1, seed=0)
     wall = time.perf_counter() - start
     metrics = driving_metrics(res.trajectory, task.params)
-    return {
+    out = {
         "controller": controller,
         "scenario": scenario,
         "ssdp": task.ssdp.name,
@@ -106,3 +107,15 @@ def evaluate_profile(
         "wall_s": wall,
         "vehicles": per_vehicle_rows(metrics),
     }
+    return _finite_or_none(out)
+
+
+def _finite_or_none(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by ``None`` (valid JSON)."""
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite_or_none(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

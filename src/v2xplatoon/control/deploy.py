@@ -60,7 +60,7 @@ class RecedingActor:
     @property
     def ssdp(self) -> SSDP:
         """The policy's state space."""
-        return self.policy.ssdp  # type: ignore[no-any-return]
+        return self.policy.ssdp
 
     def act(self, obs: Array, k: int) -> Array:
         """``(B,)`` inputs [m/s^2] of actor ``k_star`` for observations ``(B, dim)``."""

@@ -216,10 +216,10 @@ def reproduce_drive_cycles(
     leader = make_leader(base, spec.leader_std)
     sel_rows: list[dict[str, Any]] = []
     for seed, pols in fh.items():
-        _, rows = select_k_star(
+        _, k_rows = select_k_star(
             base, pols, leader, cands, settings["k_episodes"], settings["k_horizon"], seed=7
         )
-        sel_rows += [{"seed": seed, **r} for r in rows]
+        sel_rows += [{"seed": seed, **r} for r in k_rows]
     mean_by_k = {
         k: float(np.mean([r["platoon_return_per_10s"] for r in sel_rows if r["k"] == k]))
         for k in cands
@@ -248,12 +248,12 @@ def reproduce_drive_cycles(
             ("CACC", "-", platoon_controllers("cacc", p)),
         ]
         series: list[dict[str, Any]] = []
-        for ctrl_name, seed, ctrls in runs:
+        for ctrl_name, run_seed, ctrls in runs:
             traj = rollout(p, ctrls, inputs)
             rows += per_vehicle_rows(
-                driving_metrics(traj, p), profile=prof.name, controller=ctrl_name, seed=seed
+                driving_metrics(traj, p), profile=prof.name, controller=ctrl_name, seed=run_seed
             )
-            if name in FIGURE_PROFILES and (ctrl_name != "FH-DDPG" or seed == min(fh)):
+            if name in FIGURE_PROFILES and (ctrl_name != "FH-DDPG" or run_seed == min(fh)):
                 stride = 1 if drive.horizon <= 2000 else 10
                 series += _series(traj, p, ctrl_name, stride)
         if series:
