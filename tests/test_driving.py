@@ -282,3 +282,92 @@ def test_reproduce_drive_cycles_smoke(tmp_path, capsys):
 def test_platoon_dir_without_runs_is_a_clear_error(tmp_path):
     argv = ["reproduce", "drive-cycles", "--preset", "smoke", "--out", str(tmp_path / "o")]
     assert main([*argv, "--platoon-dir", str(tmp_path), "--quiet"]) == 2
+
+
+def _fake_results(folder):
+    """A results folder with the files write_markdown reads (two profiles, three controllers)."""
+    from v2xplatoon.experiments.drive_cycles import ROW_COLUMNS
+    from v2xplatoon.io import atomic_write_json, write_csv
+
+    rows = []
+    for profile, bad in (("wltc3b", 1.0), ("brake", 50.0)):
+        for ctrl, scale, seeds in (
+            ("FH-DDPG", bad, [0, 1]),
+            ("LQR", 1.0, ["-"]),
+            ("CACC", 1.5, ["-"]),
+        ):
+            for seed in seeds:
+                for j in range(1, 6):
+                    row = {c: 0.5 for c in ROW_COLUMNS}
+                    row.update(profile=profile, controller=ctrl, seed=seed, vehicle=j)
+                    row.update(return_per_10s=-0.01 * scale, min_gap=1.0 if scale < 10 else -0.5)
+                    row.update(collision=0.0 if scale < 10 else 1.0, min_speed=-0.1)
+                    row.update(error_amplification=float("nan") if j == 1 else 0.9)
+                    row.update(acc_amplification=1.2 if ctrl == "FH-DDPG" else 0.95)
+                    rows.append(row)
+    write_csv(folder / "drive_cycles.csv", rows, ROW_COLUMNS)
+    lead = [
+        {
+            "profile": "wltc3b",
+            "steps": 18000,
+            "clipped_fraction": 0.0,
+            "clipped_amount": 0.0,
+            "raw_input_peak": 1.8,
+            "speed_error_rms": 0.01,
+            "speed_error_max": 0.2,
+        },
+        {
+            "profile": "brake",
+            "steps": 554,
+            "clipped_fraction": 0.25,
+            "clipped_amount": 12.5,
+            "raw_input_peak": 4.3,
+            "speed_error_rms": 0.1,
+            "speed_error_max": 0.47,
+        },
+    ]
+    write_csv(folder / "leader_profiles.csv", lead, list(lead[0]))
+    atomic_write_json(folder / "timings.json", {"total_s": 1.0})
+    atomic_write_json(
+        folder / "drive_cycles.json",
+        {
+            "preset": "quick",
+            "platoon_dir": "p",
+            "seeds": [0, 1],
+            "k_star": 0,
+            "k_mean": {"0": -0.1, "50": -0.2},
+            "horizon": 100,
+            "k_episodes": 20,
+            "k_horizon": 600,
+            "profile_seconds": None,
+        },
+    )
+
+
+def test_drive_cycles_markdown_tables_render_and_the_reading_follows_the_numbers(tmp_path):
+    from v2xplatoon.experiments.drive_cycles import write_markdown
+
+    _fake_results(tmp_path)
+    summary = write_markdown(tmp_path)
+    assert [(r["profile"], r["controller"]) for r in summary][:3] == [
+        ("wltc3b", "FH-DDPG"),
+        ("wltc3b", "LQR"),
+        ("wltc3b", "CACC"),
+    ]
+    fh = summary[0]
+    assert fh["return_per_10s"] == pytest.approx(-0.05) and fh["runs"] == 2
+    assert summary[3]["collisions"] == "10/10"  # brake, FH-DDPG: 5 followers x 2 seeds
+    md = (tmp_path / "drive_cycles.md").read_text()
+    assert table_problems(md) == []
+    assert "within 25 % of LQR on 1 of 2 profiles (wltc3b)" in md
+    assert "fails (more than twice LQR's cost or a collision) on brake" in md
+    assert "brake 25.0 % of steps" in md
+
+
+def test_committed_drive_cycle_results_render():
+    from pathlib import Path
+
+    md = Path(__file__).resolve().parents[1] / "docs/results/drive-cycles/drive_cycles.md"
+    if not md.exists():
+        pytest.skip("no committed drive-cycle results")
+    assert table_problems(md.read_text()) == []
