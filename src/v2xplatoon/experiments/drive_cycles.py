@@ -147,6 +147,47 @@ def _ddpg_policies(
     return out_pol
 
 
+GAUSSIAN_COLUMNS = ("controller", "seed", "return_per_10s", "collided_episodes", "min_gap")
+
+
+def _gaussian_rows(
+    spec: TrainSpec, fh: Mapping[int, Mapping[int, Any]], ddpg: Mapping[int, Any]
+) -> list[dict[str, Any]]:
+    """The whole platoon on the training distribution: the run's own test set (Gaussian
+    leader, ``K`` of the preset, the paper's start), FH-DDPG with its time-indexed actors,
+    LQR with its finite-horizon gains (docs/model.md §12)."""
+    from v2xplatoon.control.lqr import default_controllers
+    from v2xplatoon.sim.evaluation import test_leader_inputs
+
+    p = spec.platoon_params()
+    inputs = test_leader_inputs(
+        make_leader(p, spec.leader_std), spec.eval_episodes, p.horizon, spec.eval_seed
+    )
+    runs: list[tuple[str, int | str, Mapping[int, Controller]]] = [
+        ("FH-DDPG", s, pols) for s, pols in fh.items()
+    ]
+    runs += [
+        ("DDPG", 0, ddpg),
+        ("LQR", "-", default_controllers(p)),
+        ("MPC", "-", platoon_controllers("mpc", p, context={"mpc_horizon": 20})),
+        ("CACC", "-", platoon_controllers("cacc", p)),
+    ]
+    rows = []
+    for name, seed, ctrls in runs:
+        traj = rollout(p, ctrls, inputs)
+        ret = traj.rewards[:, :, 1:].sum(axis=(0, 2)).mean() * 100.0 / p.horizon
+        rows.append(
+            {
+                "controller": name,
+                "seed": seed,
+                "return_per_10s": float(ret),
+                "collided_episodes": int(traj.collided.any(axis=1).sum()),
+                "min_gap": float(traj.min_gap.min()),
+            }
+        )
+    return rows
+
+
 def _truncate(profile: SpeedProfile, seconds: float | None) -> SpeedProfile:
     if seconds is None or profile.duration <= seconds:
         return profile
@@ -227,6 +268,9 @@ def reproduce_drive_cycles(
     k_star = max(cands, key=lambda k: mean_by_k[k])
     write_csv(out / "k_selection.csv", sel_rows, ["seed", "k", "platoon_return_per_10s", "min_gap"])
     timings["select_k_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    write_csv(out / "gaussian.csv", _gaussian_rows(spec, fh, ddpg), GAUSSIAN_COLUMNS)
+    timings["gaussian_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
@@ -368,8 +412,26 @@ def summary_markdown(summary: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def reading(summary: Sequence[Mapping[str, Any]], leader: Sequence[Mapping[str, str]]) -> list[str]:
-    """Sentences answering: do the learned controllers transfer, and where do they fail?"""
+def _ratio_text(x: float) -> str:
+    return f"{x:.2f}" if abs(x) < 100 else f"{x:.2g}"
+
+
+def _gaussian_ratio(gauss: Sequence[Mapping[str, str]], name: str) -> float:
+    mine = [_f(r["return_per_10s"]) for r in gauss if r["controller"] == name]
+    ref = [_f(r["return_per_10s"]) for r in gauss if r["controller"] == "LQR"]
+    return float(np.mean(mine) / np.mean(ref)) if mine and ref and np.mean(ref) else math.nan
+
+
+def reading(
+    summary: Sequence[Mapping[str, Any]],
+    leader: Sequence[Mapping[str, str]],
+    gauss: Sequence[Mapping[str, str]] = (),
+) -> list[str]:
+    """Sentences answering: do the learned controllers transfer, and where do they fail?
+
+    ``gauss``: the rows of ``gaussian.csv`` (the training distribution), the baseline of
+    the transfer question.
+    """
     by = {(r["profile"], r["controller"]): r for r in summary}
     profiles = list(dict.fromkeys(r["profile"] for r in summary))
     out = []
@@ -389,11 +451,18 @@ def reading(summary: Sequence[Mapping[str, Any]], leader: Sequence[Mapping[str, 
             continue
         finite = {k: v for k, v in ratios.items() if math.isfinite(v)}
         good = sorted(k for k, v in finite.items() if v <= 1.25)
-        text = (
-            f"**{learned}** costs {min(finite.values()):.2f}–{max(finite.values()):.2f} times "
-            "clipped stationary LQR(P4) over the profiles"
+        g = _gaussian_ratio(gauss, learned)
+        text = f"**{learned}**: " + (
+            f"on its training distribution (Gaussian leader, 10-s episodes) the platoon costs "
+            f"{_ratio_text(g)} times clipped LQR(P4); "
+            if math.isfinite(g)
+            else ""
+        )
+        text += (
+            f"on the profiles {_ratio_text(min(finite.values()))}–"
+            f"{_ratio_text(max(finite.values()))} times clipped stationary LQR(P4)"
             if finite
-            else f"**{learned}** has no finite cost"
+            else "no finite cost on the profiles"
         )
         text += (
             f"; within 25 % of LQR on {len(good)} of {len(ratios)} profiles"
@@ -402,8 +471,9 @@ def reading(summary: Sequence[Mapping[str, Any]], leader: Sequence[Mapping[str, 
         )
         if fails:
             detail = [
-                f"{p} (cost x{ratios[p]:.3g}, collided {by[(p, learned)]['collisions']}, "
-                f"min gap {by[(p, learned)]['min_gap']:.2f} m)"
+                f"{p} (cost x{_ratio_text(ratios[p])}, collided {by[(p, learned)]['collisions']}"
+                f" against LQR's {by[(p, 'LQR')]['collisions']}, min gap "
+                f"{_fmt('{:.2f}', by[(p, learned)]['min_gap'])} m)"
                 for p in fails
             ]
             text += (
@@ -432,11 +502,17 @@ def reading(summary: Sequence[Mapping[str, Any]], leader: Sequence[Mapping[str, 
             )
     neg = sorted({r["profile"] for r in summary if r["min_speed"] < -1e-6})
     if neg:
-        worst = min(summary, key=lambda r: r["min_speed"])
+        ctrls = list(dict.fromkeys(r["controller"] for r in summary))
+        lowest = []
+        for c in ctrls:
+            worst = min((r for r in summary if r["controller"] == c), key=lambda r: r["min_speed"])
+            if worst["min_speed"] < -1e-6:
+                lowest.append(f"{c} {_fmt('{:.2f}', worst['min_speed'])} m/s ({worst['profile']})")
         out.append(
-            f"Speeds below 0 m/s (the model of eq2-eq4 has no standstill constraint): on "
-            f"{', '.join(neg)}; lowest {worst['min_speed']:.2f} m/s ({worst['controller']}, "
-            f"{worst['profile']}). A real vehicle would hold at 0 instead (docs/driving.md §3)."
+            "Speeds below 0 m/s (the model of eq2-eq4 has no standstill constraint, so a "
+            f"follower that comes too close at a stop reverses) occur on {', '.join(neg)}; "
+            f"lowest speed per controller: {'; '.join(lowest)}. A real vehicle would hold at "
+            "0 m/s instead (docs/driving.md §3)."
         )
     clipped = [r for r in leader if _f(r["clipped_fraction"]) > 0]
     if clipped:
@@ -462,6 +538,7 @@ def write_markdown(out: str | Path) -> list[dict[str, Any]]:
         [k for k, _, _ in SUMMARY_HEADER] + ["runs", "return_per_10s_worst"],
     )
     leader = read_rows(out / "leader_profiles.csv")
+    gauss = read_rows(out / "gaussian.csv") if (out / "gaussian.csv").exists() else []
     timings = read_json(out / "timings.json")
     seconds = ctx["profile_seconds"]
     lines = [
@@ -484,7 +561,7 @@ def write_markdown(out: str | Path) -> list[dict[str, Any]]:
         "",
         "## Reading",
         "",
-        *[f"* {s}" for s in reading(summary, leader)],
+        *[f"* {s}" for s in reading(summary, leader, gauss)],
         "",
         "## Leader inputs derived from the profiles",
         "",
@@ -498,6 +575,24 @@ def write_markdown(out: str | Path) -> list[dict[str, Any]]:
             f"{_f(r['clipped_amount']):.2f} | {_f(r['raw_input_peak']):.2f} | "
             f"{_f(r['speed_error_rms']):.3f} | {_f(r['speed_error_max']):.3f} |"
         )
+    if gauss:
+        lines += [
+            "",
+            "## On the training distribution",
+            "",
+            "The whole platoon on the training runs' own test set (Gaussian leader, "
+            "the preset's K, the paper's start state); FH-DDPG with its time-indexed actors, "
+            "LQR with finite-horizon gains.",
+            "",
+            "| controller | seed | return per 10 s (5 followers) | episodes with a collision "
+            "| min gap [m] |",
+            "|---|---|---:|---:|---:|",
+        ]
+        for r in gauss:
+            lines.append(
+                f"| {r['controller']} | {r['seed']} | {_fmt('{:.4f}', _f(r['return_per_10s']))} "
+                f"| {r['collided_episodes']} | {_fmt('{:.2f}', _f(r['min_gap']))} |"
+            )
     lines += [
         "",
         "## Choice of k* (Gaussian-leader episodes, mean over seeds)",
