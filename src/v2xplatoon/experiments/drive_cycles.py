@@ -359,6 +359,7 @@ def summarise(rows: Sequence[Mapping[str, str]]) -> list[dict[str, Any]]:
                 "runs": len(seeds),
                 "return_per_10s": float(np.mean(per_seed)),
                 "return_per_10s_worst": float(np.min(per_seed)),
+                "spacing_offset": float(np.nanmax(np.abs(col["spacing_mean"]))),
                 "spacing_rms": worst("spacing_rms", np.max),
                 "spacing_max": worst("spacing_max", np.max),
                 "min_gap": worst("min_gap", np.min),
@@ -379,6 +380,7 @@ SUMMARY_HEADER = (
     ("profile", "profile", "{}"),
     ("controller", "controller", "{}"),
     ("return_per_10s", "return per 10 s (5 followers)", "{:.4f}"),
+    ("spacing_offset", "max abs mean e_p [m]", "{:.3f}"),
     ("spacing_rms", "RMS e_p [m]", "{:.3f}"),
     ("spacing_max", "max abs e_p [m]", "{:.3f}"),
     ("min_gap", "min gap [m]", "{:.2f}"),
@@ -484,6 +486,18 @@ def reading(
         else:
             text += " It never collides and never costs more than twice LQR."
         out.append(text)
+    offsets = {
+        c: max((r["spacing_offset"] for r in summary if r["controller"] == c), default=math.nan)
+        for c in ("FH-DDPG", "LQR", "MPC", "CACC")
+    }
+    if math.isfinite(offsets["FH-DDPG"]):
+        refs = ", ".join(f"{c} {v:.3f} m" for c, v in offsets.items() if c != "FH-DDPG")
+        out.append(
+            "Steady offsets: the largest mean spacing error of a follower over a whole profile "
+            f"is {offsets['FH-DDPG']:.3f} m under FH-DDPG ({refs}): the one actor used at every "
+            "step does not return exactly 0 at the desired gap, so FH-DDPG holds a bias that "
+            "the linear controllers do not."
+        )
     for learned in ("FH-DDPG", "DDPG"):
         amp = [
             (p, by[(p, learned)]["acc_amplification"])
@@ -555,7 +569,8 @@ def write_markdown(out: str | Path) -> list[dict[str, Any]]:
         "",
         "return per 10 s = the five followers' scaled returns (eq13 x 5e-3) summed, per 100 "
         "steps, averaged over the FH-DDPG seeds; the other columns are the worst follower "
-        "(and seed); collided = followers whose gap reached 0 m / followers run; "
+        "(and seed); mean e_p = a follower's spacing error averaged over the profile; "
+        "collided = followers whose gap reached 0 m / followers run; "
         "e_p ratio = ||e_p,i|| / ||e_p,i-1||, acc ratio = ||acc_i|| / ||acc_i-1|| (l2 over "
         "time, from the leader on); min time gap over speeds >= 1 m/s.",
         "",
@@ -628,9 +643,8 @@ def fig_drive_series(csv_path: str | Path, out: str | Path, title: str) -> Path:
     ctrls = [c for c in CONTROLLER_ORDER if c in data] + [
         c for c in data if c not in CONTROLLER_ORDER
     ]
-    fig, axes = plt.subplots(
-        3, len(ctrls), figsize=(3.2 * len(ctrls), 7.0), sharex=True, sharey="row"
-    )
+    # y scales per panel: a diverging controller would flatten every other column
+    fig, axes = plt.subplots(3, len(ctrls), figsize=(3.2 * len(ctrls), 7.0), sharex=True)
     axes = np.atleast_2d(axes).reshape(3, len(ctrls))
     labels = ("speed [m/s]", "gap [m]", "spacing error e_p [m]")
     for c, ctrl in enumerate(ctrls):
@@ -641,10 +655,10 @@ def fig_drive_series(csv_path: str | Path, out: str | Path, title: str) -> Path:
                 axes[1, c].plot(t, d["gap"], lw=0.8, color=f"C{j}")
                 axes[2, c].plot(t, d["spacing_error"], lw=0.8, color=f"C{j}")
         axes[0, c].set_title(ctrl)
+        axes[1, c].axhline(0.0, color="k", lw=0.5)  # gap 0 m: collision
         axes[2, c].set_xlabel("t [s]")
     for row, label in enumerate(labels):
         axes[row, 0].set_ylabel(label)
-    axes[1, 0].axhline(0.0, color="k", lw=0.5)
     axes[0, 0].legend(fontsize=7, loc="best")
     fig.suptitle(f"{title}: the whole platoon (vehicle 0 leads)")
     return _save(fig, out)

@@ -32,6 +32,7 @@ Array = NDArray[np.float64]
 FOLLOWER_METRICS: dict[str, str] = {
     "return": "scaled return, sum of eq13 x 5e-3 over the episode",
     "return_per_10s": "the return per 100 steps (the paper's 10-s episode scale)",
+    "spacing_mean": "mean spacing error e_p [m] (a steady offset from the desired gap)",
     "spacing_rms": "RMS spacing error e_p [m]",
     "spacing_max": "largest |e_p| [m]",
     "min_gap": "smallest bumper-to-bumper gap d_i [m] (eq5)",
@@ -98,6 +99,7 @@ def driving_metrics(traj: Trajectory, params: PlatoonParams) -> dict[str, Array]
     return {
         "return": ret,
         "return_per_10s": ret * 100.0 / horizon,
+        "spacing_mean": e_p.mean(axis=0),
         "spacing_rms": np.sqrt((e_p**2).mean(axis=0)),
         "spacing_max": np.abs(e_p).max(axis=0),
         "min_gap": traj.min_gap.copy(),
