@@ -312,9 +312,16 @@ def reproduce_drive_cycles(
     for name in FIGURE_PROFILES:
         if (out / f"series_{name}.csv").exists():
             fig_drive_series(out / f"series_{name}.csv", out / f"fig_{name}.png", name)
+    # what actor k* commands in formation (zero errors, zero accelerations, zero inputs)
+    equilibrium = max(
+        float(np.abs(pol.act(np.zeros((1, pol.obs_dim)), k_star)).max())
+        for pols in fh.values()
+        for pol in pols.values()
+    )
     context = {
+        "equilibrium_input_max": equilibrium,
         "preset": preset_name,
-        "platoon_dir": str(platoon_dir),
+        "platoon_dir": _relative(Path(platoon_dir), out),
         "seeds": list(fh),
         "k_star": k_star,
         "k_mean": mean_by_k,
@@ -326,6 +333,14 @@ def reproduce_drive_cycles(
     atomic_write_json(out / "drive_cycles.json", context)
     summary = write_markdown(out)
     return {"summary": summary, "timings": timings, "k_star": k_star}
+
+
+def _relative(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` when inside it (the results stay movable), else as given."""
+    try:
+        return str(path.resolve().relative_to(root.resolve()))
+    except ValueError:
+        return str(path)
 
 
 def _f(x: str) -> float:
@@ -428,6 +443,7 @@ def reading(
     summary: Sequence[Mapping[str, Any]],
     leader: Sequence[Mapping[str, str]],
     gauss: Sequence[Mapping[str, str]] = (),
+    context: Mapping[str, Any] | None = None,
 ) -> list[str]:
     """Sentences answering: do the learned controllers transfer, and where do they fail?
 
@@ -471,7 +487,19 @@ def reading(
             + (f" ({', '.join(good)})" if good else "")
             + "."
         )
-        if fails:
+        if len(fails) > 3:
+            worst_gap = min(by[(p, learned)]["min_gap"] for p in fails)
+            text += (
+                f" It fails (more than twice LQR's cost or a collision) on {len(fails)} of "
+                f"{len(ratios)} profiles ({', '.join(fails)}); collisions on "
+                + ", ".join(
+                    f"{p} {by[(p, learned)]['collisions']}"
+                    for p in fails
+                    if not by[(p, learned)]["collisions"].startswith("0/")
+                )
+                + f"; smallest gap {_fmt('{:.2f}', worst_gap)} m."
+            )
+        elif fails:
             detail = [
                 f"{p} (cost x{_ratio_text(ratios[p])}, collided {by[(p, learned)]['collisions']}"
                 f" against LQR's {by[(p, 'LQR')]['collisions']}, min gap "
@@ -492,11 +520,18 @@ def reading(
     }
     if math.isfinite(offsets["FH-DDPG"]):
         refs = ", ".join(f"{c} {v:.3f} m" for c, v in offsets.items() if c != "FH-DDPG")
+        eq = (context or {}).get("equilibrium_input_max")
         out.append(
             "Steady offsets: the largest mean spacing error of a follower over a whole profile "
-            f"is {offsets['FH-DDPG']:.3f} m under FH-DDPG ({refs}): the one actor used at every "
-            "step does not return exactly 0 at the desired gap, so FH-DDPG holds a bias that "
-            "the linear controllers do not."
+            f"is {offsets['FH-DDPG']:.3f} m under FH-DDPG ({refs})"
+            + (
+                f"; in formation (zero errors and accelerations) actor k* commands up to "
+                f"{eq:.2f} m/s², so each learned follower settles where its spacing error "
+                "balances that bias"
+                if eq is not None
+                else ""
+            )
+            + "."
         )
     for learned in ("FH-DDPG", "DDPG"):
         amp = [
@@ -559,7 +594,8 @@ def write_markdown(out: str | Path) -> list[dict[str, Any]]:
         "# Drive cycles and manoeuvres: the whole platoon",
         "",
         f"Preset `{ctx['preset']}`; FH-DDPG policies of vehicles 1-5 (P4) from "
-        f"`{ctx['platoon_dir']}`, seeds {ctx['seeds']}, deployed as actor k* = "
+        f"`{ctx['platoon_dir']}` (relative to this folder when inside it), seeds "
+        f"{ctx['seeds']}, deployed as actor k* = "
         f"{ctx['k_star']} at every step (chosen on {ctx['k_episodes']} Gaussian-leader "
         f"episodes of {ctx['k_horizon']} steps). One deterministic episode per profile"
         + (f", each profile cut to its first {seconds:g} s" if seconds else "")
@@ -576,7 +612,7 @@ def write_markdown(out: str | Path) -> list[dict[str, Any]]:
         "",
         "## Reading",
         "",
-        *[f"* {s}" for s in reading(summary, leader, gauss)],
+        *[f"* {s}" for s in reading(summary, leader, gauss, ctx)],
         "",
         "## Leader inputs derived from the profiles",
         "",
