@@ -253,6 +253,20 @@ def test_cli_unknown_profile_exits_2(capsys):
     assert "unknown profile 'nope'" in capsys.readouterr().err
 
 
+def test_cli_profile_with_a_run_folder_is_refused(tmp_path, capsys):
+    assert main(["evaluate", str(tmp_path), "--leader-profile", "brake"]) == 2
+    assert "not with RUN_DIR" in capsys.readouterr().err
+
+
+def test_cli_profile_from_a_csv_file(tmp_path, capsys):
+    f = tmp_path / "ramp.csv"
+    f.write_text("time_s,speed_mps\n0,10\n10,12\n20,12\n")
+    argv = ["evaluate", "--scenario", "platoon", "--controller", "cacc", "--leader-profile"]
+    assert main([*argv, str(f)]) == 0
+    out = capsys.readouterr().out
+    assert "profile ramp: 200 steps (20 s)" in out and "vehicle 5:" in out
+
+
 def test_default_evaluate_is_unchanged_by_the_profile_option(capsys):
     assert main(["evaluate", "--scenario", "platoon", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)

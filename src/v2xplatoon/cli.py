@@ -90,6 +90,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.run_dir is not None:
         from v2xplatoon.runs.train import evaluate_run_dir
 
+        if args.leader_profile is not None:
+            raise ValueError(
+                "--leader-profile: not with RUN_DIR; trained policies drive profiles in "
+                "`v2xplatoon reproduce drive-cycles --platoon-dir DIR` (docs/driving.md)"
+            )
+
         result = evaluate_run_dir(args.run_dir, episodes=args.episodes, seed=args.seed_run)
         if args.json:
             print(json.dumps(result))
