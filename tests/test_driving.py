@@ -290,7 +290,9 @@ def test_reproduce_drive_cycles_smoke(tmp_path, capsys):
     argv2 = ["reproduce", "drive-cycles", "--preset", "smoke", "--out", str(again)]
     assert main([*argv2, "--platoon-dir", str(out / "platoon"), "--quiet"]) == 0
     assert not (again / "platoon").exists()
-    assert (again / "drive_cycles.md").exists()
+    # same policies, DDPG retrained from the same seed: the same bytes
+    for name in ("drive_cycles.csv", "k_selection.csv", "gaussian.csv", "leader_profiles.csv"):
+        assert (again / name).read_bytes() == (out / name).read_bytes(), name
 
 
 def test_platoon_dir_without_runs_is_a_clear_error(tmp_path):
