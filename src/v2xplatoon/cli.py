@@ -70,6 +70,14 @@ def _add_evaluate(sub: Any) -> None:
     p.add_argument(
         "--leader-std", type=float, default=1.0, help="std of the leader's Gaussian input [m/s^2]"
     )
+    p.add_argument(
+        "--leader-profile",
+        default=None,
+        metavar="NAME|FILE.csv",
+        help="leader drives a speed profile (us06, udds, hwfet, wltc3b, sine, step, brake, "
+        "stop-and-go, or a CSV of time [s], speed [m/s]); the episode lasts the profile, "
+        "one deterministic episode (docs/driving.md)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -82,6 +90,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.run_dir is not None:
         from v2xplatoon.runs.train import evaluate_run_dir
 
+        if args.leader_profile is not None:
+            raise ValueError(
+                "--leader-profile: not with RUN_DIR; trained policies drive profiles in "
+                "`v2xplatoon reproduce drive-cycles --platoon-dir DIR` (docs/driving.md)"
+            )
+
         result = evaluate_run_dir(args.run_dir, episodes=args.episodes, seed=args.seed_run)
         if args.json:
             print(json.dumps(result))
@@ -89,6 +103,8 @@ def _evaluate(args: argparse.Namespace) -> int:
             for name, s in result["members"].items():
                 _emit({**s, "controller": "FH-DDPG", "ssdp": name}, False)
         return 0
+    if args.leader_profile is not None:
+        return _evaluate_profile(args)
     task = make_task(
         args.scenario, ssdp=args.ssdp, vehicle=args.vehicle, leader_std=args.leader_std
     )
@@ -101,6 +117,36 @@ def _evaluate(args: argparse.Namespace) -> int:
         **res.summary(),
     }
     _emit(out, args.json)
+    return 0
+
+
+def _evaluate_profile(args: argparse.Namespace) -> int:
+    """``evaluate --leader-profile``: one episode of the profile's length (docs/driving.md)."""
+    from v2xplatoon.driving import evaluate_profile
+
+    out = evaluate_profile(
+        args.scenario, args.leader_profile, args.controller, ssdp=args.ssdp, vehicle=args.vehicle
+    )
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    _emit(out, False)
+    lead = out["leader"]
+    print(
+        f"  profile {out['profile']}: {out['steps']} steps ({out['steps'] * out['dt']:.0f} s); "
+        f"leader input clipped on {100 * lead['clipped_fraction']:.1f} % of steps, "
+        f"leader speed error RMS {lead['speed_error_rms']:.3f} m/s "
+        f"(max {lead['speed_error_max']:.3f} m/s)"
+    )
+    print(f"  wall time of the roll-out {out['wall_s']:.2f} s")
+    for row in out["vehicles"]:
+        row = {k: float("nan") if v is None else v for k, v in row.items()}
+        print(
+            f"  vehicle {row['vehicle']}: return {row['return']:.4f}, RMS e_p "
+            f"{row['spacing_rms']:.3f} m, max |e_p| {row['spacing_max']:.3f} m, min gap "
+            f"{row['min_gap']:.2f} m, min time gap {row['min_time_gap']:.2f} s, max jerk "
+            f"{row['jerk_max']:.2f} m/s^3, min speed {row['min_speed']:.3f} m/s"
+        )
     return 0
 
 
@@ -210,7 +256,9 @@ def _train(args: argparse.Namespace) -> int:
 
 def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce a table of the paper with its figures")
-    p.add_argument("experiment", choices=["two-vehicle", "platoon", "platoon-ablation"])
+    p.add_argument(
+        "experiment", choices=["two-vehicle", "platoon", "platoon-ablation", "drive-cycles"]
+    )
     p.add_argument("--preset", default="quick", choices=["smoke", "quick", "paper"])
     p.add_argument("--out", required=True, help="results folder; rerun to resume")
     p.add_argument(
@@ -225,6 +273,12 @@ def _add_reproduce(sub: Any) -> None:
         help="platoon-ablation only: comma-separated row names (default all)",
     )
     p.add_argument("--ssdps", default="P4,P5", help="platoon-ablation only: vehicle 4's SSDPs")
+    p.add_argument(
+        "--platoon-dir",
+        default=None,
+        help="drive-cycles: an existing `reproduce platoon` results folder whose vehicle 1-5 "
+        "P4 policies are driven (default: train them in OUT/platoon with the platoon preset)",
+    )
     _add_backend_args(p)
 
 
@@ -244,6 +298,8 @@ def _parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 @command("reproduce")
 def _reproduce(args: argparse.Namespace) -> int:
+    if args.experiment == "drive-cycles":
+        return _reproduce_drive_cycles(args)
     overrides = _parse_overrides(args.set)
     common = {
         "backend": args.backend,
@@ -270,6 +326,26 @@ def _reproduce(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     print(Path(args.out, table).read_text())
+    print(f"results in {args.out}")
+    return 0
+
+
+def _reproduce_drive_cycles(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from v2xplatoon.experiments.drive_cycles import reproduce_drive_cycles
+
+    if args.set:
+        raise ValueError("--set: drive-cycles trains with the platoon preset as it is")
+    reproduce_drive_cycles(
+        args.out,
+        args.preset,
+        platoon_dir=args.platoon_dir,
+        backend=args.backend,
+        workers=args.workers,
+        quiet=args.quiet,
+    )
+    print(Path(args.out, "drive_cycles.md").read_text())
     print(f"results in {args.out}")
     return 0
 
