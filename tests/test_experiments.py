@@ -356,3 +356,27 @@ def test_platoon_ablation_smoke_writes_every_row(tmp_path, capsys):
     assert not table_problems((out / "ablation.md").read_text())
     assert main([*cmd, "--rows", "nonsense"]) != 0
     assert "unknown ['nonsense']" in capsys.readouterr().err
+
+
+def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_path, capsys):
+    from v2xplatoon.experiments.ablation import ABLATION_ROWS, _spec, reusable
+    from v2xplatoon.experiments.presets import preset
+
+    linear = platoon_smoke / "runs" / "vehicle4_linear"
+    base = preset("platoon", "smoke")["spec"]
+    rows = {r.name: r for r in ABLATION_ROWS}
+    assert reusable(_spec(base, rows["preset"], ["P4", "P5"]), linear)
+    assert not reusable(_spec(base, rows["none"], ["P4", "P5"]), linear)
+    assert not reusable(_spec(base, rows["preset"], ["P4", "P5"]), tmp_path)  # no run there
+    out = tmp_path / "ablation"
+    cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]
+    assert main([*cmd, "--rows", "preset", "--reuse", str(linear)]) == 0
+    assert not (out / "runs").exists()  # nothing trained
+    assert "`preset` from `vehicle4_linear`" in (out / "ablation.md").read_text()
+    with (out / "ablation.csv").open() as fh:
+        mine = {r["ssdp"]: r for r in csv.DictReader(fh)}
+    with (platoon_smoke / "linear.csv").open() as fh:
+        theirs = {r["ssdp"]: r for r in csv.DictReader(fh)}
+    for key in ("gap_mean_pct", "worst_ratio", "reference_mean"):
+        assert mine["P4"][key] == theirs["P4"][key]
+    assert mine["P5-P4"]["diff_mean"] == theirs["P5-P4"]["diff_mean"]

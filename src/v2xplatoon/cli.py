@@ -274,6 +274,14 @@ def _add_reproduce(sub: Any) -> None:
     )
     p.add_argument("--ssdps", default="P4,P5", help="platoon-ablation only: vehicle 4's SSDPs")
     p.add_argument(
+        "--reuse",
+        action="append",
+        default=[],
+        metavar="RUN_DIR",
+        help="platoon-ablation only: a finished run folder whose members a row may read "
+        "instead of training (e.g. a reproduce platoon folder's runs/vehicle4_linear)",
+    )
+    p.add_argument(
         "--platoon-dir",
         default=None,
         help="drive-cycles: an existing `reproduce platoon` results folder whose vehicle 1-5 "
@@ -321,7 +329,10 @@ def _reproduce(args: argparse.Namespace) -> int:
         from v2xplatoon.experiments.ablation import reproduce_ablation
 
         rows = None if args.rows is None else args.rows.split(",")
-        reproduce_ablation(args.out, args.preset, rows=rows, ssdps=args.ssdps.split(","), **common)
+        ssdps = args.ssdps.split(",")
+        reproduce_ablation(
+            args.out, args.preset, rows=rows, ssdps=ssdps, reuse=args.reuse, **common
+        )
         table = "ablation.md"
     from pathlib import Path
 

@@ -22,11 +22,11 @@ from v2xplatoon.experiments.common import collect_returns, run_stages
 from v2xplatoon.experiments.optimum import gap_markdown, linear_references, optimum_gap_rows
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.io import atomic_write_text, write_csv
-from v2xplatoon.runs.folder import run_dir
-from v2xplatoon.runs.spec import TrainSpec
+from v2xplatoon.runs.folder import RunFolder, run_dir
+from v2xplatoon.runs.spec import TrainSpec, read_spec
 from v2xplatoon.runs.train import train_job
 
-__all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation"]
+__all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation", "reusable"]
 
 _OFF = {"target_norm": "none", "start_states": "box", "critic_form": "mlp"}
 """The options beyond the paper's protocol, all off."""
@@ -80,6 +80,20 @@ def _spec(base: Mapping[str, Any], row: AblationRow, ssdps: Sequence[str]) -> Tr
     )
 
 
+def reusable(spec: TrainSpec, folder: str | Path) -> bool:
+    """Whether the finished run in ``folder`` trained ``spec``'s members: the same settings
+    in every field but ``ssdps``, of which it trained at least ``spec``'s (each member's
+    result does not depend on the ensemble it trained in, docs/fhddpg.md §9)."""
+    try:
+        other = read_spec(folder)
+        RunFolder(folder).read_eval_returns()
+    except (OSError, ValueError):
+        return False
+    mine, theirs = spec.to_dict(), other.to_dict()
+    same = all(mine[k] == theirs[k] for k in mine if k != "ssdps")
+    return same and set(mine["ssdps"]) <= set(theirs["ssdps"])
+
+
 def reproduce_ablation(
     out_dir: str | Path,
     preset_name: str = "quick",
@@ -89,11 +103,14 @@ def reproduce_ablation(
     overrides: Mapping[str, Any] | None = None,
     rows: Sequence[str] | None = None,
     ssdps: Sequence[str] = ("P4", "P5"),
+    reuse: Sequence[str | Path] = (),
 ) -> dict[str, Any]:
     """Train every ablation row (resuming finished ones), then write the ablation table.
 
     ``rows`` picks rows by name (default all); ``overrides`` replace FH-DDPG fields of
-    the preset in every row before the row's own settings.
+    the preset in every row before the row's own settings. A row whose members a finished
+    run folder in ``reuse`` already trained (:func:`reusable`, e.g. ``reproduce platoon``'s
+    ``runs/vehicle4_linear`` for the ``preset`` row) is read from there instead of trained.
     """
     known = {r.name: r for r in ABLATION_ROWS}
     chosen = list(known) if rows is None else list(rows)
@@ -105,13 +122,21 @@ def reproduce_ablation(
     base = preset("platoon", preset_name, overrides)["spec"]
     base_scale = _spec(base, AblationRow("", ""), ssdps).platoon_params().reward_scale
     specs = {name: _spec(base, known[name], ssdps) for name in chosen}
-    jobs = [train_job(f"ablation-{n}", s, run_dir(out, f"ablation-{n}")) for n, s in specs.items()]
+    folders = {}
+    for name, spec in specs.items():
+        found = [Path(d) for d in reuse if reusable(spec, d)]
+        folders[name] = found[0] if found else run_dir(out, f"ablation-{name}")
+    jobs = [
+        train_job(f"ablation-{n}", specs[n], d)
+        for n, d in folders.items()
+        if d == run_dir(out, f"ablation-{n}")
+    ]
     run_stages([jobs], "platoon ablation", backend, workers, quiet)
     table: list[dict[str, Any]] = []
-    for job, (name, spec) in zip(jobs, specs.items(), strict=True):
+    for name, spec in specs.items():
         # returns on the preset's reward scale, whatever the row's (the hand-tuned row x20)
         unit = base_scale / spec.platoon_params().reward_scale
-        drl = collect_returns([Path(job.out_dir)])
+        drl = collect_returns([folders[name]])
         refs = linear_references(spec, tuple(ssdps)).values()
         table += optimum_gap_rows(
             name,
@@ -129,6 +154,13 @@ def reproduce_ablation(
     )
     labels = {n: known[n].label for n in chosen}
     title = "Ablation: FH-DDPG options, vehicle 4 of the linear platoon"
+    reused = {n: d for n, d in folders.items() if d != run_dir(out, f"ablation-{n}")}
+    if reused:
+        note += (
+            " Rows read from finished runs: "
+            + "; ".join(f"`{n}` from `{d.name}`" for n, d in reused.items())
+            + "."
+        )
     atomic_write_text(out / "ablation.md", gap_markdown(title, table, labels, note))
     columns = sorted({k for r in table for k in r}, key=lambda k: (k not in ("row", "ssdp"), k))
     write_csv(out / "ablation.csv", table, columns)
