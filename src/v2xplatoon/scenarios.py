@@ -14,10 +14,11 @@ from collections.abc import Mapping
 import numpy as np
 
 from v2xplatoon.control.lqr import default_controllers
+from v2xplatoon.sim.channel import ChannelConfig, parse_channel
 from v2xplatoon.sim.leader import LeaderModel, make_leader
 from v2xplatoon.sim.params import PlatoonParams, paper_platoon, two_vehicle
 from v2xplatoon.sim.rollout import Controller
-from v2xplatoon.sim.ssdp import SSDP
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp, with_age
 from v2xplatoon.sim.task import VehicleTask
 
 __all__ = ["SCENARIOS", "scenario_params", "make_task"]
@@ -40,12 +41,16 @@ def make_task(
     controllers: Mapping[int, Controller] | None = None,
     leader_std: float = 1.0,
     leader: LeaderModel | None = None,
+    channel: ChannelConfig | str | None = None,
 ) -> VehicleTask:
     """Build the :class:`VehicleTask` behind the envs.
 
     Defaults: two-vehicle -> vehicle 1 on P3; platoon -> vehicle 4 on P4, every
-    other follower on clipped LQR with P4 information.
+    other follower on clipped LQR with P4 information. ``channel`` (a config or
+    ``--channel`` text, docs/channel.md) puts every vehicle's V2X fields through a
+    channel; with ``age=on`` the controlled vehicle observes the age variant of ``ssdp``.
     """
+    cfg = parse_channel(channel)
     if params is None:
         params = scenario_params(scenario)
     elif scenario not in SCENARIOS:
@@ -60,4 +65,6 @@ def make_task(
         )
     others = dict(controllers) if controllers is not None else default_controllers(params, vehicle)
     lead = leader if leader is not None else make_leader(params, leader_std)
-    return VehicleTask(params, int(vehicle), ssdp, others, lead)  # type: ignore[arg-type]
+    if cfg is not None and cfg.age and not get_ssdp(ssdp).age_max:
+        ssdp = with_age(ssdp, cfg.age_max)
+    return VehicleTask(params, int(vehicle), ssdp, others, lead, cfg)  # type: ignore[arg-type]

@@ -9,9 +9,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from v2xplatoon.sim import dynamics
+from v2xplatoon.sim.channel import ChannelConfig, init_channel, test_keys
 from v2xplatoon.sim.leader import LeaderModel
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.rollout import Controller, Trajectory, rollout
+from v2xplatoon.sim.state import SimState
 
 __all__ = ["EvalResult", "test_leader_inputs", "evaluate", "evaluate_task"]
 
@@ -53,10 +56,19 @@ def evaluate(
     leader: LeaderModel,
     episodes: int = 200,
     seed: int = 0,
+    channel: ChannelConfig | None = None,
 ) -> EvalResult:
-    """Roll out ``episodes`` noise-free test episodes and score follower ``vehicle``."""
+    """Roll out ``episodes`` noise-free test episodes and score follower ``vehicle``.
+
+    Under a ``channel`` its draws come from the test seed's own child seed
+    (:func:`~.channel.test_keys`): every controller sees the same losses and delays.
+    """
     inputs = test_leader_inputs(leader, episodes, params.horizon, seed)
-    traj = rollout(params, controllers, inputs)
+    initial = None
+    if channel is not None:
+        vehicles = dynamics.initial_state(params, episodes)
+        initial = SimState(vehicles, init_channel(channel, vehicles, test_keys(seed, episodes)))
+    traj = rollout(params, controllers, inputs, initial)
     return EvalResult(vehicle, traj.returns(vehicle), traj, seed)
 
 
@@ -64,6 +76,7 @@ def evaluate_task(
     task: Any, controller: Controller, episodes: int = 200, seed: int = 0
 ) -> EvalResult:
     """Evaluate ``controller`` as the controlled follower of a :class:`~.task.VehicleTask`
-    (the task's other followers and leader model unchanged)."""
+    (the task's other followers, leader model and channel unchanged)."""
     ctrls = {**task.controllers, task.vehicle: controller}
-    return evaluate(task.params, ctrls, task.vehicle, task.leader, episodes, seed)
+    channel = getattr(task, "channel", None)
+    return evaluate(task.params, ctrls, task.vehicle, task.leader, episodes, seed, channel)

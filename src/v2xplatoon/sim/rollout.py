@@ -18,7 +18,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.sim import dynamics
+from v2xplatoon.sim import channel, dynamics
 from v2xplatoon.sim.dynamics import PlatoonState
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.ssdp import SSDP
@@ -63,8 +63,16 @@ def begin_step(leader_u: Array, params: PlatoonParams) -> Array:
 
 
 def observe(state: SimState, u: Array, ssdp: SSDP, vehicle: int) -> Array:
-    """Observation ``(B, dim)`` of ``vehicle`` on ``ssdp`` given the inputs decided so far."""
-    return ssdp.observe(state.vehicles, u, vehicle)
+    """Observation ``(B, dim)`` of ``vehicle`` on ``ssdp`` given the inputs decided so far.
+
+    With a channel (``state.channel``) the other vehicles' fields are the messages
+    ``vehicle`` holds and ``age`` columns their ages (docs/channel.md §4).
+    """
+    obs = ssdp.observe(state.vehicles, u, vehicle)
+    if state.channel is None:
+        return obs
+    cols = ssdp.columns(vehicle, state.vehicles.acc.shape[1])
+    return channel.observe(state.channel, obs, cols, u, vehicle, ssdp.age_max)
 
 
 def fill_inputs(
@@ -89,7 +97,10 @@ def fill_inputs(
 def advance(state: SimState, u: Array, params: PlatoonParams) -> tuple[SimState, Array]:
     """Apply the inputs ``u (B, N)`` of one step: ``(next state, scaled rewards (B, N))`` (eq13)."""
     rewards = dynamics.reward(state.vehicles, u, params)
-    return SimState(dynamics.step(state.vehicles, u, params)), rewards
+    vehicles = dynamics.step(state.vehicles, u, params)
+    if state.channel is None:
+        return SimState(vehicles), rewards
+    return SimState(vehicles, channel.end_step(state.channel, u, vehicles)), rewards
 
 
 def check_controllers(

@@ -8,7 +8,10 @@ and a tuple of quantities (``e_p``, ``e_v``, ``acc``, ``u`` or ``state``, where
 leader, whose errors are identically zero).
 
 The observation is the vehicle's own ``[e_p, e_v, acc]`` followed by the
-fields in declaration order. Control inputs ``u_j,k`` are only observable for
+fields in declaration order; an age variant (:func:`with_age`, name ``"P4+age"``)
+appends one ``age`` column per other vehicle it observes, in order of first
+appearance: the age [steps] of that vehicle's newest message under a V2X channel
+(docs/channel.md §4), 0 without a channel. Control inputs ``u_j,k`` are only observable for
 predecessors ``j < i`` (coordinated decision order, paper Sec. IV-B).
 
 A user adds a topology without editing the package::
@@ -36,7 +39,12 @@ __all__ = [
     "get_ssdp",
     "QUANTITIES",
     "SELECTORS",
+    "with_age",
+    "DEFAULT_AGE_MAX",
 ]
+
+DEFAULT_AGE_MAX = 10
+"""Default clip of the age columns [steps] (name suffix ``+age``; ``+ageM`` clips at M)."""
 
 QUANTITIES = ("e_p", "e_v", "acc", "u")
 """Observable per-vehicle quantities, in the order of :func:`observe`'s stacked source."""
@@ -94,6 +102,9 @@ class SSDP:
     """V2X fields after the own state, in observation order."""
     description: str = ""
     """One-line description for ``v2xplatoon ssdp list``."""
+    age_max: int = 0
+    """0: no age columns; else one ``age`` column per observed sender, clipped to
+    ``0..age_max`` [steps] (:func:`with_age`)."""
 
     def columns(self, vehicle: int, n_vehicles: int) -> list[tuple[int, str]]:
         """Observation layout as ``(vehicle j, quantity)`` pairs; validates the request.
@@ -125,7 +136,7 @@ class SSDP:
         source = {"e_p": state.spacing_error, "e_v": state.speed_error, "acc": state.acc, "u": u}
         out = np.empty((state.acc.shape[0], len(cols)))
         for c, (j, q) in enumerate(cols):  # <= 20 column copies; no (B, 4, N) temporary
-            out[:, c] = source[q][:, j]
+            out[:, c] = 0.0 if q == "age" else source[q][:, j]
         return out
 
 
@@ -159,6 +170,9 @@ def _columns(ssdp: SSDP, vehicle: int, n_vehicles: int) -> tuple[tuple[int, str]
                         f"(only predecessors' inputs are, coordinated decision order)"
                     )
                 cols.append((j, q))
+    if ssdp.age_max:
+        senders = dict.fromkeys(j for j, _ in cols if j != i)
+        cols.extend((j, "age") for j in senders)
     return tuple(cols)
 
 
@@ -178,12 +192,27 @@ def get_ssdp(name: str | SSDP) -> SSDP:
     """Look up an SSDP by name (an :class:`SSDP` passes through)."""
     if isinstance(name, SSDP):
         return name
+    base, sep, age = name.partition("+age")
+    if sep and base in SSDP_REGISTRY and (age == "" or age.isdigit()):
+        return with_age(SSDP_REGISTRY[base], int(age) if age else DEFAULT_AGE_MAX)
     try:
         return SSDP_REGISTRY[name]
     except KeyError:
         raise ValueError(
             f"ssdp: unknown SSDP {name!r}; registered: {sorted(SSDP_REGISTRY)}"
         ) from None
+
+
+def with_age(ssdp: str | SSDP, age_max: int = DEFAULT_AGE_MAX) -> SSDP:
+    """The age variant of ``ssdp``: named ``"<name>+age"`` (``"+age<M>"`` unless the
+    default clip), observing also the age of each other vehicle's newest message."""
+    s = get_ssdp(ssdp)
+    if not (isinstance(age_max, int) and age_max >= 1):
+        raise ValueError(f"age_max: must be an integer >= 1 [steps], got {age_max!r}")
+    if s.age_max:
+        raise ValueError(f"ssdp {s.name}: already has age columns")
+    suffix = "+age" if age_max == DEFAULT_AGE_MAX else f"+age{age_max}"
+    return SSDP(s.name + suffix, s.topology, s.fields, s.description + " + ages", age_max)
 
 
 def _builtin(specs: Iterable[tuple[str, str, tuple[Field, ...], str]]) -> None:

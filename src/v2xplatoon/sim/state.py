@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from v2xplatoon.sim.channel import ChannelState
 from v2xplatoon.sim.dynamics import PlatoonState
 
 __all__ = ["SimState", "map_arrays", "as_sim_state"]
@@ -27,6 +28,9 @@ class SimState(NamedTuple):
 
     vehicles: PlatoonState
     """Physical state of every vehicle, fields ``(B, N)`` (docs/model.md §2)."""
+    channel: ChannelState | None = None
+    """Messages held and in flight on the V2X channel (docs/channel.md); ``None``: every
+    vehicle observes the others' current values directly (no channel)."""
 
     @property
     def batch(self) -> int:

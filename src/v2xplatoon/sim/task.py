@@ -11,7 +11,11 @@ around the controlled vehicle's decision:
   ``i+1..N-1`` decide, every vehicle moves one step and ``i``'s reward is returned.
 
 :meth:`VehicleTask.sample_start` sweeps start states uniformly from a box, as
-backward induction needs (docs/fhddpg.md §4).
+backward induction needs (docs/fhddpg.md §4). Under a V2X channel (``channel``)
+every state carries the channel's state too: :meth:`VehicleTask.initial_state`
+starts with nothing received, :meth:`VehicleTask.sample_start` draws held
+messages, ages and messages in flight consistently with the channel
+(docs/channel.md §6).
 """
 
 from __future__ import annotations
@@ -22,7 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from v2xplatoon.sim import channel as chan
 from v2xplatoon.sim import dynamics, rollout
+from v2xplatoon.sim.channel import ChannelConfig
 from v2xplatoon.sim.leader import GaussianLeader, LeaderModel
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.rollout import Controller, check_controllers, fill_inputs
@@ -65,6 +71,8 @@ class VehicleTask:
     controllers: Mapping[int, Controller] = field(default_factory=dict)
     """Controllers of every follower other than ``vehicle``."""
     leader: LeaderModel = field(default_factory=GaussianLeader)
+    channel: ChannelConfig | None = None
+    """The V2X channel every vehicle's V2X fields go through; ``None``: none (docs/channel.md)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "ssdp", get_ssdp(self.ssdp))
@@ -81,6 +89,11 @@ class VehicleTask:
 
         ``leader_u`` is ``(B,)``; columns ``> i - 1`` of ``u`` are still 0.
         """
+        if self.channel is not None and state.channel is None:
+            raise ValueError(
+                "state: the task has a V2X channel but the state carries none; build start "
+                "states with VehicleTask.initial_state / sample_start / with_channel"
+            )
         u = rollout.begin_step(leader_u, self.params)
         fill_inputs(state, u, k, self.controllers, range(1, self.vehicle), self.params)
         return u, rollout.observe(state, u, self.ssdp, self.vehicle)
@@ -99,9 +112,36 @@ class VehicleTask:
         nxt, rewards = rollout.advance(state, u, self.params)
         return nxt, rewards[:, self.vehicle], u
 
-    def initial_state(self, batch: int) -> SimState:
-        """The paper's start state (docs/model.md §10), repeated over ``batch`` episodes."""
-        return SimState(dynamics.initial_state(self.params, batch))
+    def initial_state(self, batch: int, rng: np.random.Generator | None = None) -> SimState:
+        """The paper's start state (docs/model.md §10), repeated over ``batch`` episodes.
+
+        Under a channel nothing is received yet (docs/channel.md §4); its episode keys
+        come from ``rng`` (default: the child seed of test seed 0, :func:`~.channel.test_keys`).
+        """
+        vehicles = dynamics.initial_state(self.params, batch)
+        if self.channel is None:
+            return SimState(vehicles)
+        keys = chan.test_keys(0, batch) if rng is None else chan.channel_keys(rng, batch)
+        return SimState(vehicles, chan.init_channel(self.channel, vehicles, keys, rng))
+
+    def with_channel(
+        self, state: SimState, rng: np.random.Generator, box: StartBox | None = None
+    ) -> SimState:
+        """``state`` with a channel state drawn consistently with ``self.channel`` (unchanged
+        without a channel). A perfect, non-randomised channel draws nothing from ``rng``;
+        otherwise :func:`~.channel.stationary_state` sweeps the messages over ``box``."""
+        if self.channel is None:
+            return state
+        cfg = self.channel
+        if cfg.is_perfect and not cfg.randomize:
+            return SimState(state.vehicles, chan.perfect_state(cfg, state.vehicles))
+        box = box if box is not None else StartBox()
+        p, n = self.params, self.params.n_vehicles
+        acc = box.other_acc or box.acc or (p.acc_min, p.acc_max)
+        lo = np.array([[box.spacing_error[0]] * n, [box.speed_error[0]] * n, [acc[0]] * n])
+        hi = np.array([[box.spacing_error[1]] * n, [box.speed_error[1]] * n, [acc[1]] * n])
+        ch = chan.stationary_state(cfg, state.vehicles, rng, (lo, hi), (p.u_min, p.u_max))
+        return SimState(state.vehicles, ch)
 
     def sample_start(self, rng: np.random.Generator, batch: int, box: StartBox) -> SimState:
         """``batch`` start states with every vehicle's errors and acc uniform in ``box``."""
@@ -113,7 +153,8 @@ class VehicleTask:
         lo, hi = np.full(n, float(other[0])), np.full(n, float(other[1]))
         lo[self.vehicle], hi[self.vehicle] = own
         acc = rng.uniform(lo, hi, size=(batch, n))
-        return SimState(dynamics.state_from_errors(e_p, e_v, acc, self.params))
+        state = SimState(dynamics.state_from_errors(e_p, e_v, acc, self.params))
+        return self.with_channel(state, rng, box)
 
     def sample_leader(self, rng: np.random.Generator, batch: int) -> Array:
         """``(batch,)`` leader inputs for one step from the leader model."""

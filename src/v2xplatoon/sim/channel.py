@@ -1,0 +1,528 @@
+"""A V2X channel between the vehicles: delay, packet loss and age of information (docs/channel.md).
+
+Every vehicle ``s`` broadcasts one message per step ``k``, ``[e_p, e_v, acc, u]``
+of that step. Per link ``s -> r`` the message is lost (Bernoulli, or a
+Gilbert-Elliott chain with bursts) or arrives ``d`` steps later (``d`` fixed or
+drawn from a distribution). Receiver ``r`` holds the newest message it has of
+every sender (hold-last-value); an SSDP's fields of other vehicles are read from
+these held messages, the receiver's own state never goes through the channel.
+
+The message of step ``k`` follows the coordinated decision order (paper Sec.
+IV-B; docs/channel.md §2): its state part is known at the start of step ``k``
+and its input once the sender has decided. With delay 0 a receiver deciding
+after the sender in step ``k`` therefore sees ``u_k`` of the sender, as without
+a channel; :func:`observe` reads those inputs from the step's ``u`` and
+:func:`end_step` commits them to the held / in-flight messages.
+
+Everything here is pure: a :class:`ChannelState` (a NamedTuple of ``(B, ...)``
+arrays, a field of :class:`~v2xplatoon.sim.state.SimState`) goes in, a new one
+comes out. Randomness is counter based: a uniform is a hash of the episode's
+``key (B,)``, the channel's step counter, the link and the purpose of the draw,
+so the draws of an episode depend on its key only - never on the controllers
+(common random numbers) - and rows can be sliced and stacked freely.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from v2xplatoon.sim.dynamics import PlatoonState
+
+__all__ = [
+    "ChannelConfig",
+    "ChannelState",
+    "parse_channel",
+    "channel_keys",
+    "test_keys",
+    "init_channel",
+    "end_step",
+    "observe",
+    "ages",
+    "perfect_state",
+    "stationary_state",
+    "NEVER",
+    "MESSAGE_FIELDS",
+]
+
+Array = NDArray[np.float64]
+
+MESSAGE_FIELDS = ("e_p", "e_v", "acc", "u")
+"""The fields of a message, in the order of the last axis of :attr:`ChannelState.held`."""
+NEVER = -(10**9)
+"""Stamp of a held message before the first one arrived (its age is ``age_max``)."""
+_U = 3  # index of u in a message
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    """Parameters of the channel (``--channel`` syntax: :func:`parse_channel`).
+
+    The defaults are the perfect channel: no loss, no delay, no age feature.
+    """
+
+    delay: int = 0
+    """Delay [steps]: fixed, or the largest delay when ``delay_min`` is set (``delay=1..3``)."""
+    delay_min: int | None = None
+    """Smallest delay [steps] of a delay uniform over ``delay_min..delay``; ``None``: fixed."""
+    delay_pmf: tuple[float, ...] | None = None
+    """Probabilities of delays ``0, 1, ..., len - 1`` [steps] (``delay_pmf=0.6/0.3/0.1``);
+    replaces ``delay`` / ``delay_min`` when given."""
+    loss: float = 0.0
+    """Mean packet-loss probability per link and message, in ``[0, 1)``."""
+    burst: float = 1.0
+    """Mean length of a loss burst [packets] of the Gilbert-Elliott chain; ``1``: i.i.d.
+    Bernoulli losses (docs/channel.md §3)."""
+    age: bool = False
+    """Whether observations carry the age of every sender's newest held message."""
+    age_max: int = 10
+    """Ages are clipped to ``0..age_max`` [steps]; also the age of 'nothing received yet'."""
+    randomize: bool = False
+    """Training only: per episode draw loss ~ U(0, loss), burst ~ U(1, burst) and a fixed
+    delay uniform over ``0..max_delay`` (docs/channel.md §6)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.delay, bool) or not isinstance(self.delay, int) or self.delay < 0:
+            raise ValueError(f"channel.delay: must be an integer >= 0 [steps], got {self.delay!r}")
+        if self.delay_min is not None and not (
+            isinstance(self.delay_min, int) and 0 <= self.delay_min <= self.delay
+        ):
+            raise ValueError(
+                f"channel.delay: range needs 0 <= low <= high, got {self.delay_min}..{self.delay}"
+            )
+        if self.delay_pmf is not None:
+            pmf = tuple(float(p) for p in self.delay_pmf)
+            if not pmf or any(not (math.isfinite(p) and p >= 0) for p in pmf):
+                raise ValueError(f"channel.delay_pmf: needs probabilities >= 0, got {pmf}")
+            if abs(sum(pmf) - 1.0) > 1e-9:
+                raise ValueError(f"channel.delay_pmf: probabilities must sum to 1, got {sum(pmf)}")
+            object.__setattr__(self, "delay_pmf", pmf)
+        if not (isinstance(self.loss, int | float) and 0.0 <= self.loss < 1.0):
+            raise ValueError(f"channel.loss: must be in [0, 1), got {self.loss!r}")
+        if not (isinstance(self.burst, int | float) and math.isfinite(self.burst)) or self.burst < 1:
+            raise ValueError(f"channel.burst: must be >= 1 [packets], got {self.burst!r}")
+        if self.burst > 1 and self.loss > 0 and self.loss / (1 - self.loss) > self.burst:
+            raise ValueError(
+                f"channel.burst: a Gilbert-Elliott chain with mean loss {self.loss} needs "
+                f"burst >= loss / (1 - loss) = {self.loss / (1 - self.loss):.3g}, got {self.burst}"
+            )
+        if not isinstance(self.age_max, int) or self.age_max < 1:
+            raise ValueError(f"channel.age_max: must be an integer >= 1, got {self.age_max!r}")
+
+    @property
+    def max_delay(self) -> int:
+        """Largest possible delay [steps]."""
+        return len(self.delay_pmf) - 1 if self.delay_pmf is not None else self.delay
+
+    def pmf(self) -> Array:
+        """``(max_delay + 1,)`` probabilities of the delays ``0..max_delay``."""
+        if self.delay_pmf is not None:
+            return np.asarray(self.delay_pmf)
+        out = np.zeros(self.delay + 1)
+        lo = self.delay if self.delay_min is None else self.delay_min
+        out[lo:] = 1.0 / (self.delay - lo + 1)
+        return out
+
+    @property
+    def is_perfect(self) -> bool:
+        """No loss and delay 0 always (the age feature may still be on)."""
+        return self.loss == 0.0 and self.max_delay == 0
+
+    @property
+    def fixed_delay(self) -> int | None:
+        """The delay when it is fixed, else ``None``."""
+        pmf = self.pmf()
+        nz = np.flatnonzero(pmf)
+        return int(nz[0]) if nz.size == 1 else None
+
+    def transition(self) -> tuple[float, float]:
+        """``(P(bad next | good), P(good next | bad))`` of the loss chain (docs/channel.md §3).
+
+        A message is lost iff the chain is bad; its stationary P(bad) is ``loss``.
+        Bernoulli (``burst = 1``) is the memoryless chain ``(loss, 1 - loss)``.
+        """
+        if self.burst == 1.0 or self.loss == 0.0:
+            return float(self.loss), float(1.0 - self.loss)
+        b = 1.0 / self.burst
+        return float(self.loss * b / (1.0 - self.loss)), b
+
+    @property
+    def delivery(self) -> float:
+        """Delivery ratio ``1 - loss``."""
+        return 1.0 - self.loss
+
+    def spec(self) -> str:
+        """The ``--channel`` text of this config (``"perfect"`` for the defaults)."""
+        parts = []
+        if self.delay_pmf is not None:
+            parts.append("delay_pmf=" + "/".join(f"{p:g}" for p in self.delay_pmf))
+        elif self.delay_min is not None:
+            parts.append(f"delay={self.delay_min}..{self.delay}")
+        elif self.delay:
+            parts.append(f"delay={self.delay}")
+        if self.loss:
+            parts.append(f"loss={self.loss:g}")
+        if self.burst != 1.0:
+            parts.append(f"burst={self.burst:g}")
+        if self.age:
+            parts.append("age=on")
+        if self.age_max != 10:
+            parts.append(f"age_max={self.age_max}")
+        if self.randomize:
+            parts.append("randomize=on")
+        return ",".join(parts) or "perfect"
+
+    def to_dict(self) -> dict[str, Any]:
+        """A TOML/JSON-friendly dict (``[channel]`` table); ``None`` entries left out."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is not None:
+                out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ChannelConfig:
+        """From a ``[channel]`` table; unknown keys are rejected with the allowed ones."""
+        allowed = [f.name for f in fields(cls)]
+        unknown = sorted(set(data) - set(allowed))
+        if unknown:
+            raise ValueError(f"channel: unknown key(s) {unknown}; allowed: {allowed}")
+        conv = dict(data)
+        if "delay" in conv and isinstance(conv["delay"], str):
+            conv.update(_parse_delay(conv.pop("delay")))
+        if conv.get("delay_pmf") is not None:
+            conv["delay_pmf"] = tuple(conv["delay_pmf"])
+        for key in ("loss", "burst"):
+            if isinstance(conv.get(key), int) and not isinstance(conv.get(key), bool):
+                conv[key] = float(conv[key])
+        return cls(**conv)
+
+
+def _parse_delay(text: str) -> dict[str, Any]:
+    lo, sep, hi = text.partition("..")
+    try:
+        if sep:
+            return {"delay_min": int(lo), "delay": int(hi)}
+        return {"delay": int(text)}
+    except ValueError:
+        raise ValueError(
+            f"channel.delay: needs an integer or a range LOW..HIGH [steps], got {text!r}"
+        ) from None
+
+
+_ON = {"on": True, "true": True, "1": True, "off": False, "false": False, "0": False}
+
+
+def parse_channel(text: str | ChannelConfig | None) -> ChannelConfig | None:
+    """``--channel`` text -> :class:`ChannelConfig`; ``None`` / ``""`` / ``"none"`` -> ``None``.
+
+    Syntax: comma-separated ``key=value`` with keys ``delay`` (``2`` or ``1..3``),
+    ``delay_pmf`` (``0.6/0.3/0.1``), ``loss``, ``burst``, ``age`` (``on``/``off``),
+    ``age_max``, ``randomize``; ``"perfect"`` is the default config.
+    Example: ``delay=2,loss=0.1,burst=3,age=on``.
+    """
+    if text is None or isinstance(text, ChannelConfig):
+        return text
+    text = text.strip()
+    if text in ("", "none"):
+        return None
+    if text == "perfect":
+        return ChannelConfig()
+    data: dict[str, Any] = {}
+    for item in text.split(","):
+        key, sep, value = (s.strip() for s in item.partition("="))
+        if not sep or not key or not value:
+            raise ValueError(f"--channel: needs key=value items, got {item!r} in {text!r}")
+        if key in data or (key == "delay" and "delay_min" in data):
+            raise ValueError(f"--channel: key {key!r} given twice")
+        try:
+            if key == "delay":
+                data.update(_parse_delay(value))
+            elif key == "delay_pmf":
+                data[key] = tuple(float(p) for p in value.split("/"))
+            elif key in ("loss", "burst"):
+                data[key] = float(value)
+            elif key == "age_max":
+                data[key] = int(value)
+            elif key in ("age", "randomize"):
+                if value.lower() not in _ON:
+                    raise ValueError(f"channel.{key}: must be on or off, got {value!r}")
+                data[key] = _ON[value.lower()]
+            else:
+                data[key] = value  # rejected below with the allowed keys
+        except ValueError as exc:
+            if str(exc).startswith("channel."):
+                raise
+            raise ValueError(f"channel.{key}: cannot read {value!r}") from None
+    return ChannelConfig.from_dict(data)
+
+
+class ChannelState(NamedTuple):
+    """The channel's state for ``B`` episodes of ``N`` vehicles; links are ``[sender, receiver]``.
+
+    ``D = max_delay``. A field of :class:`~v2xplatoon.sim.state.SimState`.
+    """
+
+    key: NDArray[np.uint64]
+    """``(B,)`` random key of each episode (counter-based draws)."""
+    clock: NDArray[np.int64]
+    """``(B,)`` the channel's step counter (stamps and draws are indexed by it)."""
+    trans: Array
+    """``(B, 2)``: P(bad next | good), P(good next | bad) of the loss chain, per episode."""
+    delay_cdf: Array
+    """``(B, D + 1)`` cumulative probabilities of the delays ``0..D``, per episode."""
+    bad: NDArray[np.bool_]
+    """``(B, N, N)`` loss-chain state of the current step: its message is lost iff bad."""
+    delay: NDArray[np.int64]
+    """``(B, N, N)`` delay [steps] of the current step's message, ``-1`` if lost."""
+    held: Array
+    """``(B, N, N, 4)`` newest message ``[e_p, e_v, acc, u]`` each receiver holds of each sender."""
+    stamp: NDArray[np.int64]
+    """``(B, N, N)`` send step of the held message (:data:`NEVER` before the first)."""
+    flight: Array
+    """``(B, D, N, N, 4)`` messages in flight; slot ``d`` arrives in ``d + 1`` steps."""
+    flight_stamp: NDArray[np.int64]
+    """``(B, D, N, N)`` send step of each in-flight message (:data:`NEVER`: empty)."""
+
+
+def channel_keys(rng: np.random.Generator, batch: int) -> NDArray[np.uint64]:
+    """``(batch,)`` episode keys from ``rng``."""
+    return rng.integers(0, np.iinfo(np.int64).max, size=batch, dtype=np.int64).astype(np.uint64)
+
+
+def test_keys(seed: int, batch: int) -> NDArray[np.uint64]:
+    """``(batch,)`` keys of test set ``seed``: from the seed's own child
+    (``SeedSequence(seed).spawn``), independent of the leader's inputs drawn from ``seed``."""
+    child = np.random.SeedSequence(seed).spawn(1)[0]
+    return channel_keys(np.random.default_rng(child), batch)
+
+
+_M1, _M2, _GOLD = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB), np.uint64(
+    0x9E3779B97F4A7C15
+)
+
+
+def _mix(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    """splitmix64's finaliser, element-wise (wrapping uint64 arithmetic)."""
+    with np.errstate(over="ignore"):
+        x = (x ^ (x >> np.uint64(30))) * _M1
+        x = (x ^ (x >> np.uint64(27))) * _M2
+        return x ^ (x >> np.uint64(31))
+
+
+def _uniform(key: NDArray[np.uint64], clock: NDArray[np.int64], stream: int, n: int) -> Array:
+    """``(B, n, n)`` uniforms in [0, 1) indexed by episode key, step, purpose and link."""
+    link = np.arange(n * n, dtype=np.uint64).reshape(1, n, n)
+    with np.errstate(over="ignore"):
+        c = clock.astype(np.uint64) * np.uint64(4) + np.uint64(stream)
+        x = _mix(key + _GOLD * (c + np.uint64(1)))[:, None, None]
+        x = _mix(x + _GOLD * (link + np.uint64(1)))
+    return (x >> np.uint64(11)).astype(np.float64) * (1.0 / 2.0**53)
+
+
+_S_INIT, _S_CHAIN, _S_DELAY = 0, 1, 2
+
+
+def _message(vehicles: PlatoonState) -> Array:
+    """``(B, N, 4)`` state part of every vehicle's message (u not known yet: 0)."""
+    v = vehicles
+    return np.stack([v.spacing_error, v.speed_error, v.acc, np.zeros_like(v.acc)], axis=-1)
+
+
+def _start_step(ch: ChannelState, vehicles: PlatoonState) -> ChannelState:
+    """Draw the current step's delays and send the state parts of its messages."""
+    n = vehicles.acc.shape[1]
+    u = _uniform(ch.key, ch.clock, _S_DELAY, n)
+    d = (u[..., None] >= ch.delay_cdf[:, None, None, :-1]).sum(axis=-1)  # inverse CDF
+    delay = np.where(ch.bad, -1, d).astype(np.int64)
+    msg = np.broadcast_to(_message(vehicles)[:, :, None, :], ch.held.shape)  # [b, s, r, :]
+    now = ch.clock[:, None, None]
+    arrive = delay == 0
+    held = np.where(arrive[..., None], msg, ch.held)
+    stamp = np.where(arrive, now, ch.stamp)
+    flight, flight_stamp = ch.flight, ch.flight_stamp
+    if flight.shape[1]:
+        slot = delay[:, None] == (np.arange(1, flight.shape[1] + 1)[None, :, None, None])
+        flight = np.where(slot[..., None], msg[:, None], flight)
+        flight_stamp = np.where(slot, now[:, None], flight_stamp)
+    return ch._replace(delay=delay, held=held, stamp=stamp, flight=flight, flight_stamp=flight_stamp)
+
+
+def _per_episode(cfg: ChannelConfig, batch: int, rng: np.random.Generator | None) -> tuple[
+    Array, Array
+]:
+    """``(trans (B, 2), delay_cdf (B, D + 1))``; drawn per episode when ``cfg.randomize``."""
+    d = cfg.max_delay
+    if not cfg.randomize:
+        trans = np.tile(np.asarray(cfg.transition()), (batch, 1))
+        cdf = np.tile(np.cumsum(cfg.pmf()), (batch, 1))
+        cdf[:, -1] = 1.0
+        return trans, cdf
+    if rng is None:
+        raise ValueError("channel.randomize: needs a random generator (training only)")
+    loss = rng.uniform(0.0, cfg.loss, size=batch)
+    burst = rng.uniform(1.0, cfg.burst, size=batch)
+    delay = rng.integers(0, d + 1, size=batch)
+    trans = np.array(
+        [
+            replace(cfg, loss=float(p), burst=max(float(b), p / (1 - p)), randomize=False)
+            .transition()
+            for p, b in zip(loss, burst, strict=True)
+        ]
+    ).reshape(batch, 2)
+    cdf = (np.arange(d + 1)[None, :] >= delay[:, None]).astype(np.float64)
+    return trans, cdf
+
+
+def init_channel(
+    cfg: ChannelConfig,
+    vehicles: PlatoonState,
+    key: NDArray[np.uint64],
+    rng: np.random.Generator | None = None,
+    clock: int = 0,
+) -> ChannelState:
+    """The channel at the start of an episode: nothing received yet (held zeros, age
+    ``age_max``), the loss chain drawn from its stationary law, and the state parts of
+    the first step's messages sent.
+
+    ``vehicles`` fields are ``(B, N)``; ``rng`` is used only with ``cfg.randomize``.
+    """
+    batch, n = vehicles.acc.shape
+    d = cfg.max_delay
+    trans, cdf = _per_episode(cfg, batch, rng)
+    key = np.asarray(key, dtype=np.uint64).reshape(batch)
+    clk = np.full(batch, clock, dtype=np.int64)
+    p_bad = trans[:, 0] / np.maximum(trans[:, 0] + trans[:, 1], 1e-300)
+    bad = _uniform(key, clk, _S_INIT, n) < p_bad[:, None, None]
+    ch = ChannelState(
+        key=key,
+        clock=clk,
+        trans=trans,
+        delay_cdf=cdf,
+        bad=bad,
+        delay=np.zeros((batch, n, n), dtype=np.int64),
+        held=np.zeros((batch, n, n, 4)),
+        stamp=np.full((batch, n, n), NEVER, dtype=np.int64),
+        flight=np.zeros((batch, d, n, n, 4)),
+        flight_stamp=np.full((batch, d, n, n), NEVER, dtype=np.int64),
+    )
+    return _start_step(ch, vehicles)
+
+
+def end_step(ch: ChannelState, u: Array, vehicles_next: PlatoonState) -> ChannelState:
+    """The channel after step ``k`` with inputs ``u (B, N)``, at the start of step ``k + 1``.
+
+    Commits every sender's ``u_k`` to its step-``k`` messages, delivers the messages
+    arriving at ``k + 1`` (a receiver keeps the newer of held and arriving), advances
+    the loss chain and sends the state parts of step ``k + 1`` (``vehicles_next``).
+    """
+    now = ch.clock[:, None, None]
+    u_link = np.broadcast_to(u[:, :, None], ch.stamp.shape)  # [b, s, r]
+    held, flight = ch.held.copy(), ch.flight.copy()
+    fresh = (ch.delay == 0) & (ch.stamp == now)
+    held[..., _U] = np.where(fresh, u_link, held[..., _U])
+    stamp, flight_stamp = ch.stamp, ch.flight_stamp
+    if flight.shape[1]:
+        mine = flight_stamp == now[:, None]
+        flight[..., _U] = np.where(mine, u_link[:, None], flight[..., _U])
+        newer = flight_stamp[:, 0] > stamp
+        held = np.where(newer[..., None], flight[:, 0], held)
+        stamp = np.where(newer, flight_stamp[:, 0], stamp)
+        flight = np.concatenate([flight[:, 1:], np.zeros_like(flight[:, :1])], axis=1)
+        flight_stamp = np.concatenate(
+            [flight_stamp[:, 1:], np.full_like(flight_stamp[:, :1], NEVER)], axis=1
+        )
+    clock = ch.clock + 1
+    n = u.shape[1]
+    draw = _uniform(ch.key, clock, _S_CHAIN, n)
+    a, b = ch.trans[:, 0, None, None], ch.trans[:, 1, None, None]
+    bad = np.where(ch.bad, draw >= b, draw < a)
+    nxt = ch._replace(
+        clock=clock, bad=bad, held=held, stamp=stamp, flight=flight, flight_stamp=flight_stamp
+    )
+    return _start_step(nxt, vehicles_next)
+
+
+def ages(ch: ChannelState, age_max: int) -> NDArray[np.int64]:
+    """``(B, N, N)`` age [steps] of each held message, clipped to ``0..age_max``."""
+    return np.clip(ch.clock[:, None, None] - ch.stamp, 0, age_max)
+
+
+def observe(
+    ch: ChannelState,
+    obs: Array,
+    columns: list[tuple[int, str]] | tuple[tuple[int, str], ...],
+    u: Array,
+    vehicle: int,
+    age_max: int,
+) -> Array:
+    """Replace the other vehicles' columns of a channel-free observation ``obs (B, dim)``
+    by the values ``vehicle`` holds; ``age`` columns get the clipped ages.
+
+    ``columns`` is the SSDP's layout for ``vehicle`` (own columns are kept); ``u (B, N)``
+    holds the step's decided inputs, read for links whose step message has delay 0.
+    """
+    out = obs.copy()
+    i = vehicle
+    now = ch.clock
+    for c, (j, q) in enumerate(columns):
+        if j == i:
+            continue
+        if q == "age":
+            out[:, c] = np.clip(now - ch.stamp[:, j, i], 0, age_max)
+            continue
+        qi = MESSAGE_FIELDS.index(q)
+        val = ch.held[:, j, i, qi]
+        if qi == _U:
+            fresh = (ch.delay[:, j, i] == 0) & (ch.stamp[:, j, i] == now)
+            val = np.where(fresh, u[:, j], val)
+        out[:, c] = val
+    return out
+
+
+def perfect_state(cfg: ChannelConfig, vehicles: PlatoonState) -> ChannelState:
+    """A perfect channel's state at ``vehicles`` with zero keys (it draws nothing that
+    matters), so training under it consumes no random numbers."""
+    return init_channel(cfg, vehicles, np.zeros(vehicles.acc.shape[0], dtype=np.uint64))
+
+
+def stationary_state(
+    cfg: ChannelConfig,
+    vehicles: PlatoonState,
+    rng: np.random.Generator,
+    sweep: tuple[Array, Array],
+    u_range: tuple[float, float],
+    burn_in: int | None = None,
+) -> ChannelState:
+    """A channel state drawn consistently with ``cfg`` for sampled start states ``vehicles``.
+
+    The channel alone is run for ``burn_in`` steps (default
+    ``max(20, 4 burst + max_delay + age_max)``) with every sender's state swept
+    uniformly over ``sweep = (low (3, N), high (3, N))`` and its input uniform over
+    ``u_range`` at each step; then the state parts of ``vehicles``' step are sent.
+    Held messages, their ages, the in-flight queue and the loss chain thus follow the
+    channel's law, and their values cover the start box (docs/channel.md §6).
+    """
+    batch, n = vehicles.acc.shape
+    steps = burn_in if burn_in is not None else max(
+        20, int(4 * cfg.burst) + cfg.max_delay + cfg.age_max
+    )
+    key = channel_keys(rng, batch)
+    lo, hi = sweep
+
+    def swept() -> PlatoonState:
+        x = rng.uniform(lo[:, None, :], hi[:, None, :], size=(3, batch, n))
+        x[:2, :, 0] = 0.0
+        return PlatoonState(x[0], x[1], x[2], vehicles.position, vehicles.velocity)
+
+    ch = init_channel(cfg, swept(), key, rng, clock=0)
+    for k in range(steps):
+        u = rng.uniform(*u_range, size=(batch, n))
+        ch = end_step(ch, u, swept() if k < steps - 1 else vehicles)
+    return ch
