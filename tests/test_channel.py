@@ -6,9 +6,8 @@ import pytest
 from v2xplatoon.control.registry import make_task_controller
 from v2xplatoon.scenarios import make_task
 from v2xplatoon.sim import channel as chan
-from v2xplatoon.sim import dynamics, rollout
+from v2xplatoon.sim import dynamics, evaluation, rollout
 from v2xplatoon.sim.channel import ChannelConfig, parse_channel
-from v2xplatoon.sim import evaluation
 from v2xplatoon.sim.evaluation import evaluate_task
 from v2xplatoon.sim.params import paper_platoon
 from v2xplatoon.sim.ssdp import get_ssdp
@@ -171,7 +170,9 @@ def test_own_state_is_not_delayed():
     state = t.initial_state(2)
     _, obs = t.observe(state, np.zeros(2), 0)
     v = state.vehicles
-    assert np.array_equal(obs[:, :3], np.stack([v.spacing_error[:, 4], v.speed_error[:, 4], v.acc[:, 4]], 1))
+    assert np.array_equal(
+        obs[:, :3], np.stack([v.spacing_error[:, 4], v.speed_error[:, 4], v.acc[:, 4]], 1)
+    )
     assert np.all(obs[:, 3:] == 0.0)  # nothing received yet: zeros (docs/channel.md §4)
 
 
@@ -205,7 +206,9 @@ def test_sample_start_draws_channel_state_consistently():
     part = map_arrays(lambda f: f[:10], s)
     assert part.channel.held.shape == (10, 6, 6, 4)
     # a perfect channel draws nothing: the same stream as without a channel
-    a = make_task("platoon", channel="perfect").sample_start(np.random.default_rng(1), 5, StartBox())
+    a = make_task("platoon", channel="perfect").sample_start(
+        np.random.default_rng(1), 5, StartBox()
+    )
     b = make_task("platoon").sample_start(np.random.default_rng(1), 5, StartBox())
     assert a.vehicles.acc.tobytes() == b.vehicles.acc.tobytes()
     u, oa = make_task("platoon", channel="perfect").observe(a, np.ones(5), 3)

@@ -70,6 +70,12 @@ def _add_evaluate(sub: Any) -> None:
     p.add_argument(
         "--leader-std", type=float, default=1.0, help="std of the leader's Gaussian input [m/s^2]"
     )
+    p.add_argument(
+        "--channel",
+        default=None,
+        help="V2X channel every vehicle's V2X fields go through (docs/channel.md), e.g. "
+        "delay=2,loss=0.1,burst=3,age=on; default: none (a perfect channel gives the same numbers)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -82,7 +88,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.run_dir is not None:
         from v2xplatoon.runs.train import evaluate_run_dir
 
-        result = evaluate_run_dir(args.run_dir, episodes=args.episodes, seed=args.seed_run)
+        result = evaluate_run_dir(
+            args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=args.channel
+        )
         if args.json:
             print(json.dumps(result))
         else:
@@ -90,7 +98,11 @@ def _evaluate(args: argparse.Namespace) -> int:
                 _emit({**s, "controller": "FH-DDPG", "ssdp": name}, False)
         return 0
     task = make_task(
-        args.scenario, ssdp=args.ssdp, vehicle=args.vehicle, leader_std=args.leader_std
+        args.scenario,
+        ssdp=args.ssdp,
+        vehicle=args.vehicle,
+        leader_std=args.leader_std,
+        channel=args.channel,
     )
     ctrl = make_task_controller(args.controller, task, args.leader_std)
     res = evaluate_task(task, ctrl, args.episodes, args.seed)
@@ -100,6 +112,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         "ssdp": task.ssdp.name,
         **res.summary(),
     }
+    if task.channel is not None:
+        out["channel"] = task.channel.spec()
     _emit(out, args.json)
     return 0
 
@@ -109,6 +123,8 @@ def _emit(out: dict[str, Any], as_json: bool) -> None:
         print(json.dumps(out))
         return
     label = f"{out.get('controller', 'run')} on {out.get('ssdp', '?')}"
+    if out.get("channel"):
+        label += f" [channel {out['channel']}]"
     print(
         f"{label} ({out.get('scenario', '')}, vehicle {out['vehicle']}): "
         f"performance {out['mean']:.4f}, std {out['std']:.4f} over {out['episodes']} episodes "

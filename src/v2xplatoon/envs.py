@@ -76,7 +76,10 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
     ## Arguments
     ``scenario``, ``ssdp``, ``vehicle``, ``params``, ``controllers`` (other
     followers), ``leader_std`` [m/s^2] or ``leader`` (a LeaderModel, e.g. a
-    recorded profile).
+    recorded profile), ``channel`` (a V2X channel for every vehicle's V2X fields,
+    ``"delay=2,loss=0.1,age=on"`` or a ChannelConfig, docs/channel.md; ``age=on``
+    appends the age columns). Under a channel ``reset(seed=s)`` also gives the
+    channel's draws of test set ``s``; without a seed they come from ``np_random``.
     """
 
     metadata = {"render_modes": []}  # noqa: RUF012
@@ -95,7 +98,7 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         super().reset(seed=seed)
         p = self.task.params
         self._leader_u = self.task.leader.sample(self.np_random, 1, p.horizon)
-        self._state = self.task.initial_state(1)
+        self._state = self.task.initial_state(1, self.np_random, seed)
         self.k = 0
         self._u, obs = self.task.observe(self._state, self._leader_u[:, 0], 0)
         return obs[0], {"k": 0}
@@ -165,7 +168,7 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
             self._rng = np.random.default_rng(seed)
         p = self.task.params
         self._leader_u = self.task.leader.sample(self._rng, self.num_envs, p.horizon)
-        self._state = self.task.initial_state(self.num_envs)
+        self._state = self.task.initial_state(self.num_envs, self._rng, seed)
         self.k = 0
         self._needs_reset = False
         self._u, obs = self.task.observe(self._state, self._leader_u[:, 0], 0)

@@ -129,7 +129,9 @@ def _figure_rows(run_dirs: list[Path]) -> tuple[list[dict[str, Any]], list[dict[
     for d in run_dirs:
         spec, folder = read_spec(d), RunFolder(d)
         for ssdp, seed in spec.members:
-            q, traj = member_figure_rows(spec, ssdp, seed, folder.load_policy(ssdp, seed))
+            q, traj = member_figure_rows(
+                spec, ssdp, seed, folder.load_policy(ssdp, seed, spec.member_ssdp(ssdp))
+            )
             q_rows += q
             traj_rows += traj
     return q_rows, traj_rows

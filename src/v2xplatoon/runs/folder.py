@@ -208,8 +208,9 @@ class RunFolder:
         write_csv(self.convergence, rows, CONVERGENCE_COLUMNS)
 
     # --- policies -----------------------------------------------------------------------
-    def load_policy(self, ssdp: str, seed: int) -> Any:
-        """The trained FHDDPGPolicy of member ``(ssdp, seed)``."""
+    def load_policy(self, ssdp: str, seed: int, observes: str | None = None) -> Any:
+        """The trained FHDDPGPolicy of member ``(ssdp, seed)``; ``observes`` is the SSDP the
+        policy acts on when it differs from the member's name (an age variant, ``P4+age``)."""
         from v2xplatoon.fhddpg.policy import FHDDPGPolicy
 
         path = self.policy(ssdp, seed)
@@ -218,7 +219,7 @@ class RunFolder:
                 f"{self.root}: policy {path.name} is missing (the run has not finished; "
                 "rerun `v2xplatoon train` on it)"
             )
-        return FHDDPGPolicy.load(path, ssdp=ssdp)
+        return FHDDPGPolicy.load(path, ssdp=observes or ssdp)
 
     # --- evaluation ---------------------------------------------------------------------
     def write_eval_returns(

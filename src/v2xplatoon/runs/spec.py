@@ -43,7 +43,10 @@ class TrainSpec:
 
     TOML layout: top-level keys below, plus tables ``[params]`` (PlatoonParams
     overrides), ``[fhddpg]`` (FHDDPGConfig fields, e.g. ``episodes_per_step``)
-    and ``[others]`` (``vehicle = "run folder"`` of trained other followers).
+    ``[others]`` (``vehicle = "run folder"`` of trained other followers) and
+    ``[channel]`` (:class:`~v2xplatoon.sim.channel.ChannelConfig` fields, e.g.
+    ``loss = 0.3``, ``delay = 2``, ``age = true``: train under a V2X channel,
+    docs/channel.md §6).
     """
 
     scenario: str = "two-vehicle"
@@ -71,6 +74,9 @@ class TrainSpec:
     """Test episodes of each Fig 4 point (paper: 10)."""
     threads: int = 0
     """torch threads for this run (0: leave the process default)."""
+    channel: dict[str, Any] | None = None
+    """ChannelConfig fields of the V2X channel every vehicle's V2X fields go through, in
+    training and in the run's evaluations; ``None``: no channel."""
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -101,17 +107,39 @@ class TrainSpec:
                 conv[key] = tuple(conv[key])
         if "others" in conv:
             conv["others"] = {str(k): str(v) for k, v in conv["others"].items()}
+        if conv.get("channel") is not None:
+            conv["channel"] = dict(conv["channel"])
         return cls(**conv)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         out = dataclasses.asdict(self)
+        if out["channel"] is None:  # records of runs without a channel stay as they were
+            del out["channel"]
         out["ssdps"], out["seeds"] = list(self.ssdps), list(self.seeds)
         return out
 
     def platoon_params(self) -> PlatoonParams:
         """The scenario preset with ``params`` overrides applied."""
         return from_dict({**scenario_params(self.scenario).to_dict(), **self.params})
+
+    def channel_config(self) -> Any:
+        """The validated :class:`~v2xplatoon.sim.channel.ChannelConfig`, or ``None``."""
+        from v2xplatoon.sim.channel import ChannelConfig
+
+        return None if self.channel is None else ChannelConfig.from_dict(self.channel)
+
+    def member_ssdp(self, ssdp: str) -> str:
+        """The SSDP member ``ssdp``'s policy observes: its age variant under ``age = true``."""
+        from v2xplatoon.sim.ssdp import get_ssdp, with_age
+
+        cfg = self.channel_config()
+        s = get_ssdp(ssdp)
+        return (
+            with_age(s, cfg.age_max).name
+            if cfg is not None and cfg.age and not s.age_max
+            else s.name
+        )
 
     def fhddpg_config(self) -> Any:
         """The validated FHDDPGConfig."""
@@ -140,6 +168,7 @@ class TrainSpec:
             params=p,
             controllers={j: c for j, c in others.items() if j != self.controlled},
             leader_std=self.leader_std,
+            channel=self.channel_config(),
         )
 
     @property
@@ -191,7 +220,8 @@ def read_spec(run_dir: str | Path) -> TrainSpec:
 def load_policies(run_dir: str | Path) -> dict[tuple[str, int], Any]:
     """Every trained member policy of a finished run: ``(ssdp, seed) -> FHDDPGPolicy``."""
     folder = RunFolder(run_dir)
-    return {(s, seed): folder.load_policy(s, seed) for s, seed in read_spec(run_dir).members}
+    spec = read_spec(run_dir)
+    return {(s, seed): folder.load_policy(s, seed, spec.member_ssdp(s)) for s, seed in spec.members}
 
 
 def policy_for_seed(run_dir: str | Path, seed: int, vehicle: int) -> Any:
@@ -204,4 +234,4 @@ def policy_for_seed(run_dir: str | Path, seed: int, vehicle: int) -> Any:
     if seed not in spec.seeds:
         raise ValueError(f"others: {root} has no run with seed {seed} (seeds {list(spec.seeds)})")
     ssdp = "P4" if "P4" in spec.ssdps else spec.ssdps[0]
-    return RunFolder(root).load_policy(ssdp, seed)
+    return RunFolder(root).load_policy(ssdp, seed, spec.member_ssdp(ssdp))

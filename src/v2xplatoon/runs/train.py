@@ -191,13 +191,34 @@ def _evaluate_members(
 
 
 def evaluate_run_dir(
-    run_dir: str | Path, episodes: int = 200, seed: int | None = None
+    run_dir: str | Path,
+    episodes: int = 200,
+    seed: int | None = None,
+    channel: Any = None,
 ) -> dict[str, Any]:
-    """Evaluate every member of a finished run on a test set (default: the run's own)."""
+    """Evaluate every member of a finished run on a test set (default: the run's own).
+
+    ``channel`` (a ChannelConfig or ``--channel`` text) replaces the run's own channel;
+    its age feature must match the one the run was trained with.
+    """
+    import dataclasses
+
+    from v2xplatoon.sim.channel import parse_channel
+
     spec = read_spec(run_dir)
     out: dict[str, Any] = {"run_dir": str(Path(run_dir)), "vehicle": spec.controlled, "members": {}}
     test_seed = spec.eval_seed if seed is None else seed
-    for (ssdp, s), pol in load_policies(run_dir).items():
+    policies = load_policies(run_dir)
+    cfg = parse_channel(channel)
+    if cfg is not None:
+        trained = spec.channel_config()
+        if cfg.age != bool(trained is not None and trained.age):
+            raise ValueError(
+                f"--channel: age={'on' if cfg.age else 'off'} does not match the run, trained "
+                f"with age={'on' if trained is not None and trained.age else 'off'}"
+            )
+        spec = dataclasses.replace(spec, channel=cfg.to_dict())
+    for (ssdp, s), pol in policies.items():
         res = evaluate_task(spec.task(ssdp, s), pol, episodes, test_seed)
         out["members"][member_name(ssdp, s)] = res.summary()
     return out

@@ -104,7 +104,10 @@ class ChannelConfig:
             object.__setattr__(self, "delay_pmf", pmf)
         if not (isinstance(self.loss, int | float) and 0.0 <= self.loss < 1.0):
             raise ValueError(f"channel.loss: must be in [0, 1), got {self.loss!r}")
-        if not (isinstance(self.burst, int | float) and math.isfinite(self.burst)) or self.burst < 1:
+        if (
+            not (isinstance(self.burst, int | float) and math.isfinite(self.burst))
+            or self.burst < 1
+        ):
             raise ValueError(f"channel.burst: must be >= 1 [packets], got {self.burst!r}")
         if self.burst > 1 and self.loss > 0 and self.loss / (1 - self.loss) > self.burst:
             raise ValueError(
@@ -303,8 +306,10 @@ def test_keys(seed: int, batch: int) -> NDArray[np.uint64]:
     return channel_keys(np.random.default_rng(child), batch)
 
 
-_M1, _M2, _GOLD = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB), np.uint64(
-    0x9E3779B97F4A7C15
+_M1, _M2, _GOLD = (
+    np.uint64(0xBF58476D1CE4E5B9),
+    np.uint64(0x94D049BB133111EB),
+    np.uint64(0x9E3779B97F4A7C15),
 )
 
 
@@ -351,12 +356,14 @@ def _start_step(ch: ChannelState, vehicles: PlatoonState) -> ChannelState:
         slot = delay[:, None] == (np.arange(1, flight.shape[1] + 1)[None, :, None, None])
         flight = np.where(slot[..., None], msg[:, None], flight)
         flight_stamp = np.where(slot, now[:, None], flight_stamp)
-    return ch._replace(delay=delay, held=held, stamp=stamp, flight=flight, flight_stamp=flight_stamp)
+    return ch._replace(
+        delay=delay, held=held, stamp=stamp, flight=flight, flight_stamp=flight_stamp
+    )
 
 
-def _per_episode(cfg: ChannelConfig, batch: int, rng: np.random.Generator | None) -> tuple[
-    Array, Array
-]:
+def _per_episode(
+    cfg: ChannelConfig, batch: int, rng: np.random.Generator | None
+) -> tuple[Array, Array]:
     """``(trans (B, 2), delay_cdf (B, D + 1))``; drawn per episode when ``cfg.randomize``."""
     d = cfg.max_delay
     if not cfg.randomize:
@@ -371,8 +378,9 @@ def _per_episode(cfg: ChannelConfig, batch: int, rng: np.random.Generator | None
     delay = rng.integers(0, d + 1, size=batch)
     trans = np.array(
         [
-            replace(cfg, loss=float(p), burst=max(float(b), p / (1 - p)), randomize=False)
-            .transition()
+            replace(
+                cfg, loss=float(p), burst=max(float(b), p / (1 - p)), randomize=False
+            ).transition()
             for p, b in zip(loss, burst, strict=True)
         ]
     ).reshape(batch, 2)
@@ -510,8 +518,10 @@ def stationary_state(
     channel's law, and their values cover the start box (docs/channel.md §6).
     """
     batch, n = vehicles.acc.shape
-    steps = burn_in if burn_in is not None else max(
-        20, int(4 * cfg.burst) + cfg.max_delay + cfg.age_max
+    steps = (
+        burn_in
+        if burn_in is not None
+        else max(20, int(4 * cfg.burst) + cfg.max_delay + cfg.age_max)
     )
     key = channel_keys(rng, batch)
     lo, hi = sweep

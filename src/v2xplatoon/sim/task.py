@@ -112,16 +112,23 @@ class VehicleTask:
         nxt, rewards = rollout.advance(state, u, self.params)
         return nxt, rewards[:, self.vehicle], u
 
-    def initial_state(self, batch: int, rng: np.random.Generator | None = None) -> SimState:
+    def initial_state(
+        self, batch: int, rng: np.random.Generator | None = None, seed: int | None = None
+    ) -> SimState:
         """The paper's start state (docs/model.md §10), repeated over ``batch`` episodes.
 
         Under a channel nothing is received yet (docs/channel.md §4); its episode keys
-        come from ``rng`` (default: the child seed of test seed 0, :func:`~.channel.test_keys`).
+        are those of test set ``seed`` (:func:`~.channel.test_keys`, as in an evaluation),
+        else drawn from ``rng``, else those of test set 0. Without a channel ``rng`` and
+        ``seed`` are unused.
         """
         vehicles = dynamics.initial_state(self.params, batch)
         if self.channel is None:
             return SimState(vehicles)
-        keys = chan.test_keys(0, batch) if rng is None else chan.channel_keys(rng, batch)
+        if seed is not None or rng is None:
+            keys = chan.test_keys(0 if seed is None else seed, batch)
+        else:
+            keys = chan.channel_keys(rng, batch)
         return SimState(vehicles, chan.init_channel(self.channel, vehicles, keys, rng))
 
     def with_channel(
