@@ -25,7 +25,7 @@ so the draws of an episode depend on its key only - never on the controllers
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any, NamedTuple
 
@@ -269,7 +269,11 @@ def parse_channel(text: str | ChannelConfig | None) -> ChannelConfig | None:
 class ChannelState(NamedTuple):
     """The channel's state for ``B`` episodes of ``N`` vehicles; links are ``[sender, receiver]``.
 
-    ``D = max_delay``. A field of :class:`~v2xplatoon.sim.state.SimState`.
+    ``L = max(max_delay, 1)`` lags are kept: lag 0 is the current step, lag ``l`` the
+    step ``l`` back. A message is the sender's (the same for every receiver), so it is
+    stored once per sender (``sent``); each link keeps its delay draw (``delays``) and
+    the send step of the newest message it holds (``stamp``). A field of
+    :class:`~v2xplatoon.sim.state.SimState`.
     """
 
     key: NDArray[np.uint64]
@@ -282,16 +286,20 @@ class ChannelState(NamedTuple):
     """``(B, D + 1)`` cumulative probabilities of the delays ``0..D``, per episode."""
     bad: NDArray[np.bool_]
     """``(B, N, N)`` loss-chain state of the current step: its message is lost iff bad."""
-    delay: NDArray[np.int64]
-    """``(B, N, N)`` delay [steps] of the current step's message, ``-1`` if lost."""
+    delays: NDArray[np.int64]
+    """``(B, L, N, N)`` delay [steps] of the message sent ``l`` steps back, ``-1`` if lost."""
+    sent: Array
+    """``(B, L, N, 4)`` each sender's message ``[e_p, e_v, acc, u]`` of ``l`` steps back (the
+    current one's ``u`` is committed at the end of the step)."""
     held: Array
-    """``(B, N, N, 4)`` newest message ``[e_p, e_v, acc, u]`` each receiver holds of each sender."""
+    """``(B, N, N, 4)`` newest message each receiver holds of each sender."""
     stamp: NDArray[np.int64]
     """``(B, N, N)`` send step of the held message (:data:`NEVER` before the first)."""
-    flight: Array
-    """``(B, D, N, N, 4)`` messages in flight; slot ``d`` arrives in ``d + 1`` steps."""
-    flight_stamp: NDArray[np.int64]
-    """``(B, D, N, N)`` send step of each in-flight message (:data:`NEVER`: empty)."""
+
+    @property
+    def delay(self) -> NDArray[np.int64]:
+        """``(B, N, N)`` delay of the current step's message, ``-1`` if lost."""
+        return self.delays[:, 0]
 
 
 def channel_keys(rng: np.random.Generator, batch: int) -> NDArray[np.uint64]:
@@ -340,25 +348,31 @@ def _message(vehicles: PlatoonState) -> Array:
     return np.stack([v.spacing_error, v.speed_error, v.acc, np.zeros_like(v.acc)], axis=-1)
 
 
+def _draw_delay(
+    cdf: Array, uniform: Callable[[], Array], shape: tuple[int, ...]
+) -> NDArray[np.int64]:
+    """``shape = (B, N, N)`` delays from per-episode CDFs ``(B, D + 1)`` (inverse CDF); a
+    degenerate (fixed) delay draws no uniforms."""
+    inner = cdf[:, :-1]
+    if np.all((inner == 0.0) | (inner == 1.0)):
+        return np.broadcast_to((inner < 1.0).sum(axis=1)[:, None, None], shape).astype(np.int64)
+    u = uniform()
+    return (u[..., None] >= inner[:, None, None, :]).sum(axis=-1).astype(np.int64)
+
+
 def _start_step(ch: ChannelState, vehicles: PlatoonState) -> ChannelState:
-    """Draw the current step's delays and send the state parts of its messages."""
+    """Draw the current step's delays and send the state parts of its messages (lag 0)."""
     n = vehicles.acc.shape[1]
-    u = _uniform(ch.key, ch.clock, _S_DELAY, n)
-    d = (u[..., None] >= ch.delay_cdf[:, None, None, :-1]).sum(axis=-1)  # inverse CDF
-    delay = np.where(ch.bad, -1, d).astype(np.int64)
-    msg = np.broadcast_to(_message(vehicles)[:, :, None, :], ch.held.shape)  # [b, s, r, :]
-    now = ch.clock[:, None, None]
-    arrive = delay == 0
-    held = np.where(arrive[..., None], msg, ch.held)
-    stamp = np.where(arrive, now, ch.stamp)
-    flight, flight_stamp = ch.flight, ch.flight_stamp
-    if flight.shape[1]:
-        slot = delay[:, None] == (np.arange(1, flight.shape[1] + 1)[None, :, None, None])
-        flight = np.where(slot[..., None], msg[:, None], flight)
-        flight_stamp = np.where(slot, now[:, None], flight_stamp)
-    return ch._replace(
-        delay=delay, held=held, stamp=stamp, flight=flight, flight_stamp=flight_stamp
-    )
+    d = _draw_delay(ch.delay_cdf, lambda: _uniform(ch.key, ch.clock, _S_DELAY, n), ch.stamp.shape)
+    delays = ch.delays.copy()
+    delays[:, 0] = np.where(ch.bad, -1, d)
+    msg = _message(vehicles)
+    sent = ch.sent.copy()
+    sent[:, 0] = msg
+    arrive = delays[:, 0] == 0
+    held = np.where(arrive[..., None], msg[:, :, None, :], ch.held)
+    stamp = np.where(arrive, ch.clock[:, None, None], ch.stamp)
+    return ch._replace(delays=delays, sent=sent, held=held, stamp=stamp)
 
 
 def _per_episode(
@@ -388,6 +402,17 @@ def _per_episode(
     return trans, cdf
 
 
+def _chain_step(
+    ch_bad: NDArray[np.bool_], trans: Array, draw: Callable[[], Array]
+) -> NDArray[np.bool_]:
+    """The loss chain one step on; no uniforms are drawn for a loss-free channel."""
+    a, b = trans[:, 0, None, None], trans[:, 1, None, None]
+    if not ch_bad.any() and np.all(a == 0.0):
+        return ch_bad
+    u = draw()
+    return np.where(ch_bad, u >= b, u < a)
+
+
 def init_channel(
     cfg: ChannelConfig,
     vehicles: PlatoonState,
@@ -402,58 +427,70 @@ def init_channel(
     ``vehicles`` fields are ``(B, N)``; ``rng`` is used only with ``cfg.randomize``.
     """
     batch, n = vehicles.acc.shape
-    d = cfg.max_delay
+    lags = max(cfg.max_delay, 1)
     trans, cdf = _per_episode(cfg, batch, rng)
     key = np.asarray(key, dtype=np.uint64).reshape(batch)
     clk = np.full(batch, clock, dtype=np.int64)
     p_bad = trans[:, 0] / np.maximum(trans[:, 0] + trans[:, 1], 1e-300)
-    bad = _uniform(key, clk, _S_INIT, n) < p_bad[:, None, None]
+    if np.all(p_bad == 0.0):
+        bad = np.zeros((batch, n, n), dtype=bool)
+    else:
+        bad = _uniform(key, clk, _S_INIT, n) < p_bad[:, None, None]
     ch = ChannelState(
         key=key,
         clock=clk,
         trans=trans,
         delay_cdf=cdf,
         bad=bad,
-        delay=np.zeros((batch, n, n), dtype=np.int64),
+        delays=np.full((batch, lags, n, n), -1, dtype=np.int64),
+        sent=np.zeros((batch, lags, n, 4)),
         held=np.zeros((batch, n, n, 4)),
         stamp=np.full((batch, n, n), NEVER, dtype=np.int64),
-        flight=np.zeros((batch, d, n, n, 4)),
-        flight_stamp=np.full((batch, d, n, n), NEVER, dtype=np.int64),
     )
     return _start_step(ch, vehicles)
+
+
+def _deliver(
+    delays: NDArray[np.int64], stamp: NDArray[np.int64], now: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], list[tuple[int, NDArray[np.bool_]]]]:
+    """Messages arriving at the next step: ``(new stamps, [(lag, replaces (B, N, N)), ...])``,
+    older lags first so the newest arrival wins; a receiver keeps the newer message."""
+    out = []
+    for lag in range(delays.shape[1] - 1, -1, -1):
+        sent_at = now - lag
+        newer = (delays[:, lag] == lag + 1) & (sent_at > stamp)
+        if newer.any():
+            stamp = np.where(newer, sent_at, stamp)
+            out.append((lag, newer))
+    return stamp, out
 
 
 def end_step(ch: ChannelState, u: Array, vehicles_next: PlatoonState) -> ChannelState:
     """The channel after step ``k`` with inputs ``u (B, N)``, at the start of step ``k + 1``.
 
-    Commits every sender's ``u_k`` to its step-``k`` messages, delivers the messages
+    Commits every sender's ``u_k`` to its step-``k`` message, delivers the messages
     arriving at ``k + 1`` (a receiver keeps the newer of held and arriving), advances
     the loss chain and sends the state parts of step ``k + 1`` (``vehicles_next``).
     """
     now = ch.clock[:, None, None]
-    u_link = np.broadcast_to(u[:, :, None], ch.stamp.shape)  # [b, s, r]
-    held, flight = ch.held.copy(), ch.flight.copy()
-    fresh = (ch.delay == 0) & (ch.stamp == now)
-    held[..., _U] = np.where(fresh, u_link, held[..., _U])
-    stamp, flight_stamp = ch.stamp, ch.flight_stamp
-    if flight.shape[1]:
-        mine = flight_stamp == now[:, None]
-        flight[..., _U] = np.where(mine, u_link[:, None], flight[..., _U])
-        newer = flight_stamp[:, 0] > stamp
-        held = np.where(newer[..., None], flight[:, 0], held)
-        stamp = np.where(newer, flight_stamp[:, 0], stamp)
-        flight = np.concatenate([flight[:, 1:], np.zeros_like(flight[:, :1])], axis=1)
-        flight_stamp = np.concatenate(
-            [flight_stamp[:, 1:], np.full_like(flight_stamp[:, :1], NEVER)], axis=1
-        )
+    sent = ch.sent.copy()
+    sent[:, 0, :, _U] = u
+    fresh = (ch.delays[:, 0] == 0) & (ch.stamp == now)
+    held = ch.held
+    if fresh.any():
+        held = held.copy()
+        held[..., _U] = np.where(fresh, u[:, :, None], held[..., _U])
+    stamp, arrivals = (
+        (ch.stamp, []) if ch.delay_cdf.shape[1] == 1 else _deliver(ch.delays, ch.stamp, now)
+    )
+    for lag, newer in arrivals:
+        held = np.where(newer[..., None], sent[:, lag, :, None, :], held)
+    delays = np.roll(ch.delays, 1, axis=1)
+    sent = np.roll(sent, 1, axis=1)
     clock = ch.clock + 1
     n = u.shape[1]
-    draw = _uniform(ch.key, clock, _S_CHAIN, n)
-    a, b = ch.trans[:, 0, None, None], ch.trans[:, 1, None, None]
-    bad = np.where(ch.bad, draw >= b, draw < a)
-    nxt = ch._replace(
-        clock=clock, bad=bad, held=held, stamp=stamp, flight=flight, flight_stamp=flight_stamp
-    )
+    bad = _chain_step(ch.bad, ch.trans, lambda: _uniform(ch.key, clock, _S_CHAIN, n))
+    nxt = ch._replace(clock=clock, bad=bad, delays=delays, sent=sent, held=held, stamp=stamp)
     return _start_step(nxt, vehicles_next)
 
 
@@ -488,7 +525,7 @@ def observe(
         qi = MESSAGE_FIELDS.index(q)
         val = ch.held[:, j, i, qi]
         if qi == _U:
-            fresh = (ch.delay[:, j, i] == 0) & (ch.stamp[:, j, i] == now)
+            fresh = (ch.delays[:, 0, j, i] == 0) & (ch.stamp[:, j, i] == now)
             val = np.where(fresh, u[:, j], val)
         out[:, c] = val
     return out
@@ -506,33 +543,58 @@ def stationary_state(
     rng: np.random.Generator,
     sweep: tuple[Array, Array],
     u_range: tuple[float, float],
-    burn_in: int | None = None,
+    age_max: int = 0,
 ) -> ChannelState:
     """A channel state drawn consistently with ``cfg`` for sampled start states ``vehicles``.
 
-    The channel alone is run for ``burn_in`` steps (default
-    ``max(20, 4 burst + max_delay + age_max)``) with every sender's state swept
-    uniformly over ``sweep = (low (3, N), high (3, N))`` and its input uniform over
-    ``u_range`` at each step; then the state parts of ``vehicles``' step are sent.
-    Held messages, their ages, the in-flight queue and the loss chain thus follow the
-    channel's law, and their values cover the start box (docs/channel.md §6).
+    The loss chain starts from its stationary law and the channel's losses and delays
+    alone (no message values) are run for ``W = max_delay + 1 + age_max`` steps from
+    ``rng``: which message each receiver holds, its age (exact up to ``age_max``, the
+    clip of the observed ages) and the messages in flight then follow the channel's law.
+    The current step's messages carry ``vehicles``' states; every older message's
+    ``[e_p, e_v, acc]`` is swept uniformly over ``sweep = (low (3, N), high (3, N))`` and
+    its ``u`` over ``u_range``, as the start states themselves are (docs/channel.md §6).
     """
     batch, n = vehicles.acc.shape
-    steps = (
-        burn_in
-        if burn_in is not None
-        else max(20, int(4 * cfg.burst) + cfg.max_delay + cfg.age_max)
+    d_max = cfg.max_delay
+    lags = max(d_max, 1)
+    trans, cdf = _per_episode(cfg, batch, rng)
+    steps = d_max + 1 + age_max
+    shape = (batch, n, n)
+    p_bad = trans[:, 0] / np.maximum(trans[:, 0] + trans[:, 1], 1e-300)
+    bad = (
+        rng.random(shape) < p_bad[:, None, None]
+        if np.any(p_bad > 0)
+        else np.zeros(shape, dtype=bool)
     )
-    key = channel_keys(rng, batch)
+    stamp = np.full(shape, NEVER, dtype=np.int64)
+    delays = np.full((batch, lags, n, n), -1, dtype=np.int64)
+    for t in range(steps):  # clock t; the start state's step is clock `steps`
+        now = np.full((batch, 1, 1), t, dtype=np.int64)
+        delays[:, 0] = np.where(bad, -1, _draw_delay(cdf, lambda: rng.random(shape), shape))
+        stamp = np.where(delays[:, 0] == 0, now, stamp)
+        if d_max:
+            stamp, _ = _deliver(delays, stamp, now)
+        delays = np.roll(delays, 1, axis=1)
+        bad = _chain_step(bad, trans, lambda: rng.random(shape))
     lo, hi = sweep
-
-    def swept() -> PlatoonState:
-        x = rng.uniform(lo[:, None, :], hi[:, None, :], size=(3, batch, n))
-        x[:2, :, 0] = 0.0
-        return PlatoonState(x[0], x[1], x[2], vehicles.position, vehicles.velocity)
-
-    ch = init_channel(cfg, swept(), key, rng, clock=0)
-    for k in range(steps):
-        u = rng.uniform(*u_range, size=(batch, n))
-        ch = end_step(ch, u, swept() if k < steps - 1 else vehicles)
-    return ch
+    sent = np.empty((batch, lags, n, 4))
+    sent[..., :3] = rng.uniform(lo.T, hi.T, size=(batch, lags, n, 3))
+    sent[..., 3] = rng.uniform(*u_range, size=(batch, lags, n))
+    held = np.empty((batch, n, n, 4))
+    held[..., :3] = rng.uniform(lo.T[:, None, :], hi.T[:, None, :], size=(batch, n, n, 3))
+    held[..., 3] = rng.uniform(*u_range, size=shape)
+    sent[:, :, 0, :2] = 0.0  # the leader's errors are identically zero
+    held[:, 0, :, :2] = 0.0
+    ch = ChannelState(
+        key=channel_keys(rng, batch),
+        clock=np.full(batch, steps, dtype=np.int64),
+        trans=trans,
+        delay_cdf=cdf,
+        bad=bad,
+        delays=delays,
+        sent=sent,
+        held=held,
+        stamp=stamp,
+    )
+    return _start_step(ch, vehicles)

@@ -147,7 +147,9 @@ class VehicleTask:
         acc = box.other_acc or box.acc or (p.acc_min, p.acc_max)
         lo = np.array([[box.spacing_error[0]] * n, [box.speed_error[0]] * n, [acc[0]] * n])
         hi = np.array([[box.spacing_error[1]] * n, [box.speed_error[1]] * n, [acc[1]] * n])
-        ch = chan.stationary_state(cfg, state.vehicles, rng, (lo, hi), (p.u_min, p.u_max))
+        ch = chan.stationary_state(
+            cfg, state.vehicles, rng, (lo, hi), (p.u_min, p.u_max), self.ssdp.age_max
+        )
         return SimState(state.vehicles, ch)
 
     def sample_start(self, rng: np.random.Generator, batch: int, box: StartBox) -> SimState:
