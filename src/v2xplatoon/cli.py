@@ -226,8 +226,13 @@ def _train(args: argparse.Namespace) -> int:
 
 def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce a table of the paper with its figures")
-    p.add_argument("experiment", choices=["two-vehicle", "platoon"])
-    p.add_argument("--preset", default="quick", choices=["smoke", "quick", "paper"])
+    p.add_argument("experiment", choices=["two-vehicle", "platoon", "channel"])
+    p.add_argument(
+        "--preset",
+        default="quick",
+        choices=["smoke", "quick", "paper", "full"],
+        help="smoke, quick, paper (two-vehicle, platoon) or full (channel)",
+    )
     p.add_argument("--out", required=True, help="results folder; rerun to resume")
     p.add_argument(
         "--set",
@@ -256,6 +261,8 @@ def _parse_overrides(items: list[str] | None) -> dict[str, Any]:
 def _reproduce(args: argparse.Namespace) -> int:
     if args.experiment == "two-vehicle":
         from v2xplatoon.experiments.two_vehicle import reproduce_two_vehicle as run
+    elif args.experiment == "channel":
+        from v2xplatoon.experiments.channel_exp import reproduce_channel as run  # type: ignore[assignment]
     else:
         from v2xplatoon.experiments.platoon import reproduce_platoon as run
     overrides = _parse_overrides(args.set)
@@ -267,7 +274,9 @@ def _reproduce(args: argparse.Namespace) -> int:
         quiet=args.quiet,
         overrides=overrides,
     )
-    table = "table3.md" if args.experiment == "two-vehicle" else "table6.md"
+    table = {"two-vehicle": "table3.md", "platoon": "table6.md", "channel": "channel.md"}[
+        args.experiment
+    ]
     from pathlib import Path
 
     print(Path(args.out, table).read_text())

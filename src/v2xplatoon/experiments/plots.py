@@ -4,6 +4,7 @@
 * Fig 5 - Q-value scatter: ``ssdp, run, k, q, return_to_go``
 * Fig 6 - trajectory: ``ssdp, k, e_p, e_v, acc, u``
 * Fig 7 - value of information: ``method, pm, pn, k, value, shuffled``
+* channel - return against delivery ratio: ``channel.csv`` of ``reproduce channel``
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np  # noqa: E402
 
 from v2xplatoon.io import read_rows  # noqa: E402
 
-__all__ = ["fig4_convergence", "fig5_q_scatter", "fig6_trajectory", "fig7_kl"]
+__all__ = ["fig4_convergence", "fig5_q_scatter", "fig6_trajectory", "fig7_kl", "fig_channel_return"]
 
 
 def _save(fig: plt.Figure, out: str | Path) -> Path:
@@ -108,4 +109,53 @@ def fig7_kl(csv_path: str | Path, out: str | Path) -> Path:
         ax.set_ylabel(f"eq38 vs {pn} [nats]")
         ax.legend(fontsize=8)
     fig.suptitle("Fig 7: value of V2X information")
+    return _save(fig, out)
+
+
+def fig_channel_return(csv_path: str | Path, out: str | Path) -> Path:
+    """Mean return against delivery ratio, one line per trained SSDP (dashed: with ages),
+    one panel per delay; Gilbert-Elliott bursts as separate markers, references in grey."""
+    rows = read_rows(csv_path)
+    delays = sorted({int(r["delay"]) for r in rows})
+    fig, axes = plt.subplots(1, len(delays), figsize=(4.2 * len(delays), 3.8), squeeze=False)
+    colours: dict[str, str] = {}
+    for ax, d in zip(axes[0], delays, strict=True):
+        mine = [r for r in rows if int(r["delay"]) == d]
+        lines: dict[tuple[str, str], list[dict[str, str]]] = defaultdict(list)
+        for r in mine:
+            lines[(r["controller"], r["age"])].append(r)
+        for (name, age), pts in lines.items():
+            ref = not name.startswith("FH-DDPG")
+            for bursty in (False, True):
+                sel = sorted(
+                    (r for r in pts if (float(r["burst"]) != 1.0) == bursty),
+                    key=lambda r: float(r["delivery"]),
+                )
+                if not sel:
+                    continue
+                x = [float(r["delivery"]) for r in sel]
+                y = [float(r["mean"]) for r in sel]
+                err = [
+                    [yy - float(r["ci_low"]) for yy, r in zip(y, sel, strict=True)],
+                    [float(r["ci_high"]) - yy for yy, r in zip(y, sel, strict=True)],
+                ]
+                key = name + age
+                style = {
+                    "color": colours.get(key),
+                    "linestyle": ":" if ref else ("--" if age == "on" else "-"),
+                    "marker": "x" if bursty else ("s" if ref else "o"),
+                    "alpha": 0.6 if ref else 1.0,
+                }
+                label = (
+                    None
+                    if bursty
+                    else name.replace("FH-DDPG ", "") + (" +age" if age == "on" else "")
+                )
+                h = ax.errorbar(x, y, yerr=err, label=label, capsize=2, **style)
+                colours.setdefault(key, h.lines[0].get_color())
+        ax.set_title(f"delay {d} steps")
+        ax.set_xlabel("delivery ratio (x: bursts)")
+        ax.invert_xaxis()
+    axes[0][0].set_ylabel("mean return (vehicle 4)")
+    axes[0][-1].legend(fontsize=7, loc="best")
     return _save(fig, out)

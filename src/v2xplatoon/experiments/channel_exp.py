@@ -1,0 +1,480 @@
+"""``v2xplatoon reproduce channel``: the value of V2X information under a lossy, late channel.
+
+Vehicle 4 of the paper's platoon is trained with FH-DDPG under P1 (no V2X), P4, PLF,
+TPF and P5 - and, on channels that lose messages, the age variants of the four V2X
+SSDPs - under every channel of a grid (docs/channel.md §8). Every vehicle's V2X
+fields go through the same channel; the other followers run clipped LQR(P4) on what
+they receive. The FH-DDPG settings are the platoon preset's (``smoke`` -> ``smoke``,
+``quick`` and ``full`` -> ``quick``), read from :mod:`.presets` at run time.
+
+Beside the trained runs, on the same test set and channel: clipped LQR on P1 and P4,
+LQR(P4) with the age-based predictor, CACC on P4, and - for a fixed delay without loss
+- the exact expected return of LQR(P4) (docs/channel.md §7). Files: ``channel.csv``,
+``channel.md`` (table, paired differences Pm - P1 with 95 % intervals, the reading in
+words), ``references.csv`` (per-episode returns of the references),
+``fig_channel_return.png`` and ``string_stability.{csv,md}`` (CACC's peak and smallest
+string-stable headway against the delay).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from v2xplatoon.analysis.stats import mean_interval, paired_difference
+from v2xplatoon.experiments.common import run_stages
+from v2xplatoon.experiments.presets import preset
+from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_rows, write_csv
+from v2xplatoon.runs.backends import Job
+from v2xplatoon.runs.folder import RunFolder, run_dir
+from v2xplatoon.runs.spec import TrainSpec
+from v2xplatoon.runs.train import train_job
+from v2xplatoon.sim.channel import ChannelConfig
+from v2xplatoon.sim.rollout import Controller
+
+__all__ = [
+    "CHANNEL_PRESETS",
+    "CHANNEL_SSDPS",
+    "ChannelPoint",
+    "channel_grid",
+    "channel_jobs",
+    "reproduce_channel",
+    "reference_returns",
+    "write_channel_results",
+    "string_stability_table",
+]
+
+CHANNEL_SSDPS = ("P1", "P4", "PLF", "TPF", "P5")
+"""SSDPs vehicle 4 is trained under, P1 (no V2X) first."""
+AGE_SSDPS = ("P4", "PLF", "TPF", "P5")
+"""SSDPs also trained with the age feature on channels that lose messages (with a fixed
+delay and no loss every age is the delay itself: the feature carries nothing)."""
+
+
+@dataclass(frozen=True)
+class ChannelPoint:
+    """One channel of the grid."""
+
+    delivery: float
+    """Delivery ratio ``1 - loss``."""
+    delay: int = 0
+    """Fixed delay [steps]."""
+    burst: float = 1.0
+    """Mean loss-burst length [packets] (1: Bernoulli)."""
+
+    @property
+    def config(self) -> ChannelConfig:
+        """The channel's :class:`ChannelConfig`."""
+        return ChannelConfig(
+            delay=self.delay, loss=round(1.0 - self.delivery, 12), burst=self.burst
+        )
+
+    @property
+    def slug(self) -> str:
+        """Run-folder name, e.g. ``q0.7_d0_b5``."""
+        return f"q{self.delivery:g}_d{self.delay}_b{self.burst:g}"
+
+
+_Q = (1.0, 0.9, 0.7, 0.5)
+CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
+    "smoke": {
+        "platoon": "smoke",
+        "seeds": [0, 1],
+        "channels": [ChannelPoint(1.0), ChannelPoint(0.7), ChannelPoint(1.0, 1)],
+        "ss_delays": [0, 1, 2],
+    },
+    "quick": {
+        "platoon": "quick",
+        "seeds": [0, 1, 2],
+        "channels": [ChannelPoint(q) for q in _Q]
+        + [ChannelPoint(1.0, 1), ChannelPoint(1.0, 3), ChannelPoint(0.7, 0, 5.0)],
+        "ss_delays": [0, 1, 2, 3, 4, 5],
+    },
+    "full": {
+        "platoon": "quick",
+        "seeds": [0, 1, 2, 3, 4],
+        "channels": [
+            ChannelPoint(q, d, b)
+            for q in _Q
+            for d in (0, 1, 3)
+            for b in (1.0, 5.0)
+            if not (q == 1.0 and b != 1.0)
+        ],
+        "ss_delays": [0, 1, 2, 3, 4, 5],
+    },
+}
+"""Channel grids; ``platoon`` names the platoon preset whose FH-DDPG settings are used."""
+
+
+def channel_grid(name: str) -> dict[str, Any]:
+    """The preset ``name`` (``ValueError`` lists the names)."""
+    if name not in CHANNEL_PRESETS:
+        raise ValueError(f"preset: unknown preset {name!r}; available: {sorted(CHANNEL_PRESETS)}")
+    return CHANNEL_PRESETS[name]
+
+
+def age_training_supported() -> bool:
+    """Whether the FH-DDPG trainer can scale age columns (its input scaling needs a range per
+    observed quantity; docs/channel.md §6). Age variants are trained only when it can."""
+    from v2xplatoon.fhddpg.members import input_scale
+    from v2xplatoon.scenarios import make_task
+    from v2xplatoon.sim.task import StartBox
+
+    try:
+        input_scale(make_task("platoon", ssdp="P4+age"), StartBox())
+    except KeyError:
+        return False
+    return True
+
+
+def _ssdps(point: ChannelPoint, age: bool) -> list[str]:
+    ssdps = list(CHANNEL_SSDPS)
+    if age and point.delivery < 1.0:
+        ssdps += [f"{s}+age" for s in AGE_SSDPS]
+    return ssdps
+
+
+def channel_jobs(
+    out: Path, preset_name: str, overrides: Mapping[str, Any] | None = None
+) -> list[Job]:
+    """One training job (an ensemble) per channel of the grid."""
+    grid = channel_grid(preset_name)
+    base = preset("platoon", grid["platoon"], overrides)["spec"]
+    age = age_training_supported()
+    jobs = []
+    for point in grid["channels"]:
+        spec = TrainSpec.from_dict(
+            {
+                **base,
+                "scenario": "platoon",
+                "vehicle": 4,
+                "seeds": list(grid["seeds"]),
+                "ssdps": _ssdps(point, age),
+                "channel": point.config.to_dict(),
+            }
+        )
+        jobs.append(train_job(f"channel_{point.slug}", spec, run_dir(out, point.slug)))
+    return jobs
+
+
+def reproduce_channel(
+    out_dir: str | Path,
+    preset_name: str = "quick",
+    backend: str = "process",
+    workers: int | None = None,
+    quiet: bool = False,
+    overrides: Mapping[str, Any] | None = None,
+) -> Path:
+    """Train every channel's ensemble (resuming finished ones), evaluate the references and
+    write the files of the module docstring."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    grid = channel_grid(preset_name)
+    jobs = channel_jobs(out, preset_name, overrides)
+    run_stages([jobs], "channel FH-DDPG", backend, workers, quiet)
+    points = list(grid["channels"])
+    specs = [TrainSpec.from_dict(j.spec) for j in jobs]
+    refs = [reference_returns(spec) for spec in specs]
+    rows = []
+    for point, (returns, summary) in zip(points, refs, strict=True):
+        for name, ret in returns.items():
+            rows += [
+                {"channel": point.slug, "controller": name, "episode": e, "return": repr(float(r))}
+                for e, r in enumerate(ret)
+            ]
+        summary_path = out / "references" / f"{point.slug}.json"
+        summary_path.parent.mkdir(exist_ok=True)
+        atomic_write_json(summary_path, summary)
+    write_csv(out / "references.csv", rows, ["channel", "controller", "episode", "return"])
+    string_stability_table(out, specs[0].platoon_params(), grid["ss_delays"])
+    return write_channel_results(out, points, preset_name)
+
+
+def reference_returns(spec: TrainSpec) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Per-episode returns ``(episodes,)`` and summaries of the references under the spec's
+    channel, on its test set; other followers on clipped LQR(P4)."""
+    from v2xplatoon.control.cacc import cacc_controller
+    from v2xplatoon.control.channel_refs import delayed_expected_returns, predictor
+    from v2xplatoon.control.lqr import default_controllers, lqr_controller
+    from v2xplatoon.scenarios import make_task
+    from v2xplatoon.sim.evaluation import evaluate_task
+
+    p = spec.platoon_params()
+    cfg = spec.channel_config()
+    lqr4 = lqr_controller(p, 4, "P4")
+    cands: dict[str, tuple[str, Controller]] = {
+        "LQR (P1)": ("P1", lqr_controller(p, 4, "P1")),
+        "LQR (P4)": ("P4", lqr4),
+        "LQR (P4) + predictor": ("P4", predictor(lqr4, p, 4)),
+        "CACC (P4)": ("P4", cacc_controller(p, 4, "P4")),
+    }
+    returns: dict[str, np.ndarray] = {}
+    summary: dict[str, Any] = {}
+    for name, (ssdp, ctrl) in cands.items():
+        task = make_task("platoon", ssdp=ssdp, vehicle=4, params=p, channel=cfg)
+        res = evaluate_task(task, ctrl, spec.eval_episodes, spec.eval_seed)
+        returns[name] = res.returns
+        s = res.summary()
+        summary[name] = {k: s[k] for k in ("mean", "std", "min_gap", "collisions", "episodes")}
+    if cfg is not None and cfg.loss == 0.0 and cfg.fixed_delay is not None:
+        exact = delayed_expected_returns(
+            p, default_controllers(p), cfg.fixed_delay, spec.leader_std
+        )
+        summary["LQR (P4)"]["exact"] = float(exact[4])
+    return returns, summary
+
+
+def _label(ssdp: str) -> tuple[str, str]:
+    base, sep, _ = ssdp.partition("+age")
+    return base, "on" if sep else "off"
+
+
+def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name: str) -> Path:
+    """``channel.csv``, ``channel.md`` and the figure, from the run folders and the
+    references' files only."""
+    ref_rows = read_rows(out / "references.csv")
+    rows: list[dict[str, Any]] = []
+    for point in points:
+        folder = RunFolder(run_dir(out, point.slug))
+        drl = folder.read_eval_returns()  # (ssdp, seed) -> returns
+        evals = read_json(folder.eval_summary)
+        by_ssdp: dict[str, list[np.ndarray]] = {}
+        for (ssdp, _seed), ret in sorted(drl.items()):
+            by_ssdp.setdefault(ssdp, []).append(ret)
+        order = sorted(by_ssdp, key=lambda s: (CHANNEL_SSDPS.index(_label(s)[0]), s))
+        per_ep = {s: np.mean(by_ssdp[s], axis=0) for s in order}  # seed-averaged
+        p1 = per_ep.get("P1")
+        for ssdp, ret in per_ep.items():
+            base, age = _label(ssdp)
+            members = [v for v in evals.values() if v["ssdp"] == ssdp]
+            ci = mean_interval(ret)
+            diff = paired_difference(ret, p1) if p1 is not None and ssdp != "P1" else None
+            rows.append(
+                _row(point, f"FH-DDPG ({base})", base, age, ci, diff, members, len(members))
+            )
+        refs: dict[str, list[float]] = {}
+        for r in ref_rows:
+            if r["channel"] == point.slug:
+                refs.setdefault(r["controller"], []).append(float(r["return"]))
+        summ = read_json(out / "references" / f"{point.slug}.json")
+        p1_ref = np.array(refs["LQR (P1)"])
+        for name, vals in refs.items():
+            ret = np.array(vals)
+            base = name[name.index("(") + 1 : name.index(")")]
+            diff = paired_difference(ret, p1_ref) if name != "LQR (P1)" else None
+            row = _row(point, name, base, "off", mean_interval(ret), diff, [summ[name]], 1)
+            row["exact"] = summ[name].get("exact", "")
+            rows.append(row)
+    columns = [
+        "channel",
+        "delivery",
+        "delay",
+        "burst",
+        "controller",
+        "ssdp",
+        "age",
+        "runs",
+        "mean",
+        "ci_low",
+        "ci_high",
+        "diff_p1",
+        "diff_low",
+        "diff_high",
+        "min_gap",
+        "collisions",
+        "exact",
+    ]
+    write_csv(out / "channel.csv", rows, columns)
+    from v2xplatoon.experiments.plots import fig_channel_return
+
+    fig_channel_return(out / "channel.csv", out / "fig_channel_return.png")
+    atomic_write_text(out / "channel.md", channel_markdown(rows, preset_name))
+    return out / "channel.md"
+
+
+def _row(
+    point: ChannelPoint,
+    controller: str,
+    ssdp: str,
+    age: str,
+    ci: Any,
+    diff: Any,
+    members: list[Mapping[str, Any]],
+    runs: int,
+) -> dict[str, Any]:
+    return {
+        "channel": point.slug,
+        "delivery": point.delivery,
+        "delay": point.delay,
+        "burst": point.burst,
+        "controller": controller,
+        "ssdp": ssdp,
+        "age": age,
+        "runs": runs,
+        "mean": ci.mean,
+        "ci_low": ci.low,
+        "ci_high": ci.high,
+        "diff_p1": "" if diff is None else diff.mean,
+        "diff_low": "" if diff is None else diff.low,
+        "diff_high": "" if diff is None else diff.high,
+        "min_gap": min(float(m["min_gap"]) for m in members),
+        "collisions": sum(int(m["collisions"]) for m in members),
+        "exact": "",
+    }
+
+
+def _quality(row: Mapping[str, Any]) -> str:
+    burst = f", bursts {float(row['burst']):g}" if float(row["burst"]) != 1.0 else ""
+    return f"delivery {float(row['delivery']):g}, delay {int(row['delay'])}{burst}"
+
+
+def readings(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The answer in words: for each trained SSDP (with and without ages), from which channel
+    quality on its information stops paying over P1 (the paired 95 % interval of Pm - P1
+    no longer above 0), along delivery at delay 0 and along delay at full delivery."""
+    out = []
+    drl = [r for r in rows if str(r["controller"]).startswith("FH-DDPG") and r["ssdp"] != "P1"]
+    keys = sorted(
+        {(r["ssdp"], r["age"]) for r in drl}, key=lambda k: (CHANNEL_SSDPS.index(k[0]), k[1])
+    )
+    for ssdp, age in keys:
+        mine = [r for r in drl if (r["ssdp"], r["age"]) == (ssdp, age)]
+        label = f"{ssdp}{' with ages' if age == 'on' else ''}"
+        parts = []
+        for axis, sel, order in (
+            ("delivery", lambda r: int(r["delay"]) == 0 and float(r["burst"]) == 1.0, -1),
+            ("delay", lambda r: float(r["delivery"]) == 1.0, 1),
+        ):
+            line = sorted((r for r in mine if sel(r)), key=lambda r: order * float(r[axis]))
+            if len(line) < 2 and axis == "delay":
+                continue
+            pays = [float(r["diff_low"]) > 0 for r in line]
+            if not line:
+                continue
+            if all(pays):
+                parts.append(f"pays at every {axis} tried ({_span(line, axis)})")
+            elif not any(pays):
+                parts.append(f"does not pay at any {axis} tried ({_span(line, axis)})")
+            else:
+                first = line[pays.index(False)]
+                parts.append(
+                    f"stops paying from {axis} {float(first[axis]):g} on "
+                    f"(Pm - P1 = {float(first['diff_p1']):+.4f} "
+                    f"[{float(first['diff_low']):+.4f}, {float(first['diff_high']):+.4f}])"
+                )
+        bursty = [r for r in mine if float(r["burst"]) != 1.0]
+        for r in bursty:
+            verdict = "pays" if float(r["diff_low"]) > 0 else "does not pay"
+            parts.append(f"{verdict} under {_quality(r)}")
+        out.append(f"- **{label}**: " + "; ".join(parts) + ".")
+    return out
+
+
+def _span(line: Sequence[Mapping[str, Any]], axis: str) -> str:
+    vals = [float(r[axis]) for r in line]
+    return ", ".join(f"{v:g}" for v in vals)
+
+
+def channel_markdown(rows: Sequence[Mapping[str, Any]], preset_name: str) -> str:
+    """The table of every row, and the reading."""
+    head = (
+        "| delivery | delay | burst | controller | age | runs | mean return [95 % CI] "
+        "| Pm − P1 [95 % CI] | min gap [m] | collisions | exact |"
+    )
+    lines = [
+        f"# Value of V2X information under a channel (preset `{preset_name}`)",
+        "",
+        "Vehicle 4 of the paper's platoon; every vehicle's V2X fields go through the "
+        "channel, the other followers run clipped LQR(P4) on what they receive. Means over "
+        "the test episodes of the seed-averaged return; Pm − P1 is paired on the episodes "
+        "with P1 of the same kind (FH-DDPG with FH-DDPG P1, references with LQR (P1)). "
+        "min gap and collisions cover every follower and run; **collides** marks a row "
+        "with a collision. exact: the expected return of unclipped LQR(P4) under a fixed "
+        "delay without loss (docs/channel.md §7).",
+        "",
+        head,
+        "|---:|---:|---:|---|---|---:|---|---|---:|---:|---:|",
+    ]
+    for r in rows:
+        diff = (
+            ""
+            if r["diff_p1"] == ""
+            else f"{float(r['diff_p1']):+.4f} [{float(r['diff_low']):+.4f}, "
+            f"{float(r['diff_high']):+.4f}]"
+        )
+        coll = int(r["collisions"])
+        name = f"{r['controller']}" + (" **collides**" if coll else "")
+        exact = "" if r.get("exact", "") == "" else f"{float(r['exact']):.4f}"
+        lines.append(
+            f"| {float(r['delivery']):g} | {int(r['delay'])} | {float(r['burst']):g} | {name} "
+            f"| {r['age']} | {r['runs']} | {float(r['mean']):.4f} [{float(r['ci_low']):.4f}, "
+            f"{float(r['ci_high']):.4f}] | {diff} | {float(r['min_gap']):.2f} | {coll} | {exact} |"
+        )
+    lines += [
+        "",
+        "## Reading",
+        "",
+        "From which channel quality on does each SSDP's information stop paying over P1 "
+        "(FH-DDPG, paired 95 % interval of Pm − P1 no longer above 0)?",
+        "",
+        *readings(rows),
+        "",
+    ]
+    if not any(r["age"] == "on" for r in rows):
+        lines += [
+            "No age variant was trained: the FH-DDPG trainer's input scaling has no range for "
+            "age columns yet (docs/channel.md §6).",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def string_stability_table(
+    out: Path, params: Any, delays: Sequence[int], vehicles: Sequence[int] = (1, 2, 3, 4, 5)
+) -> Path:
+    """``string_stability.{csv,md}``: PF CACC's peak ``sup |U_i / U_{i-1}|`` at the platoon's
+    time headway and the smallest string-stable headway, per follower and delay."""
+    from v2xplatoon.control.channel_refs import (
+        delayed_string_stability_peak,
+        min_string_stable_headway,
+    )
+
+    rows = []
+    for d in delays:
+        for i in vehicles:
+            rows.append(
+                {
+                    "delay": d,
+                    "delay_s": d * params.dt,
+                    "vehicle": i,
+                    "time_gap": params.time_gap[i],
+                    "peak": delayed_string_stability_peak(params, i, d),
+                    "min_time_gap": min_string_stable_headway(params, i, d),
+                }
+            )
+    write_csv(out / "string_stability.csv", rows, list(rows[0]))
+    head = "| delay [steps] | delay [s] | " + " | ".join(
+        f"vehicle {i}: peak / h_min [s]" for i in vehicles
+    )
+    lines = [
+        "# Classical PF CACC with a delayed feed-forward: string stability",
+        "",
+        "Peak of |U_i / U_{i-1}| (Ploeg et al. 2011 gains, continuous time, the feed-forward "
+        "u_{i-1} delayed) at the platoon's time headway, and the smallest time headway whose "
+        "peak is <= 1 (docs/channel.md §7).",
+        "",
+        head + " |",
+        "|---:|---:|" + "---|" * len(vehicles),
+    ]
+    for d in delays:
+        cells = []
+        for i in vehicles:
+            r = next(x for x in rows if x["delay"] == d and x["vehicle"] == i)
+            cells.append(f"{r['peak']:.4f} / {r['min_time_gap']:.3f}")
+        lines.append(f"| {d} | {d * params.dt:g} | " + " | ".join(cells) + " |")
+    lines.append("")
+    return atomic_write_text(out / "string_stability.md", "\n".join(lines))
