@@ -146,11 +146,7 @@ def fig_channel_return(csv_path: str | Path, out: str | Path) -> Path:
                     "marker": "x" if bursty else ("s" if ref else "o"),
                     "alpha": 0.6 if ref else 1.0,
                 }
-                label = (
-                    None
-                    if bursty
-                    else name.replace("FH-DDPG ", "") + (" +age" if age == "on" else "")
-                )
+                label = None if bursty else name + (" +age" if age == "on" else "")
                 h = ax.errorbar(x, y, yerr=err, label=label, capsize=2, **style)
                 colours.setdefault(key, h.lines[0].get_color())
         ax.set_title(f"delay {d} steps")

@@ -1,0 +1,134 @@
+"""``v2xplatoon reproduce channel`` on a tiny grid: files, tables, safety, the reading."""
+
+import csv
+import math
+
+import pytest
+
+from markdown_tables import table_problems
+from v2xplatoon.cli import main
+from v2xplatoon.experiments import channel_exp
+from v2xplatoon.experiments.channel_exp import ChannelPoint, readings
+
+
+@pytest.fixture(scope="module")
+def channel_smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("channel")
+    saved = channel_exp.CHANNEL_PRESETS["smoke"]
+    channel_exp.CHANNEL_PRESETS["smoke"] = {
+        **saved,
+        "seeds": [0],
+        "channels": [ChannelPoint(1.0), ChannelPoint(0.6, 1)],
+        "ss_delays": [0, 2],
+    }
+    try:
+        assert (
+            main(
+                [
+                    "reproduce",
+                    "channel",
+                    "--preset",
+                    "smoke",
+                    "--out",
+                    str(out),
+                    "--backend",
+                    "serial",
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
+    finally:
+        channel_exp.CHANNEL_PRESETS["smoke"] = saved
+    return out
+
+
+def test_channel_smoke_writes_every_file(channel_smoke):
+    for name in (
+        "channel.csv",
+        "channel.md",
+        "fig_channel_return.png",
+        "references.csv",
+        "string_stability.csv",
+        "string_stability.md",
+    ):
+        assert (channel_smoke / name).stat().st_size > 0, name
+    rows = list(csv.DictReader(open(channel_smoke / "channel.csv")))
+    trained = {(r["channel"], r["ssdp"]) for r in rows if r["controller"].startswith("FH-DDPG")}
+    assert {s for _, s in trained} == set(channel_exp.CHANNEL_SSDPS)
+    assert {c for c, _ in trained} == {"q1_d0_b1", "q0.6_d1_b1"}
+    for r in rows:  # safety in every row
+        assert float(r["min_gap"]) > 0 and int(r["collisions"]) >= 0
+        if r["ssdp"] != "P1":
+            assert float(r["diff_low"]) <= float(r["diff_p1"]) <= float(r["diff_high"])
+    exact = [r for r in rows if r["exact"]]
+    assert [r["channel"] for r in exact] == ["q1_d0_b1"]  # fixed delay, no loss only
+
+
+def test_channel_markdown_tables_are_well_formed(channel_smoke):
+    for name in ("channel.md", "string_stability.md"):
+        assert table_problems((channel_smoke / name).read_text()) == [], name
+    text = (channel_smoke / "channel.md").read_text()
+    assert "## Reading" in text and "**P4**" in text
+
+
+def test_perfect_channel_references_equal_no_channel(channel_smoke):
+    from v2xplatoon.control.lqr import lqr_controller
+    from v2xplatoon.experiments.presets import preset
+    from v2xplatoon.runs.spec import TrainSpec
+    from v2xplatoon.scenarios import make_task
+    from v2xplatoon.sim.evaluation import evaluate_task
+
+    spec = TrainSpec.from_dict(
+        {**preset("platoon", "smoke")["spec"], "scenario": "platoon", "ssdps": ["P4"], "vehicle": 4}
+    )
+    p = spec.platoon_params()
+    res = evaluate_task(
+        make_task("platoon", ssdp="P4", params=p),
+        lqr_controller(p, 4, "P4"),
+        spec.eval_episodes,
+        spec.eval_seed,
+    )
+    rows = [
+        r
+        for r in csv.DictReader(open(channel_smoke / "references.csv"))
+        if r["channel"] == "q1_d0_b1" and r["controller"] == "LQR (P4)"
+    ]
+    assert [float(r["return"]) for r in rows] == res.returns.tolist()
+
+
+def test_reading_finds_where_information_stops_paying():
+    def row(q, d, diff, low):
+        return {
+            "controller": "FH-DDPG (P4)",
+            "ssdp": "P4",
+            "age": "off",
+            "delivery": q,
+            "delay": d,
+            "burst": 1.0,
+            "diff_p1": diff,
+            "diff_low": low,
+            "diff_high": diff + 1,
+        }
+
+    rows = [
+        row(1.0, 0, 0.02, 0.01),
+        row(0.9, 0, 0.01, 0.001),
+        row(0.7, 0, 0.0, -0.01),
+        row(0.5, 0, -0.01, -0.02),
+        row(1.0, 3, -0.01, -0.02),
+    ]
+    (text,) = readings(rows)
+    assert "stops paying from delivery 0.7 on" in text and "stops paying from delay 3 on" in text
+
+
+def test_string_stability_table_values(channel_smoke):
+    rows = list(csv.DictReader(open(channel_smoke / "string_stability.csv")))
+    h = {(int(r["delay"]), int(r["vehicle"])): float(r["min_time_gap"]) for r in rows}
+    assert all(math.isfinite(v) for v in h.values())
+    assert h[2, 1] > h[0, 1]
+
+
+def test_bad_preset_is_an_error(tmp_path, capsys):
+    assert main(["reproduce", "channel", "--preset", "paper", "--out", str(tmp_path)]) == 2
+    assert "unknown preset" in capsys.readouterr().err
