@@ -59,6 +59,7 @@ def test_channel_smoke_writes_every_file(channel_smoke):
     assert {c for c, _ in trained} == {"q1_d0_b1", "q0.6_d1_b1"}
     for r in rows:  # safety in every row
         assert float(r["min_gap"]) > 0 and int(r["collisions"]) >= 0
+        assert float(r["min_gap_vehicle"]) >= float(r["min_gap"])
         if r["ssdp"] != "P1":
             assert float(r["diff_low"]) <= float(r["diff_p1"]) <= float(r["diff_high"])
     exact = [r for r in rows if r["exact"]]
@@ -132,3 +133,32 @@ def test_string_stability_table_values(channel_smoke):
 def test_bad_preset_is_an_error(tmp_path, capsys):
     assert main(["reproduce", "channel", "--preset", "paper", "--out", str(tmp_path)]) == 2
     assert "unknown preset" in capsys.readouterr().err
+
+
+def test_a_colliding_controller_is_marked():
+    from markdown_tables import table_problems as problems
+    from v2xplatoon.experiments.channel_exp import channel_markdown
+
+    row = {
+        "controller": "FH-DDPG (P4)",
+        "ssdp": "P4",
+        "age": "off",
+        "delivery": 0.5,
+        "delay": 0,
+        "burst": 1.0,
+        "runs": 1,
+        "mean": -1.0,
+        "ci_low": -1.1,
+        "ci_high": -0.9,
+        "diff_p1": "",
+        "diff_low": "",
+        "diff_high": "",
+        "min_gap_vehicle": -0.5,
+        "collisions_vehicle": 3,
+        "min_gap": -0.5,
+        "collisions": 3,
+        "exact": "",
+    }
+    text = channel_markdown([row], "smoke")
+    assert "FH-DDPG (P4) **collides**" in text and "| 3 / 3 |" in text
+    assert problems(text) == []

@@ -85,7 +85,7 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
         "platoon": "smoke",
         "seeds": [0, 1],
         "channels": [ChannelPoint(1.0), ChannelPoint(0.7), ChannelPoint(1.0, 1)],
-        "ss_delays": [0, 1, 2],
+        "ss_delays": [0, 1, 2, 3, 4, 5],
     },
     "quick": {
         "platoon": "quick",
@@ -179,6 +179,9 @@ def reproduce_channel(
     points = list(grid["channels"])
     specs = [TrainSpec.from_dict(j.spec) for j in jobs]
     refs = [reference_returns(spec) for spec in specs]
+    for point, spec in zip(points, specs, strict=True):
+        folder = run_dir(out, point.slug)
+        atomic_write_json(folder / "safety.json", trained_safety(spec, folder))
     rows = []
     for point, (returns, summary) in zip(points, refs, strict=True):
         for name, ret in returns.items():
@@ -192,6 +195,31 @@ def reproduce_channel(
     write_csv(out / "references.csv", rows, ["channel", "controller", "episode", "return"])
     string_stability_table(out, specs[0].platoon_params(), grid["ss_delays"])
     return write_channel_results(out, points, preset_name)
+
+
+def safety(trajectory: Any, vehicle: int = 4) -> dict[str, Any]:
+    """Smallest gap [m] and collided episodes, of ``vehicle`` and of every follower."""
+    gap = trajectory.min_gap  # (B, N - 1), follower j in column j - 1
+    return {
+        "min_gap_vehicle": float(gap[:, vehicle - 1].min()),
+        "collisions_vehicle": int((gap[:, vehicle - 1] <= 0).sum()),
+        "min_gap": float(gap.min()),
+        "collisions": int((gap <= 0).any(axis=1).sum()),
+    }
+
+
+def trained_safety(spec: TrainSpec, folder: Path) -> dict[str, Any]:
+    """``member name -> safety`` of every trained member of ``folder`` on the spec's test set
+    and channel."""
+    from v2xplatoon.runs.folder import member_name
+    from v2xplatoon.runs.spec import load_policies
+    from v2xplatoon.sim.evaluation import evaluate_task
+
+    out = {}
+    for (ssdp, seed), pol in load_policies(folder).items():
+        res = evaluate_task(spec.task(ssdp, seed), pol, spec.eval_episodes, spec.eval_seed)
+        out[member_name(ssdp, seed)] = {"ssdp": ssdp, "seed": seed, **safety(res.trajectory)}
+    return out
 
 
 def reference_returns(spec: TrainSpec) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -218,8 +246,11 @@ def reference_returns(spec: TrainSpec) -> tuple[dict[str, np.ndarray], dict[str,
         task = make_task("platoon", ssdp=ssdp, vehicle=4, params=p, channel=cfg)
         res = evaluate_task(task, ctrl, spec.eval_episodes, spec.eval_seed)
         returns[name] = res.returns
-        s = res.summary()
-        summary[name] = {k: s[k] for k in ("mean", "std", "min_gap", "collisions", "episodes")}
+        summary[name] = {
+            "mean": float(res.returns.mean()),
+            "episodes": int(res.returns.size),
+            **safety(res.trajectory),
+        }
     if cfg is not None and cfg.loss == 0.0 and cfg.fixed_delay is not None:
         exact = delayed_expected_returns(
             p, default_controllers(p), cfg.fixed_delay, spec.leader_std
@@ -241,7 +272,7 @@ def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name
     for point in points:
         folder = RunFolder(run_dir(out, point.slug))
         drl = folder.read_eval_returns()  # (ssdp, seed) -> returns
-        evals = read_json(folder.eval_summary)
+        evals = read_json(folder.root / "safety.json")
         by_ssdp: dict[str, list[np.ndarray]] = {}
         for (ssdp, _seed), ret in sorted(drl.items()):
             by_ssdp.setdefault(ssdp, []).append(ret)
@@ -284,6 +315,8 @@ def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name
         "diff_p1",
         "diff_low",
         "diff_high",
+        "min_gap_vehicle",
+        "collisions_vehicle",
         "min_gap",
         "collisions",
         "exact",
@@ -321,6 +354,8 @@ def _row(
         "diff_p1": "" if diff is None else diff.mean,
         "diff_low": "" if diff is None else diff.low,
         "diff_high": "" if diff is None else diff.high,
+        "min_gap_vehicle": min(float(m["min_gap_vehicle"]) for m in members),
+        "collisions_vehicle": sum(int(m["collisions_vehicle"]) for m in members),
         "min_gap": min(float(m["min_gap"]) for m in members),
         "collisions": sum(int(m["collisions"]) for m in members),
         "exact": "",
@@ -383,7 +418,7 @@ def channel_markdown(rows: Sequence[Mapping[str, Any]], preset_name: str) -> str
     """The table of every row, and the reading."""
     head = (
         "| delivery | delay | burst | controller | age | runs | mean return [95 % CI] "
-        "| Pm − P1 [95 % CI] | min gap [m] | collisions | exact |"
+        "| Pm − P1 [95 % CI] | min gap v4 / all [m] | collisions v4 / all | exact |"
     )
     lines = [
         f"# Value of V2X information under a channel (preset `{preset_name}`)",
@@ -392,12 +427,13 @@ def channel_markdown(rows: Sequence[Mapping[str, Any]], preset_name: str) -> str
         "channel, the other followers run clipped LQR(P4) on what they receive. Means over "
         "the test episodes of the seed-averaged return; Pm − P1 is paired on the episodes "
         "with P1 of the same kind (FH-DDPG with FH-DDPG P1, references with LQR (P1)). "
-        "min gap and collisions cover every follower and run; **collides** marks a row "
-        "with a collision. exact: the expected return of unclipped LQR(P4) under a fixed "
-        "delay without loss (docs/channel.md §7).",
+        "min gap [m] and collided episodes of vehicle 4 / of any follower, over every run; "
+        "**collides** marks a row where vehicle 4 or a follower collided. exact: the "
+        "expected return of unclipped LQR(P4) under a fixed delay without loss "
+        "(docs/channel.md §7).",
         "",
         head,
-        "|---:|---:|---:|---|---|---:|---|---|---:|---:|---:|",
+        "|---:|---:|---:|---|---|---:|---|---|---|---|---:|",
     ]
     for r in rows:
         diff = (
@@ -407,12 +443,14 @@ def channel_markdown(rows: Sequence[Mapping[str, Any]], preset_name: str) -> str
             f"{float(r['diff_high']):+.4f}]"
         )
         coll = int(r["collisions"])
+        gap = f"{float(r['min_gap_vehicle']):.2f} / {float(r['min_gap']):.2f}"
+        colls = f"{int(r['collisions_vehicle'])} / {coll}"
         name = f"{r['controller']}" + (" **collides**" if coll else "")
         exact = "" if r.get("exact", "") == "" else f"{float(r['exact']):.4f}"
         lines.append(
             f"| {float(r['delivery']):g} | {int(r['delay'])} | {float(r['burst']):g} | {name} "
             f"| {r['age']} | {r['runs']} | {float(r['mean']):.4f} [{float(r['ci_low']):.4f}, "
-            f"{float(r['ci_high']):.4f}] | {diff} | {float(r['min_gap']):.2f} | {coll} | {exact} |"
+            f"{float(r['ci_high']):.4f}] | {diff} | {gap} | {colls} | {exact} |"
         )
     lines += [
         "",
