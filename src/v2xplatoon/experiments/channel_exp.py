@@ -377,7 +377,7 @@ def readings(rows: Sequence[Mapping[str, Any]]) -> list[str]:
         {(r["ssdp"], r["age"]) for r in drl}, key=lambda k: (CHANNEL_SSDPS.index(k[0]), k[1])
     )
     for ssdp, age in keys:
-        mine = [r for r in drl if (r["ssdp"], r["age"]) == (ssdp, age)]
+        mine = [r for r in drl if (r["ssdp"], r["age"]) == (ssdp, age) and r["diff_low"] != ""]
         label = f"{ssdp}{' with ages' if age == 'on' else ''}"
         parts = []
         for axis, sel, order in (
