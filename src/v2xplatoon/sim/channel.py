@@ -370,6 +370,8 @@ def _start_step(ch: ChannelState, vehicles: PlatoonState) -> ChannelState:
     sent = ch.sent.copy()
     sent[:, 0] = msg
     arrive = delays[:, 0] == 0
+    if not arrive.any():
+        return ch._replace(delays=delays, sent=sent)
     held = np.where(arrive[..., None], msg[:, :, None, :], ch.held)
     stamp = np.where(arrive, ch.clock[:, None, None], ch.stamp)
     return ch._replace(delays=delays, sent=sent, held=held, stamp=stamp)
@@ -551,8 +553,9 @@ def stationary_state(
     alone (no message values) are run for ``W = max_delay + 1 + age_max`` steps from
     ``rng``: which message each receiver holds, its age (exact up to ``age_max``, the
     clip of the observed ages) and the messages in flight then follow the channel's law.
-    The current step's messages carry ``vehicles``' states; every older message's
-    ``[e_p, e_v, acc]`` is swept uniformly over ``sweep = (low (3, N), high (3, N))`` and
+    The current step's messages carry ``vehicles``' states; every older message (one per
+    sender and send step, the same for every receiver holding it) has its
+    ``[e_p, e_v, acc]`` swept uniformly over ``sweep = (low (3, N), high (3, N))`` and
     its ``u`` over ``u_range``, as the start states themselves are (docs/channel.md §6).
     """
     batch, n = vehicles.acc.shape
@@ -577,15 +580,15 @@ def stationary_state(
             stamp, _ = _deliver(delays, stamp, now)
         delays = np.roll(delays, 1, axis=1)
         bad = _chain_step(bad, trans, lambda: rng.random(shape))
+    # one message per sender and send step (index `steps`: a message older than the window)
     lo, hi = sweep
-    sent = np.empty((batch, lags, n, 4))
-    sent[..., :3] = rng.uniform(lo.T, hi.T, size=(batch, lags, n, 3))
-    sent[..., 3] = rng.uniform(*u_range, size=(batch, lags, n))
-    held = np.empty((batch, n, n, 4))
-    held[..., :3] = rng.uniform(lo.T[:, None, :], hi.T[:, None, :], size=(batch, n, n, 3))
-    held[..., 3] = rng.uniform(*u_range, size=shape)
-    sent[:, :, 0, :2] = 0.0  # the leader's errors are identically zero
-    held[:, 0, :, :2] = 0.0
+    hist = np.empty((batch, steps + 1, n, 4))
+    hist[..., :3] = lo.T + (hi - lo).T * rng.random((batch, steps + 1, n, 3))
+    hist[..., 3] = u_range[0] + (u_range[1] - u_range[0]) * rng.random((batch, steps + 1, n))
+    hist[:, :, 0, :2] = 0.0  # the leader's errors are identically zero
+    idx = np.where(stamp == NEVER, steps, stamp)  # (B, sender, receiver)
+    held = np.take_along_axis(hist.transpose(0, 2, 1, 3), idx[..., None], axis=2)
+    sent = hist[:, steps - np.arange(lags)]  # lag l: sent at clock steps - l (lag 0 is resent)
     ch = ChannelState(
         key=channel_keys(rng, batch),
         clock=np.full(batch, steps, dtype=np.int64),
