@@ -57,14 +57,8 @@ def test_fhddpg_trains_under_a_channel_deterministically(channel):
     task = make_task("platoon", ssdp="PLF", params=p, channel=channel)
     a, b = _train(task), _train(task)
     assert all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(b), strict=True))
-    res = evaluate_task(
-        dataclasses.replace(
-            task, channel=task.channel.__class__(**{**task.channel.to_dict(), "randomize": False})
-        ),
-        a,
-        5,
-        0,
-    )
+    nominal = dataclasses.replace(task.channel, randomize=False)  # evaluation: no draws
+    res = evaluate_task(dataclasses.replace(task, channel=nominal), a, 5, 0)
     assert np.isfinite(res.returns).all()
 
 
