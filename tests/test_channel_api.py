@@ -30,8 +30,18 @@ def test_cli_perfect_channel_prints_the_same_numbers(capsys):
     assert perfect.pop("channel") == "perfect"
     assert plain == perfect
     lossy = _evaluate(capsys, "--channel", "delay=2,loss=0.1,burst=3,age=on")
-    assert lossy["ssdp"] == "P4+age" and lossy["channel"] == "delay=2,loss=0.1,burst=3,age=on"
+    # a reference ignores ages: it runs on the base SSDP
+    assert lossy["ssdp"] == "P4" and lossy["channel"] == "delay=2,loss=0.1,burst=3,age=on"
     assert lossy["mean"] < plain["mean"] and "min_gap" in lossy and "collisions" in lossy
+
+
+@pytest.mark.parametrize("controller", ["optimal-linear", "lqr-full", "mpc"])
+def test_cli_every_reference_runs_under_a_channel_with_ages(controller, capsys):
+    ssdp = "P5" if controller == "lqr-full" else "TPF"
+    out = _evaluate(
+        capsys, "--ssdp", ssdp, "--controller", controller, "--channel", "loss=0.3,age=on"
+    )
+    assert out["ssdp"] == ssdp and np.isfinite(out["mean"])
 
 
 @pytest.mark.parametrize(

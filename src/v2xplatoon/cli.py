@@ -104,6 +104,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         leader_std=args.leader_std,
         channel=args.channel,
     )
+    if task.ssdp.age_max:  # reference controllers ignore ages: build them on the base SSDP
+        import dataclasses
+
+        from v2xplatoon.sim.ssdp import get_ssdp
+
+        task = dataclasses.replace(task, ssdp=get_ssdp(task.ssdp.name.partition("+age")[0]))
     ctrl = make_task_controller(args.controller, task, args.leader_std)
     res = evaluate_task(task, ctrl, args.episodes, args.seed)
     out = {
