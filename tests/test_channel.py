@@ -64,20 +64,22 @@ def _links(cfg, steps=400, batch=64, n=3, seed=0):
     ch = chan.init_channel(cfg, at(0), chan.channel_keys(np.random.default_rng(seed), batch))
     held, lost, age = [], [], []
     for k in range(steps):
-        held.append(ch.held[..., 2].copy())  # acc field = send step of the held message
-        lost.append(ch.delay == -1)
-        age.append(chan.ages(ch, 10**6))
+        held.append(ch.dense(ch.held[..., 2]))  # acc field = send step of the held message
+        lost.append(ch.dense(ch.delay == -1, False))
+        age.append(ch.dense(chan.ages(ch, 10**6)))
         ch = chan.end_step(ch, np.full((batch, n), -float(k)), at(k + 1))
     return np.array(held), np.array(lost), np.array(age), ch
 
 
 def test_fixed_delay_holds_the_message_sent_d_steps_ago():
     held, lost, age, ch = _links(ChannelConfig(delay=2), steps=10)
+    off = ~np.eye(3, dtype=bool)  # links between different vehicles
     assert not lost.any()
-    assert np.all(held[5] == 3.0) and np.all(age[5] == 2)
-    assert np.all(held[1] == 0.0) and np.all(age[1] >= 10**5)  # nothing received yet
+    assert np.all(held[5][:, off] == 3.0) and np.all(age[5][:, off] == 2)
+    assert np.all(held[1] == 0.0) and np.all(age[1][:, off] >= 10**5)  # nothing received yet
     # after 10 steps (clock 10) the step-8 message is held, its u committed with it
     assert np.all(ch.held[..., 2] == 8.0) and np.all(ch.held[..., 3] == -8.0)
+    assert ch.held.shape == (64, 6, 4)  # the 6 links between 3 vehicles
 
 
 def test_delay_zero_input_is_read_from_the_step():
@@ -93,17 +95,18 @@ def test_delay_zero_input_is_read_from_the_step():
 
 def test_bernoulli_loss_rate_and_hold_last_value():
     held, lost, age, _ = _links(ChannelConfig(loss=0.3))
-    assert lost.mean() == pytest.approx(0.3, abs=0.01)
+    assert lost[:, :, ~np.eye(3, dtype=bool)].mean() == pytest.approx(0.3, abs=0.01)
     # a lost link keeps the previous held message: its age grows by one
     k = 100
-    gone = lost[k]
+    off = np.broadcast_to(~np.eye(3, dtype=bool), lost[k].shape)
+    gone = lost[k] & off
     assert np.all(age[k][gone] == age[k - 1][gone] + 1)
-    assert np.all(age[k][~gone] == 0)
+    assert np.all(age[k][~lost[k] & off] == 0)
 
 
 def test_gilbert_elliott_mean_loss_and_burst_length():
     _, lost, _, _ = _links(ChannelConfig(loss=0.3, burst=5.0), steps=2000, batch=32, n=2)
-    assert lost.mean() == pytest.approx(0.3, abs=0.02)
+    assert lost[:, :, ~np.eye(2, dtype=bool)].mean() == pytest.approx(0.3, abs=0.02)
     x = lost[:, :, 0, 1].T  # (episodes, steps) of one link
     starts = (x[:, 1:] & ~x[:, :-1]).sum()
     assert x[:, 1:].sum() / starts == pytest.approx(5.0, rel=0.1)
@@ -112,10 +115,11 @@ def test_gilbert_elliott_mean_loss_and_burst_length():
 def test_random_delay_keeps_the_newest_message():
     held, lost, age, _ = _links(ChannelConfig(delay=3, delay_min=0), steps=300)
     assert not lost.any()
+    off = ~np.eye(3, dtype=bool)
     send_step = np.arange(300)[:, None, None, None] - age
-    assert np.array_equal(held[10:], send_step[10:].astype(float))
+    assert np.array_equal(held[10:][:, :, off], send_step[10:][:, :, off].astype(float))
     assert np.all(np.diff(held, axis=0) >= 0)  # never an older message after a newer
-    assert 0 < (age == 0).mean() < 1 and age[20:].max() <= 3
+    assert 0 < (age[:, :, off] == 0).mean() < 1 and age[20:][:, :, off].max() <= 3
 
 
 def test_perfect_channel_returns_are_byte_identical():
@@ -197,14 +201,14 @@ def test_sample_start_draws_channel_state_consistently():
     t = make_task("platoon", ssdp="P4", channel="delay=1,loss=0.5")
     rng = np.random.default_rng(0)
     s = t.sample_start(rng, 4000, StartBox())
-    ages = chan.ages(s.channel, 10**6)[:, 3, 4]
+    ages = chan.ages(s.channel, 10**6)[:, s.channel.link_index(3, 4)]
     # stationary age of a fixed delay 1 with Bernoulli(0.5) loss: 1 + Geometric(0.5) - 1
     assert (ages >= 1).all()
     assert np.mean(ages == 1) == pytest.approx(0.5, abs=0.03)
     assert np.mean(ages == 2) == pytest.approx(0.25, abs=0.03)
     # rows can be sliced and stacked like any state
     part = map_arrays(lambda f: f[:10], s)
-    assert part.channel.held.shape == (10, 6, 6, 4)
+    assert part.channel.held.shape == (10, len(t.channel_links), 4)
     # a perfect channel draws nothing: the same stream as without a channel
     a = make_task("platoon", channel="perfect").sample_start(
         np.random.default_rng(1), 5, StartBox()

@@ -25,7 +25,7 @@ so the draws of an episode depend on its key only - never on the controllers
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any, NamedTuple
 
@@ -39,6 +39,8 @@ __all__ = [
     "ChannelState",
     "parse_channel",
     "channel_keys",
+    "channel_links",
+    "all_links",
     "test_keys",
     "init_channel",
     "end_step",
@@ -267,13 +269,14 @@ def parse_channel(text: str | ChannelConfig | None) -> ChannelConfig | None:
 
 
 class ChannelState(NamedTuple):
-    """The channel's state for ``B`` episodes of ``N`` vehicles; links are ``[sender, receiver]``.
+    """The channel's state for ``B`` episodes of ``N`` vehicles.
 
+    Only the ``M`` links sender -> receiver that some vehicle's SSDP reads are simulated
+    (``link``, the same in every row; :func:`channel_links`). Their draws are indexed by
+    the link itself, so a link behaves the same whichever other links are simulated.
     ``L = max(max_delay, 1)`` lags are kept: lag 0 is the current step, lag ``l`` the
     step ``l`` back. A message is the sender's (the same for every receiver), so it is
-    stored once per sender (``sent``); each link keeps its delay draw (``delays``) and
-    the send step of the newest message it holds (``stamp``). A field of
-    :class:`~v2xplatoon.sim.state.SimState`.
+    stored once per sender (``sent``). A field of :class:`~v2xplatoon.sim.state.SimState`.
     """
 
     key: NDArray[np.uint64]
@@ -284,22 +287,68 @@ class ChannelState(NamedTuple):
     """``(B, 2)``: P(bad next | good), P(good next | bad) of the loss chain, per episode."""
     delay_cdf: Array
     """``(B, D + 1)`` cumulative probabilities of the delays ``0..D``, per episode."""
+    link: NDArray[np.int16]
+    """``(B, M)`` simulated links as ``sender * N + receiver``."""
     bad: NDArray[np.bool_]
-    """``(B, N, N)`` loss-chain state of the current step: its message is lost iff bad."""
-    delays: NDArray[np.int64]
-    """``(B, L, N, N)`` delay [steps] of the message sent ``l`` steps back, ``-1`` if lost."""
+    """``(B, M)`` loss-chain state of the current step: its message is lost iff bad."""
+    delays: NDArray[np.int8]
+    """``(B, L, M)`` delay [steps] of the message sent ``l`` steps back, ``-1`` if lost."""
     sent: Array
     """``(B, L, N, 4)`` each sender's message ``[e_p, e_v, acc, u]`` of ``l`` steps back (the
     current one's ``u`` is committed at the end of the step)."""
     held: Array
-    """``(B, N, N, 4)`` newest message each receiver holds of each sender."""
+    """``(B, M, 4)`` newest message each link's receiver holds of its sender."""
     stamp: NDArray[np.int64]
-    """``(B, N, N)`` send step of the held message (:data:`NEVER` before the first)."""
+    """``(B, M)`` send step of the held message (:data:`NEVER` before the first)."""
 
     @property
-    def delay(self) -> NDArray[np.int64]:
-        """``(B, N, N)`` delay of the current step's message, ``-1`` if lost."""
+    def delay(self) -> NDArray[np.int8]:
+        """``(B, M)`` delay of the current step's message, ``-1`` if lost."""
         return self.delays[:, 0]
+
+    @property
+    def n_vehicles(self) -> int:
+        """``N``."""
+        return int(self.sent.shape[2])
+
+    def link_index(self, sender: int, receiver: int) -> int:
+        """Position of link ``sender -> receiver`` among the simulated links."""
+        hit = np.flatnonzero(self.link[0] == sender * self.n_vehicles + receiver)
+        if hit.size == 0:
+            raise ValueError(
+                f"channel: link {sender} -> {receiver} is not simulated (the channel was "
+                "built for other SSDPs; see channel_links)"
+            )
+        return int(hit[0])
+
+    def dense(self, values: NDArray[Any], fill: Any = 0) -> NDArray[Any]:
+        """``values (B, M, ...)`` per link scattered to ``(B, N, N, ...)`` [sender, receiver],
+        ``fill`` where a link is not simulated."""
+        n = self.n_vehicles
+        out = np.full((values.shape[0], n * n, *values.shape[2:]), fill, dtype=values.dtype)
+        out[:, self.link[0]] = values
+        return out.reshape(values.shape[0], n, n, *values.shape[2:])
+
+
+def channel_links(
+    n_vehicles: int, observers: Mapping[int, Any] | Iterable[tuple[int, Any]]
+) -> tuple[int, ...]:
+    """Links ``sender * N + receiver`` that the SSDPs of ``observers`` (vehicle -> SSDP or
+    controller with an ``ssdp``) read, sorted; own columns need none."""
+    items = observers.items() if isinstance(observers, Mapping) else observers
+    out = set()
+    for i, obj in items:
+        ssdp: Any = getattr(obj, "ssdp", obj)
+        for j, _ in ssdp.columns(i, n_vehicles):
+            if j != i:
+                out.add(j * n_vehicles + i)
+    return tuple(sorted(out))
+
+
+def all_links(n_vehicles: int) -> tuple[int, ...]:
+    """Every link between two different vehicles."""
+    n = n_vehicles
+    return tuple(s * n + r for s in range(n) for r in range(n) if s != r)
 
 
 def channel_keys(rng: np.random.Generator, batch: int) -> NDArray[np.uint64]:
@@ -329,13 +378,15 @@ def _mix(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
         return x ^ (x >> np.uint64(31))
 
 
-def _uniform(key: NDArray[np.uint64], clock: NDArray[np.int64], stream: int, n: int) -> Array:
-    """``(B, n, n)`` uniforms in [0, 1) indexed by episode key, step, purpose and link."""
-    link = np.arange(n * n, dtype=np.uint64).reshape(1, n, n)
+def _uniform(
+    key: NDArray[np.uint64], clock: NDArray[np.int64], stream: int, link: NDArray[np.int16]
+) -> Array:
+    """``(B, M)`` uniforms in [0, 1) indexed by episode key, step, purpose and link id."""
+    ids = link[0].astype(np.uint64)[None, :]
     with np.errstate(over="ignore"):
         c = clock.astype(np.uint64) * np.uint64(4) + np.uint64(stream)
-        x = _mix(key + _GOLD * (c + np.uint64(1)))[:, None, None]
-        x = _mix(x + _GOLD * (link + np.uint64(1)))
+        x = _mix(key + _GOLD * (c + np.uint64(1)))[:, None]
+        x = _mix(x + _GOLD * (ids + np.uint64(1)))
     return (x >> np.uint64(11)).astype(np.float64) * (1.0 / 2.0**53)
 
 
@@ -350,30 +401,34 @@ def _message(vehicles: PlatoonState) -> Array:
 
 def _draw_delay(
     cdf: Array, uniform: Callable[[], Array], shape: tuple[int, ...]
-) -> NDArray[np.int64]:
-    """``shape = (B, N, N)`` delays from per-episode CDFs ``(B, D + 1)`` (inverse CDF); a
+) -> NDArray[np.int8]:
+    """``shape = (B, M)`` delays from per-episode CDFs ``(B, D + 1)`` (inverse CDF); a
     degenerate (fixed) delay draws no uniforms."""
     inner = cdf[:, :-1]
     if np.all((inner == 0.0) | (inner == 1.0)):
-        return np.broadcast_to((inner < 1.0).sum(axis=1)[:, None, None], shape).astype(np.int64)
+        return np.broadcast_to((inner < 1.0).sum(axis=1)[:, None], shape).astype(np.int8)
     u = uniform()
-    return (u[..., None] >= inner[:, None, None, :]).sum(axis=-1).astype(np.int64)
+    return (u[..., None] >= inner[:, None, :]).sum(axis=-1).astype(np.int8)
 
 
-def _start_step(ch: ChannelState, vehicles: PlatoonState) -> ChannelState:
-    """Draw the current step's delays and send the state parts of its messages (lag 0)."""
-    n = vehicles.acc.shape[1]
-    d = _draw_delay(ch.delay_cdf, lambda: _uniform(ch.key, ch.clock, _S_DELAY, n), ch.stamp.shape)
-    delays = ch.delays.copy()
-    delays[:, 0] = np.where(ch.bad, -1, d)
+def _start_step(ch: ChannelState, vehicles: PlatoonState, owned: bool = False) -> ChannelState:
+    """Draw the current step's delays and send the state parts of its messages (lag 0).
+
+    ``owned``: ``ch.delays`` and ``ch.sent`` are fresh arrays that may be written.
+    """
+    shape = ch.stamp.shape
+    d = _draw_delay(ch.delay_cdf, lambda: _uniform(ch.key, ch.clock, _S_DELAY, ch.link), shape)
+    delays = ch.delays if owned else ch.delays.copy()
+    delays[:, 0] = np.where(ch.bad, np.int8(-1), d)
     msg = _message(vehicles)
-    sent = ch.sent.copy()
+    sent = ch.sent if owned else ch.sent.copy()
     sent[:, 0] = msg
     arrive = delays[:, 0] == 0
     if not arrive.any():
         return ch._replace(delays=delays, sent=sent)
-    held = np.where(arrive[..., None], msg[:, :, None, :], ch.held)
-    stamp = np.where(arrive, ch.clock[:, None, None], ch.stamp)
+    senders = ch.link[0] // ch.n_vehicles
+    held = np.where(arrive[..., None], msg[:, senders], ch.held)
+    stamp = np.where(arrive, ch.clock[:, None], ch.stamp)
     return ch._replace(delays=delays, sent=sent, held=held, stamp=stamp)
 
 
@@ -408,11 +463,18 @@ def _chain_step(
     ch_bad: NDArray[np.bool_], trans: Array, draw: Callable[[], Array]
 ) -> NDArray[np.bool_]:
     """The loss chain one step on; no uniforms are drawn for a loss-free channel."""
-    a, b = trans[:, 0, None, None], trans[:, 1, None, None]
+    a, b = trans[:, 0, None], trans[:, 1, None]
     if not ch_bad.any() and np.all(a == 0.0):
         return ch_bad
     u = draw()
     return np.where(ch_bad, u >= b, u < a)
+
+
+def _link_array(links: Iterable[int] | None, n: int, batch: int) -> NDArray[np.int16]:
+    ids = all_links(n) if links is None else tuple(sorted(set(links)))
+    if any(not 0 <= i < n * n or i // n == i % n for i in ids):
+        raise ValueError("channel: links must be sender * N + receiver with sender != receiver")
+    return np.tile(np.asarray(ids, dtype=np.int16), (batch, 1))
 
 
 def init_channel(
@@ -421,41 +483,46 @@ def init_channel(
     key: NDArray[np.uint64],
     rng: np.random.Generator | None = None,
     clock: int = 0,
+    links: Iterable[int] | None = None,
 ) -> ChannelState:
     """The channel at the start of an episode: nothing received yet (held zeros, age
     ``age_max``), the loss chain drawn from its stationary law, and the state parts of
     the first step's messages sent.
 
-    ``vehicles`` fields are ``(B, N)``; ``rng`` is used only with ``cfg.randomize``.
+    ``vehicles`` fields are ``(B, N)``; ``rng`` is used only with ``cfg.randomize``;
+    ``links`` (ids ``sender * N + receiver``, :func:`channel_links`) default to all.
     """
     batch, n = vehicles.acc.shape
     lags = max(cfg.max_delay, 1)
+    link = _link_array(links, n, batch)
+    m = link.shape[1]
     trans, cdf = _per_episode(cfg, batch, rng)
     key = np.asarray(key, dtype=np.uint64).reshape(batch)
     clk = np.full(batch, clock, dtype=np.int64)
     p_bad = trans[:, 0] / np.maximum(trans[:, 0] + trans[:, 1], 1e-300)
     if np.all(p_bad == 0.0):
-        bad = np.zeros((batch, n, n), dtype=bool)
+        bad = np.zeros((batch, m), dtype=bool)
     else:
-        bad = _uniform(key, clk, _S_INIT, n) < p_bad[:, None, None]
+        bad = _uniform(key, clk, _S_INIT, link) < p_bad[:, None]
     ch = ChannelState(
         key=key,
         clock=clk,
         trans=trans,
         delay_cdf=cdf,
+        link=link,
         bad=bad,
-        delays=np.full((batch, lags, n, n), -1, dtype=np.int64),
+        delays=np.full((batch, lags, m), -1, dtype=np.int8),
         sent=np.zeros((batch, lags, n, 4)),
-        held=np.zeros((batch, n, n, 4)),
-        stamp=np.full((batch, n, n), NEVER, dtype=np.int64),
+        held=np.zeros((batch, m, 4)),
+        stamp=np.full((batch, m), NEVER, dtype=np.int64),
     )
-    return _start_step(ch, vehicles)
+    return _start_step(ch, vehicles, owned=True)
 
 
 def _deliver(
-    delays: NDArray[np.int64], stamp: NDArray[np.int64], now: NDArray[np.int64]
+    delays: NDArray[np.int8], stamp: NDArray[np.int64], now: NDArray[np.int64]
 ) -> tuple[NDArray[np.int64], list[tuple[int, NDArray[np.bool_]]]]:
-    """Messages arriving at the next step: ``(new stamps, [(lag, replaces (B, N, N)), ...])``,
+    """Messages arriving at the next step: ``(new stamps, [(lag, replaces (B, M)), ...])``,
     older lags first so the newest arrival wins; a receiver keeps the newer message."""
     out = []
     for lag in range(delays.shape[1] - 1, -1, -1):
@@ -474,31 +541,32 @@ def end_step(ch: ChannelState, u: Array, vehicles_next: PlatoonState) -> Channel
     arriving at ``k + 1`` (a receiver keeps the newer of held and arriving), advances
     the loss chain and sends the state parts of step ``k + 1`` (``vehicles_next``).
     """
-    now = ch.clock[:, None, None]
+    now = ch.clock[:, None]
+    senders = ch.link[0] // ch.n_vehicles
     sent = ch.sent.copy()
     sent[:, 0, :, _U] = u
     fresh = (ch.delays[:, 0] == 0) & (ch.stamp == now)
     held = ch.held
     if fresh.any():
         held = held.copy()
-        held[..., _U] = np.where(fresh, u[:, :, None], held[..., _U])
+        held[..., _U] = np.where(fresh, u[:, senders], held[..., _U])
     stamp, arrivals = (
         (ch.stamp, []) if ch.delay_cdf.shape[1] == 1 else _deliver(ch.delays, ch.stamp, now)
     )
     for lag, newer in arrivals:
-        held = np.where(newer[..., None], sent[:, lag, :, None, :], held)
+        held = np.where(newer[..., None], sent[:, lag][:, senders], held)
     delays = np.roll(ch.delays, 1, axis=1)
     sent = np.roll(sent, 1, axis=1)
     clock = ch.clock + 1
-    n = u.shape[1]
-    bad = _chain_step(ch.bad, ch.trans, lambda: _uniform(ch.key, clock, _S_CHAIN, n))
+    bad = _chain_step(ch.bad, ch.trans, lambda: _uniform(ch.key, clock, _S_CHAIN, ch.link))
     nxt = ch._replace(clock=clock, bad=bad, delays=delays, sent=sent, held=held, stamp=stamp)
-    return _start_step(nxt, vehicles_next)
+    return _start_step(nxt, vehicles_next, owned=True)
 
 
 def ages(ch: ChannelState, age_max: int) -> NDArray[np.int64]:
-    """``(B, N, N)`` age [steps] of each held message, clipped to ``0..age_max``."""
-    return np.clip(ch.clock[:, None, None] - ch.stamp, 0, age_max)
+    """``(B, M)`` age [steps] of each simulated link's held message, clipped to
+    ``0..age_max`` (:meth:`ChannelState.dense` gives ``(B, N, N)``)."""
+    return np.clip(ch.clock[:, None] - ch.stamp, 0, age_max)
 
 
 def observe(
@@ -521,22 +589,26 @@ def observe(
     for c, (j, q) in enumerate(columns):
         if j == i:
             continue
+        m = ch.link_index(j, i)
         if q == "age":
-            out[:, c] = np.clip(now - ch.stamp[:, j, i], 0, age_max)
+            out[:, c] = np.clip(now - ch.stamp[:, m], 0, age_max)
             continue
         qi = MESSAGE_FIELDS.index(q)
-        val = ch.held[:, j, i, qi]
+        val = ch.held[:, m, qi]
         if qi == _U:
-            fresh = (ch.delays[:, 0, j, i] == 0) & (ch.stamp[:, j, i] == now)
+            fresh = (ch.delays[:, 0, m] == 0) & (ch.stamp[:, m] == now)
             val = np.where(fresh, u[:, j], val)
         out[:, c] = val
     return out
 
 
-def perfect_state(cfg: ChannelConfig, vehicles: PlatoonState) -> ChannelState:
+def perfect_state(
+    cfg: ChannelConfig, vehicles: PlatoonState, links: Iterable[int] | None = None
+) -> ChannelState:
     """A perfect channel's state at ``vehicles`` with zero keys (it draws nothing that
     matters), so training under it consumes no random numbers."""
-    return init_channel(cfg, vehicles, np.zeros(vehicles.acc.shape[0], dtype=np.uint64))
+    zeros = np.zeros(vehicles.acc.shape[0], dtype=np.uint64)
+    return init_channel(cfg, vehicles, zeros, links=links)
 
 
 def stationary_state(
@@ -546,6 +618,7 @@ def stationary_state(
     sweep: tuple[Array, Array],
     u_range: tuple[float, float],
     age_max: int = 0,
+    links: Iterable[int] | None = None,
 ) -> ChannelState:
     """A channel state drawn consistently with ``cfg`` for sampled start states ``vehicles``.
 
@@ -553,51 +626,50 @@ def stationary_state(
     alone (no message values) are run for ``W = max_delay + 1 + age_max`` steps from
     ``rng``: which message each receiver holds, its age (exact up to ``age_max``, the
     clip of the observed ages) and the messages in flight then follow the channel's law.
-    The current step's messages carry ``vehicles``' states; every older message (one per
-    sender and send step, the same for every receiver holding it) has its
-    ``[e_p, e_v, acc]`` swept uniformly over ``sweep = (low (3, N), high (3, N))`` and
-    its ``u`` over ``u_range``, as the start states themselves are (docs/channel.md §6).
+    The current step's messages carry ``vehicles``' states; every older message held or
+    in flight has its ``[e_p, e_v, acc]`` swept uniformly over
+    ``sweep = (low (3, N), high (3, N))`` and its ``u`` over ``u_range``, independently
+    per link, as the start states themselves are (docs/channel.md §6).
     """
     batch, n = vehicles.acc.shape
     d_max = cfg.max_delay
     lags = max(d_max, 1)
+    link = _link_array(links, n, batch)
+    shape = link.shape
     trans, cdf = _per_episode(cfg, batch, rng)
     steps = d_max + 1 + age_max
-    shape = (batch, n, n)
     p_bad = trans[:, 0] / np.maximum(trans[:, 0] + trans[:, 1], 1e-300)
-    bad = (
-        rng.random(shape) < p_bad[:, None, None]
-        if np.any(p_bad > 0)
-        else np.zeros(shape, dtype=bool)
-    )
+    bad = rng.random(shape) < p_bad[:, None] if np.any(p_bad > 0) else np.zeros(shape, dtype=bool)
     stamp = np.full(shape, NEVER, dtype=np.int64)
-    delays = np.full((batch, lags, n, n), -1, dtype=np.int64)
+    delays = np.full((batch, lags, shape[1]), -1, dtype=np.int8)
     for t in range(steps):  # clock t; the start state's step is clock `steps`
-        now = np.full((batch, 1, 1), t, dtype=np.int64)
-        delays[:, 0] = np.where(bad, -1, _draw_delay(cdf, lambda: rng.random(shape), shape))
+        now = np.full((batch, 1), t, dtype=np.int64)
+        delays[:, 0] = np.where(
+            bad, np.int8(-1), _draw_delay(cdf, lambda: rng.random(shape), shape)
+        )
         stamp = np.where(delays[:, 0] == 0, now, stamp)
         if d_max:
             stamp, _ = _deliver(delays, stamp, now)
         delays = np.roll(delays, 1, axis=1)
         bad = _chain_step(bad, trans, lambda: rng.random(shape))
-    # one message per sender and send step (index `steps`: a message older than the window)
+    # older messages: swept per held link and per sender for the lags in flight
     lo, hi = sweep
-    hist = np.empty((batch, steps + 1, n, 4))
-    hist[..., :3] = lo.T + (hi - lo).T * rng.random((batch, steps + 1, n, 3))
-    hist[..., 3] = u_range[0] + (u_range[1] - u_range[0]) * rng.random((batch, steps + 1, n))
-    hist[:, :, 0, :2] = 0.0  # the leader's errors are identically zero
-    idx = np.where(stamp == NEVER, steps, stamp)  # (B, sender, receiver)
-    held = np.take_along_axis(hist.transpose(0, 2, 1, 3), idx[..., None], axis=2)
-    sent = hist[:, steps - np.arange(lags)]  # lag l: sent at clock steps - l (lag 0 is resent)
+    senders = link[0] // n
+    span = np.concatenate([hi - lo, np.full((1, n), u_range[1] - u_range[0])]).T  # (N, 4)
+    low = np.concatenate([lo, np.full((1, n), u_range[0])]).T
+    low[0, :2], span[0, :2] = 0.0, 0.0  # the leader's errors are identically zero
+    held = low[senders] + span[senders] * rng.random((batch, shape[1], 4))
+    sent = low + span * rng.random((batch, lags, n, 4))
     ch = ChannelState(
         key=channel_keys(rng, batch),
         clock=np.full(batch, steps, dtype=np.int64),
         trans=trans,
         delay_cdf=cdf,
+        link=link,
         bad=bad,
         delays=delays,
         sent=sent,
         held=held,
         stamp=stamp,
     )
-    return _start_step(ch, vehicles)
+    return _start_step(ch, vehicles, owned=True)

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from v2xplatoon.sim import dynamics
-from v2xplatoon.sim.channel import ChannelConfig, init_channel, test_keys
+from v2xplatoon.sim.channel import ChannelConfig, channel_links, init_channel, test_keys
 from v2xplatoon.sim.leader import LeaderModel
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.rollout import Controller, Trajectory, rollout
@@ -67,7 +67,9 @@ def evaluate(
     initial = None
     if channel is not None:
         vehicles = dynamics.initial_state(params, episodes)
-        initial = SimState(vehicles, init_channel(channel, vehicles, test_keys(seed, episodes)))
+        links = channel_links(params.n_vehicles, controllers)
+        keys = test_keys(seed, episodes)
+        initial = SimState(vehicles, init_channel(channel, vehicles, keys, links=links))
     traj = rollout(params, controllers, inputs, initial)
     return EvalResult(vehicle, traj.returns(vehicle), traj, seed)
 

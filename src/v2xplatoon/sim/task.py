@@ -80,6 +80,13 @@ class VehicleTask:
         check_controllers(self.controllers, self.params, skip=(self.vehicle,))
 
     @property
+    def channel_links(self) -> tuple[int, ...]:
+        """Links ``sender * N + receiver`` the vehicles' SSDPs read
+        (:func:`~.channel.channel_links`)."""
+        observers = {**dict(self.controllers), self.vehicle: self.ssdp}
+        return chan.channel_links(self.params.n_vehicles, observers)
+
+    @property
     def obs_dim(self) -> int:
         """Observation dimension of the controlled vehicle."""
         return self.ssdp.dim(self.vehicle, self.params.n_vehicles)
@@ -129,7 +136,8 @@ class VehicleTask:
             keys = chan.test_keys(0 if seed is None else seed, batch)
         else:
             keys = chan.channel_keys(rng, batch)
-        return SimState(vehicles, chan.init_channel(self.channel, vehicles, keys, rng))
+        ch = chan.init_channel(self.channel, vehicles, keys, rng, links=self.channel_links)
+        return SimState(vehicles, ch)
 
     def with_channel(
         self, state: SimState, rng: np.random.Generator, box: StartBox | None = None
@@ -141,14 +149,16 @@ class VehicleTask:
             return state
         cfg = self.channel
         if cfg.is_perfect and not cfg.randomize:
-            return SimState(state.vehicles, chan.perfect_state(cfg, state.vehicles))
+            ch = chan.perfect_state(cfg, state.vehicles, self.channel_links)
+            return SimState(state.vehicles, ch)
         box = box if box is not None else StartBox()
         p, n = self.params, self.params.n_vehicles
         acc = box.other_acc or box.acc or (p.acc_min, p.acc_max)
         lo = np.array([[box.spacing_error[0]] * n, [box.speed_error[0]] * n, [acc[0]] * n])
         hi = np.array([[box.spacing_error[1]] * n, [box.speed_error[1]] * n, [acc[1]] * n])
+        sweep, u_range = (lo, hi), (p.u_min, p.u_max)
         ch = chan.stationary_state(
-            cfg, state.vehicles, rng, (lo, hi), (p.u_min, p.u_max), self.ssdp.age_max
+            cfg, state.vehicles, rng, sweep, u_range, self.ssdp.age_max, self.channel_links
         )
         return SimState(state.vehicles, ch)
 
