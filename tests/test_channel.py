@@ -238,3 +238,21 @@ def test_task_refuses_a_state_without_channel():
     bare = SimState(dynamics.initial_state(t.params, 1))
     with pytest.raises(ValueError, match="channel"):
         t.observe(bare, np.zeros(1), 0)
+
+
+def test_simulated_links_do_not_change_the_results():
+    """Only the links SSDPs read are simulated; simulating every link gives the same bytes."""
+    t = make_task("platoon", ssdp="TPF", channel="delay=1..2,loss=0.3,burst=3")
+    p = t.params
+    ctrls = {**t.controllers, t.vehicle: make_task_controller("lqr", t, 1.0)}
+    lead = evaluation.test_leader_inputs(t.leader, 10, p.horizon, 4)
+    out = []
+    for links in (t.channel_links, chan.all_links(p.n_vehicles)):
+        v = dynamics.initial_state(p, 10)
+        ch = chan.init_channel(t.channel, v, chan.test_keys(4, 10), links=links)
+        out.append(rollout.rollout(p, ctrls, lead, SimState(v, ch)).returns(4))
+    assert len(t.channel_links) < len(chan.all_links(p.n_vehicles))
+    assert out[0].tobytes() == out[1].tobytes()
+    few = chan.init_channel(t.channel, v, chan.test_keys(4, 10), links=[3 * 6 + 4])
+    with pytest.raises(ValueError, match="not simulated"):
+        rollout.observe(SimState(v, few), np.zeros((10, 6)), t.ssdp, 4)
