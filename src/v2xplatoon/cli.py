@@ -78,6 +78,12 @@ def _add_evaluate(sub: Any) -> None:
         "stop-and-go, or a CSV of time [s], speed [m/s]); the episode lasts the profile, "
         "one deterministic episode (docs/driving.md)",
     )
+    p.add_argument(
+        "--channel",
+        default=None,
+        help="V2X channel every vehicle's V2X fields go through (docs/channel.md), e.g. "
+        "delay=2,loss=0.1,burst=3,age=on; default: none (a perfect channel gives the same numbers)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -96,7 +102,9 @@ def _evaluate(args: argparse.Namespace) -> int:
                 "`v2xplatoon reproduce drive-cycles --platoon-dir DIR` (docs/driving.md)"
             )
 
-        result = evaluate_run_dir(args.run_dir, episodes=args.episodes, seed=args.seed_run)
+        result = evaluate_run_dir(
+            args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=args.channel
+        )
         if args.json:
             print(json.dumps(result))
         else:
@@ -104,10 +112,22 @@ def _evaluate(args: argparse.Namespace) -> int:
                 _emit({**s, "controller": "FH-DDPG", "ssdp": name}, False)
         return 0
     if args.leader_profile is not None:
+        if args.channel is not None:
+            raise ValueError("--channel: not available with --leader-profile (drive cycles)")
         return _evaluate_profile(args)
     task = make_task(
-        args.scenario, ssdp=args.ssdp, vehicle=args.vehicle, leader_std=args.leader_std
+        args.scenario,
+        ssdp=args.ssdp,
+        vehicle=args.vehicle,
+        leader_std=args.leader_std,
+        channel=args.channel,
     )
+    if task.ssdp.age_max:  # reference controllers ignore ages: build them on the base SSDP
+        import dataclasses
+
+        from v2xplatoon.sim.ssdp import get_ssdp
+
+        task = dataclasses.replace(task, ssdp=get_ssdp(task.ssdp.name.partition("+age")[0]))
     ctrl = make_task_controller(args.controller, task, args.leader_std)
     res = evaluate_task(task, ctrl, args.episodes, args.seed)
     out = {
@@ -116,6 +136,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         "ssdp": task.ssdp.name,
         **res.summary(),
     }
+    if task.channel is not None:
+        out["channel"] = task.channel.spec()
     _emit(out, args.json)
     return 0
 
@@ -155,6 +177,8 @@ def _emit(out: dict[str, Any], as_json: bool) -> None:
         print(json.dumps(out))
         return
     label = f"{out.get('controller', 'run')} on {out.get('ssdp', '?')}"
+    if out.get("channel"):
+        label += f" [channel {out['channel']}]"
     print(
         f"{label} ({out.get('scenario', '')}, vehicle {out['vehicle']}): "
         f"performance {out['mean']:.4f}, std {out['std']:.4f} over {out['episodes']} episodes "
@@ -257,9 +281,15 @@ def _train(args: argparse.Namespace) -> int:
 def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce a table of the paper with its figures")
     p.add_argument(
-        "experiment", choices=["two-vehicle", "platoon", "platoon-ablation", "drive-cycles"]
+        "experiment",
+        choices=["two-vehicle", "platoon", "platoon-ablation", "channel", "drive-cycles"],
     )
-    p.add_argument("--preset", default="quick", choices=["smoke", "quick", "paper"])
+    p.add_argument(
+        "--preset",
+        default="quick",
+        choices=["smoke", "quick", "paper", "full"],
+        help="smoke, quick, paper (two-vehicle, platoon, platoon-ablation) or full (channel)",
+    )
     p.add_argument("--out", required=True, help="results folder; rerun to resume")
     p.add_argument(
         "--set",
@@ -325,6 +355,11 @@ def _reproduce(args: argparse.Namespace) -> int:
 
         reproduce_platoon(args.out, args.preset, **common)
         table = "table6.md"
+    elif args.experiment == "channel":
+        from v2xplatoon.experiments.channel_exp import reproduce_channel
+
+        reproduce_channel(args.out, args.preset, **common)
+        table = "channel.md"
     else:
         from v2xplatoon.experiments.ablation import reproduce_ablation
 

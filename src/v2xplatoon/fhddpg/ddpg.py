@@ -182,7 +182,7 @@ def train_ddpg(
         draws = np.stack([g.random((horizon, cfg.batch_size)) for g in rngs])  # (R, K, B)
         ou.reset()
         noise = ou.path(eps.T)  # (K, R)
-        states = [m.task.initial_state(1) for m in ens.members]
+        states = [m.task.initial_state(1, g) for m, g in zip(ens.members, rngs, strict=True)]
         inputs, obs = _observe(ens, states, lead[:, 0], 0)
         for k in range(horizon):
             x = torch.as_tensor(obs, dtype=torch.float32, device=dev).unsqueeze(1)

@@ -131,7 +131,13 @@ def input_scale(task: VehicleTask, box: StartBox) -> Array:
     """``(dim,)`` factors mapping each observation column to about [-1, 1] (box half-widths)."""
     p = task.params
     acc = box.acc if box.acc is not None else (p.acc_min, p.acc_max)
-    half = {"e_p": box.spacing_error, "e_v": box.speed_error, "acc": acc, "u": (p.u_min, p.u_max)}
+    half = {
+        "e_p": box.spacing_error,
+        "e_v": box.speed_error,
+        "acc": acc,
+        "u": (p.u_min, p.u_max),
+        "age": (0.0, float(max(task.ssdp.age_max, 1))),  # ages of held messages [steps]
+    }
     cols = task.ssdp.columns(task.vehicle, p.n_vehicles)
     return np.array([1.0 / max(abs(half[q][0]), abs(half[q][1]), 1e-12) for _, q in cols])
 

@@ -57,7 +57,8 @@ class RolloutBox:
         own = box.acc if box.acc is not None else (p.acc_min, p.acc_max)
         acc[:, task.vehicle] = rng.uniform(*own, size=batch)
         acc = np.clip(acc, p.acc_min, p.acc_max)
-        return SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
+        state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
+        return task.with_channel(state, rng, box)  # held messages drawn as in the box sweep
 
 
 def record_states(
@@ -72,7 +73,8 @@ def record_states(
     leader_inputs = task.leader.sample(rng, episodes, p.horizon)
     controllers = {**task.controllers, task.vehicle: policy}
     out = np.empty((3, p.horizon, episodes, p.n_vehicles))
-    for k, state, _, _ in rollout.iterate(p, controllers, leader_inputs):
+    initial = task.initial_state(episodes, rng)  # under a channel, its draws from ``rng``
+    for k, state, _, _ in rollout.iterate(p, controllers, leader_inputs, initial):
         if k < p.horizon:  # the final state K is never a decision state
             v = state.vehicles
             out[:, k] = v.spacing_error, v.speed_error, v.acc
