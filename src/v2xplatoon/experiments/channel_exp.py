@@ -117,23 +117,11 @@ def channel_grid(name: str) -> dict[str, Any]:
     return CHANNEL_PRESETS[name]
 
 
-def age_training_supported() -> bool:
-    """Whether the FH-DDPG trainer can scale age columns (its input scaling needs a range per
-    observed quantity; docs/channel.md §6). Age variants are trained only when it can."""
-    from v2xplatoon.fhddpg.members import input_scale
-    from v2xplatoon.scenarios import make_task
-    from v2xplatoon.sim.task import StartBox
-
-    try:
-        input_scale(make_task("platoon", ssdp="P4+age"), StartBox())
-    except KeyError:
-        return False
-    return True
-
-
-def _ssdps(point: ChannelPoint, age: bool) -> list[str]:
+def _ssdps(point: ChannelPoint) -> list[str]:
+    """The grid point's SSDPs: age variants too where messages are lost (a fixed delay's
+    ages are constant)."""
     ssdps = list(CHANNEL_SSDPS)
-    if age and point.delivery < 1.0:
+    if point.delivery < 1.0:
         ssdps += [f"{s}+age" for s in AGE_SSDPS]
     return ssdps
 
@@ -144,7 +132,6 @@ def channel_jobs(
     """One training job (an ensemble) per channel of the grid."""
     grid = channel_grid(preset_name)
     base = preset("platoon", grid["platoon"], overrides)["spec"]
-    age = age_training_supported()
     jobs = []
     for point in grid["channels"]:
         spec = TrainSpec.from_dict(
@@ -153,7 +140,7 @@ def channel_jobs(
                 "scenario": "platoon",
                 "vehicle": 4,
                 "seeds": list(grid["seeds"]),
-                "ssdps": _ssdps(point, age),
+                "ssdps": _ssdps(point),
                 "channel": point.config.to_dict(),
             }
         )
@@ -463,11 +450,7 @@ def channel_markdown(rows: Sequence[Mapping[str, Any]], preset_name: str) -> str
         "",
     ]
     if not any(r["age"] == "on" for r in rows):
-        lines += [
-            "No age variant was trained: the FH-DDPG trainer's input scaling has no range for "
-            "age columns yet (docs/channel.md §6).",
-            "",
-        ]
+        lines += ["No age variant in this grid.", ""]
     return "\n".join(lines)
 
 
