@@ -1,0 +1,30 @@
+"""The timers of benchmarks/profile_reproduction.py charge nested calls exclusively."""
+
+import importlib.util
+from pathlib import Path
+
+spec = importlib.util.spec_from_file_location(
+    "profile_reproduction", Path(__file__).parents[1] / "benchmarks" / "profile_reproduction.py"
+)
+assert spec is not None and spec.loader is not None
+prof = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(prof)
+
+
+def test_nested_calls_and_iterators_are_charged_to_their_own_category(monkeypatch):
+    clock = iter(float(t) for t in range(100))
+    monkeypatch.setattr(prof.time, "perf_counter", lambda: next(clock))
+    timers = prof.Timers()
+    inner = timers.wrap("inner", lambda: None)  # enter t, leave t+1: 1 s
+
+    def outer():
+        inner()
+        inner()
+
+    timers.wrap("outer", outer)()  # enter 0; inners 1-2, 3-4; leave 5: 5 s, 2 of them inner
+    assert timers.seconds == {"inner": 2.0, "outer": 3.0}
+    assert timers.calls == {"inner": 2, "outer": 1}
+
+    gen = timers.wrap_iterator("items", lambda: iter([1, 2]))
+    assert list(gen()) == [1, 2]  # three nexts (the last one stops): 1 s each
+    assert timers.seconds["items"] == 3.0 and timers.calls["items"] == 3
