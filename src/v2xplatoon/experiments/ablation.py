@@ -19,9 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from v2xplatoon.experiments.common import collect_returns, run_stages
-from v2xplatoon.experiments.optimum import gap_markdown, linear_references, optimum_gap_rows
+from v2xplatoon.experiments.optimum import optimum_gap_rows, optimum_returns, write_gap_table
 from v2xplatoon.experiments.presets import preset
-from v2xplatoon.io import atomic_write_text, write_csv
 from v2xplatoon.runs.folder import RunFolder, run_dir
 from v2xplatoon.runs.spec import TrainSpec, read_spec
 from v2xplatoon.runs.train import train_job
@@ -122,26 +121,21 @@ def reproduce_ablation(
     base = preset("platoon", preset_name, overrides)["spec"]
     base_scale = _spec(base, AblationRow("", ""), ssdps).platoon_params().reward_scale
     specs = {name: _spec(base, known[name], ssdps) for name in chosen}
+    own = {name: run_dir(out, f"ablation-{name}") for name in chosen}
     folders = {}
     for name, spec in specs.items():
         found = [Path(d) for d in reuse if reusable(spec, d)]
-        folders[name] = found[0] if found else run_dir(out, f"ablation-{name}")
-    jobs = [
-        train_job(f"ablation-{n}", specs[n], d)
-        for n, d in folders.items()
-        if d == run_dir(out, f"ablation-{n}")
-    ]
+        folders[name] = found[0] if found else own[name]
+    jobs = [train_job(f"ablation-{n}", specs[n], d) for n, d in folders.items() if d == own[n]]
     run_stages([jobs], "platoon ablation", backend, workers, quiet)
     table: list[dict[str, Any]] = []
     for name, spec in specs.items():
         # returns on the preset's reward scale, whatever the row's (the hand-tuned row x20)
         unit = base_scale / spec.platoon_params().reward_scale
         drl = collect_returns([folders[name]])
-        refs = linear_references(spec, tuple(ssdps)).values()
+        refs = optimum_returns(spec, tuple(ssdps))
         table += optimum_gap_rows(
-            name,
-            {s: drl[s] * unit for s in ssdps},
-            {s: r * unit for s, r in zip(ssdps, refs, strict=True)},
+            name, {s: drl[s] * unit for s in ssdps}, {s: refs[s] * unit for s in ssdps}
         )
     seeds = len(base.get("seeds", [0]))
     note = (
@@ -154,14 +148,12 @@ def reproduce_ablation(
     )
     labels = {n: known[n].label for n in chosen}
     title = "Ablation: FH-DDPG options, vehicle 4 of the linear platoon"
-    reused = {n: d for n, d in folders.items() if d != run_dir(out, f"ablation-{n}")}
+    reused = {n: d for n, d in folders.items() if d != own[n]}
     if reused:
         note += (
             " Rows read from finished runs: "
             + "; ".join(f"`{n}` from `{d.name}`" for n, d in reused.items())
             + "."
         )
-    atomic_write_text(out / "ablation.md", gap_markdown(title, table, labels, note))
-    columns = sorted({k for r in table for k in r}, key=lambda k: (k not in ("row", "ssdp"), k))
-    write_csv(out / "ablation.csv", table, columns)
+    write_gap_table(out, "ablation", title, table, labels, note)
     return {"rows": table}

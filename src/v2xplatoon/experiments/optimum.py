@@ -9,11 +9,14 @@ Table 6's linear-platoon rows and the ablation.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from v2xplatoon.analysis.stats import mean_interval
+from v2xplatoon.experiments.tables import markdown_table
+from v2xplatoon.io import atomic_write_text, write_csv
 from v2xplatoon.runs.spec import TrainSpec
 
 __all__ = [
@@ -21,7 +24,10 @@ __all__ = [
     "REFERENCE_FOR",
     "linear_references",
     "optimum_gap_rows",
+    "optimum_returns",
     "gap_markdown",
+    "gap_cell",
+    "write_gap_table",
 ]
 
 VEHICLE4_SSDPS = ("P4", "PF2", "PLF", "TPF", "TPLF", "P5", "P6")
@@ -114,26 +120,13 @@ def gap_markdown(
         "worst run / ref",
         "P5 - P4 [95 % CI]",
     ]
-    lines = [
-        f"# {title}",
-        "",
-        note,
-        "",
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join(["---"] * len(head)) + "|",
-    ]
+    lines = [f"# {title}", "", note, ""]
+    table = []
     for name, label in labels.items():
         mine = {r["ssdp"]: r for r in rows if r["row"] == name}
         if not mine:
             continue
-        cells = [label]
-        for s in ssdps:
-            r = mine.get(s)
-            cells.append(
-                ""
-                if r is None
-                else f"{r['gap_mean_pct']:.2f} ({r['gap_min_pct']:.1f}..{r['gap_max_pct']:.1f})"
-            )
+        cells = [label, *("" if s not in mine else gap_cell(mine[s]) for s in ssdps)]
         worst = [mine[s]["worst_ratio"] for s in ssdps if s in mine]
         cells.append(f"{max(worst):.3f}" if worst else "")
         d = mine.get("P5-P4")
@@ -142,8 +135,33 @@ def gap_markdown(
             if d is None
             else f"{d['diff_mean']:+.4f} [{d['diff_low']:+.4f}, {d['diff_high']:+.4f}]"
         )
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        table.append(cells)
+    return "\n".join([*lines, *markdown_table(head, table)]) + "\n"
+
+
+def gap_cell(row: Mapping[str, Any]) -> str:
+    """``mean (min..max)`` of a row's gaps over seeds [%]."""
+    return f"{row['gap_mean_pct']:.2f} ({row['gap_min_pct']:.1f}..{row['gap_max_pct']:.1f})"
+
+
+def write_gap_table(
+    out: Path,
+    stem: str,
+    title: str,
+    rows: list[dict[str, Any]],
+    labels: Mapping[str, str],
+    note: str,
+) -> None:
+    """``{stem}.md`` (:func:`gap_markdown`) and ``{stem}.csv`` (every field of ``rows``)."""
+    atomic_write_text(out / f"{stem}.md", gap_markdown(title, rows, labels, note))
+    columns = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("row", "ssdp"), k))
+    write_csv(out / f"{stem}.csv", rows, columns)
+
+
+def optimum_returns(spec: TrainSpec, ssdps: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """SSDP -> per-episode returns of its optimum in the linear platoon (every SSDP's
+    controller must be registered)."""
+    return dict(zip(ssdps, linear_references(spec, ssdps).values(), strict=True))
 
 
 def _ssdp_order(s: str) -> int:

@@ -33,13 +33,15 @@ from v2xplatoon.experiments.common import collect_returns, run_stages
 from v2xplatoon.experiments.optimum import (
     REFERENCE_FOR,
     VEHICLE4_SSDPS,
-    gap_markdown,
+    gap_cell,
     linear_references,
     optimum_gap_rows,
+    optimum_returns,
+    write_gap_table,
 )
 from v2xplatoon.experiments.paper import PAPER_RANKING_TABLE6, TABLE6
 from v2xplatoon.experiments.presets import preset
-from v2xplatoon.experiments.tables import build_table
+from v2xplatoon.experiments.tables import build_table, markdown_table
 from v2xplatoon.io import atomic_write_json, atomic_write_text, write_csv
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import run_dir, vehicle_run_name
@@ -154,16 +156,18 @@ def _followers_markdown(rows: list[dict[str, Any]]) -> str:
         "Per seed, the trained follower and clipped LQR(P4) in its place behind the same trained "
         "predecessors, on the common test set; averages over seeds.",
         "",
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join(["---"] * len(head)) + "|",
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['vehicle']} | {r['drl_mean']:.4f} | {r['lqr_mean']:.4f} | "
-            f"{r['gap_mean_pct']:.2f} ({r['gap_min_pct']:.1f}..{r['gap_max_pct']:.1f}) | "
-            f"{r['worst_ratio']:.3f} |"
-        )
-    return "\n".join(lines) + "\n"
+    cells = [
+        [
+            str(r["vehicle"]),
+            f"{r['drl_mean']:.4f}",
+            f"{r['lqr_mean']:.4f}",
+            gap_cell(r),
+            f"{r['worst_ratio']:.3f}",
+        ]
+        for r in rows
+    ]
+    return "\n".join([*lines, *markdown_table(head, cells)]) + "\n"
 
 
 def _write_linear(out: Path, job: Job, preset_name: str) -> None:
@@ -171,8 +175,7 @@ def _write_linear(out: Path, job: Job, preset_name: str) -> None:
     spec = TrainSpec.from_dict(job.spec)
     drl = collect_returns([Path(job.out_dir)])
     ssdps = tuple(s for s in VEHICLE4_SSDPS if s in drl)
-    refs = dict(zip(ssdps, linear_references(spec, ssdps).values(), strict=True))
-    rows = optimum_gap_rows(preset_name, {s: drl[s] for s in ssdps}, refs)
+    rows = optimum_gap_rows(preset_name, {s: drl[s] for s in ssdps}, optimum_returns(spec, ssdps))
     note = (
         f"Preset `{preset_name}`; vehicle 4 trained behind clipped-LQR(P4) followers, "
         f"{len(spec.seeds)} seeds, {spec.eval_episodes} common test episodes (seed "
@@ -180,10 +183,7 @@ def _write_linear(out: Path, job: Job, preset_name: str) -> None:
         "(optimal-linear for P4..TPLF, lqr-full for P5/P6), mean over seeds (range in brackets)."
     )
     title = "Vehicle 4 of the linear platoon against each SSDP's optimum"
-    md = gap_markdown(title, rows, {preset_name: f"FH-DDPG, `{preset_name}`"}, note)
-    atomic_write_text(out / "linear.md", md)
-    columns = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("row", "ssdp"), k))
-    write_csv(out / "linear.csv", rows, columns)
+    write_gap_table(out, "linear", title, rows, {preset_name: f"FH-DDPG, `{preset_name}`"}, note)
 
 
 def write_platoon_results(out: Path, runs: Plan, preset_name: str) -> dict[str, Any]:

@@ -6,7 +6,7 @@ for each trained SSDP and ``(episodes,)`` for each reference controller.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -146,6 +146,11 @@ class PerformanceTable:
                 lines.append(_row(cells))
         lines += [""] + self.notes
         return "\n".join(lines).rstrip() + "\n"
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    """Lines of a Markdown table: ``header``, a left-aligned delimiter, one line per row."""
+    return [_row(header), _delimiter(["---"] * len(header)), *(_row(r) for r in rows)]
 
 
 def _row(cells: Sequence[str]) -> str:
