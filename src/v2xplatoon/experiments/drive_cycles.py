@@ -31,7 +31,7 @@ import numpy as np
 
 from v2xplatoon.control.deploy import RecedingActor, platoon_controllers, select_k_star
 from v2xplatoon.experiments.common import run_stages
-from v2xplatoon.experiments.platoon import plan
+from v2xplatoon.experiments.platoon import FOLLOWERS, plan
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_rows, write_csv
 from v2xplatoon.runs.folder import run_dir, vehicle_run_name
@@ -57,7 +57,6 @@ __all__ = [
     "write_markdown",
 ]
 
-FOLLOWERS = (1, 2, 3, 4, 5)
 CONTROLLER_ORDER = ("FH-DDPG", "DDPG", "LQR", "MPC", "CACC")
 FIGURE_PROFILES = ("wltc3b", "brake")
 
