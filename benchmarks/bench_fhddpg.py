@@ -4,7 +4,10 @@ For R = 1, 5, 15, 35 network pairs (paper sizes 400-300-100 and small 64-64,
 batch 128, state dimension 5) it reports, side by side in one run:
 
 * the stacked ensemble (:class:`v2xplatoon.fhddpg.update.EnsembleUpdate`):
-  pair-updates per second and achieved GFLOP/s,
+  pair-updates per second and achieved GFLOP/s; in float32 with the hand-written
+  gradients of :mod:`v2xplatoon.fhddpg.grads` (``--compile``: wrapped in
+  ``torch.compile``), in bf16 through autograd,
+* the same ensemble through autograd and ``torch.optim.Adam`` (float32),
 * the same maths as a plain one-network-at-a-time PyTorch loop,
 * stable-baselines3's ``DDPG.train()`` with the same ``net_arch`` (if installed),
 * the fraction of this machine's fp32 (or bf16) matmul peak, measured in the
@@ -20,6 +23,7 @@ Usage::
 
     python benchmarks/bench_fhddpg.py            # full run, about 4 minutes
     python benchmarks/bench_fhddpg.py --quick    # about 1 minute
+    python benchmarks/bench_fhddpg.py --quick --compile --dtypes float32 --sizes small
 """
 
 from __future__ import annotations
@@ -80,12 +84,16 @@ def matmul_peak(m: int, k: int, n: int, dtype: torch.dtype, min_time: float) -> 
     return 2.0 * m * k * n * reps / timeit(run, min_time) / 1e9
 
 
-def ensemble_case(members: int, hidden: Sequence[int], bf16: bool) -> Callable[[], None]:
+def ensemble_case(
+    members: int, hidden: Sequence[int], bf16: bool, autograd: bool = False, compile: bool = False
+) -> Callable[[], None]:
     """One stacked-ensemble update of ``members`` pairs (closure over preallocated data)."""
     dims = [OBS_DIM] * members
     actor, critic = EnsembleActor(dims, hidden, [U_MAX] * members), EnsembleCritic(dims, hidden)
     draw_initial(actor, critic, [torch.Generator().manual_seed(0)] * members)
-    engine = EnsembleUpdate(actor, critic, 1e-5, 1e-4, bf16=bf16)
+    engine = EnsembleUpdate(
+        actor, critic, 1e-5, 1e-4, bf16=bf16, autograd=autograd, compile=compile
+    )
     obs, obs2 = torch.randn(members, BATCH, OBS_DIM), torch.randn(members, BATCH, OBS_DIM)
     action, reward = torch.rand(members, BATCH, 1) * 5 - 2.5, -torch.rand(members, BATCH, 1)
 
@@ -230,6 +238,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16"]
     )
     parser.add_argument("--no-plain", action="store_true", help="skip the plain loop")
+    parser.add_argument(
+        "--compile", action="store_true", help="torch.compile the hand-written float32 update"
+    )
     parser.add_argument("--no-sb3", action="store_true", help="skip stable-baselines3")
     parser.add_argument(
         "--min-time",
@@ -264,18 +275,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     print()
     print(
         "| nets | dtype | R | ensemble pair-upd/s | GFLOP/s | % peak (128x400x300) | "
-        "% peak (2048^3) | plain loop pair-upd/s | ensemble / plain | SB3 steps/s | "
-        "ensemble / SB3 |"
+        "% peak (2048^3) | autograd pair-upd/s | ensemble / autograd | "
+        "plain loop pair-upd/s | ensemble / plain | SB3 steps/s | ensemble / SB3 |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for size in args.sizes:
         hidden = SIZES[size]
         flops = mlp_flops(OBS_DIM, hidden, BATCH)["total"]
         for name in args.dtypes:
             bf16 = name == "bfloat16"
             for r in args.members:
-                ens = r / timeit(ensemble_case(r, hidden, bf16), min_time)
+                case = ensemble_case(r, hidden, bf16, compile=args.compile and not bf16)
+                ens = r / timeit(case, min_time)
                 gflops = ens * flops / 1e9
+                auto = (
+                    r / timeit(ensemble_case(r, hidden, bf16, autograd=True), min_time)
+                    if not bf16
+                    else ens  # bf16 runs through autograd already
+                )
                 plain = (
                     math.nan if args.no_plain else r / timeit(plain_case(r, hidden, bf16), min_time)
                 )
@@ -284,7 +301,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(
                     f"| {size} {'-'.join(map(str, hidden))} | {name} | {r} | {ens:,.0f} | "
                     f"{gflops:.1f} | {100 * gflops / shape_peak:.0f} % | "
-                    f"{100 * gflops / big_peak:.0f} % | {plain:,.0f} | {ens / plain:.2f}x | "
+                    f"{100 * gflops / big_peak:.0f} % | {auto:,.0f} | {ens / auto:.2f}x | "
+                    f"{plain:,.0f} | {ens / plain:.2f}x | "
                     f"{'-' if sb is None else f'{sb:,.0f}'} | "
                     f"{'-' if sb is None else f'{ens / sb:.1f}x'} |",
                     flush=True,

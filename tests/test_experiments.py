@@ -9,6 +9,8 @@ import torch
 
 from markdown_tables import table_problems
 from v2xplatoon.cli import main
+from v2xplatoon.experiments.common import steps_total
+from v2xplatoon.runs.progress import StepProgress
 from v2xplatoon.fhddpg.trainer import FHDDPGTrainer
 from v2xplatoon.runs import backends
 from v2xplatoon.runs.folder import RunFolder
@@ -124,6 +126,8 @@ def test_two_pass_run_resumes_to_identical_results_from_either_pass(tmp_path):
     for name in ("eval_returns.csv", "eval.json", "convergence.csv", "progress.json"):
         assert (full / name).read_bytes() == (cut / name).read_bytes(), name
     assert json.loads((full / "progress.json").read_text())["steps_total"] == 14
+    bar = StepProgress([full, cut], [steps_total(TrainSpec.from_dict(spec))] * 2, 2, "t", True)
+    assert bar.total == 28 and bar._done() == 28  # the bar counts both passes
     rows = RunFolder(full).read_metrics()
     assert sorted((int(r["pass"]), int(r["k"])) for r in rows) == sorted(
         (p, k) for p in (1, 2) for k in range(7) for _ in range(2)

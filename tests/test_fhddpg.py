@@ -442,7 +442,7 @@ def test_myopic_last_step_and_hooks() -> None:
     policy = trainer.policy(0)
     obs = np.random.default_rng(0).normal(size=(6, 5))
     assert np.array_equal(policy.act(obs, 2), np.zeros(6))
-    assert evals[-1][2] == pytest.approx(float(policy.act(np.zeros((1, 5)), 0)[0]))
+    assert evals[-1][2] == pytest.approx(float(policy.act(np.zeros((4, 5)), 0)[0]))  # same shape
     a = np.linspace(-3, 3, 6)
     want = -(obs[:, 0] ** 2 + 0.1 * obs[:, 1] ** 2 + 0.1 * np.clip(a, -2.6, 2.6) ** 2) * 5e-3
     assert np.allclose(policy.critic_value(2, obs, a), want)

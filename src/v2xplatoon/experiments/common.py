@@ -16,7 +16,7 @@ from v2xplatoon.runs.progress import StepProgress
 from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.runs.train import TRAIN_JOB
 
-__all__ = ["run_stages", "collect_returns", "concat_csv"]
+__all__ = ["run_stages", "steps_total", "collect_returns", "concat_csv"]
 
 
 def run_stages(
@@ -24,12 +24,12 @@ def run_stages(
 ) -> list[JobOutcome]:
     """Run stages in order (the jobs of one stage in parallel) under one step progress bar.
 
-    Progress counts the FH-DDPG steps of the jobs that are training runs. Returns
-    every job's outcome, in stage and job order.
+    Progress counts the FH-DDPG steps (of every backward pass) of the jobs that are
+    training runs. Returns every job's outcome, in stage and job order.
     """
     train = [c for st in stages for j in st for c in chained_jobs(j) if c.fn == TRAIN_JOB]
     specs = [TrainSpec.from_dict(j.spec) for j in train]
-    steps = specs[0].platoon_params().horizon - 1 if specs else 0
+    steps = [steps_total(s) for s in specs]
     outcomes: list[JobOutcome] = []
     with StepProgress(
         [j.out_dir for j in train], steps, sum(len(s.members) for s in specs), desc, quiet
@@ -37,6 +37,12 @@ def run_stages(
         for st in stages:
             outcomes += run_jobs(st, backend=backend, workers=workers)
     return outcomes
+
+
+def steps_total(spec: TrainSpec) -> int:
+    """Steps a run trains: ``K - 1`` per backward pass (two with ``start_states="rollout"``)."""
+    passes = 2 if spec.fhddpg_config().start_states == "rollout" else 1
+    return passes * (spec.platoon_params().horizon - 1)
 
 
 def collect_returns(run_dirs: list[Path]) -> dict[str, np.ndarray]:

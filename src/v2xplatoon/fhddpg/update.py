@@ -5,6 +5,12 @@ Adam per network kind over the stacked parameters. The ensemble loss is the
 sum of the members' mean losses, so each member's gradient is that of its own
 loss and (Adam being elementwise) every member receives exactly the update it
 would get alone. The trainer, the DDPG baseline and the benchmark share it.
+
+Two implementations of the same update: for float32 and the Table 2 critic the
+gradients are written out (:mod:`.grads`, optionally :func:`torch.compile`-d) and
+Adam is PyTorch's functional kernel; bf16 autocast and the quadratic critic go
+through autograd and ``torch.optim.Adam`` (``autograd=True`` forces that path; the
+tests compare the two).
 """
 
 from __future__ import annotations
@@ -17,7 +23,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic
+from v2xplatoon.fhddpg.grads import actor_grads, adam_step, critic_grads
+from v2xplatoon.fhddpg.networks import QUADRATIC_OUTPUTS, EnsembleActor, EnsembleCritic
 
 __all__ = ["EnsembleUpdate", "make_adam"]
 
@@ -38,6 +45,10 @@ class EnsembleUpdate:
     actor, critic : online networks (trained).
     lr_actor, lr_critic : base Adam learning rates.
     bf16 : run the matmuls under bfloat16 autocast (weights, Adam and losses stay float32).
+    autograd : use autograd and ``torch.optim.Adam`` even where the hand-written
+        gradients apply (the reference implementation).
+    compile : wrap the hand-written gradients in :func:`torch.compile` (fuses their
+        elementwise work; each new shape compiles once, tens of seconds).
 
     The target networks ``target_actor``, ``target_critic`` (no gradients) start as
     copies of the online ones; FH-DDPG overwrites them with the trained step ``k+1``,
@@ -51,6 +62,8 @@ class EnsembleUpdate:
         lr_actor: float,
         lr_critic: float,
         bf16: bool = False,
+        autograd: bool = False,
+        compile: bool = False,
     ) -> None:
         self.actor, self.critic = actor, critic
         self.target_actor = copy.deepcopy(actor).requires_grad_(False)
@@ -59,15 +72,33 @@ class EnsembleUpdate:
         self.bf16 = bf16
         self.actor_params = list(actor.parameters())
         self.critic_params = list(critic.parameters())
+        quadratic = critic.outputs == QUADRATIC_OUTPUTS
+        self.hand_written = not (bf16 or autograd or quadratic)
+        """Whether :meth:`update` uses :mod:`.grads` (else autograd)."""
+        self._fused = self.actor_params[0].device.type in ("cpu", "cuda")
+        self._critic_grads, self._actor_grads = critic_grads, actor_grads
+        if compile and self.hand_written:
+            self._critic_grads = torch.compile(critic_grads, dynamic=False)
+            self._actor_grads = torch.compile(actor_grads, dynamic=False)
+        self._factor = 1.0
         self.reset_optimizers()
 
     def reset_optimizers(self) -> None:
         """Fresh Adam states (every FH-DDPG step starts its own optimisation)."""
+        if self.hand_written:
+            self._adam = {
+                "actor": _adam_state(self.actor_params),
+                "critic": _adam_state(self.critic_params),
+            }
+            return
         self.actor_opt = make_adam(self.actor_params, self.lr_actor)
         self.critic_opt = make_adam(self.critic_params, self.lr_critic)
 
     def set_lr_factor(self, factor: float) -> None:
         """Scale both learning rates by ``factor`` (schedules)."""
+        self._factor = factor
+        if self.hand_written:
+            return
         for opt, lr in ((self.actor_opt, self.lr_actor), (self.critic_opt, self.lr_critic)):
             for group in opt.param_groups:
                 group["lr"] = lr * factor
@@ -114,8 +145,36 @@ class EnsembleUpdate:
 
         Returns ``(3, R)``: critic loss, actor objective and mean ``Q(s, a)`` per member.
         """
-        loss, q_mean = self.critic_step(obs, action, target)
-        objective = self.actor_step(obs)
+        if not self.hand_written:
+            loss, q_mean = self.critic_step(obs, action, target)
+            objective = self.actor_step(obs)
+            return torch.stack([loss, objective, q_mean])
+        actor, critic = self.actor, self.critic
+        with torch.no_grad():
+            c_layers = critic.stacked()
+            grads, loss, q_mean = self._critic_grads(
+                c_layers, critic.input_scale, critic.action_input_scale, obs, action, target
+            )
+            adam_step(
+                self.critic_params,
+                grads,
+                self._adam["critic"],
+                self.lr_critic * self._factor,
+                self._fused,
+            )
+            grads, objective = self._actor_grads(
+                actor.stacked(),
+                c_layers,
+                actor.input_scale,
+                actor.action_scale,
+                critic.input_scale,
+                critic.action_input_scale,
+                obs,
+            )
+            adam_step(
+                self.actor_params, grads, self._adam["actor"], self.lr_actor * self._factor,
+                self._fused,
+            )
         return torch.stack([loss, objective, q_mean])
 
     @torch.no_grad()
@@ -125,3 +184,12 @@ class EnsembleUpdate:
         targets = [*self.target_actor.parameters(), *self.target_critic.parameters()]
         for t, p in zip(targets, online, strict=True):
             t.lerp_(p, tau)
+
+
+def _adam_state(params: Sequence[Tensor]) -> dict[str, list[Tensor]]:
+    """Zero Adam moments and step counters for :func:`.grads.adam_step`."""
+    return {
+        "exp_avg": [torch.zeros_like(p) for p in params],
+        "exp_avg_sq": [torch.zeros_like(p) for p in params],
+        "step": [torch.zeros((), dtype=torch.float32, device=p.device) for p in params],
+    }

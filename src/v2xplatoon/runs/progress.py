@@ -17,19 +17,22 @@ __all__ = ["StepProgress"]
 
 
 class StepProgress:
-    """Context manager showing ``steps done / total`` over the run folders ``dirs``."""
+    """Context manager showing ``steps done / total`` over the run folders ``dirs``;
+    ``steps[i]`` is the number of steps run ``i`` trains (all passes)."""
 
     def __init__(
         self,
         dirs: Sequence[str | Path],
-        steps_each: int,
+        steps: Sequence[int],
         runs: int,
         desc: str,
         quiet: bool = False,
         interval: float = 1.0,
     ) -> None:
+        if len(steps) != len(dirs):
+            raise ValueError(f"steps: one count per run folder, got {len(steps)} for {len(dirs)}")
         self.folders = [RunFolder(d) for d in dirs]
-        self.total = steps_each * len(self.folders)
+        self.total = int(sum(steps))
         self.runs = runs
         self.desc = desc
         self.quiet = quiet

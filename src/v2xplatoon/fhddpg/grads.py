@@ -1,0 +1,177 @@
+"""Hand-written gradients of the (FH-)DDPG losses for stacked ensembles (docs/fhddpg.md §9).
+
+For the Table 2 networks (relu MLPs; the critic's action joins its second layer; the
+actor's output is ``tanh(.) * u_max``) the critic's and the actor's gradients are a
+handful of batched matmuls. Writing them out, instead of recording an autograd graph
+on every update, removes the graph's bookkeeping and the gradients the actor step
+does not need (the critic's weights, the first critic layer entirely), which is most
+of an update's cost for small networks (``benchmarks/bench_fhddpg.py``).
+
+Everything here is a pure function of tensors (no modules, no state), so it can be
+wrapped by :func:`torch.compile` unchanged (``FHDDPGConfig.compile``). The result
+equals autograd's up to float rounding (``tests/test_grads.py``).
+
+Shapes: ``R`` members, ``B`` batch rows, ``D`` padded observation width; layers are
+``[(W (R, in, out), b (R, 1, out)), ...]`` as in :mod:`.networks`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+from torch.optim.adam import adam
+
+__all__ = ["forward_cached", "backward", "critic_grads", "actor_grads", "adam_step"]
+
+Layers = Sequence[tuple[Tensor, Tensor]]
+
+
+def _affine(w: Tensor, b: Tensor, h: Tensor) -> Tensor:
+    """``h W + b``; a one-column output as mul-sum (as :mod:`.networks` does)."""
+    if w.shape[-1] == 1:
+        return (h * w.transpose(-1, -2)).sum(dim=-1, keepdim=True) + b
+    return torch.baddbmm(b, h, w)
+
+
+def forward_cached(layers: Layers, x: Tensor, extra: Tensor | None) -> tuple[Tensor, list[Tensor]]:
+    """The relu MLP of :mod:`.networks` on ``x (R, B, in)``; ``extra`` joins layer 1.
+
+    Returns the output layer's pre-activation ``(R, B, out)`` and every layer's input
+    (``inputs[i]``; for ``i >= 1`` the previous layer's relu output, with ``extra``
+    appended at layer 1), which :func:`backward` needs.
+    """
+    inputs, h = [], x
+    last = len(layers) - 1
+    for i, (w, b) in enumerate(layers):
+        if i == 1 and extra is not None:
+            h = torch.cat([h, extra], dim=-1)
+        inputs.append(h)
+        h = _affine(w, b, h)
+        if i < last:
+            h = torch.relu(h)
+    return h, inputs
+
+
+def backward(
+    layers: Layers, inputs: Sequence[Tensor], d_out: Tensor, weights: bool = True, down_to: int = 0
+) -> tuple[list[Tensor], Tensor | None]:
+    """Back-propagate ``d_out (R, B, out)`` from the output to layer ``down_to``.
+
+    Returns the weight gradients ``[gW_0, gb_0, gW_1, ...]`` of layers ``down_to..`` (empty
+    with ``weights=False``) and, for ``down_to >= 1``, the gradient with respect to
+    ``inputs[down_to]`` (``None`` for ``down_to = 0``: the observations need none).
+    """
+    grads: list[Tensor] = []
+    d = d_out
+    for i in range(len(layers) - 1, down_to - 1, -1):
+        w, _ = layers[i]
+        h = inputs[i]
+        if weights:
+            grads[:0] = [torch.bmm(h.transpose(1, 2), d), d.sum(dim=1, keepdim=True)]
+        if i == 0:
+            return grads, None
+        width = layers[i - 1][0].shape[-1] if i > down_to else h.shape[-1]
+        if width != h.shape[-1]:  # `extra` joined layer 1: only the previous layer's columns
+            w, h = w[:, :width], h[..., :width]
+        d = d * w.transpose(-1, -2) if w.shape[-1] == 1 else torch.bmm(d, w.transpose(1, 2))
+        if i == down_to:
+            return grads, d
+        d = _relu_grad(d, h)
+    return grads, d
+
+
+def _relu_grad(d: Tensor, h: Tensor) -> Tensor:
+    """``d * relu'(z)`` from the relu's output ``h = relu(z)`` (``h > 0 <=> z > 0``)."""
+    return torch.ops.aten.threshold_backward(d, h, 0.0)
+
+
+def critic_grads(
+    critic: Layers,
+    in_scale: Tensor | None,
+    action_scale: Tensor | None,
+    obs: Tensor,
+    action: Tensor,
+    target: Tensor,
+) -> tuple[list[Tensor], Tensor, Tensor]:
+    """Gradients of ``sum_r mean_B (Q_r(s, a) - y)^2`` with respect to the critic.
+
+    ``obs (R, B, D)``, ``action (R, B, 1)`` [m/s^2], ``target (R, B, 1)``; ``in_scale
+    (R, 1, D)`` and ``action_scale (R, 1, 1)`` are the critic's input factors.
+    Returns the gradients (layer order, weight then bias), the loss ``(R,)`` and the
+    mean Q ``(R,)``.
+    """
+    x = obs if in_scale is None else obs * in_scale
+    a = action if action_scale is None else action * action_scale
+    q, inputs = forward_cached(critic, x, a)
+    err = q - target
+    grads, _ = backward(critic, inputs, err * (2.0 / q.shape[1]))
+    return grads, err.square().mean(dim=(1, 2)), q.mean(dim=(1, 2))
+
+
+def actor_grads(
+    actor: Layers,
+    critic: Layers,
+    actor_in_scale: Tensor | None,
+    u_max: Tensor,
+    critic_in_scale: Tensor | None,
+    action_scale: Tensor | None,
+    obs: Tensor,
+) -> tuple[list[Tensor], Tensor]:
+    """Gradients of ``-sum_r mean_B Q_r(s, mu_r(s))`` with respect to the actor.
+
+    The critic is only differentiated with respect to its action input (it enters at
+    layer 1, so layer 0 needs no backward pass). ``u_max (R, 1, 1)`` [m/s^2].
+    Returns the actor's gradients and the objective ``mean_B Q(s, mu(s))`` ``(R,)``.
+    """
+    xa = obs if actor_in_scale is None else obs * actor_in_scale
+    pre, a_inputs = forward_cached(actor, xa, None)
+    t = torch.tanh(pre)
+    mu = t * u_max
+    xc = obs if critic_in_scale is None else obs * critic_in_scale
+    a = mu if action_scale is None else mu * action_scale
+    q, c_inputs = forward_cached(critic, xc, a)
+    d_q = torch.full_like(q, -1.0 / q.shape[1])
+    _, d_out1 = backward(critic, c_inputs, d_q, weights=False, down_to=2)  # at layer 1's output
+    assert d_out1 is not None
+    d_out1 = _relu_grad(d_out1, c_inputs[2]) if len(critic) > 2 else d_out1
+    w1 = critic[1][0]
+    d_a = torch.bmm(d_out1, w1[:, -1:].transpose(1, 2))  # the action's row of W_1 only
+    if action_scale is not None:
+        d_a = d_a * action_scale
+    d_pre = d_a * u_max * (1.0 - t * t)
+    grads, _ = backward(actor, a_inputs, d_pre)
+    return grads, q.mean(dim=(1, 2))
+
+
+def adam_step(
+    params: list[Tensor],
+    grads: list[Tensor],
+    state: dict[str, list[Tensor]],
+    lr: float,
+    fused: bool,
+) -> None:
+    """One Adam step (PyTorch's defaults: betas 0.9/0.999, eps 1e-8) in place.
+
+    ``state`` holds ``exp_avg``, ``exp_avg_sq`` and ``step`` lists (one tensor per
+    parameter); ``fused`` picks PyTorch's fused kernel, else its ``foreach`` one.
+    """
+    with torch.no_grad():
+        adam(
+            params,
+            grads,
+            state["exp_avg"],
+            state["exp_avg_sq"],
+            [],
+            state["step"],
+            foreach=None if fused else True,
+            fused=True if fused else None,
+            amsgrad=False,
+            beta1=0.9,
+            beta2=0.999,
+            lr=lr,
+            weight_decay=0.0,
+            eps=1e-8,
+            maximize=False,
+        )

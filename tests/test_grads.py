@@ -1,0 +1,103 @@
+"""The hand-written update (fhddpg.grads) equals the autograd one up to float rounding."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from v2xplatoon.fhddpg.grads import actor_grads, critic_grads
+from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
+from v2xplatoon.fhddpg.update import EnsembleUpdate
+
+
+def _nets(hidden, obs_dims=(5, 3, 5), quadratic=False):
+    r, width = len(obs_dims), max(obs_dims)
+    g = torch.Generator().manual_seed(7)
+    in_scale = torch.rand(r, 1, width, generator=g) + 0.5
+    for i, d in enumerate(obs_dims):
+        in_scale[i, 0, d:] = 0.0
+    actor = EnsembleActor(obs_dims, hidden, [2.6, 1.0, 3.0], in_scale)
+    critic = EnsembleCritic(
+        obs_dims, hidden, in_scale, torch.full((r, 1, 1), 0.4), quadratic=quadratic
+    )
+    draw_initial(actor, critic, [torch.Generator().manual_seed(i) for i in range(r)])
+    with torch.no_grad():  # larger output weights than Table 2's, so every path matters
+        for net in (actor, critic):
+            net.layers[-1].weight.mul_(100.0)
+    return actor, critic
+
+
+def _batch(r, width, b=64, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(r, b, width, generator=g)
+    return obs, torch.randn(r, b, 1, generator=g), torch.randn(r, b, 1, generator=g)
+
+
+@pytest.mark.parametrize("hidden", [(16, 12), (20, 16, 8)])
+def test_gradients_equal_autograd(hidden):
+    actor, critic = _nets(hidden)
+    obs, action, target = _batch(3, 5)
+    grads, loss, q_mean = critic_grads(
+        critic.stacked(), critic.input_scale, critic.action_input_scale, obs, action, target
+    )
+    q = critic(obs, action)
+    ref_loss = (q - target).square().mean(dim=(1, 2))
+    ref = torch.autograd.grad(ref_loss.sum(), list(critic.parameters()))
+    torch.testing.assert_close(loss, ref_loss.detach())
+    torch.testing.assert_close(q_mean, q.detach().mean(dim=(1, 2)))
+    for mine, theirs in zip(grads, ref, strict=True):
+        torch.testing.assert_close(mine, theirs, rtol=1e-5, atol=1e-6)
+    assert any(g.abs().max() > 1e-3 for g in grads)
+
+    grads, objective = actor_grads(
+        actor.stacked(),
+        critic.stacked(),
+        actor.input_scale,
+        actor.action_scale,
+        critic.input_scale,
+        critic.action_input_scale,
+        obs,
+    )
+    q = critic(obs, actor(obs)).mean(dim=(1, 2))
+    ref = torch.autograd.grad(-q.sum(), list(actor.parameters()))
+    torch.testing.assert_close(objective, q.detach())
+    for mine, theirs in zip(grads, ref, strict=True):
+        torch.testing.assert_close(mine, theirs, rtol=1e-5, atol=1e-6)
+    assert any(g.abs().max() > 1e-3 for g in grads)
+
+
+def test_padded_columns_stay_zero_and_updates_match():
+    actor, critic = _nets((16, 12))
+    fast = EnsembleUpdate(copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2)
+    ref = EnsembleUpdate(copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2, autograd=True)
+    assert fast.hand_written and not ref.hand_written
+    for step in range(20):
+        obs, action, target = _batch(3, 5, seed=step)
+        obs[1, :, 3:] = 0.0  # member 1 observes 3 columns
+        for engine in (fast, ref):
+            engine.set_lr_factor(1.0 - step / 40)
+            stats_fast = engine.update(obs, action, target)
+        if step == 10:
+            fast.reset_optimizers()
+            ref.reset_optimizers()
+    stats_ref = ref.update(obs, action, target)
+    stats_fast = fast.update(obs, action, target)
+    torch.testing.assert_close(stats_fast, stats_ref, rtol=1e-4, atol=1e-6)
+    for a, b in zip(
+        [*fast.actor.parameters(), *fast.critic.parameters()],
+        [*ref.actor.parameters(), *ref.critic.parameters()],
+        strict=True,
+    ):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    assert torch.count_nonzero(fast.actor.layers[0].weight[1, 3:]) == 0
+    moved = fast.actor.layers[0].weight - actor.layers[0].weight
+    assert moved.abs().max() > 1e-3
+
+
+def test_autograd_path_where_hand_written_does_not_apply():
+    actor, critic = _nets((16, 12), quadratic=True)
+    assert not EnsembleUpdate(actor, critic, 1e-3, 1e-2).hand_written
+    actor, critic = _nets((16, 12))
+    assert not EnsembleUpdate(actor, critic, 1e-3, 1e-2, bf16=True).hand_written
