@@ -10,10 +10,10 @@ import torch
 from markdown_tables import table_problems
 from v2xplatoon.cli import main
 from v2xplatoon.experiments.common import steps_total
-from v2xplatoon.runs.progress import StepProgress
 from v2xplatoon.fhddpg.trainer import FHDDPGTrainer
 from v2xplatoon.runs import backends
 from v2xplatoon.runs.folder import RunFolder
+from v2xplatoon.runs.progress import StepProgress
 from v2xplatoon.runs.spec import TrainSpec, load_policies, load_spec
 from v2xplatoon.runs.train import train_run
 

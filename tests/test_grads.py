@@ -101,3 +101,21 @@ def test_autograd_path_where_hand_written_does_not_apply():
     assert not EnsembleUpdate(actor, critic, 1e-3, 1e-2).hand_written
     actor, critic = _nets((16, 12))
     assert not EnsembleUpdate(actor, critic, 1e-3, 1e-2, bf16=True).hand_written
+
+
+@pytest.mark.slow
+def test_compiled_update_equals_eager():
+    """torch.compile of the hand-written gradients (about a minute of compiling)."""
+    actor, critic = _nets((16, 12))
+    eager = EnsembleUpdate(copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2)
+    compiled = EnsembleUpdate(copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2, compile=True)
+    for step in range(3):
+        obs, action, target = _batch(3, 5, seed=step)
+        torch.testing.assert_close(
+            compiled.update(obs, action, target),
+            eager.update(obs, action, target),
+            rtol=1e-4,
+            atol=1e-6,
+        )
+    for a, b in zip(compiled.critic.parameters(), eager.critic.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)

@@ -109,6 +109,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                     "target_norm": "std",
                     "start_states": "rollout",
                     "rollout_widen": 1.5,
+                    "compile": "auto",  # the ensembles of 15+ members (speed only)
                     "box": {
                         "spacing_error": [-2.0, 2.0],
                         "speed_error": [-1.5, 1.5],

@@ -19,7 +19,18 @@ from typing import Any
 from v2xplatoon.sim.params import reject_unknown_keys
 from v2xplatoon.sim.task import StartBox
 
-__all__ = ["FHDDPGConfig", "CONFIG_PRESETS", "preset", "box_from_dict", "box_to_dict"]
+__all__ = [
+    "FHDDPGConfig",
+    "CONFIG_PRESETS",
+    "COMPILE_MIN_MEMBERS",
+    "preset",
+    "box_from_dict",
+    "box_to_dict",
+]
+
+COMPILE_MIN_MEMBERS = 15
+"""Smallest ensemble that ``compile="auto"`` compiles (measured: below it the compile
+time outweighs the gain over a quick run)."""
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "sampling": ("replay", "fresh"),
@@ -30,6 +41,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "target_norm": ("none", "std"),
     "start_states": ("box", "rollout"),
     "critic_form": ("mlp", "quadratic"),
+    "compile": ("off", "on", "auto"),
 }
 
 
@@ -84,6 +96,13 @@ class FHDDPGConfig:
     dtype: str = "float32"
     """``"float32"``, or ``"bfloat16"``: bf16 autocast for the matmuls (weights, Adam
     state and losses stay float32)."""
+    compile: str = "off"
+    """``"on"``: wrap the hand-written float32 gradients (:mod:`.grads`) in
+    ``torch.compile`` (fused elementwise work; each run compiles once per process, tens
+    of seconds, and needs a C++ compiler on CPU); ``"auto"``: only for ensembles of
+    ``COMPILE_MIN_MEMBERS`` (15) or more, where it pays (README "Performance");
+    ``"off"``. Same results up to float rounding. Ignored for bf16 and the quadratic
+    critic."""
     target_norm: str = "none"
     """Critic-target normalisation per step (beyond the paper, docs/fhddpg.md §14).
     ``"none"``: the critic regresses the targets y. ``"std"``: before step k trains,

@@ -146,8 +146,8 @@ def actor_grads(
 
 
 def adam_step(
-    params: list[Tensor],
-    grads: list[Tensor],
+    params: Sequence[Tensor],
+    grads: Sequence[Tensor],
     state: dict[str, list[Tensor]],
     lr: float,
     fused: bool,
@@ -159,8 +159,8 @@ def adam_step(
     """
     with torch.no_grad():
         adam(
-            params,
-            grads,
+            list(params),
+            list(grads),
             state["exp_avg"],
             state["exp_avg_sq"],
             [],

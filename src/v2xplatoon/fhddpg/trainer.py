@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 from v2xplatoon.fhddpg.buffer import ReplayBuffer
-from v2xplatoon.fhddpg.config import FHDDPGConfig
+from v2xplatoon.fhddpg.config import COMPILE_MIN_MEMBERS, FHDDPGConfig
 from v2xplatoon.fhddpg.members import (
     Ensemble,
     Member,
@@ -346,4 +346,12 @@ def _build_engine(ens: Ensemble, cfg: FHDDPGConfig, device: torch.device) -> Ens
         ens.obs_dims, cfg.critic_hidden, in_scale, a_scale, device, cfg.critic_form == "quadratic"
     )
     draw_initial(actor, critic, ens.init_generators())
-    return EnsembleUpdate(actor, critic, cfg.lr_actor, cfg.lr_critic, bf16=cfg.dtype == "bfloat16")
+    compile_now = cfg.compile == "on" or (cfg.compile == "auto" and len(ens) >= COMPILE_MIN_MEMBERS)
+    return EnsembleUpdate(
+        actor,
+        critic,
+        cfg.lr_actor,
+        cfg.lr_critic,
+        bf16=cfg.dtype == "bfloat16",
+        compile=compile_now,
+    )

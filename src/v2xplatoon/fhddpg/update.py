@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -113,12 +113,14 @@ class EnsembleUpdate:
     def act(self, obs: Tensor) -> Tensor:
         """Online actions ``(R, B, 1)`` without gradients."""
         with torch.inference_mode(), self.autocast():
-            return self.actor(obs).float()
+            return _in_blocks(lambda x: self.actor(x).float(), obs)
 
     def target_value(self, next_obs: Tensor) -> Tensor:
         """``Q'(s', mu'(s'))`` of the target networks, ``(R, B, 1)``."""
         with torch.inference_mode(), self.autocast():
-            return self.target_critic(next_obs, self.target_actor(next_obs)).float()
+            return _in_blocks(
+                lambda x: self.target_critic(x, self.target_actor(x)).float(), next_obs
+            )
 
     def critic_step(self, obs: Tensor, action: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
         """One critic step on ``(R, B, D), (R, B, 1), (R, B, 1)``; returns loss, mean Q ``(R,)``."""
@@ -162,17 +164,21 @@ class EnsembleUpdate:
                 self.lr_critic * self._factor,
                 self._fused,
             )
+            u_max: Tensor = actor.action_scale  # type: ignore[assignment]
             grads, objective = self._actor_grads(
                 actor.stacked(),
                 c_layers,
                 actor.input_scale,
-                actor.action_scale,
+                u_max,
                 critic.input_scale,
                 critic.action_input_scale,
                 obs,
             )
             adam_step(
-                self.actor_params, grads, self._adam["actor"], self.lr_actor * self._factor,
+                self.actor_params,
+                grads,
+                self._adam["actor"],
+                self.lr_actor * self._factor,
                 self._fused,
             )
         return torch.stack([loss, objective, q_mean])
@@ -193,3 +199,16 @@ def _adam_state(params: Sequence[Tensor]) -> dict[str, list[Tensor]]:
         "exp_avg_sq": [torch.zeros_like(p) for p in params],
         "step": [torch.zeros((), dtype=torch.float32, device=p.device) for p in params],
     }
+
+
+_BLOCK_ROWS = 512
+"""Rows per member evaluated at once by :meth:`EnsembleUpdate.act`/``target_value``: a
+chunk's thousands of rows in blocks keep the activations in cache (about 2x faster
+for R = 27, 4096 rows; every row's value is computed the same way)."""
+
+
+def _in_blocks(fn: Callable[[Tensor], Tensor], x: Tensor) -> Tensor:
+    """``fn(x)`` for ``x (R, B, D)``, evaluated ``_BLOCK_ROWS`` rows at a time."""
+    if x.shape[1] <= _BLOCK_ROWS:
+        return fn(x)
+    return torch.cat([fn(x[:, i : i + _BLOCK_ROWS]) for i in range(0, x.shape[1], _BLOCK_ROWS)], 1)
