@@ -4,10 +4,10 @@ For R = 1, 5, 15, 35 network pairs (paper sizes 400-300-100 and small 64-64,
 batch 128, state dimension 5) it reports, side by side in one run:
 
 * the stacked ensemble (:class:`v2xplatoon.fhddpg.update.EnsembleUpdate`):
-  pair-updates per second and achieved GFLOP/s; in float32 with the hand-written
-  gradients of :mod:`v2xplatoon.fhddpg.grads` (``--compile``: wrapped in
-  ``torch.compile``), in bf16 through autograd,
-* the same ensemble through autograd and ``torch.optim.Adam`` (float32),
+  pair-updates per second and achieved GFLOP/s, with the hand-written gradients of
+  :mod:`v2xplatoon.fhddpg.grads` (``--compile``: wrapped in ``torch.compile``; bf16:
+  on bf16 working copies of the weights),
+* the same ensemble through autograd and ``torch.optim.Adam`` (bf16: autocast),
 * the same maths as a plain one-network-at-a-time PyTorch loop,
 * stable-baselines3's ``DDPG.train()`` with the same ``net_arch`` (if installed),
 * the fraction of this machine's fp32 (or bf16) matmul peak, measured in the
@@ -285,14 +285,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name in args.dtypes:
             bf16 = name == "bfloat16"
             for r in args.members:
-                case = ensemble_case(r, hidden, bf16, compile=args.compile and not bf16)
+                case = ensemble_case(r, hidden, bf16, compile=args.compile)
                 ens = r / timeit(case, min_time)
                 gflops = ens * flops / 1e9
-                auto = (
-                    r / timeit(ensemble_case(r, hidden, bf16, autograd=True), min_time)
-                    if not bf16
-                    else ens  # bf16 runs through autograd already
-                )
+                auto = r / timeit(ensemble_case(r, hidden, bf16, autograd=True), min_time)
                 plain = (
                     math.nan if args.no_plain else r / timeit(plain_case(r, hidden, bf16), min_time)
                 )

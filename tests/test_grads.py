@@ -100,7 +100,43 @@ def test_autograd_path_where_hand_written_does_not_apply():
     actor, critic = _nets((16, 12), quadratic=True)
     assert not EnsembleUpdate(actor, critic, 1e-3, 1e-2).hand_written
     actor, critic = _nets((16, 12))
-    assert not EnsembleUpdate(actor, critic, 1e-3, 1e-2, bf16=True).hand_written
+    assert not EnsembleUpdate(actor, critic, 1e-3, 1e-2, autograd=True).hand_written
+
+
+def test_bf16_working_copies_follow_float32_training():
+    """bf16 hand-written updates: float32 master weights, bf16 copies refreshed after
+    every Adam step, results close to float32 (bf16 keeps about 3 significant digits)."""
+    actor, critic = _nets((32, 24))
+    low = EnsembleUpdate(copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2, bf16=True)
+    auto = EnsembleUpdate(
+        copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2, bf16=True, autograd=True
+    )
+    full = EnsembleUpdate(copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2)
+    assert low.hand_written and low.actor.layers[0].weight.dtype == torch.float32
+    for step in range(30):
+        obs, action, target = _batch(3, 5, b=128, seed=step)
+        stats = [e.update(obs, action, target) for e in (low, auto, full)]
+    torch.testing.assert_close(stats[0], stats[2], rtol=0.05, atol=0.05)
+    torch.testing.assert_close(stats[1], stats[2], rtol=0.05, atol=0.05)
+    copies = low._low
+    assert copies is not None
+    for w16, w in zip(
+        [t for pair in copies["critic"].layers for t in pair], low.critic_params, strict=True
+    ):
+        assert w16.dtype == torch.bfloat16
+        assert torch.equal(w16, w.detach().to(torch.bfloat16))  # refreshed after the last step
+
+    def drift(engine):  # largest weight difference to the float32 run
+        pairs = zip(
+            engine.critic_params + engine.actor_params,
+            full.critic_params + full.actor_params,
+            strict=True,
+        )
+        return max(float((a - b).detach().abs().max()) for a, b in pairs)
+
+    assert drift(low) < 2.0 * drift(auto) + 1e-3  # about as close as bf16 autocast
+    moved = max((a - b).abs().max() for a, b in zip(low.critic_params, critic.parameters()))
+    assert moved > 1e-2
 
 
 @pytest.mark.slow

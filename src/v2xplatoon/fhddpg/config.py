@@ -94,8 +94,9 @@ class FHDDPGConfig:
     device: str = "cpu"
     """Torch device of the networks: ``"cpu"`` or ``"cuda"``. The simulator stays on CPU."""
     dtype: str = "float32"
-    """``"float32"``, or ``"bfloat16"``: bf16 autocast for the matmuls (weights, Adam
-    state and losses stay float32)."""
+    """``"float32"``, or ``"bfloat16"``: the updates compute on bf16 working copies of the
+    weights (refreshed after every Adam step; the targets under bf16 autocast), while the
+    weights, Adam state and losses stay float32."""
     compile: str = "off"
     """``"on"``: wrap the hand-written float32 gradients (:mod:`.grads`) in
     ``torch.compile`` (fused elementwise work; each run compiles once per process, tens

@@ -12,7 +12,10 @@ wrapped by :func:`torch.compile` unchanged (``FHDDPGConfig.compile``). The resul
 equals autograd's up to float rounding (``tests/test_grads.py``).
 
 Shapes: ``R`` members, ``B`` batch rows, ``D`` padded observation width; layers are
-``[(W (R, in, out), b (R, 1, out)), ...]`` as in :mod:`.networks`.
+``[(W (R, in, out), b (R, 1, out)), ...]`` as in :mod:`.networks`. The functions
+compute in the layers' dtype: given bfloat16 copies of the weights, inputs and scales
+every matmul and elementwise step runs in bf16 (matrix units accumulate in float32),
+while the critic's loss and the returned statistics are float32.
 """
 
 from __future__ import annotations
@@ -105,9 +108,9 @@ def critic_grads(
     x = obs if in_scale is None else obs * in_scale
     a = action if action_scale is None else action * action_scale
     q, inputs = forward_cached(critic, x, a)
-    err = q - target
-    grads, _ = backward(critic, inputs, err * (2.0 / q.shape[1]))
-    return grads, err.square().mean(dim=(1, 2)), q.mean(dim=(1, 2))
+    err = q.float() - target  # the loss in float32 whatever the layers' dtype
+    grads, _ = backward(critic, inputs, (err * (2.0 / q.shape[1])).to(q.dtype))
+    return grads, err.square().mean(dim=(1, 2)), q.float().mean(dim=(1, 2))
 
 
 def actor_grads(
@@ -142,7 +145,7 @@ def actor_grads(
         d_a = d_a * action_scale
     d_pre = d_a * u_max * (1.0 - t * t)
     grads, _ = backward(actor, a_inputs, d_pre)
-    return grads, q.mean(dim=(1, 2))
+    return grads, q.float().mean(dim=(1, 2))
 
 
 def adam_step(

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import copy
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -44,7 +45,11 @@ class EnsembleUpdate:
     ----------
     actor, critic : online networks (trained).
     lr_actor, lr_critic : base Adam learning rates.
-    bf16 : run the matmuls under bfloat16 autocast (weights, Adam and losses stay float32).
+    bf16 : compute in bfloat16: the hand-written update keeps bf16 working copies of the
+        weights (refreshed once after each Adam step) and runs every matmul and
+        elementwise step on them; weights, Adam and losses stay float32. Through
+        autograd (``autograd=True``, the quadratic critic) and for the target networks
+        it is bf16 autocast instead.
     autograd : use autograd and ``torch.optim.Adam`` even where the hand-written
         gradients apply (the reference implementation).
     compile : wrap the hand-written gradients in :func:`torch.compile` (fuses their
@@ -73,7 +78,7 @@ class EnsembleUpdate:
         self.actor_params = list(actor.parameters())
         self.critic_params = list(critic.parameters())
         quadratic = critic.outputs == QUADRATIC_OUTPUTS
-        self.hand_written = not (bf16 or autograd or quadratic)
+        self.hand_written = not (autograd or quadratic)
         """Whether :meth:`update` uses :mod:`.grads` (else autograd)."""
         self._fused = self.actor_params[0].device.type in ("cpu", "cuda")
         self._critic_grads, self._actor_grads = critic_grads, actor_grads
@@ -84,12 +89,22 @@ class EnsembleUpdate:
         self.reset_optimizers()
 
     def reset_optimizers(self) -> None:
-        """Fresh Adam states (every FH-DDPG step starts its own optimisation)."""
+        """Fresh Adam states (every FH-DDPG step starts its own optimisation).
+
+        Call it after writing the online weights from outside (it also refreshes the
+        bf16 working copies).
+        """
         if self.hand_written:
             self._adam = {
                 "actor": _adam_state(self.actor_params),
                 "critic": _adam_state(self.critic_params),
             }
+            self._low: dict[str, _Operands] | None = None
+            if self.bf16:
+                self._low = {
+                    "actor": _low_copies(self.actor),
+                    "critic": _low_copies(self.critic),
+                }
             return
         self.actor_opt = make_adam(self.actor_params, self.lr_actor)
         self.critic_opt = make_adam(self.critic_params, self.lr_critic)
@@ -151,36 +166,37 @@ class EnsembleUpdate:
             loss, q_mean = self.critic_step(obs, action, target)
             objective = self.actor_step(obs)
             return torch.stack([loss, objective, q_mean])
-        actor, critic = self.actor, self.critic
+        low = self._low
+        a = _Operands.of(self.actor) if low is None else low["actor"]
+        c = _Operands.of(self.critic) if low is None else low["critic"]
+        if low is not None:
+            obs, action = obs.to(torch.bfloat16), action.to(torch.bfloat16)
         with torch.no_grad():
-            c_layers = critic.stacked()
             grads, loss, q_mean = self._critic_grads(
-                c_layers, critic.input_scale, critic.action_input_scale, obs, action, target
+                c.layers, c.in_scale, c.action_scale, obs, action, target
             )
             adam_step(
                 self.critic_params,
-                grads,
+                [g.float() for g in grads],
                 self._adam["critic"],
                 self.lr_critic * self._factor,
                 self._fused,
             )
-            u_max: Tensor = actor.action_scale  # type: ignore[assignment]
+            if low is not None:
+                c.refresh(self.critic_params)
+            assert a.action_scale is not None
             grads, objective = self._actor_grads(
-                actor.stacked(),
-                c_layers,
-                actor.input_scale,
-                u_max,
-                critic.input_scale,
-                critic.action_input_scale,
-                obs,
+                a.layers, c.layers, a.in_scale, a.action_scale, c.in_scale, c.action_scale, obs
             )
             adam_step(
                 self.actor_params,
-                grads,
+                [g.float() for g in grads],
                 self._adam["actor"],
                 self.lr_actor * self._factor,
                 self._fused,
             )
+            if low is not None:
+                a.refresh(self.actor_params)
         return torch.stack([loss, objective, q_mean])
 
     @torch.no_grad()
@@ -212,3 +228,38 @@ def _in_blocks(fn: Callable[[Tensor], Tensor], x: Tensor) -> Tensor:
     if x.shape[1] <= _BLOCK_ROWS:
         return fn(x)
     return torch.cat([fn(x[:, i : i + _BLOCK_ROWS]) for i in range(0, x.shape[1], _BLOCK_ROWS)], 1)
+
+
+@dataclass(frozen=True)
+class _Operands:
+    """What the hand-written gradients of one network need: its layers and input factors
+    (for an actor ``action_scale`` is ``u_max``, for a critic the action's factor)."""
+
+    layers: list[tuple[Tensor, Tensor]]
+    in_scale: Tensor | None
+    action_scale: Tensor | None
+
+    @staticmethod
+    def of(net: EnsembleActor | EnsembleCritic) -> _Operands:
+        """The network's own float32 parameters and factors."""
+        if isinstance(net, EnsembleActor):
+            u_max: Tensor = net.action_scale  # type: ignore[assignment]
+            return _Operands(net.stacked(), net.input_scale, u_max)
+        return _Operands(net.stacked(), net.input_scale, net.action_input_scale)
+
+    def refresh(self, params: Sequence[Tensor]) -> None:
+        """Copy (and round) the float32 ``params`` into these working copies."""
+        flat = [t for pair in self.layers for t in pair]
+        for low, p in zip(flat, params, strict=True):
+            low.copy_(p)
+
+
+def _low_copies(net: EnsembleActor | EnsembleCritic) -> _Operands:
+    """bfloat16 working copies of a network's parameters and input factors."""
+    ops = _Operands.of(net)
+
+    def low(t: Tensor | None) -> Tensor | None:
+        return None if t is None else t.detach().to(torch.bfloat16)
+
+    layers = [(w.detach().to(torch.bfloat16), b.detach().to(torch.bfloat16)) for w, b in ops.layers]
+    return _Operands(layers, low(ops.in_scale), low(ops.action_scale))
