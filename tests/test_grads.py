@@ -135,7 +135,8 @@ def test_bf16_working_copies_follow_float32_training():
         return max(float((a - b).detach().abs().max()) for a, b in pairs)
 
     assert drift(low) < 2.0 * drift(auto) + 1e-3  # about as close as bf16 autocast
-    moved = max((a - b).abs().max() for a, b in zip(low.critic_params, critic.parameters()))
+    pairs = zip(low.critic_params, critic.parameters(), strict=True)
+    moved = max(float((a - b).detach().abs().max()) for a, b in pairs)
     assert moved > 1e-2
 
 
