@@ -175,29 +175,24 @@ class EnsembleUpdate:
             grads, loss, q_mean = self._critic_grads(
                 c.layers, c.in_scale, c.action_scale, obs, action, target
             )
-            adam_step(
-                self.critic_params,
-                [g.float() for g in grads],
-                self._adam["critic"],
-                self.lr_critic * self._factor,
-                self._fused,
-            )
-            if low is not None:
-                c.refresh(self.critic_params)
+            self._apply("critic", grads, c)
             assert a.action_scale is not None
             grads, objective = self._actor_grads(
                 a.layers, c.layers, a.in_scale, a.action_scale, c.in_scale, c.action_scale, obs
             )
-            adam_step(
-                self.actor_params,
-                [g.float() for g in grads],
-                self._adam["actor"],
-                self.lr_actor * self._factor,
-                self._fused,
-            )
-            if low is not None:
-                a.refresh(self.actor_params)
+            self._apply("actor", grads, a)
         return torch.stack([loss, objective, q_mean])
+
+    def _apply(self, kind: str, grads: Sequence[Tensor], operands: _Operands) -> None:
+        """Adam on network ``kind`` ("actor"/"critic") with float32 ``grads``, then refresh
+        its bf16 working copies ``operands`` (when computing in bf16)."""
+        params = self.actor_params if kind == "actor" else self.critic_params
+        lr = self.lr_actor if kind == "actor" else self.lr_critic
+        adam_step(
+            params, [g.float() for g in grads], self._adam[kind], lr * self._factor, self._fused
+        )
+        if self._low is not None:
+            operands.refresh(params)
 
     @torch.no_grad()
     def soft_update(self, tau: float) -> None:
