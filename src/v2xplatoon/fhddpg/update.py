@@ -6,11 +6,11 @@ sum of the members' mean losses, so each member's gradient is that of its own
 loss and (Adam being elementwise) every member receives exactly the update it
 would get alone. The trainer, the DDPG baseline and the benchmark share it.
 
-Two implementations of the same update: for float32 and the Table 2 critic the
-gradients are written out (:mod:`.grads`, optionally :func:`torch.compile`-d) and
-Adam is PyTorch's functional kernel; bf16 autocast and the quadratic critic go
-through autograd and ``torch.optim.Adam`` (``autograd=True`` forces that path; the
-tests compare the two).
+Two implementations of the same update: for the Table 2 critic the gradients are
+written out (:mod:`.grads`, optionally :func:`torch.compile`-d; in bf16 on working
+copies of the weights) and Adam is PyTorch's functional kernel; the quadratic
+critic goes through autograd and ``torch.optim.Adam`` (bf16: autocast), and
+``autograd=True`` forces that path (the tests compare the two).
 """
 
 from __future__ import annotations
