@@ -41,8 +41,7 @@ def run_stages(
 
 def steps_total(spec: TrainSpec) -> int:
     """Steps a run trains: ``K - 1`` per backward pass (two with ``start_states="rollout"``)."""
-    passes = 2 if spec.fhddpg_config().start_states == "rollout" else 1
-    return passes * (spec.platoon_params().horizon - 1)
+    return spec.fhddpg_config().passes * (spec.platoon_params().horizon - 1)
 
 
 def collect_returns(run_dirs: list[Path]) -> dict[str, np.ndarray]:

@@ -102,8 +102,8 @@ class FHDDPGConfig:
     ``torch.compile`` (fused elementwise work; each run compiles once per process, tens
     of seconds, and needs a C++ compiler on CPU); ``"auto"``: only for ensembles of
     ``COMPILE_MIN_MEMBERS`` (15) or more, where it pays (README "Performance");
-    ``"off"``. Same results up to float rounding. Ignored for bf16 and the quadratic
-    critic."""
+    ``"off"``. Same results up to float rounding. Ignored for the quadratic critic
+    (autograd)."""
     target_norm: str = "none"
     """Critic-target normalisation per step (beyond the paper, docs/fhddpg.md §14).
     ``"none"``: the critic regresses the targets y. ``"std"``: before step k trains,
@@ -174,6 +174,11 @@ class FHDDPGConfig:
                 )
         if not isinstance(self.box, StartBox):
             raise ValueError(f"FHDDPGConfig.box: must be a StartBox, got {type(self.box).__name__}")
+
+    @property
+    def passes(self) -> int:
+        """Backward passes of a run: 2 with ``start_states="rollout"``, else 1."""
+        return 2 if self.start_states == "rollout" else 1
 
     def replace(self, **changes: Any) -> FHDDPGConfig:
         """A validated copy with ``changes`` applied (unknown keys rejected)."""

@@ -26,35 +26,11 @@ import torch
 from torch import Tensor
 from torch.optim.adam import adam
 
-__all__ = ["forward_cached", "backward", "critic_grads", "actor_grads", "adam_step"]
+from v2xplatoon.fhddpg.networks import mlp_forward
+
+__all__ = ["backward", "critic_grads", "actor_grads", "adam_step"]
 
 Layers = Sequence[tuple[Tensor, Tensor]]
-
-
-def _affine(w: Tensor, b: Tensor, h: Tensor) -> Tensor:
-    """``h W + b``; a one-column output as mul-sum (as :mod:`.networks` does)."""
-    if w.shape[-1] == 1:
-        return (h * w.transpose(-1, -2)).sum(dim=-1, keepdim=True) + b
-    return torch.baddbmm(b, h, w)
-
-
-def forward_cached(layers: Layers, x: Tensor, extra: Tensor | None) -> tuple[Tensor, list[Tensor]]:
-    """The relu MLP of :mod:`.networks` on ``x (R, B, in)``; ``extra`` joins layer 1.
-
-    Returns the output layer's pre-activation ``(R, B, out)`` and every layer's input
-    (``inputs[i]``; for ``i >= 1`` the previous layer's relu output, with ``extra``
-    appended at layer 1), which :func:`backward` needs.
-    """
-    inputs, h = [], x
-    last = len(layers) - 1
-    for i, (w, b) in enumerate(layers):
-        if i == 1 and extra is not None:
-            h = torch.cat([h, extra], dim=-1)
-        inputs.append(h)
-        h = _affine(w, b, h)
-        if i < last:
-            h = torch.relu(h)
-    return h, inputs
 
 
 def backward(
@@ -65,6 +41,7 @@ def backward(
     Returns the weight gradients ``[gW_0, gb_0, gW_1, ...]`` of layers ``down_to..`` (empty
     with ``weights=False``) and, for ``down_to >= 1``, the gradient with respect to
     ``inputs[down_to]`` (``None`` for ``down_to = 0``: the observations need none).
+    ``inputs`` are :func:`.networks.mlp_forward`'s.
     """
     grads: list[Tensor] = []
     d = d_out
@@ -107,7 +84,7 @@ def critic_grads(
     """
     x = obs if in_scale is None else obs * in_scale
     a = action if action_scale is None else action * action_scale
-    q, inputs = forward_cached(critic, x, a)
+    q, inputs = mlp_forward(critic, x, a)
     err = q.float() - target  # the loss in float32 whatever the layers' dtype
     grads, _ = backward(critic, inputs, (err * (2.0 / q.shape[1])).to(q.dtype))
     return grads, err.square().mean(dim=(1, 2)), q.float().mean(dim=(1, 2))
@@ -129,12 +106,12 @@ def actor_grads(
     Returns the actor's gradients and the objective ``mean_B Q(s, mu(s))`` ``(R,)``.
     """
     xa = obs if actor_in_scale is None else obs * actor_in_scale
-    pre, a_inputs = forward_cached(actor, xa, None)
+    pre, a_inputs = mlp_forward(actor, xa, None)
     t = torch.tanh(pre)
     mu = t * u_max
     xc = obs if critic_in_scale is None else obs * critic_in_scale
     a = mu if action_scale is None else mu * action_scale
-    q, c_inputs = forward_cached(critic, xc, a)
+    q, c_inputs = mlp_forward(critic, xc, a)
     d_q = torch.full_like(q, -1.0 / q.shape[1])
     _, d_out1 = backward(critic, c_inputs, d_q, weights=False, down_to=2)  # at layer 1's output
     assert d_out1 is not None

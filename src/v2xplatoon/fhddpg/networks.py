@@ -30,6 +30,7 @@ __all__ = [
     "Layers",
     "draw_mlp",
     "draw_initial",
+    "mlp_forward",
     "actor_forward",
     "critic_forward",
     "FINAL_INIT",
@@ -75,20 +76,34 @@ def draw_mlp(generator: torch.Generator, fan_ins: Sequence[int], widths: Sequenc
     return layers
 
 
-def _relu_mlp(layers: Sequence[tuple[Tensor, Tensor]], x: Tensor, extra: Tensor | None) -> Tensor:
-    """Shared trunk: relu after every layer but the last; ``extra`` joins at layer 1."""
-    h = x
+def mlp_forward(
+    layers: Sequence[tuple[Tensor, Tensor]], x: Tensor, extra: Tensor | None
+) -> tuple[Tensor, list[Tensor]]:
+    """Shared trunk on ``x (R, B, in)``: relu after every layer but the last; ``extra``
+    joins at layer 1.
+
+    Returns the output layer's pre-activation ``(R, B, out)`` and every layer's input
+    (``inputs[i]``: for ``i >= 1`` the previous layer's relu output, with ``extra``
+    appended at layer 1), which the hand-written gradients (:mod:`.grads`) need.
+    """
+    inputs, h = [], x
     last = len(layers) - 1
     for i, (w, b) in enumerate(layers):
         if i == 1 and extra is not None:
             h = torch.cat([h, extra], dim=-1)
+        inputs.append(h)
         if w.shape[-1] == 1:  # an output unit: mul-sum beats a 1-column bmm by ~3x on CPU
             h = (h * w.transpose(-1, -2)).sum(dim=-1, keepdim=True) + b
         else:
             h = torch.baddbmm(b, h, w)
         if i < last:
             h = torch.relu(h)
-    return h
+    return h, inputs
+
+
+def _relu_mlp(layers: Sequence[tuple[Tensor, Tensor]], x: Tensor, extra: Tensor | None) -> Tensor:
+    """:func:`mlp_forward`'s output only."""
+    return mlp_forward(layers, x, extra)[0]
 
 
 def actor_forward(

@@ -130,7 +130,7 @@ class FHDDPGTrainer:
     @property
     def passes(self) -> int:
         """Backward passes of the run: 2 with ``start_states="rollout"``, else 1."""
-        return 2 if self.config.start_states == "rollout" else 1
+        return self.config.passes
 
     @property
     def second_pass(self) -> bool:
