@@ -123,6 +123,10 @@ class FHDDPGConfig:
     rollout_widen: float = 1.0
     """Half-width of pass 2's box in units of sqrt(3) x the recorded std (1 = a uniform
     box with the recorded std). ``start_states="rollout"`` only. >= 0."""
+    rollout_mix: float = 0.0
+    """Fraction of pass 2's start states still drawn from ``box`` (pass 1's), so every step
+    keeps meeting the paper's initial errors and states far from the roll-outs.
+    ``start_states="rollout"`` only. In [0, 1]."""
     rollout_episodes: int = 1024
     """Roll-outs of the pass-1 policy recorded per member between the passes. >= 2."""
     rollout_pass_episodes: int = 0
@@ -144,6 +148,10 @@ class FHDDPGConfig:
         if not (_is_real(self.rollout_widen) and self.rollout_widen >= 0.0):
             raise ValueError(
                 f"FHDDPGConfig.rollout_widen: must be >= 0, got {self.rollout_widen!r}"
+            )
+        if not (_is_real(self.rollout_mix) and 0.0 <= self.rollout_mix <= 1.0):
+            raise ValueError(
+                f"FHDDPGConfig.rollout_mix: must be in [0, 1], got {self.rollout_mix!r}"
             )
         for name in ("actor_hidden", "critic_hidden"):
             widths = getattr(self, name)

@@ -8,8 +8,11 @@ Pooled over steps and roll-outs, their per-column mean and std give pass 2's
 box: uniform in ``mean +- widen * sqrt(3) * std`` (``widen = 1``: a uniform box
 with the recorded std). The controlled vehicle's acc stays uniform over the
 training box's range, so the consequences of every action are still explored;
-the other vehicles' acc are clipped to ``[acc_min, acc_max]``. Only the
-simulator and the member's own policy are used: the learner stays model-free.
+the other vehicles' acc are clipped to ``[acc_min, acc_max]``. A fraction ``mix`` of
+the start states still comes from pass 1's box: the roll-outs' box misses the paper's
+initial errors (a test episode's first steps) and every state a policy drifts to
+from there, and without such states a policy has never learnt to recover from them.
+Only the simulator and the member's own policy are used: the learner stays model-free.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from numpy.typing import NDArray
 
 from v2xplatoon.sim import dynamics, rollout
 from v2xplatoon.sim.rollout import Controller
-from v2xplatoon.sim.state import SimState
+from v2xplatoon.sim.state import SimState, map_arrays
 from v2xplatoon.sim.task import StartBox, VehicleTask
 
 __all__ = ["RolloutBox", "record_states", "record_box"]
@@ -38,17 +41,34 @@ class RolloutBox:
     """``(3, N)`` centre of each quantity and vehicle."""
     half_width: Array
     """``(3, N)`` half-width of each quantity and vehicle (>= 0)."""
+    mix: float = 0.0
+    """Fraction of the start states drawn from pass 1's box instead, in [0, 1]."""
 
     @classmethod
-    def of(cls, recorded: Array, widen: float) -> RolloutBox:
+    def of(cls, recorded: Array, widen: float, mix: float = 0.0) -> RolloutBox:
         """The box of recorded states ``(3, K, M, N)`` pooled over steps and roll-outs."""
         centre = recorded.mean(axis=(1, 2))
-        return cls(centre, widen * math.sqrt(3.0) * recorded.std(axis=(1, 2)))
+        return cls(centre, widen * math.sqrt(3.0) * recorded.std(axis=(1, 2)), mix)
 
     def sample(
         self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox
     ) -> SimState:
-        """``batch`` start states of ``task``; the controlled acc uniform over ``box.acc``."""
+        """``batch`` start states of ``task``; the controlled acc uniform over ``box.acc``.
+
+        With ``mix > 0`` each row comes from pass 1's ``box`` with probability ``mix``
+        (both candidates are drawn for every row, then one is picked: a fixed number of
+        draws per call).
+        """
+        state = self._sample_box(task, rng, batch, box)
+        if self.mix <= 0.0:
+            return state
+        wide = task.sample_start(rng, batch, box)
+        pick = rng.random(batch) < self.mix
+        return map_arrays(lambda a, b: np.where(_rows(pick, a.ndim), b, a), state, wide)
+
+    def _sample_box(
+        self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox
+    ) -> SimState:
         p = task.params
         e_p, e_v, acc = (
             rng.uniform(c - h, c + h, size=(batch, c.shape[0]))
@@ -59,6 +79,11 @@ class RolloutBox:
         acc = np.clip(acc, p.acc_min, p.acc_max)
         state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
         return task.with_channel(state, rng, box)  # held messages drawn as in the box sweep
+
+
+def _rows(pick: NDArray[np.bool_], ndim: int) -> NDArray[np.bool_]:
+    """``pick (B,)`` shaped to broadcast against a leaf ``(B, ...)`` of ``ndim`` axes."""
+    return pick.reshape(-1, *([1] * (ndim - 1)))
 
 
 def record_states(
@@ -82,7 +107,12 @@ def record_states(
 
 
 def record_box(
-    task: VehicleTask, policy: Controller, rng: np.random.Generator, episodes: int, widen: float
+    task: VehicleTask,
+    policy: Controller,
+    rng: np.random.Generator,
+    episodes: int,
+    widen: float,
+    mix: float = 0.0,
 ) -> RolloutBox:
     """Pass 2's box from ``episodes`` roll-outs of ``policy`` (:func:`record_states`)."""
-    return RolloutBox.of(record_states(task, policy, rng, episodes), widen)
+    return RolloutBox.of(record_states(task, policy, rng, episodes), widen, mix)

@@ -172,6 +172,7 @@ class FHDDPGTrainer:
                 rollout_rng(int(m.seed)),
                 cfg.rollout_episodes,
                 cfg.rollout_widen,
+                cfg.rollout_mix,
             )
             for i, m in enumerate(self.members)
         ]
