@@ -87,8 +87,8 @@ def test_pass_two_start_states_and_roll_outs_carry_the_channel(monkeypatch):
     seen = []
     sample = starts.RolloutBox.sample
 
-    def spy(self, task, rng, batch, box):
-        state = sample(self, task, rng, batch, box)
+    def spy(self, task, rng, batch, box, k=0):
+        state = sample(self, task, rng, batch, box, k)
         seen.append(state)
         return state
 

@@ -280,15 +280,17 @@ def test_platoon_smoke_end_to_end_and_value_of_information(platoon_smoke):
     assert names[:7] == ["P4", "PF2", "PLF", "TPF", "TPLF", "P5", "P6"]
     assert "LQR (P4), trained predecessors" in names
     runs = {p.name for p in (platoon_smoke / "runs").iterdir()} - {"chain"}
-    assert runs == {f"vehicle{j}_P4" for j in range(1, 6)} | {"vehicle4_others", "vehicle4_linear"}
+    others = {"vehicle4_PF2-PLF-TPF", "vehicle4_TPLF-P5", "vehicle4_P6"}
+    assert runs == {f"vehicle{j}_P4" for j in range(1, 6)} | others | {"vehicle4_linear", "chain5"}
     assert (platoon_smoke / "runs" / "chain" / "job.json").exists()
+    assert (platoon_smoke / "runs" / "chain5" / "job.json").exists()
     with (platoon_smoke / "followers.csv").open() as fh:
         assert [int(r["vehicle"]) for r in csv.DictReader(fh)] == [1, 2, 3, 4, 5]
     with (platoon_smoke / "linear.csv").open() as fh:
         linear = {r["ssdp"]: r for r in csv.DictReader(fh)}
     assert set(linear) == {"P4", "PF2", "PLF", "TPF", "TPLF", "P5", "P6", "P5-P4"}
     assert float(linear["P4"]["worst_ratio"]) >= 1.0 - 1e-9  # nothing beats the optimum
-    for stage in runs:  # a platoon stage writes no two-vehicle figure data
+    for stage in runs - {"chain5"}:  # a platoon stage writes no two-vehicle figure data
         files = {p.name for p in (platoon_smoke / "runs" / stage).iterdir()}
         assert files == RUN_FILES | {"job.json"}, stage
     with (platoon_smoke / "fig7_kl.csv").open() as fh:

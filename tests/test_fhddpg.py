@@ -22,7 +22,7 @@ from v2xplatoon.fhddpg.networks import (
 )
 from v2xplatoon.fhddpg.noise import OUNoise
 from v2xplatoon.fhddpg.sampling import Sampler
-from v2xplatoon.fhddpg.starts import record_states
+from v2xplatoon.fhddpg.starts import RolloutBox, record_states
 from v2xplatoon.sim import params as params_mod
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.rollout import Controller, rollout
@@ -345,6 +345,28 @@ def test_target_norm_scale_is_the_targets_std_and_values_are_true(tmp_path) -> N
     obs = np.random.default_rng(0).normal(size=(4, policy.obs_dim))
     a = np.zeros(4)
     assert np.array_equal(loaded.critic_value(0, obs, a), policy.critic_value(0, obs, a))
+
+
+def test_rollout_mix_draws_that_fraction_of_start_states_from_pass_ones_box() -> None:
+    task = _task("P3")
+    box = StartBox(spacing_error=(-2.0, 2.0), speed_error=(-1.5, 1.5))
+    centre = np.zeros((3, 2))
+    half = np.full((3, 2), 0.1)
+    n = 4000
+
+    def draw(mix: float) -> np.ndarray:
+        rb = RolloutBox(centre, half, mix)
+        return rb.sample(task, np.random.default_rng(7), n, box).vehicles.spacing_error[:, 1]
+
+    narrow = draw(0.0)
+    assert np.abs(narrow).max() <= 0.1
+    wide = np.abs(draw(1.0))
+    assert wide.max() > 1.9 and wide.max() <= 2.0
+    mixed = np.abs(draw(0.25))
+    outside = float((mixed > 0.1).mean())  # box rows fall outside the narrow box w.p. 0.95
+    assert abs(outside - 0.25 * 0.95) < 0.03, outside
+    with pytest.raises(ValueError, match="rollout_mix"):
+        FHDDPGConfig.from_dict({**TINY, "rollout_mix": 1.5})
 
 
 def test_pass_two_starts_from_the_box_of_the_members_own_roll_outs(monkeypatch) -> None:

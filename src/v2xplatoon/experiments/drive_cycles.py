@@ -92,7 +92,7 @@ def _train_platoon(
     """Train vehicles 1..5 on P4 with the platoon preset (chain runs 1-5 of reproduce platoon)."""
     cfg = preset("platoon", preset_name)
     root = out / "platoon"
-    chain = plan(root, cfg["spec"]).chain[: len(FOLLOWERS)]
+    chain = plan(root, cfg["spec"]).chain
     run_stages([[j] for j in chain], "platoon FH-DDPG (vehicles 1-5, P4)", backend, workers, quiet)
     return root
 

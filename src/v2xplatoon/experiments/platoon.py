@@ -3,12 +3,11 @@
 Training protocol (docs/experiments.md §2): a chain of resumable runs, seed ``s`` of every
 vehicle trained behind seed ``s`` of its predecessors,
 
-1. vehicles 1, 2, 3 under P4, in order, each with its trained predecessors;
-2. vehicle 4 under P4, then vehicle 5 under P4 (P6 observes it);
-3. vehicle 4 under PF2, PLF, TPF, TPLF, P5 and P6 as one ensemble;
-
-and beside the chain, independent of it, vehicle 4 under all seven SSDPs in the linear
-platoon.
+1. vehicles 1, 2, 3, 4 under P4, in order, each behind its trained predecessors; beside
+   this chain, independent of it, vehicle 4 under all seven SSDPs in the linear platoon;
+2. then, in parallel: vehicle 4 under PF2, PLF, TPF and under TPLF, P5 behind trained
+   vehicles 1-3 (vehicle 5, which these SSDPs never see, on clipped LQR), and the chain
+   vehicle 5 under P4, then vehicle 4 under P6 (which observes vehicle 5).
 
 Vehicle 4's members are evaluated on one common test set. References on the
 same test set: clipped LQR(P4) for vehicle 4 behind the *trained* predecessors
@@ -54,15 +53,31 @@ __all__ = ["reproduce_platoon", "plan", "Plan", "write_platoon_results"]
 FOLLOWERS = (1, 2, 3, 4, 5)
 """The followers trained under P4 in the chain."""
 
+OTHER_GROUPS = (("PF2", "PLF", "TPF"), ("TPLF", "P5"), ("P6",))
+"""Vehicle 4's other SSDPs, one ensemble (run folder) per group; only the last observes
+vehicle 5. Two groups that need only vehicles 1-3 let stage 2 use both cores."""
+
 
 class Plan(NamedTuple):
     """The training runs of the reproduction."""
 
     chain: list[Job]
-    """Vehicles 1..5 under P4, then vehicle 4's other SSDPs: each behind its trained
-    predecessors, so they run in this order."""
+    """Vehicles 1..5 under P4, each behind its trained predecessors (in this order)."""
+    others: list[Job]
+    """Vehicle 4 under the other SSDPs (:data:`OTHER_GROUPS`); the last one, P6, runs
+    behind trained vehicle 5 too."""
     linear: Job
     """Vehicle 4 under every SSDP behind clipped-LQR(P4) followers (independent)."""
+
+    def stages(self, out: Path) -> list[list[Job]]:
+        """The schedule: ``[[chain 1-4, linear], [others..., chain 5 -> P6]]``.
+
+        Within a stage the larger jobs come first, so a two-worker pool stays busy.
+        """
+        first = chain_job("platoon chain", self.chain[:4], str(run_dir(out, "chain")))
+        last = [self.chain[4], self.others[-1]]
+        second = chain_job("platoon chain 5", last, str(run_dir(out, "chain5")))
+        return [[first, self.linear], [self.others[0], second, *self.others[1:-1]]]
 
 
 def plan(out: Path, base: Mapping[str, Any]) -> Plan:
@@ -82,10 +97,12 @@ def plan(out: Path, base: Mapping[str, Any]) -> Plan:
         return train_job(name, spec, run_dir(out, name))
 
     folder = {j: str(run_dir(out, vehicle_run_name(j))) for j in FOLLOWERS}
-    others = [s for s in VEHICLE4_SSDPS if s != "P4"]
     chain = [job(j, ["P4"], {i: folder[i] for i in range(1, j)}) for j in FOLLOWERS]
-    chain.append(job(4, others, {j: folder[j] for j in (1, 2, 3, 5)}, what="others"))
-    return Plan(chain, job(4, list(VEHICLE4_SSDPS), {}, what="linear"))
+    others = []
+    for group in OTHER_GROUPS:
+        seen = (1, 2, 3, 5) if "P6" in group else (1, 2, 3)
+        others.append(job(4, list(group), {j: folder[j] for j in seen}, "-".join(group)))
+    return Plan(chain, others, job(4, list(VEHICLE4_SSDPS), {}, what="linear"))
 
 
 def reproduce_platoon(
@@ -98,16 +115,14 @@ def reproduce_platoon(
 ) -> dict[str, Any]:
     """Run every training run (resuming finished ones), then write Table 6.
 
-    The chain of trained vehicles and the linear-platoon run are two jobs of one
-    pool, so they share the cores. ``overrides`` replace FHDDPGConfig fields of the
-    preset (e.g. ``dtype``).
+    The jobs of each stage (:meth:`Plan.stages`) share the pool's cores. ``overrides``
+    replace FHDDPGConfig fields of the preset (e.g. ``dtype``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = preset("platoon", preset_name, overrides)
     runs = plan(out, cfg["spec"])
-    chain = chain_job("platoon chain", runs.chain, str(run_dir(out, "chain")))
-    run_stages([[chain, runs.linear]], "platoon FH-DDPG", backend, workers, quiet)
+    run_stages(runs.stages(out), "platoon FH-DDPG", backend, workers, quiet)
     return write_platoon_results(out, runs, preset_name)
 
 
@@ -129,7 +144,7 @@ def _lqr_behind_trained(spec: TrainSpec) -> np.ndarray:
 def _follower_rows(runs: Plan) -> list[dict[str, Any]]:
     """Every P4 follower of the chain against clipped LQR(P4) behind the same predecessors."""
     out = []
-    for job in runs.chain[: len(FOLLOWERS)]:
+    for job in runs.chain:
         spec = TrainSpec.from_dict(job.spec)
         drl = collect_returns([Path(job.out_dir)])["P4"].mean(axis=1)
         ref = _lqr_behind_trained(spec).mean(axis=1)
@@ -188,10 +203,10 @@ def _write_linear(out: Path, job: Job, preset_name: str) -> None:
 
 def write_platoon_results(out: Path, runs: Plan, preset_name: str) -> dict[str, Any]:
     """Table 6 (md + csv), the followers' and the linear platoon's tables from finished runs."""
-    v4_dirs = [Path(runs.chain[3].out_dir), Path(runs.chain[-1].out_dir)]
-    for job in [*runs.chain, runs.linear]:
+    v4_dirs = [Path(j.out_dir) for j in (runs.chain[3], *runs.others)]
+    for job in [*runs.chain, *runs.others, runs.linear]:
         load_policies(Path(job.out_dir))  # clear error if a run is unfinished
-    spec = TrainSpec.from_dict(runs.chain[-1].spec)
+    spec = TrainSpec.from_dict(runs.others[-1].spec)  # behind trained vehicles 1-3 and 5
     followers = _follower_rows(runs)
     atomic_write_text(out / "followers.md", _followers_markdown(followers))
     write_csv(out / "followers.csv", followers, list(followers[0]))

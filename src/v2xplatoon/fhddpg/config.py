@@ -40,6 +40,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "dtype": ("float32", "bfloat16"),
     "target_norm": ("none", "std"),
     "start_states": ("box", "rollout"),
+    "rollout_centre": ("pooled", "step"),
     "critic_form": ("mlp", "quadratic"),
     "compile": ("off", "on", "auto"),
 }
@@ -123,6 +124,10 @@ class FHDDPGConfig:
     rollout_widen: float = 1.0
     """Half-width of pass 2's box in units of sqrt(3) x the recorded std (1 = a uniform
     box with the recorded std). ``start_states="rollout"`` only. >= 0."""
+    rollout_centre: str = "pooled"
+    """Pass 2's box: ``"pooled"``, one box from the roll-outs' states pooled over all
+    steps; ``"step"``, one box per step centred on the roll-outs' mean at that step (the
+    pooled spread as the floor of its width). ``start_states="rollout"`` only."""
     rollout_mix: float = 0.0
     """Fraction of pass 2's start states still drawn from ``box`` (pass 1's), so every step
     keeps meeting the paper's initial errors and states far from the roll-outs.

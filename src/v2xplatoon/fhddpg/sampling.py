@@ -166,7 +166,7 @@ class Sampler:
             if self.start_boxes is None:
                 starts.append(task.sample_start(rng, n * per_ep, cfg.box))
             else:
-                starts.append(self.start_boxes[i].sample(task, rng, n * per_ep, cfg.box))
+                starts.append(self.start_boxes[i].sample(task, rng, n * per_ep, cfg.box, k))
             lead[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
             lead_next[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
             if cfg.exploration == "uniform":

@@ -38,28 +38,40 @@ class RolloutBox:
     """Uniform start-state box per vehicle, rows ``e_p`` [m], ``e_v`` [m/s], ``acc`` [m/s^2]."""
 
     centre: Array
-    """``(3, N)`` centre of each quantity and vehicle."""
+    """``(3, N)`` centre of each quantity and vehicle, or ``(K, 3, N)`` one per step."""
     half_width: Array
-    """``(3, N)`` half-width of each quantity and vehicle (>= 0)."""
+    """Half-width (>= 0), shaped as ``centre``."""
     mix: float = 0.0
     """Fraction of the start states drawn from pass 1's box instead, in [0, 1]."""
 
     @classmethod
-    def of(cls, recorded: Array, widen: float, mix: float = 0.0) -> RolloutBox:
-        """The box of recorded states ``(3, K, M, N)`` pooled over steps and roll-outs."""
-        centre = recorded.mean(axis=(1, 2))
-        return cls(centre, widen * math.sqrt(3.0) * recorded.std(axis=(1, 2)), mix)
+    def of(
+        cls, recorded: Array, widen: float, mix: float = 0.0, centre: str = "pooled"
+    ) -> RolloutBox:
+        """The box of recorded states ``(3, K, M, N)``.
+
+        ``centre="pooled"``: one box, mean and std pooled over steps and roll-outs.
+        ``"step"``: one box per step ``k``, centred on the roll-outs' mean at step ``k``,
+        half-width ``widen * sqrt(3) * max(std at k, pooled std)`` (the pooled spread is a
+        floor: a step's own spread is zero where every roll-out starts alike).
+        """
+        pooled = recorded.std(axis=(1, 2))
+        if centre == "pooled":
+            return cls(recorded.mean(axis=(1, 2)), widen * math.sqrt(3.0) * pooled, mix)
+        mean_k = recorded.mean(axis=2).transpose(1, 0, 2)  # (K, 3, N)
+        std_k = np.maximum(recorded.std(axis=2).transpose(1, 0, 2), pooled)
+        return cls(mean_k, widen * math.sqrt(3.0) * std_k, mix)
 
     def sample(
-        self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox
+        self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int = 0
     ) -> SimState:
-        """``batch`` start states of ``task``; the controlled acc uniform over ``box.acc``.
+        """``batch`` start states of step ``k``; the controlled acc uniform over ``box.acc``.
 
         With ``mix > 0`` each row comes from pass 1's ``box`` with probability ``mix``
         (both candidates are drawn for every row, then one is picked: a fixed number of
         draws per call).
         """
-        state = self._sample_box(task, rng, batch, box)
+        state = self._sample_box(task, rng, batch, box, k)
         if self.mix <= 0.0:
             return state
         wide = task.sample_start(rng, batch, box)
@@ -67,12 +79,20 @@ class RolloutBox:
         return map_arrays(lambda a, b: np.where(_rows(pick, a.ndim), b, a), state, wide)
 
     def _sample_box(
-        self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox
+        self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int
     ) -> SimState:
         p = task.params
+        centre, half = (
+            (self.centre, self.half_width)
+            if self.centre.ndim == 2
+            else (
+                self.centre[k],
+                self.half_width[k],
+            )
+        )
         e_p, e_v, acc = (
             rng.uniform(c - h, c + h, size=(batch, c.shape[0]))
-            for c, h in zip(self.centre, self.half_width, strict=True)
+            for c, h in zip(centre, half, strict=True)
         )
         own = box.acc if box.acc is not None else (p.acc_min, p.acc_max)
         acc[:, task.vehicle] = rng.uniform(*own, size=batch)
@@ -113,6 +133,7 @@ def record_box(
     episodes: int,
     widen: float,
     mix: float = 0.0,
+    centre: str = "pooled",
 ) -> RolloutBox:
     """Pass 2's box from ``episodes`` roll-outs of ``policy`` (:func:`record_states`)."""
-    return RolloutBox.of(record_states(task, policy, rng, episodes), widen, mix)
+    return RolloutBox.of(record_states(task, policy, rng, episodes), widen, mix, centre)

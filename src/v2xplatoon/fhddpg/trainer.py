@@ -173,6 +173,7 @@ class FHDDPGTrainer:
                 cfg.rollout_episodes,
                 cfg.rollout_widen,
                 cfg.rollout_mix,
+                cfg.rollout_centre,
             )
             for i, m in enumerate(self.members)
         ]

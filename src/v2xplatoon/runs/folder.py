@@ -21,8 +21,8 @@ the run folders under ``runs/``::
     runs/P1-P2-P3_seeds0-1-2-3-4   a two-vehicle FH-DDPG ensemble (one per preset group)
     runs/ddpg                      the two-vehicle DDPG baseline
     runs/vehicle{j}_P4             platoon chain 1-5: follower j under P4
-    runs/vehicle4_others           platoon chain 6: vehicle 4 under the other SSDPs
-    runs/chain                     the platoon chain's own job.json
+    runs/vehicle4_PF2-PLF-TPF      platoon: vehicle 4 under other SSDPs (one folder per group)
+    runs/chain, runs/chain5        the platoon chains' own job.json
     runs/vehicle4_linear           platoon: vehicle 4 under every SSDP, linear platoon
     runs/ablation-{row}            one row of the platoon ablation
 
@@ -102,7 +102,7 @@ def ensemble_run_name(ssdps: Sequence[str], seeds: Sequence[int]) -> str:
 
 
 def vehicle_run_name(vehicle: int | str, what: str = "P4") -> str:
-    """Run folder name of a platoon stage: ``vehicle{j}_P4`` or ``vehicle4_others``."""
+    """Run folder name of a platoon stage: ``vehicle{j}_P4`` or e.g. ``vehicle4_TPLF-P5``."""
     return f"vehicle{vehicle}_{what}"
 
 
