@@ -114,6 +114,11 @@ class FHDDPGConfig:
     target_norm_samples: int = 4096
     """Transitions drawn (own random stream) to estimate each step's shift and scale
     (``target_norm="std"`` only). >= 2."""
+    target_clamp: bool = False
+    """Evaluate the targets' ``Q_k+1(s', mu_k+1(s'))`` at ``s'`` clipped, column by column,
+    to the range step ``k+1``'s own start states were drawn from (beyond the paper,
+    docs/fhddpg.md §14): the networks of step ``k+1`` are never asked about states they
+    were not trained on, so their extrapolation errors cannot compound backward."""
     start_states: str = "box"
     """``"box"``: start states swept from ``box`` (docs/fhddpg.md §4). ``"rollout"``: two
     backward passes (beyond the paper, docs/fhddpg.md §14): pass 1 sweeps ``box``; each
@@ -180,7 +185,7 @@ class FHDDPGConfig:
                     f"FHDDPGConfig.{name}: must be one of {list(allowed)}, "
                     f"got {getattr(self, name)!r}"
                 )
-        for name in ("weight_transfer", "normalize_inputs"):
+        for name in ("weight_transfer", "normalize_inputs", "target_clamp"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"FHDDPGConfig.{name}: must be true or false, got {getattr(self, name)!r}"

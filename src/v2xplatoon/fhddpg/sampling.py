@@ -10,6 +10,9 @@ the roll-outs' box of :mod:`.starts`), through the simulator's coordinated step
     s', r = advance(s, a, k); observe(s', u_0,k+1, k+1)
     y = r + Q_k+1(s', mu_k+1(s'))                  (k+1 = K-1: y = r + r(s', 0))
 
+With ``target_clamp`` the networks of step ``k+1`` see ``s'`` clipped to the range
+their own start states were drawn from (:func:`~.starts.obs_bounds`).
+
 Because the targets are frozen within a step, ``y`` is computed once, when the
 transition is generated. Randomness is drawn a chunk of episodes at a time
 (the chunk length depends on the config only), per member in a fixed order:
@@ -32,7 +35,7 @@ from torch import Tensor
 from v2xplatoon.fhddpg.config import FHDDPGConfig
 from v2xplatoon.fhddpg.members import Ensemble
 from v2xplatoon.fhddpg.noise import OUNoise
-from v2xplatoon.fhddpg.starts import RolloutBox
+from v2xplatoon.fhddpg.starts import RolloutBox, box_ranges, obs_bounds
 from v2xplatoon.sim.state import SimState, map_arrays
 
 __all__ = ["Chunk", "Episode", "Sampler"]
@@ -87,6 +90,27 @@ class Sampler:
         self.start_boxes: Sequence[RolloutBox] | None = None
         """Per member, the box start states are drawn from instead of ``config.box``
         (pass 2 of ``start_states="rollout"``, :mod:`.starts`)."""
+        self._bounds: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
+
+    def next_bounds(self, k: int) -> tuple[Tensor, Tensor]:
+        """``(lo, hi)``, each ``(R, 1, D)``: the range of step ``k``'s start observations
+        per member and column (padding unbounded), for ``target_clamp``."""
+        key = (k, id(self.start_boxes))
+        if key not in self._bounds:
+            ens, box = self.ensemble, self.config.box
+            lo = np.full((len(ens), 1, ens.width), -np.inf)
+            hi = np.full((len(ens), 1, ens.width), np.inf)
+            for i, m in enumerate(ens.members):
+                boxes = self.start_boxes
+                ranges = (
+                    box_ranges(m.task, box) if boxes is None else boxes[i].ranges(m.task, box, k)
+                )
+                lo_i, hi_i = obs_bounds(m.task, ranges)
+                lo[i, 0, : lo_i.size], hi[i, 0, : hi_i.size] = lo_i, hi_i
+            self._bounds[key] = tuple(  # type: ignore[assignment]
+                torch.as_tensor(b, dtype=torch.float32, device=self.device) for b in (lo, hi)
+            )
+        return self._bounds[key]
 
     def episodes(
         self,
@@ -221,6 +245,9 @@ class Sampler:
             s2 = torch.as_tensor(
                 next_obs.reshape(r, -1, ens.width), dtype=torch.float32, device=self.device
             )
+            if self.config.target_clamp:
+                lo, hi = self.next_bounds(k + 1)
+                s2 = torch.minimum(torch.maximum(s2, lo), hi)
             y = y + target_value(s2).view(r, n, per_ep).transpose(0, 1)
         return y
 

@@ -28,7 +28,7 @@ from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.state import SimState, map_arrays
 from v2xplatoon.sim.task import StartBox, VehicleTask
 
-__all__ = ["RolloutBox", "record_states", "record_box"]
+__all__ = ["RolloutBox", "record_states", "record_box", "box_ranges", "obs_bounds"]
 
 Array = NDArray[np.float64]
 
@@ -78,18 +78,31 @@ class RolloutBox:
         pick = rng.random(batch) < self.mix
         return map_arrays(lambda a, b: np.where(_rows(pick, a.ndim), b, a), state, wide)
 
+    def at(self, k: int) -> tuple[Array, Array]:
+        """``(centre, half_width)``, each ``(3, N)``, of step ``k``'s box."""
+        if self.centre.ndim == 2:
+            return self.centre, self.half_width
+        return self.centre[k], self.half_width[k]
+
+    def ranges(self, task: VehicleTask, box: StartBox, k: int) -> Array:
+        """``(3, N, 2)`` the ``[lo, hi]`` each start quantity of step ``k`` is drawn from (the
+        union with pass 1's box where ``mix > 0``)."""
+        p = task.params
+        centre, half = self.at(k)
+        out = np.stack([centre - half, centre + half], axis=-1)
+        out[2] = np.clip(out[2], p.acc_min, p.acc_max)
+        out[2, task.vehicle] = box.acc if box.acc is not None else (p.acc_min, p.acc_max)
+        if self.mix > 0.0:
+            wide = box_ranges(task, box)
+            out[..., 0] = np.minimum(out[..., 0], wide[..., 0])
+            out[..., 1] = np.maximum(out[..., 1], wide[..., 1])
+        return out
+
     def _sample_box(
         self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int
     ) -> SimState:
         p = task.params
-        centre, half = (
-            (self.centre, self.half_width)
-            if self.centre.ndim == 2
-            else (
-                self.centre[k],
-                self.half_width[k],
-            )
-        )
+        centre, half = self.at(k)
         e_p, e_v, acc = (
             rng.uniform(c - h, c + h, size=(batch, c.shape[0]))
             for c, h in zip(centre, half, strict=True)
@@ -99,6 +112,38 @@ class RolloutBox:
         acc = np.clip(acc, p.acc_min, p.acc_max)
         state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
         return task.with_channel(state, rng, box)  # held messages drawn as in the box sweep
+
+
+def box_ranges(task: VehicleTask, box: StartBox) -> Array:
+    """``(3, N, 2)`` the ``[lo, hi]`` of ``e_p``, ``e_v``, ``acc`` per vehicle in
+    :meth:`VehicleTask.sample_start`'s box sweep."""
+    p, n = task.params, task.params.n_vehicles
+    own = box.acc if box.acc is not None else (p.acc_min, p.acc_max)
+    other = box.other_acc if box.other_acc is not None else own
+    out = np.empty((3, n, 2))
+    out[0], out[1], out[2] = box.spacing_error, box.speed_error, other
+    out[2, task.vehicle] = own
+    return out
+
+
+_ROW = {"e_p": 0, "e_v": 1, "acc": 2}
+
+
+def obs_bounds(task: VehicleTask, ranges: Array) -> tuple[Array, Array]:
+    """``(lo, hi)``, each ``(dim,)``: the range of each observation column given the start
+    quantities' ``ranges (3, N, 2)``; inputs ``u`` span ``[u_min, u_max]``, ages
+    ``[0, age_max]``."""
+    p = task.params
+    cols = task.ssdp.columns(task.vehicle, p.n_vehicles)
+    lo, hi = np.empty(len(cols)), np.empty(len(cols))
+    for c, (j, q) in enumerate(cols):
+        if q in _ROW:
+            lo[c], hi[c] = ranges[_ROW[q], j]
+        elif q == "u":
+            lo[c], hi[c] = p.u_min, p.u_max
+        else:  # age [steps]
+            lo[c], hi[c] = 0.0, float(task.ssdp.age_max)
+    return lo, hi
 
 
 def _rows(pick: NDArray[np.bool_], ndim: int) -> NDArray[np.bool_]:
