@@ -347,6 +347,31 @@ def test_target_norm_scale_is_the_targets_std_and_values_are_true(tmp_path) -> N
     assert np.array_equal(loaded.critic_value(0, obs, a), policy.critic_value(0, obs, a))
 
 
+def test_target_clamp_shows_step_k_plus_1_only_the_range_of_its_start_states() -> None:
+    task = _task("P3")  # columns e_p, e_v, acc (own), acc, u (predecessor)
+    box = StartBox(spacing_error=(-0.5, 0.5), speed_error=(-0.2, 0.2), other_acc=(-1.0, 1.0))
+    seen: list[torch.Tensor] = []
+
+    def target_value(s2: torch.Tensor) -> torch.Tensor:
+        seen.append(s2)
+        return torch.zeros(*s2.shape[:2], 1)
+
+    for clamp in (False, True):
+        cfg = FHDDPGConfig.from_dict({**TINY, "box": box, "target_clamp": clamp})
+        sampler = Sampler(Ensemble.of([(task, 0)]), cfg, torch.device("cpu"))
+        chunk = sampler.draw([np.random.default_rng(1)], 4, 0)
+        actions = np.full((4, 1, sampler.per_episode), 2.6)  # full throttle: s' leaves the box
+        sampler.targets(chunk, slice(0, 4), actions, 0, target_value)
+    raw, clamped = (s.reshape(-1, 5) for s in seen)
+    p = task.params
+    lo = torch.tensor([-0.5, -0.2, p.acc_min, -1.0, p.u_min])
+    hi = torch.tensor([0.5, 0.2, p.acc_max, 1.0, p.u_max])
+    assert (raw[:, 1] > 0.2 + 1e-6).any() or (raw[:, 1] < -0.2 - 1e-6).any()
+    assert torch.all(clamped >= lo - 1e-6) and torch.all(clamped <= hi + 1e-6)
+    inside = ((raw >= lo) & (raw <= hi)).all(dim=1)
+    assert torch.equal(raw[inside], clamped[inside])  # states in the range are untouched
+
+
 def test_rollout_mix_draws_that_fraction_of_start_states_from_pass_ones_box() -> None:
     task = _task("P3")
     box = StartBox(spacing_error=(-2.0, 2.0), speed_error=(-1.5, 1.5))
@@ -365,6 +390,11 @@ def test_rollout_mix_draws_that_fraction_of_start_states_from_pass_ones_box() ->
     mixed = np.abs(draw(0.25))
     outside = float((mixed > 0.1).mean())  # box rows fall outside the narrow box w.p. 0.95
     assert abs(outside - 0.25 * 0.95) < 0.03, outside
+    p = task.params
+    narrow_r = RolloutBox(centre, half, 0.0).ranges(task, box, 0)
+    assert np.allclose(narrow_r[0, 1], [-0.1, 0.1])  # e_p of the controlled vehicle
+    assert np.allclose(narrow_r[2, 1], [p.acc_min, p.acc_max])  # own acc: the full range
+    assert np.allclose(RolloutBox(centre, half, 0.25).ranges(task, box, 0)[0, 1], [-2.0, 2.0])
     with pytest.raises(ValueError, match="rollout_mix"):
         FHDDPGConfig.from_dict({**TINY, "rollout_mix": 1.5})
 

@@ -41,6 +41,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "target_norm": ("none", "std"),
     "start_states": ("box", "rollout"),
     "rollout_centre": ("pooled", "step"),
+    "rollout_init": ("transfer", "pass1"),
     "critic_form": ("mlp", "quadratic"),
     "compile": ("off", "on", "auto"),
 }
@@ -133,6 +134,10 @@ class FHDDPGConfig:
     """Pass 2's box: ``"pooled"``, one box from the roll-outs' states pooled over all
     steps; ``"step"``, one box per step centred on the roll-outs' mean at that step (the
     pooled spread as the floor of its width). ``start_states="rollout"`` only."""
+    rollout_init: str = "transfer"
+    """Where pass 2's step ``k`` starts: ``"transfer"``, as in pass 1 (the initial weights,
+    or pass 2's step ``k+1`` with ``weight_transfer``); ``"pass1"``, pass 1's trained
+    networks of step ``k`` (pass 2 fine-tunes them). ``start_states="rollout"`` only."""
     rollout_mix: float = 0.0
     """Fraction of pass 2's start states still drawn from ``box`` (pass 1's), so every step
     keeps meeting the paper's initial errors and states far from the roll-outs.

@@ -58,16 +58,29 @@ class StepStore:
         if config.target_norm != "none":  # identity until a step is fitted
             self._weights[VALUE_AFFINE] = torch.tensor([1.0, 0.0]).repeat(len(ensemble), steps, 1)
         self._done: dict[int, set[int]] = {}  # step -> members trained or loaded there
+        self.start_from_own = False
+        """Whether step ``k`` starts from its own stored weights (pass 2 of
+        ``rollout_init="pass1"``: pass 1's step ``k``)."""
 
     # --- the networks of a step -------------------------------------------------------------
+    def _start_source(self, k: int) -> int | None:
+        """The stored step whose weights start step ``k`` (``None``: the initial weights):
+        ``k`` itself when :attr:`start_from_own` (its weights of the pass before), else
+        ``k+1`` with weight transfer."""
+        if self.start_from_own:
+            return k
+        if self.config.weight_transfer and k + 1 <= self.ensemble.horizon - 2:
+            return k + 1
+        return None
+
     def load_start(self, k: int) -> None:
         """Online networks := the start of step ``k``; targets := trained step ``k+1``."""
         trained_next = k + 1 <= self.ensemble.horizon - 2
-        transfer = self.config.weight_transfer and trained_next
+        source = self._start_source(k)
         eng = self.engine
         with torch.no_grad():
             for name, p in named_layers(eng.actor, eng.critic):
-                p.copy_(self._weights[name][:, k + 1] if transfer else self._initial[name])
+                p.copy_(self._initial[name] if source is None else self._weights[name][:, source])
             if trained_next:
                 for name, p in named_layers(eng.target_actor, eng.target_critic):
                     p.copy_(self._weights[name][:, k + 1])
@@ -80,13 +93,15 @@ class StepStore:
     def set_value_affine(self, k: int, affine: Tensor) -> None:
         """Step ``k``'s ``(scale, shift)`` := ``affine (R, 2)``, after :meth:`load_start`.
 
-        With weight transfer the online critic holds step ``k+1``'s weights; its last
-        layer is rescaled so that it represents the same true values under the new
-        ``(scale, shift)``: ``out' = (s_k+1 * out + h_k+1 - h_k) / s_k``.
+        With weight transfer the online critic holds step ``k+1``'s weights (or, with
+        :attr:`start_from_own`, step ``k``'s of the pass before); its last layer is
+        rescaled so that it represents the same true values under the new
+        ``(scale, shift)``: ``out' = (s_old * out + h_old - h_k) / s_k``.
         """
         store = self._weights[VALUE_AFFINE]
-        if self.config.weight_transfer and k + 1 <= self.ensemble.horizon - 2:
-            old = store[:, k + 1]
+        source = self._start_source(k)
+        if source is not None:
+            old = store[:, source].clone()
             device = self.engine.critic.stacked()[-1][0].device
             ratio = (old[:, 0] / affine[:, 0]).to(device).view(-1, 1, 1)
             offset = ((old[:, 1] - affine[:, 1]) / affine[:, 0]).to(device).view(-1, 1, 1)

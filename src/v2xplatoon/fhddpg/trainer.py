@@ -178,6 +178,7 @@ class FHDDPGTrainer:
             for i, m in enumerate(self.members)
         ]
         self._store.reset_trained()
+        self._store.start_from_own = cfg.rollout_init == "pass1"
         self._second_pass = True
 
     # --- trained steps, checkpoints and policies (kept by the StepStore) ---------------------
