@@ -21,6 +21,7 @@ from v2xplatoon.fhddpg.networks import (
     draw_mlp,
 )
 from v2xplatoon.fhddpg.noise import OUNoise
+from v2xplatoon.fhddpg.store import named_layers
 from v2xplatoon.fhddpg.sampling import Sampler
 from v2xplatoon.fhddpg.starts import RolloutBox, record_states
 from v2xplatoon.sim import params as params_mod
@@ -370,6 +371,30 @@ def test_target_clamp_shows_step_k_plus_1_only_the_range_of_its_start_states() -
     assert torch.all(clamped >= lo - 1e-6) and torch.all(clamped <= hi + 1e-6)
     inside = ((raw >= lo) & (raw <= hi)).all(dim=1)
     assert torch.equal(raw[inside], clamped[inside])  # states in the range are untouched
+
+
+@pytest.mark.parametrize("init", ["transfer", "pass1"])
+def test_pass_two_starts_each_step_where_rollout_init_says(init: str) -> None:
+    task = _task("P3")
+    cfg = FHDDPGConfig.from_dict({**TINY, **LEVERS, "weight_transfer": True, "rollout_init": init})
+    trainer = FHDDPGTrainer([(task, 3)], cfg)
+    for k in trainer.pending_steps:
+        trainer.train_step(k)
+    pass1 = {k: trainer.get_step_state(k) for k in trainer.trained_steps}
+    trainer.begin_second_pass()
+    store, engine = trainer._store, trainer._engine
+    for k in trainer.pending_steps:  # K-2 first: no step k+1 of pass 2 exists yet
+        store.load_start(k)
+        online = dict(named_layers(engine.actor, engine.critic))
+        if init == "pass1":
+            expected = pass1[k]
+        elif k + 1 in trainer.trained_steps:
+            expected = trainer.get_step_state(k + 1)
+        else:
+            expected = {n: store._initial[n] for n in online}
+        assert all(torch.equal(online[n].detach(), expected[n]) for n in online), (init, k)
+        trainer.train_step(k)
+    assert trainer.trained_steps == [0, 1, 2]
 
 
 def test_rollout_mix_draws_that_fraction_of_start_states_from_pass_ones_box() -> None:

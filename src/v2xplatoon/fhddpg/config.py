@@ -138,6 +138,8 @@ class FHDDPGConfig:
     """Where pass 2's step ``k`` starts: ``"transfer"``, as in pass 1 (the initial weights,
     or pass 2's step ``k+1`` with ``weight_transfer``); ``"pass1"``, pass 1's trained
     networks of step ``k`` (pass 2 fine-tunes them). ``start_states="rollout"`` only."""
+    rollout_lr_scale: float = 1.0
+    """Factor on both learning rates in pass 2 (``start_states="rollout"``). > 0."""
     rollout_mix: float = 0.0
     """Fraction of pass 2's start states still drawn from ``box`` (pass 1's), so every step
     keeps meeting the paper's initial errors and states far from the roll-outs.
@@ -163,6 +165,10 @@ class FHDDPGConfig:
         if not (_is_real(self.rollout_widen) and self.rollout_widen >= 0.0):
             raise ValueError(
                 f"FHDDPGConfig.rollout_widen: must be >= 0, got {self.rollout_widen!r}"
+            )
+        if not (_is_real(self.rollout_lr_scale) and self.rollout_lr_scale > 0.0):
+            raise ValueError(
+                f"FHDDPGConfig.rollout_lr_scale: must be > 0, got {self.rollout_lr_scale!r}"
             )
         if not (_is_real(self.rollout_mix) and 0.0 <= self.rollout_mix <= 1.0):
             raise ValueError(

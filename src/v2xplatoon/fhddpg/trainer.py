@@ -153,6 +153,11 @@ class FHDDPGTrainer:
         """Steps to train over all passes."""
         return self.passes * (self.horizon - 1)
 
+    @property
+    def _pass_lr_scale(self) -> float:
+        """Factor on both learning rates in the current pass (``rollout_lr_scale`` in pass 2)."""
+        return self.config.rollout_lr_scale if self._second_pass else 1.0
+
     def begin_second_pass(self) -> None:
         """Record roll-outs of the trained pass-1 policies; every step is pending again.
 
@@ -280,7 +285,7 @@ class FHDDPGTrainer:
                 assert ep.minibatch is not None
                 mb = buffer.sample(ep.minibatch)
                 batch = mb["obs"], mb["action"], mb["target"]
-            self._engine.set_lr_factor(_lr_factor(cfg, e, e_total))
+            self._engine.set_lr_factor(_lr_factor(cfg, e, e_total) * self._pass_lr_scale)
             stats = self._engine.update(*batch)
             if e >= e_total - window:
                 sums += stats
