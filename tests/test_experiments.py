@@ -386,3 +386,21 @@ def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_pat
     for key in ("gap_mean_pct", "worst_ratio", "reference_mean"):
         assert mine["P4"][key] == theirs["P4"][key]
     assert mine["P5-P4"]["diff_mean"] == theirs["P5-P4"]["diff_mean"]
+
+
+def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings():
+    from pathlib import Path
+
+    from v2xplatoon.experiments.presets import preset
+
+    folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
+    files = sorted(folder.glob("*.toml"))
+    assert len(files) == 21
+    quick = preset("platoon", "quick")["spec"]["fhddpg"]
+    for path in files:
+        spec = load_spec(path)  # every field valid
+        assert spec.controlled == 4 and set(spec.others) == {"1", "2", "3", "5"}, path.name
+        fh = spec.fhddpg_config().to_dict()
+        episodes = 600 if path.stem == "p1-e600" else quick["episodes_per_step"]
+        assert fh["episodes_per_step"] == episodes, path.name
+        assert fh["box"]["spacing_error"] == quick["box"]["spacing_error"], path.name
