@@ -395,12 +395,13 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 25
+    assert len(files) == 26
     quick = preset("platoon", "quick")["spec"]["fhddpg"]
     for path in files:
         spec = load_spec(path)  # every field valid
         assert spec.controlled == 4 and set(spec.others) == {"1", "2", "3", "5"}, path.name
         fh = spec.fhddpg_config().to_dict()
-        episodes = 600 if path.stem == "p1-e600" else quick["episodes_per_step"]  # pass 1
+        e600 = path.stem in ("p1-e600", "lrc3e-4-pass1-init-e600")
+        episodes = 600 if e600 else quick["episodes_per_step"]  # pass 1
         assert fh["episodes_per_step"] == episodes, path.name
         assert fh["box"]["spacing_error"] == quick["box"]["spacing_error"], path.name
