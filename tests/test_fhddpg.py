@@ -21,9 +21,9 @@ from v2xplatoon.fhddpg.networks import (
     draw_mlp,
 )
 from v2xplatoon.fhddpg.noise import OUNoise
-from v2xplatoon.fhddpg.store import named_layers
 from v2xplatoon.fhddpg.sampling import Sampler
 from v2xplatoon.fhddpg.starts import RolloutBox, record_states
+from v2xplatoon.fhddpg.store import named_layers
 from v2xplatoon.sim import params as params_mod
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.rollout import Controller, rollout

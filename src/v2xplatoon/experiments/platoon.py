@@ -47,6 +47,7 @@ from v2xplatoon.runs.folder import run_dir, vehicle_run_name
 from v2xplatoon.runs.jobs import chain_job
 from v2xplatoon.runs.spec import TrainSpec, load_policies
 from v2xplatoon.runs.train import train_job
+from v2xplatoon.sim.ssdp import get_ssdp
 
 __all__ = ["reproduce_platoon", "plan", "Plan", "write_platoon_results"]
 
@@ -100,9 +101,15 @@ def plan(out: Path, base: Mapping[str, Any]) -> Plan:
     chain = [job(j, ["P4"], {i: folder[i] for i in range(1, j)}) for j in FOLLOWERS]
     others = []
     for group in OTHER_GROUPS:
-        seen = (1, 2, 3, 5) if "P6" in group else (1, 2, 3)
+        seen = (1, 2, 3, 5) if any(_sees_followers(s) for s in group) else (1, 2, 3)
         others.append(job(4, list(group), {j: folder[j] for j in seen}, "-".join(group)))
     return Plan(chain, others, job(4, list(VEHICLE4_SSDPS), {}, what="linear"))
+
+
+def _sees_followers(ssdp: str) -> bool:
+    """Whether ``ssdp`` observes vehicles behind the observer (then vehicle 4's run needs the
+    trained vehicle 5; otherwise nothing of vehicle 5 reaches it)."""
+    return any(f.vehicles == "followers" for f in get_ssdp(ssdp).fields)
 
 
 def reproduce_platoon(

@@ -130,11 +130,10 @@ class Ensemble:
 def input_scale(task: VehicleTask, box: StartBox) -> Array:
     """``(dim,)`` factors mapping each observation column to about [-1, 1] (box half-widths)."""
     p = task.params
-    acc = box.acc if box.acc is not None else (p.acc_min, p.acc_max)
     half = {
         "e_p": box.spacing_error,
         "e_v": box.speed_error,
-        "acc": acc,
+        "acc": box.own_acc(p),
         "u": (p.u_min, p.u_max),
         "age": (0.0, float(max(task.ssdp.age_max, 1))),  # ages of held messages [steps]
     }

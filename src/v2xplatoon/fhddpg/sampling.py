@@ -87,30 +87,37 @@ class Sampler:
         self.ensemble, self.config, self.device = ensemble, config, device
         self.per_episode = 1 if config.sampling == "replay" else config.batch_size
         """Transitions T per member and episode."""
-        self.start_boxes: Sequence[RolloutBox] | None = None
+        self._start_boxes: Sequence[RolloutBox] | None = None
+        self._bounds: dict[int, tuple[Tensor, Tensor]] = {}  # step -> next_bounds(step)
+
+    @property
+    def start_boxes(self) -> Sequence[RolloutBox] | None:
         """Per member, the box start states are drawn from instead of ``config.box``
         (pass 2 of ``start_states="rollout"``, :mod:`.starts`)."""
-        self._bounds: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
+        return self._start_boxes
+
+    @start_boxes.setter
+    def start_boxes(self, boxes: Sequence[RolloutBox] | None) -> None:
+        self._start_boxes = boxes
+        self._bounds = {}  # the ranges of the start states changed
 
     def next_bounds(self, k: int) -> tuple[Tensor, Tensor]:
         """``(lo, hi)``, each ``(R, 1, D)``: the range of step ``k``'s start observations
         per member and column (padding unbounded), for ``target_clamp``."""
-        key = (k, id(self.start_boxes))
-        if key not in self._bounds:
-            ens, box = self.ensemble, self.config.box
+        if k not in self._bounds:
+            ens, box, boxes = self.ensemble, self.config.box, self.start_boxes
             lo = np.full((len(ens), 1, ens.width), -np.inf)
             hi = np.full((len(ens), 1, ens.width), np.inf)
             for i, m in enumerate(ens.members):
-                boxes = self.start_boxes
                 ranges = (
                     box_ranges(m.task, box) if boxes is None else boxes[i].ranges(m.task, box, k)
                 )
                 lo_i, hi_i = obs_bounds(m.task, ranges)
                 lo[i, 0, : lo_i.size], hi[i, 0, : hi_i.size] = lo_i, hi_i
-            self._bounds[key] = tuple(  # type: ignore[assignment]
+            self._bounds[k] = tuple(  # type: ignore[assignment]
                 torch.as_tensor(b, dtype=torch.float32, device=self.device) for b in (lo, hi)
             )
-        return self._bounds[key]
+        return self._bounds[k]
 
     def episodes(
         self,

@@ -91,7 +91,7 @@ class RolloutBox:
         centre, half = self.at(k)
         out = np.stack([centre - half, centre + half], axis=-1)
         out[2] = np.clip(out[2], p.acc_min, p.acc_max)
-        out[2, task.vehicle] = box.acc if box.acc is not None else (p.acc_min, p.acc_max)
+        out[2, task.vehicle] = box.own_acc(p)
         if self.mix > 0.0:
             wide = box_ranges(task, box)
             out[..., 0] = np.minimum(out[..., 0], wide[..., 0])
@@ -107,8 +107,7 @@ class RolloutBox:
             rng.uniform(c - h, c + h, size=(batch, c.shape[0]))
             for c, h in zip(centre, half, strict=True)
         )
-        own = box.acc if box.acc is not None else (p.acc_min, p.acc_max)
-        acc[:, task.vehicle] = rng.uniform(*own, size=batch)
+        acc[:, task.vehicle] = rng.uniform(*box.own_acc(p), size=batch)
         acc = np.clip(acc, p.acc_min, p.acc_max)
         state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
         return task.with_channel(state, rng, box)  # held messages drawn as in the box sweep
@@ -117,12 +116,10 @@ class RolloutBox:
 def box_ranges(task: VehicleTask, box: StartBox) -> Array:
     """``(3, N, 2)`` the ``[lo, hi]`` of ``e_p``, ``e_v``, ``acc`` per vehicle in
     :meth:`VehicleTask.sample_start`'s box sweep."""
-    p, n = task.params, task.params.n_vehicles
-    own = box.acc if box.acc is not None else (p.acc_min, p.acc_max)
-    other = box.other_acc if box.other_acc is not None else own
-    out = np.empty((3, n, 2))
-    out[0], out[1], out[2] = box.spacing_error, box.speed_error, other
-    out[2, task.vehicle] = own
+    p = task.params
+    out = np.empty((3, p.n_vehicles, 2))
+    out[0], out[1], out[2] = box.spacing_error, box.speed_error, box.others_acc(p)
+    out[2, task.vehicle] = box.own_acc(p)
     return out
 
 

@@ -60,6 +60,14 @@ class StartBox:
             if lo_hi is not None and not (len(lo_hi) == 2 and lo_hi[0] <= lo_hi[1]):
                 raise ValueError(f"box.{name}: needs [low, high] with low <= high, got {lo_hi}")
 
+    def own_acc(self, params: PlatoonParams) -> tuple[float, float]:
+        """The controlled vehicle's acc range [m/s^2] under ``params``."""
+        return self.acc if self.acc is not None else (params.acc_min, params.acc_max)
+
+    def others_acc(self, params: PlatoonParams) -> tuple[float, float]:
+        """Every other vehicle's acc range [m/s^2] under ``params``."""
+        return self.other_acc if self.other_acc is not None else self.own_acc(params)
+
 
 @dataclass(frozen=True)
 class VehicleTask:
@@ -153,7 +161,7 @@ class VehicleTask:
             return SimState(state.vehicles, ch)
         box = box if box is not None else StartBox()
         p, n = self.params, self.params.n_vehicles
-        acc = box.other_acc or box.acc or (p.acc_min, p.acc_max)
+        acc = box.others_acc(p)
         lo = np.array([[box.spacing_error[0]] * n, [box.speed_error[0]] * n, [acc[0]] * n])
         hi = np.array([[box.spacing_error[1]] * n, [box.speed_error[1]] * n, [acc[1]] * n])
         sweep, u_range = (lo, hi), (p.u_min, p.u_max)
@@ -165,8 +173,7 @@ class VehicleTask:
     def sample_start(self, rng: np.random.Generator, batch: int, box: StartBox) -> SimState:
         """``batch`` start states with every vehicle's errors and acc uniform in ``box``."""
         n = self.params.n_vehicles
-        own = box.acc if box.acc is not None else (self.params.acc_min, self.params.acc_max)
-        other = box.other_acc if box.other_acc is not None else own
+        own, other = box.own_acc(self.params), box.others_acc(self.params)
         e_p = rng.uniform(*box.spacing_error, size=(batch, n))
         e_v = rng.uniform(*box.speed_error, size=(batch, n))
         lo, hi = np.full(n, float(other[0])), np.full(n, float(other[1]))
