@@ -395,7 +395,7 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 26
+    assert len(files) == 29
     quick = preset("platoon", "quick")["spec"]["fhddpg"]
     for path in files:
         spec = load_spec(path)  # every field valid

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from v2xplatoon.control import lqr as lqr_mod
-from v2xplatoon.control.lqr import lqr_controller
+from v2xplatoon.control.lqr import default_controllers, lqr_controller
 from v2xplatoon.control.registry import make_controller
 from v2xplatoon.fhddpg import FHDDPGConfig, FHDDPGPolicy, FHDDPGTrainer, Member, preset
 from v2xplatoon.fhddpg.members import Ensemble, rollout_rng
@@ -422,6 +422,36 @@ def test_rollout_mix_draws_that_fraction_of_start_states_from_pass_ones_box() ->
     assert np.allclose(RolloutBox(centre, half, 0.25).ranges(task, box, 0)[0, 1], [-2.0, 2.0])
     with pytest.raises(ValueError, match="rollout_mix"):
         FHDDPGConfig.from_dict({**TINY, "rollout_mix": 1.5})
+
+
+def test_rollout_others_joint_copies_the_other_vehicles_from_one_roll_out_per_row() -> None:
+    params = params_mod.paper_platoon(horizon=4)
+    others = {j: c for j, c in default_controllers(params).items() if j != 2}
+    task = VehicleTask(params, 2, "TPF", controllers=others)
+    box = StartBox(spacing_error=(-2.0, 2.0), speed_error=(-1.5, 1.5))
+    n, m, k = 500, 6, 2
+    recorded = np.random.default_rng(0).uniform(-1.0, 1.0, size=(3, 4, m, params.n_vehicles))
+    rb = RolloutBox.of(recorded, 1.0, others="joint")
+    assert RolloutBox.of(recorded, 1.0).others is None  # the default draws every column
+    v = rb.sample(task, np.random.default_rng(1), n, box, k).vehicles
+    got = np.stack([v.spacing_error, v.speed_error, v.acc])  # (3, n, N)
+    rest = np.arange(params.n_vehicles) != task.vehicle
+    rest[0] = False  # the leader's errors are zero by definition (its acc is copied too)
+    for row in range(n):  # every row's others equal one recorded roll-out at step k, jointly
+        same = np.isclose(recorded[:, k][..., rest], got[:, row, None][..., rest])
+        match = np.flatnonzero(np.all(same, axis=(0, 2)))
+        assert match.size == 1, row
+        assert got[2, row, 0] == recorded[2, k, match[0], 0]
+    assert len({tuple(np.round(got[0, r, rest], 9)) for r in range(n)}) == m  # all roll-outs used
+    centre, half = rb.at(k)  # the controlled vehicle's e_p, e_v: still the box
+    own = got[:2, :, task.vehicle]
+    assert np.all(np.abs(own - centre[:2, task.vehicle, None]) <= half[:2, task.vehicle, None])
+    assert len(np.unique(own[0])) == n
+    ranges = rb.ranges(task, box, k)
+    assert np.allclose(ranges[..., 0][:, rest], recorded[:, k].min(axis=1)[:, rest])
+    assert np.allclose(ranges[..., 1][:, rest], recorded[:, k].max(axis=1)[:, rest])
+    with pytest.raises(ValueError, match="rollout_others"):
+        FHDDPGConfig.from_dict({**TINY, "rollout_others": "pairs"})
 
 
 def test_pass_two_starts_from_the_box_of_the_members_own_roll_outs(monkeypatch) -> None:

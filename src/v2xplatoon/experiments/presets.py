@@ -92,15 +92,17 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                     "target_norm_samples": 64,
                     "start_states": "rollout",
                     "rollout_widen": 1.5,
+                    "rollout_others": "joint",
                     "rollout_episodes": 16,
                 },
             },
         },
         "quick": {
             # pass 1 sweeps a box around the paper's initial errors; pass 2 draws start
-            # states from the member's own pass-1 roll-outs (widened 1.5x), and every step's
-            # critic regresses targets normalised by their own mean and std (docs/fhddpg.md
-            # §14; the README's ablation measures each piece)
+            # states from the member's own pass-1 roll-outs (widened 1.5x); in both passes
+            # the other vehicles' states are copied together from recorded roll-outs, and
+            # every step's critic regresses targets normalised by their own mean and std
+            # (docs/fhddpg.md §14; the README's ablation measures each piece)
             "spec": {
                 "seeds": SEEDS,
                 "fhddpg": {
@@ -109,6 +111,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                     "target_norm": "std",
                     "start_states": "rollout",
                     "rollout_widen": 1.5,
+                    "rollout_others": "joint",
                     "compile": "auto",  # the ensembles of 15+ members (speed only)
                     "box": {
                         "spacing_error": [-2.0, 2.0],

@@ -41,6 +41,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "target_norm": ("none", "std"),
     "start_states": ("box", "rollout"),
     "rollout_centre": ("pooled", "step"),
+    "rollout_others": ("box", "joint"),
     "rollout_init": ("transfer", "pass1"),
     "critic_form": ("mlp", "quadratic"),
     "compile": ("off", "on", "auto"),
@@ -134,6 +135,15 @@ class FHDDPGConfig:
     """Pass 2's box: ``"pooled"``, one box from the roll-outs' states pooled over all
     steps; ``"step"``, one box per step centred on the roll-outs' mean at that step (the
     pooled spread as the floor of its width). ``start_states="rollout"`` only."""
+    rollout_others: str = "box"
+    """The other vehicles' start states: ``"box"``, column by column from the pass's box
+    like the controlled vehicle's; ``"joint"``, copied together from one recorded roll-out
+    at the same step (a uniformly drawn roll-out per start state), so what an SSDP does not
+    observe keeps the relation it has on real trajectories to what it does (beyond the
+    paper, docs/fhddpg.md §14). Pass 2 copies from the roll-outs of the pass-1 policies;
+    pass 1 from ``rollout_episodes`` roll-outs recorded before training with the
+    controlled vehicle at ``u = 0``. The controlled vehicle's start state is drawn as with
+    ``"box"``."""
     rollout_init: str = "transfer"
     """Where pass 2's step ``k`` starts: ``"transfer"``, as in pass 1 (the initial weights,
     or pass 2's step ``k+1`` with ``weight_transfer``); ``"pass1"``, pass 1's trained
@@ -145,7 +155,8 @@ class FHDDPGConfig:
     keeps meeting the paper's initial errors and states far from the roll-outs.
     ``start_states="rollout"`` only. In [0, 1]."""
     rollout_episodes: int = 1024
-    """Roll-outs of the pass-1 policy recorded per member between the passes. >= 2."""
+    """Roll-outs of the pass-1 policy recorded per member between the passes (and, with
+    ``rollout_others="joint"``, of ``u = 0`` before pass 1). >= 2."""
     rollout_pass_episodes: int = 0
     """Episodes per step E of pass 2; 0 = ``episodes_per_step``. >= 0."""
     critic_form: str = "mlp"

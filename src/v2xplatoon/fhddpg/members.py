@@ -47,7 +47,7 @@ __all__ = [
 ]
 
 Array = NDArray[np.float64]
-_INIT, _STEP, _DDPG, _NORM, _PASS2, _ROLLOUT = range(6)  # spawn_key tags, one per stream
+_INIT, _STEP, _DDPG, _NORM, _PASS2, _ROLLOUT, _PREPASS = range(7)  # spawn_key tags, one per stream
 
 
 @dataclass(frozen=True)
@@ -163,6 +163,12 @@ def norm_rng(seed: int, k: int, second_pass: bool = False) -> np.random.Generato
 def rollout_rng(seed: int) -> np.random.Generator:
     """The generator of the leader inputs of the recorded roll-outs (``spawn_key=(5,)``)."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_ROLLOUT,)))
+
+
+def prepass_rng(seed: int) -> np.random.Generator:
+    """The generator of the roll-outs recorded before pass 1 (``rollout_others="joint"``,
+    ``spawn_key=(6,)``)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_PREPASS,)))
 
 
 def ddpg_rng(seed: int) -> np.random.Generator:

@@ -12,6 +12,10 @@ the other vehicles' acc are clipped to ``[acc_min, acc_max]``. A fraction ``mix`
 the start states still comes from pass 1's box: the roll-outs' box misses the paper's
 initial errors (a test episode's first steps) and every state a policy drifts to
 from there, and without such states a policy has never learnt to recover from them.
+With ``others="joint"`` the other vehicles' states are not drawn column by column but
+copied together from one recorded roll-out at the same step, so the quantities an SSDP
+does not observe keep their relation to those it does (on a real trajectory a
+predecessor's acc follows its errors; in a box they are independent).
 Only the simulator and the member's own policy are used: the learner stays model-free.
 """
 
@@ -25,10 +29,11 @@ from numpy.typing import NDArray
 
 from v2xplatoon.sim import dynamics, rollout
 from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.ssdp import SSDP
 from v2xplatoon.sim.state import SimState, map_arrays
 from v2xplatoon.sim.task import StartBox, VehicleTask
 
-__all__ = ["RolloutBox", "record_states", "record_box", "box_ranges", "obs_bounds"]
+__all__ = ["RolloutBox", "ZeroPolicy", "record_states", "record_box", "box_ranges", "obs_bounds"]
 
 Array = NDArray[np.float64]
 
@@ -43,10 +48,19 @@ class RolloutBox:
     """Half-width (>= 0), shaped as ``centre``."""
     mix: float = 0.0
     """Fraction of the start states drawn from pass 1's box instead, in [0, 1]."""
+    others: Array | None = None
+    """``(3, K, M, N)`` recorded states: where given, the other vehicles' ``e_p``, ``e_v``,
+    ``acc`` of a step-``k`` start state are copied together from one of the ``M`` recorded
+    roll-outs at step ``k`` (``rollout_others="joint"``) instead of drawn from the box."""
 
     @classmethod
     def of(
-        cls, recorded: Array, widen: float, mix: float = 0.0, centre: str = "pooled"
+        cls,
+        recorded: Array,
+        widen: float,
+        mix: float = 0.0,
+        centre: str = "pooled",
+        others: str = "box",
     ) -> RolloutBox:
         """The box of recorded states ``(3, K, M, N)``.
 
@@ -54,13 +68,22 @@ class RolloutBox:
         ``"step"``: one box per step ``k``, centred on the roll-outs' mean at step ``k``,
         half-width ``widen * sqrt(3) * max(std at k, pooled std)`` (the pooled spread is a
         floor: a step's own spread is zero where every roll-out starts alike).
+        ``others="joint"`` keeps ``recorded`` for the other vehicles' states (:attr:`others`).
         """
+        joint = recorded if others == "joint" else None
         pooled = recorded.std(axis=(1, 2))
         if centre == "pooled":
-            return cls(recorded.mean(axis=(1, 2)), widen * math.sqrt(3.0) * pooled, mix)
+            return cls(recorded.mean(axis=(1, 2)), widen * math.sqrt(3.0) * pooled, mix, joint)
         mean_k = recorded.mean(axis=2).transpose(1, 0, 2)  # (K, 3, N)
         std_k = np.maximum(recorded.std(axis=2).transpose(1, 0, 2), pooled)
-        return cls(mean_k, widen * math.sqrt(3.0) * std_k, mix)
+        return cls(mean_k, widen * math.sqrt(3.0) * std_k, mix, joint)
+
+    @classmethod
+    def of_ranges(cls, ranges: Array, others: Array | None = None) -> RolloutBox:
+        """The box ``[lo, hi]`` of ``ranges (3, N, 2)`` (pass 1's, :func:`box_ranges`), the
+        other vehicles from the recorded states ``others`` where given."""
+        lo, hi = ranges[..., 0], ranges[..., 1]
+        return cls((lo + hi) / 2.0, (hi - lo) / 2.0, 0.0, others)
 
     def sample(
         self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int = 0
@@ -69,12 +92,17 @@ class RolloutBox:
 
         With ``mix > 0`` each row comes from pass 1's ``box`` with probability ``mix``
         (both candidates are drawn for every row, then one is picked: a fixed number of
-        draws per call).
+        draws per call; with :attr:`others` only the controlled vehicle's columns).
         """
         state = self._sample_box(task, rng, batch, box, k)
         if self.mix <= 0.0:
             return state
-        wide = task.sample_start(rng, batch, box)
+        if self.others is None:
+            wide = task.sample_start(rng, batch, box)
+        else:  # pass 1's box for the controlled vehicle, the others still from the roll-outs
+            wide = RolloutBox.of_ranges(box_ranges(task, box), self.others)._sample_box(
+                task, rng, batch, box, k
+            )
         pick = rng.random(batch) < self.mix
         return map_arrays(lambda a, b: np.where(_rows(pick, a.ndim), b, a), state, wide)
 
@@ -91,11 +119,17 @@ class RolloutBox:
         centre, half = self.at(k)
         out = np.stack([centre - half, centre + half], axis=-1)
         out[2] = np.clip(out[2], p.acc_min, p.acc_max)
+        if self.others is not None:
+            rec = self.others[:, k]  # (3, M, N)
+            mine = out[:, task.vehicle].copy()
+            out = np.stack([rec.min(axis=1), rec.max(axis=1)], axis=-1)
+            out[:, task.vehicle] = mine
         out[2, task.vehicle] = box.own_acc(p)
-        if self.mix > 0.0:
+        if self.mix > 0.0:  # with others, the mixture's rows copy them from the roll-outs too
             wide = box_ranges(task, box)
-            out[..., 0] = np.minimum(out[..., 0], wide[..., 0])
-            out[..., 1] = np.maximum(out[..., 1], wide[..., 1])
+            cols = slice(None) if self.others is None else [task.vehicle]
+            out[:, cols, 0] = np.minimum(out[:, cols, 0], wide[:, cols, 0])
+            out[:, cols, 1] = np.maximum(out[:, cols, 1], wide[:, cols, 1])
         return out
 
     def _sample_box(
@@ -109,6 +143,11 @@ class RolloutBox:
         )
         acc[:, task.vehicle] = rng.uniform(*box.own_acc(p), size=batch)
         acc = np.clip(acc, p.acc_min, p.acc_max)
+        if self.others is not None:  # the others' states of one recorded roll-out at step k
+            rec = self.others[:, k, rng.integers(self.others.shape[2], size=batch)]
+            rest = np.arange(p.n_vehicles) != task.vehicle
+            for arr, r in zip((e_p, e_v, acc), rec, strict=True):
+                arr[:, rest] = r[:, rest]
         state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
         return task.with_channel(state, rng, box)  # held messages drawn as in the box sweep
 
@@ -141,6 +180,19 @@ def obs_bounds(task: VehicleTask, ranges: Array) -> tuple[Array, Array]:
         else:  # age [steps]
             lo[c], hi[c] = 0.0, float(task.ssdp.age_max)
     return lo, hi
+
+
+@dataclass(frozen=True)
+class ZeroPolicy:
+    """``u = 0`` at every step: drives the controlled vehicle in the roll-outs recorded
+    before pass 1, when no policy is trained yet (the vehicles ahead of it do not depend on
+    it; the followers behind see it coast)."""
+
+    ssdp: SSDP
+
+    def act(self, obs: Array, k: int) -> Array:
+        """Zeros ``(B,)`` [m/s^2] for observations ``(B, dim)``."""
+        return np.zeros(obs.shape[0])
 
 
 def _rows(pick: NDArray[np.bool_], ndim: int) -> NDArray[np.bool_]:
@@ -176,6 +228,7 @@ def record_box(
     widen: float,
     mix: float = 0.0,
     centre: str = "pooled",
+    others: str = "box",
 ) -> RolloutBox:
     """Pass 2's box from ``episodes`` roll-outs of ``policy`` (:func:`record_states`)."""
-    return RolloutBox.of(record_states(task, policy, rng, episodes), widen, mix, centre)
+    return RolloutBox.of(record_states(task, policy, rng, episodes), widen, mix, centre, others)

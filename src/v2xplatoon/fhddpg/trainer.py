@@ -39,13 +39,20 @@ from v2xplatoon.fhddpg.members import (
     Member,
     input_scale,
     norm_rng,
+    prepass_rng,
     rollout_rng,
     step_rng,
 )
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
 from v2xplatoon.fhddpg.policy import FHDDPGPolicy
 from v2xplatoon.fhddpg.sampling import Net, Sampler
-from v2xplatoon.fhddpg.starts import RolloutBox, record_box
+from v2xplatoon.fhddpg.starts import (
+    RolloutBox,
+    ZeroPolicy,
+    box_ranges,
+    record_box,
+    record_states,
+)
 from v2xplatoon.fhddpg.store import StepStore
 from v2xplatoon.fhddpg.update import EnsembleUpdate
 from v2xplatoon.sim.task import VehicleTask
@@ -125,6 +132,8 @@ class FHDDPGTrainer:
         self._store = StepStore(self.ensemble, self._engine, config)
         self._sampler = Sampler(self.ensemble, config, self.device)
         self._second_pass = False
+        if config.rollout_others == "joint":
+            self._sampler.start_boxes = self._first_pass_boxes()
 
     # --- passes (start_states="rollout") -----------------------------------------------------
     @property
@@ -139,7 +148,8 @@ class FHDDPGTrainer:
 
     @property
     def start_boxes(self) -> list[RolloutBox] | None:
-        """Per member, pass 2's start-state box; ``None`` before :meth:`begin_second_pass`."""
+        """Per member, the start-state box of the current pass: ``None`` while pass 1 sweeps
+        ``config.box`` column by column (not with ``rollout_others="joint"``)."""
         boxes = self._sampler.start_boxes
         return None if boxes is None else list(boxes)
 
@@ -157,6 +167,22 @@ class FHDDPGTrainer:
     def _pass_lr_scale(self) -> float:
         """Factor on both learning rates in the current pass (``rollout_lr_scale`` in pass 2)."""
         return self.config.rollout_lr_scale if self._second_pass else 1.0
+
+    def _first_pass_boxes(self) -> list[RolloutBox]:
+        """Pass 1's box with the other vehicles' states copied from roll-outs (``rollout_others
+        ="joint"``): each member records ``rollout_episodes`` roll-outs from the paper's
+        initial state, its own vehicle at ``u = 0`` (nothing is trained yet), on its own
+        stream."""
+        cfg = self.config
+        return [
+            RolloutBox.of_ranges(
+                box_ranges(m.task, cfg.box),
+                record_states(
+                    m.task, ZeroPolicy(m.task.ssdp), prepass_rng(int(m.seed)), cfg.rollout_episodes
+                ),
+            )
+            for m in self.members
+        ]
 
     def begin_second_pass(self) -> None:
         """Record roll-outs of the trained pass-1 policies; every step is pending again.
@@ -179,6 +205,7 @@ class FHDDPGTrainer:
                 cfg.rollout_widen,
                 cfg.rollout_mix,
                 cfg.rollout_centre,
+                cfg.rollout_others,
             )
             for i, m in enumerate(self.members)
         ]
