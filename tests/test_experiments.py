@@ -344,7 +344,7 @@ def test_platoon_ablation_smoke_writes_every_row(tmp_path, capsys):
     out = tmp_path / "ablation"
     cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]
     assert main([*cmd, "--rows", "none,preset,hand-tuned", "--backend", "serial"]) == 0
-    assert "| both (the preset) |" in capsys.readouterr().out
+    assert "| both + other vehicles copied from roll-outs (the preset) |" in capsys.readouterr().out
     with (out / "ablation.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [(r["row"], r["ssdp"]) for r in rows] == [
@@ -373,6 +373,7 @@ def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_pat
     rows = {r.name: r for r in ABLATION_ROWS}
     assert reusable(_spec(base, rows["preset"], ["P4", "P5"]), linear)
     assert not reusable(_spec(base, rows["none"], ["P4", "P5"]), linear)
+    assert not reusable(_spec(base, rows["both"], ["P4", "P5"]), linear)  # others by column
     assert not reusable(_spec(base, rows["preset"], ["P4", "P5"]), tmp_path)  # no run there
     out = tmp_path / "ablation"
     cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]
@@ -395,7 +396,7 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 29
+    assert len(files) == 28
     quick = preset("platoon", "quick")["spec"]["fhddpg"]
     for path in files:
         spec = load_spec(path)  # every field valid

@@ -12,7 +12,7 @@ from v2xplatoon.control import lqr as lqr_mod
 from v2xplatoon.control.lqr import default_controllers, lqr_controller
 from v2xplatoon.control.registry import make_controller
 from v2xplatoon.fhddpg import FHDDPGConfig, FHDDPGPolicy, FHDDPGTrainer, Member, preset
-from v2xplatoon.fhddpg.members import Ensemble, rollout_rng
+from v2xplatoon.fhddpg.members import Ensemble, prepass_rng, rollout_rng
 from v2xplatoon.fhddpg.networks import (
     FINAL_INIT,
     EnsembleActor,
@@ -22,7 +22,7 @@ from v2xplatoon.fhddpg.networks import (
 )
 from v2xplatoon.fhddpg.noise import OUNoise
 from v2xplatoon.fhddpg.sampling import Sampler
-from v2xplatoon.fhddpg.starts import RolloutBox, record_states
+from v2xplatoon.fhddpg.starts import RolloutBox, ZeroPolicy, record_states
 from v2xplatoon.fhddpg.store import named_layers
 from v2xplatoon.sim import params as params_mod
 from v2xplatoon.sim.leader import make_leader
@@ -452,6 +452,36 @@ def test_rollout_others_joint_copies_the_other_vehicles_from_one_roll_out_per_ro
     assert np.allclose(ranges[..., 1][:, rest], recorded[:, k].max(axis=1)[:, rest])
     with pytest.raises(ValueError, match="rollout_others"):
         FHDDPGConfig.from_dict({**TINY, "rollout_others": "pairs"})
+
+
+def test_rollout_others_joint_records_roll_outs_at_u_zero_for_pass_one() -> None:
+    params = params_mod.paper_platoon(horizon=4)
+    others = {j: c for j, c in default_controllers(params).items() if j != 2}
+    task, seed = VehicleTask(params, 2, "PF2", controllers=others), 3
+    cfg = FHDDPGConfig.from_dict({**TINY, **LEVERS, "rollout_others": "joint"})
+    trainer = FHDDPGTrainer([(task, seed)], cfg)
+    boxes = trainer.start_boxes
+    assert boxes is not None and boxes[0].others is not None  # before pass 1 trains
+    zero = record_states(task, ZeroPolicy(task.ssdp), prepass_rng(seed), cfg.rollout_episodes)
+    assert np.array_equal(boxes[0].others, zero)
+    ahead = record_states(task, lqr_controller(params, 2, "PF2"), prepass_rng(seed), 32)
+    assert np.array_equal(ahead[:, :, :, :2], zero[:, :, :, :2])  # ahead: any own policy
+    assert not np.allclose(ahead[:, 1:, :, 3], zero[:, 1:, :, 3])  # behind: sees vehicle 2
+    centre, half = boxes[0].at(0)  # the controlled vehicle still sweeps section 4's box
+    assert np.allclose(
+        centre[:2, 2] - half[:2, 2], [cfg.box.spacing_error[0], cfg.box.speed_error[0]]
+    )
+    for k in trainer.pending_steps:
+        trainer.train_step(k)
+    trainer.begin_second_pass()
+    pass2 = trainer.start_boxes
+    assert pass2 is not None and pass2[0].others is not None
+    assert not np.array_equal(pass2[0].others, zero)  # now the pass-1 policy's roll-outs
+    for k in trainer.pending_steps:
+        trainer.train_step(k)
+    assert trainer.trained_steps == [0, 1, 2]
+    default = FHDDPGTrainer([(task, seed)], FHDDPGConfig.from_dict({**TINY, **LEVERS}))
+    assert default.start_boxes is None
 
 
 def test_pass_two_starts_from_the_box_of_the_members_own_roll_outs(monkeypatch) -> None:

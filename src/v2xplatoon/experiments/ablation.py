@@ -27,7 +27,12 @@ from v2xplatoon.runs.train import train_job
 
 __all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation", "reusable"]
 
-_OFF = {"target_norm": "none", "start_states": "box", "critic_form": "mlp"}
+_OFF = {
+    "target_norm": "none",
+    "start_states": "box",
+    "rollout_others": "box",
+    "critic_form": "mlp",
+}
 """The options beyond the paper's protocol, all off."""
 
 
@@ -45,8 +50,22 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
     AblationRow("none", "box start states, raw targets (the paper's protocol)", _OFF),
     AblationRow("target-norm", "targets normalised per step", {**_OFF, "target_norm": "std"}),
     AblationRow("rollout", "start states from own roll-outs", {**_OFF, "start_states": "rollout"}),
-    AblationRow("preset", "both (the preset)", {}),
-    AblationRow("quadratic", "both + critic quadratic in the action", {"critic_form": "quadratic"}),
+    AblationRow(
+        "joint",
+        "start states from own roll-outs, other vehicles copied from roll-outs",
+        {**_OFF, "start_states": "rollout", "rollout_others": "joint"},
+    ),
+    AblationRow(
+        "both",
+        "both, other vehicles drawn column by column",
+        {"target_norm": "std", "start_states": "rollout", "rollout_others": "box"},
+    ),
+    AblationRow("preset", "both + other vehicles copied from roll-outs (the preset)", {}),
+    AblationRow(
+        "quadratic",
+        "both + critic quadratic in the action",
+        {"rollout_others": "box", "critic_form": "quadratic"},
+    ),
     AblationRow(
         "hand-tuned",
         "hand-tuned box e_p +-0.5, e_v +-1.0 and reward x20 (fitted to test episodes)",
