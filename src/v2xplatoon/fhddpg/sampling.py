@@ -93,7 +93,8 @@ class Sampler:
     @property
     def start_boxes(self) -> Sequence[RolloutBox] | None:
         """Per member, the box start states are drawn from instead of ``config.box``
-        (pass 2 of ``start_states="rollout"``, :mod:`.starts`)."""
+        (pass 2 of ``start_states="rollout"``, and pass 1 with ``rollout_others="joint"``;
+        :mod:`.starts`)."""
         return self._start_boxes
 
     @start_boxes.setter

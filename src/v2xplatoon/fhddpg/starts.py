@@ -1,4 +1,5 @@
-"""Start states of pass 2 of ``start_states="rollout"`` (docs/fhddpg.md §14).
+"""Start states from roll-outs: pass 2 of ``start_states="rollout"``, and the other
+vehicles' states with ``rollout_others="joint"`` (docs/fhddpg.md §14).
 
 Pass 1 sweeps the fixed box of docs/fhddpg.md §4. Each member then rolls out its
 own pass-1 policy from the paper's initial state, with leader inputs drawn from
@@ -15,7 +16,9 @@ from there, and without such states a policy has never learnt to recover from th
 With ``others="joint"`` the other vehicles' states are not drawn column by column but
 copied together from one recorded roll-out at the same step, so the quantities an SSDP
 does not observe keep their relation to those it does (on a real trajectory a
-predecessor's acc follows its errors; in a box they are independent).
+predecessor's acc follows its errors; in a box they are independent). Pass 1 then
+copies them from roll-outs recorded before it with the controlled vehicle at ``u = 0``
+(:class:`ZeroPolicy`; nothing is trained yet, and the vehicles ahead do not depend on it).
 Only the simulator and the member's own policy are used: the learner stays model-free.
 """
 
@@ -104,7 +107,11 @@ class RolloutBox:
                 task, rng, batch, box, k
             )
         pick = rng.random(batch) < self.mix
-        return map_arrays(lambda a, b: np.where(_rows(pick, a.ndim), b, a), state, wide)
+
+        def choose(a: Array, b: Array) -> Array:
+            return np.asarray(np.where(_rows(pick, a.ndim), b, a), dtype=a.dtype)
+
+        return map_arrays(choose, state, wide)
 
     def at(self, k: int) -> tuple[Array, Array]:
         """``(centre, half_width)``, each ``(3, N)``, of step ``k``'s box."""
