@@ -2,6 +2,7 @@
 
 import csv
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -374,6 +375,13 @@ def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_pat
     assert reusable(_spec(base, rows["preset"], ["P4", "P5"]), linear)
     assert not reusable(_spec(base, rows["none"], ["P4", "P5"]), linear)
     assert not reusable(_spec(base, rows["both"], ["P4", "P5"]), linear)  # others by column
+    recorded = json.loads((linear / "config.json").read_text())
+    old = tmp_path / "old"  # a run recorded before rollout_others existed trained with "box"
+    shutil.copytree(linear, old)
+    del recorded["spec"]["fhddpg"]["rollout_others"]
+    (old / "config.json").write_text(json.dumps(recorded))
+    assert reusable(_spec(base, rows["both"], ["P4", "P5"]), old)
+    assert not reusable(_spec(base, rows["preset"], ["P4", "P5"]), old)
     assert not reusable(_spec(base, rows["preset"], ["P4", "P5"]), tmp_path)  # no run there
     out = tmp_path / "ablation"
     cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]

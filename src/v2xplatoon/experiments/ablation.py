@@ -108,7 +108,11 @@ def reusable(spec: TrainSpec, folder: str | Path) -> bool:
     except (OSError, ValueError):
         return False
     mine, theirs = spec.to_dict(), other.to_dict()
-    same = all(mine[k] == theirs[k] for k in mine if k != "ssdps")
+    # FH-DDPG fields as configured, defaults filled in: a run recorded before a field existed
+    # trained with its default
+    mine["fhddpg"] = spec.fhddpg_config().to_dict()
+    theirs["fhddpg"] = other.fhddpg_config().to_dict()
+    same = all(mine[k] == theirs.get(k) for k in mine if k != "ssdps")
     return same and set(mine["ssdps"]) <= set(theirs["ssdps"])
 
 
