@@ -22,7 +22,12 @@ from v2xplatoon.fhddpg.networks import (
 )
 from v2xplatoon.fhddpg.noise import OUNoise
 from v2xplatoon.fhddpg.sampling import Sampler
-from v2xplatoon.fhddpg.starts import RolloutBox, ZeroPolicy, record_states
+from v2xplatoon.fhddpg.starts import (
+    RolloutBox,
+    ZeroPolicy,
+    record_states,
+    widen_about_step_mean,
+)
 from v2xplatoon.fhddpg.store import named_layers
 from v2xplatoon.sim import params as params_mod
 from v2xplatoon.sim.leader import make_leader
@@ -452,6 +457,25 @@ def test_rollout_others_joint_copies_the_other_vehicles_from_one_roll_out_per_ro
     assert np.allclose(ranges[..., 1][:, rest], recorded[:, k].max(axis=1)[:, rest])
     with pytest.raises(ValueError, match="rollout_others"):
         FHDDPGConfig.from_dict({**TINY, "rollout_others": "pairs"})
+
+
+def test_rollout_others_widen_scales_each_roll_out_about_its_steps_mean() -> None:
+    rng = np.random.default_rng(2)
+    base = rng.normal(size=(1, 5, 64, 1))
+    recorded = np.concatenate([base, 2.0 * base + 1.0, 0.5 * base], axis=3)  # (1, K, M, 3)
+    wide = widen_about_step_mean(recorded, 2.0)
+    assert widen_about_step_mean(recorded, 1.0) is recorded
+    np.testing.assert_allclose(wide.mean(axis=2), recorded.mean(axis=2))
+    np.testing.assert_allclose(wide.std(axis=2), 2.0 * recorded.std(axis=2))
+    # the columns keep their exact linear relation: column 1 = 2 column 0 + 1
+    np.testing.assert_allclose(wide[..., 1], 2.0 * wide[..., 0] + 1.0)
+    rb = RolloutBox.of(np.repeat(recorded, 3, axis=0), 1.0, others="joint", others_widen=2.0)
+    assert rb.others is not None
+    np.testing.assert_allclose(rb.others[0], wide[0])
+    rb1 = RolloutBox.of(np.repeat(recorded, 3, axis=0), 1.0)
+    np.testing.assert_allclose(rb.centre, rb1.centre)  # the controlled vehicle's box: unchanged
+    with pytest.raises(ValueError, match="rollout_others_widen"):
+        FHDDPGConfig.from_dict({**TINY, "rollout_others_widen": 0.0})
 
 
 def test_rollout_others_joint_records_roll_outs_at_u_zero_for_pass_one() -> None:

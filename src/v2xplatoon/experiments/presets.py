@@ -93,6 +93,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                     "start_states": "rollout",
                     "rollout_widen": 1.5,
                     "rollout_others": "joint",
+                    "rollout_others_widen": 1.5,
                     "rollout_episodes": 16,
                 },
             },
@@ -100,7 +101,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "quick": {
             # pass 1 sweeps a box around the paper's initial errors; pass 2 draws start
             # states from the member's own pass-1 roll-outs (widened 1.5x); in both passes
-            # the other vehicles' states are copied together from recorded roll-outs, and
+            # the other vehicles' states are copied together from recorded roll-outs (their
+            # deviations from each step's mean widened 1.5x), and
             # every step's critic regresses targets normalised by their own mean and std
             # (docs/fhddpg.md §14; the README's ablation measures each piece)
             "spec": {
@@ -112,6 +114,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                     "start_states": "rollout",
                     "rollout_widen": 1.5,
                     "rollout_others": "joint",
+                    "rollout_others_widen": 1.5,
                     "compile": "auto",  # the ensembles of 15+ members (speed only)
                     "box": {
                         "spacing_error": [-2.0, 2.0],

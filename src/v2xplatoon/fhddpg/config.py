@@ -144,6 +144,10 @@ class FHDDPGConfig:
     pass 1 from ``rollout_episodes`` roll-outs recorded before training with the
     controlled vehicle at ``u = 0``. The controlled vehicle's start state is drawn as with
     ``"box"``."""
+    rollout_others_widen: float = 1.0
+    """With ``rollout_others="joint"``: every copied roll-out's deviation from its step's
+    mean over the roll-outs is scaled by this factor (the other vehicles' states move
+    together, so the relations between them are kept while each spreads wider). > 0."""
     rollout_init: str = "transfer"
     """Where pass 2's step ``k`` starts: ``"transfer"``, as in pass 1 (the initial weights,
     or pass 2's step ``k+1`` with ``weight_transfer``); ``"pass1"``, pass 1's trained
@@ -176,6 +180,10 @@ class FHDDPGConfig:
         if not (_is_real(self.rollout_widen) and self.rollout_widen >= 0.0):
             raise ValueError(
                 f"FHDDPGConfig.rollout_widen: must be >= 0, got {self.rollout_widen!r}"
+            )
+        if not (_is_real(self.rollout_others_widen) and self.rollout_others_widen > 0.0):
+            raise ValueError(
+                f"FHDDPGConfig.rollout_others_widen: must be > 0, got {self.rollout_others_widen!r}"
             )
         if not (_is_real(self.rollout_lr_scale) and self.rollout_lr_scale > 0.0):
             raise ValueError(

@@ -36,7 +36,15 @@ from v2xplatoon.sim.ssdp import SSDP
 from v2xplatoon.sim.state import SimState, map_arrays
 from v2xplatoon.sim.task import StartBox, VehicleTask
 
-__all__ = ["RolloutBox", "ZeroPolicy", "record_states", "record_box", "box_ranges", "obs_bounds"]
+__all__ = [
+    "RolloutBox",
+    "ZeroPolicy",
+    "record_states",
+    "record_box",
+    "box_ranges",
+    "obs_bounds",
+    "widen_about_step_mean",
+]
 
 Array = NDArray[np.float64]
 
@@ -64,6 +72,7 @@ class RolloutBox:
         mix: float = 0.0,
         centre: str = "pooled",
         others: str = "box",
+        others_widen: float = 1.0,
     ) -> RolloutBox:
         """The box of recorded states ``(3, K, M, N)``.
 
@@ -71,9 +80,11 @@ class RolloutBox:
         ``"step"``: one box per step ``k``, centred on the roll-outs' mean at step ``k``,
         half-width ``widen * sqrt(3) * max(std at k, pooled std)`` (the pooled spread is a
         floor: a step's own spread is zero where every roll-out starts alike).
-        ``others="joint"`` keeps ``recorded`` for the other vehicles' states (:attr:`others`).
+        ``others="joint"`` keeps ``recorded`` for the other vehicles' states (:attr:`others`),
+        their deviations from each step's mean scaled by ``others_widen``
+        (:func:`widen_about_step_mean`).
         """
-        joint = recorded if others == "joint" else None
+        joint = widen_about_step_mean(recorded, others_widen) if others == "joint" else None
         pooled = recorded.std(axis=(1, 2))
         if centre == "pooled":
             return cls(recorded.mean(axis=(1, 2)), widen * math.sqrt(3.0) * pooled, mix, joint)
@@ -130,6 +141,7 @@ class RolloutBox:
             rec = self.others[:, k]  # (3, M, N)
             mine = out[:, task.vehicle].copy()
             out = np.stack([rec.min(axis=1), rec.max(axis=1)], axis=-1)
+            out[2] = np.clip(out[2], p.acc_min, p.acc_max)
             out[:, task.vehicle] = mine
         out[2, task.vehicle] = box.own_acc(p)
         if self.mix > 0.0:  # with others, the mixture's rows copy them from the roll-outs too
@@ -149,12 +161,12 @@ class RolloutBox:
             for c, h in zip(centre, half, strict=True)
         )
         acc[:, task.vehicle] = rng.uniform(*box.own_acc(p), size=batch)
-        acc = np.clip(acc, p.acc_min, p.acc_max)
         if self.others is not None:  # the others' states of one recorded roll-out at step k
             rec = self.others[:, k, rng.integers(self.others.shape[2], size=batch)]
             rest = np.arange(p.n_vehicles) != task.vehicle
             for arr, r in zip((e_p, e_v, acc), rec, strict=True):
                 arr[:, rest] = r[:, rest]
+        acc = np.clip(acc, p.acc_min, p.acc_max)
         state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
         return task.with_channel(state, rng, box)  # held messages drawn as in the box sweep
 
@@ -202,6 +214,17 @@ class ZeroPolicy:
         return np.zeros(obs.shape[0])
 
 
+def widen_about_step_mean(recorded: Array, widen: float) -> Array:
+    """Recorded states ``(3, K, M, N)`` with every roll-out's deviation from the step's mean
+    (over the ``M`` roll-outs) scaled by ``widen``: the whole joint state of the other
+    vehicles moves together, so linear relations between its columns are kept while each
+    spreads ``widen`` times as far (``widen = 1``: ``recorded`` itself)."""
+    if widen == 1.0:
+        return recorded
+    mean = recorded.mean(axis=2, keepdims=True)
+    return mean + widen * (recorded - mean)
+
+
 def _rows(pick: NDArray[np.bool_], ndim: int) -> NDArray[np.bool_]:
     """``pick (B,)`` shaped to broadcast against a leaf ``(B, ...)`` of ``ndim`` axes."""
     return pick.reshape(-1, *([1] * (ndim - 1)))
@@ -236,6 +259,8 @@ def record_box(
     mix: float = 0.0,
     centre: str = "pooled",
     others: str = "box",
+    others_widen: float = 1.0,
 ) -> RolloutBox:
     """Pass 2's box from ``episodes`` roll-outs of ``policy`` (:func:`record_states`)."""
-    return RolloutBox.of(record_states(task, policy, rng, episodes), widen, mix, centre, others)
+    recorded = record_states(task, policy, rng, episodes)
+    return RolloutBox.of(recorded, widen, mix, centre, others, others_widen)

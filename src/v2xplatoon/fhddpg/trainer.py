@@ -52,6 +52,7 @@ from v2xplatoon.fhddpg.starts import (
     box_ranges,
     record_box,
     record_states,
+    widen_about_step_mean,
 )
 from v2xplatoon.fhddpg.store import StepStore
 from v2xplatoon.fhddpg.update import EnsembleUpdate
@@ -177,8 +178,14 @@ class FHDDPGTrainer:
         return [
             RolloutBox.of_ranges(
                 box_ranges(m.task, cfg.box),
-                record_states(
-                    m.task, ZeroPolicy(m.task.ssdp), prepass_rng(int(m.seed)), cfg.rollout_episodes
+                widen_about_step_mean(
+                    record_states(
+                        m.task,
+                        ZeroPolicy(m.task.ssdp),
+                        prepass_rng(int(m.seed)),
+                        cfg.rollout_episodes,
+                    ),
+                    cfg.rollout_others_widen,
                 ),
             )
             for m in self.members
@@ -206,6 +213,7 @@ class FHDDPGTrainer:
                 cfg.rollout_mix,
                 cfg.rollout_centre,
                 cfg.rollout_others,
+                cfg.rollout_others_widen,
             )
             for i, m in enumerate(self.members)
         ]
