@@ -345,7 +345,8 @@ def test_platoon_ablation_smoke_writes_every_row(tmp_path, capsys):
     out = tmp_path / "ablation"
     cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]
     assert main([*cmd, "--rows", "none,preset,hand-tuned", "--backend", "serial"]) == 0
-    assert "| both + other vehicles copied from roll-outs (the preset) |" in capsys.readouterr().out
+    out_text = capsys.readouterr().out
+    assert "| both + other vehicles copied from roll-outs, widened 1.5x (the preset) |" in out_text
     with (out / "ablation.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [(r["row"], r["ssdp"]) for r in rows] == [
@@ -378,7 +379,8 @@ def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_pat
     recorded = json.loads((linear / "config.json").read_text())
     old = tmp_path / "old"  # a run recorded before rollout_others existed trained with "box"
     shutil.copytree(linear, old)
-    del recorded["spec"]["fhddpg"]["rollout_others"]
+    del recorded["spec"]["fhddpg"]["rollout_others"]  # and its widening: the defaults
+    del recorded["spec"]["fhddpg"]["rollout_others_widen"]
     (old / "config.json").write_text(json.dumps(recorded))
     assert reusable(_spec(base, rows["both"], ["P4", "P5"]), old)
     assert not reusable(_spec(base, rows["preset"], ["P4", "P5"]), old)

@@ -31,6 +31,7 @@ _OFF = {
     "target_norm": "none",
     "start_states": "box",
     "rollout_others": "box",
+    "rollout_others_widen": 1.0,
     "critic_form": "mlp",
 }
 """The options beyond the paper's protocol, all off."""
@@ -58,13 +59,20 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
     AblationRow(
         "both",
         "both, other vehicles drawn column by column",
-        {"target_norm": "std", "start_states": "rollout", "rollout_others": "box"},
+        {**_OFF, "target_norm": "std", "start_states": "rollout"},
     ),
-    AblationRow("preset", "both + other vehicles copied from roll-outs (the preset)", {}),
+    AblationRow(
+        "unwidened",
+        "both + other vehicles copied from roll-outs",
+        {"rollout_others": "joint", "rollout_others_widen": 1.0},
+    ),
+    AblationRow(
+        "preset", "both + other vehicles copied from roll-outs, widened 1.5x (the preset)", {}
+    ),
     AblationRow(
         "quadratic",
         "both + critic quadratic in the action",
-        {"rollout_others": "box", "critic_form": "quadratic"},
+        {**_OFF, "target_norm": "std", "start_states": "rollout", "critic_form": "quadratic"},
     ),
     AblationRow(
         "hand-tuned",
