@@ -40,7 +40,6 @@ __all__ = [
     "RolloutBox",
     "ZeroPolicy",
     "record_states",
-    "record_box",
     "box_ranges",
     "obs_bounds",
     "widen_about_step_mean",
@@ -248,19 +247,3 @@ def record_states(
             v = state.vehicles
             out[:, k] = v.spacing_error, v.speed_error, v.acc
     return out
-
-
-def record_box(
-    task: VehicleTask,
-    policy: Controller,
-    rng: np.random.Generator,
-    episodes: int,
-    widen: float,
-    mix: float = 0.0,
-    centre: str = "pooled",
-    others: str = "box",
-    others_widen: float = 1.0,
-) -> RolloutBox:
-    """Pass 2's box from ``episodes`` roll-outs of ``policy`` (:func:`record_states`)."""
-    recorded = record_states(task, policy, rng, episodes)
-    return RolloutBox.of(recorded, widen, mix, centre, others, others_widen)

@@ -50,7 +50,6 @@ from v2xplatoon.fhddpg.starts import (
     RolloutBox,
     ZeroPolicy,
     box_ranges,
-    record_box,
     record_states,
     widen_about_step_mean,
 )
@@ -204,11 +203,13 @@ class FHDDPGTrainer:
             raise ValueError("begin_second_pass: pass 1 must be complete and pass 2 not begun")
         cfg = self.config
         self._sampler.start_boxes = [
-            record_box(
-                m.task,
-                self.policy(i, critics=False),
-                rollout_rng(int(m.seed)),
-                cfg.rollout_episodes,
+            RolloutBox.of(
+                record_states(
+                    m.task,
+                    self.policy(i, critics=False),
+                    rollout_rng(int(m.seed)),
+                    cfg.rollout_episodes,
+                ),
                 cfg.rollout_widen,
                 cfg.rollout_mix,
                 cfg.rollout_centre,
