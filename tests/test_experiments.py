@@ -11,6 +11,7 @@ import torch
 from markdown_tables import table_problems
 from v2xplatoon.cli import main
 from v2xplatoon.experiments.common import steps_total
+from v2xplatoon.fhddpg.config import FHDDPGConfig
 from v2xplatoon.fhddpg.trainer import FHDDPGTrainer
 from v2xplatoon.runs import backends
 from v2xplatoon.runs.folder import RunFolder
@@ -406,12 +407,19 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 28
+    assert len(files) == 30
     quick = preset("platoon", "quick")["spec"]["fhddpg"]
     for path in files:
         spec = load_spec(path)  # every field valid
-        assert spec.controlled == 4 and set(spec.others) == {"1", "2", "3", "5"}, path.name
         fh = spec.fhddpg_config().to_dict()
+        if path.stem.startswith("v1-"):  # vehicle 1 behind the leader: today's preset
+            assert spec.controlled == 1 and not spec.others, path.name
+            named = {**quick, "episodes_per_step": fh["episodes_per_step"]}
+            expected = FHDDPGConfig.from_dict(named).to_dict()
+            assert fh == {**expected, "compile": fh["compile"]}, path.name
+            assert fh["episodes_per_step"] == (600 if "e600" in path.stem else 300), path.name
+            continue
+        assert spec.controlled == 4 and set(spec.others) == {"1", "2", "3", "5"}, path.name
         e600 = path.stem in ("p1-e600", "lrc3e-4-pass1-init-e600")
         episodes = 600 if e600 else quick["episodes_per_step"]  # pass 1
         assert fh["episodes_per_step"] == episodes, path.name
