@@ -92,11 +92,15 @@ class RolloutBox:
         return cls(mean_k, widen * math.sqrt(3.0) * std_k, mix, joint)
 
     @classmethod
-    def of_ranges(cls, ranges: Array, others: Array | None = None) -> RolloutBox:
+    def of_ranges(
+        cls, ranges: Array, others: Array | None = None, others_widen: float = 1.0
+    ) -> RolloutBox:
         """The box ``[lo, hi]`` of ``ranges (3, N, 2)`` (pass 1's, :func:`box_ranges`), the
-        other vehicles from the recorded states ``others`` where given."""
+        other vehicles from the recorded states ``others`` where given, widened as in
+        :meth:`of`."""
         lo, hi = ranges[..., 0], ranges[..., 1]
-        return cls((lo + hi) / 2.0, (hi - lo) / 2.0, 0.0, others)
+        joint = None if others is None else widen_about_step_mean(others, others_widen)
+        return cls((lo + hi) / 2.0, (hi - lo) / 2.0, 0.0, joint)
 
     def sample(
         self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int = 0
@@ -135,13 +139,11 @@ class RolloutBox:
         p = task.params
         centre, half = self.at(k)
         out = np.stack([centre - half, centre + half], axis=-1)
-        out[2] = np.clip(out[2], p.acc_min, p.acc_max)
-        if self.others is not None:
+        if self.others is not None:  # the others span what the roll-outs recorded at step k
             rec = self.others[:, k]  # (3, M, N)
-            mine = out[:, task.vehicle].copy()
-            out = np.stack([rec.min(axis=1), rec.max(axis=1)], axis=-1)
-            out[2] = np.clip(out[2], p.acc_min, p.acc_max)
-            out[:, task.vehicle] = mine
+            rest = np.arange(p.n_vehicles) != task.vehicle
+            out[:, rest] = np.stack([rec.min(axis=1), rec.max(axis=1)], axis=-1)[:, rest]
+        out[2] = np.clip(out[2], p.acc_min, p.acc_max)
         out[2, task.vehicle] = box.own_acc(p)
         if self.mix > 0.0:  # with others, the mixture's rows copy them from the roll-outs too
             wide = box_ranges(task, box)

@@ -51,7 +51,6 @@ from v2xplatoon.fhddpg.starts import (
     ZeroPolicy,
     box_ranges,
     record_states,
-    widen_about_step_mean,
 )
 from v2xplatoon.fhddpg.store import StepStore
 from v2xplatoon.fhddpg.update import EnsembleUpdate
@@ -177,15 +176,10 @@ class FHDDPGTrainer:
         return [
             RolloutBox.of_ranges(
                 box_ranges(m.task, cfg.box),
-                widen_about_step_mean(
-                    record_states(
-                        m.task,
-                        ZeroPolicy(m.task.ssdp),
-                        prepass_rng(int(m.seed)),
-                        cfg.rollout_episodes,
-                    ),
-                    cfg.rollout_others_widen,
+                record_states(
+                    m.task, ZeroPolicy(m.task.ssdp), prepass_rng(int(m.seed)), cfg.rollout_episodes
                 ),
+                cfg.rollout_others_widen,
             )
             for m in self.members
         ]
