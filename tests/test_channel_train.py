@@ -42,11 +42,67 @@ def _platoon():
     return params_mod.paper_platoon(horizon=5)
 
 
-def test_perfect_channel_trains_the_same_weights_as_none():
+JOINT = {
+    "start_states": "rollout",
+    "rollout_episodes": 8,
+    "rollout_others": "joint",
+    "rollout_others_widen": 1.5,
+    "target_norm": "std",
+    "target_norm_samples": 16,
+}
+
+
+@pytest.mark.parametrize("levers", [{}, JOINT], ids=["box", "joint"])
+def test_perfect_channel_trains_the_same_weights_as_none(levers):
     p = _platoon()
-    a = _train(make_task("platoon", ssdp="P4", params=p))
-    b = _train(make_task("platoon", ssdp="P4", params=p, channel="perfect"))
+    a = _train(make_task("platoon", ssdp="P4", params=p), **levers)
+    b = _train(make_task("platoon", ssdp="P4", params=p, channel="perfect"), **levers)
     assert all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(b), strict=True))
+
+
+def test_joint_start_states_resume_the_channel_of_their_roll_out():
+    """rollout_others="joint" under a lossy, delayed channel: a start state's held and
+    in-flight messages are its roll-out's at the steps they were sent."""
+    from v2xplatoon.fhddpg import starts
+    from v2xplatoon.sim.task import StartBox
+
+    p = params_mod.paper_platoon(horizon=6)
+    task = make_task("platoon", ssdp="PLF", vehicle=2, params=p, channel="delay=1..2,loss=0.4")
+    box, k, n = StartBox(), 4, 300
+    recorded, channels = starts.record_rollouts(
+        task, starts.ZeroPolicy(task.ssdp), np.random.default_rng(0), 16
+    )
+    assert channels is not None and channels.states.held.shape[:2] == (p.horizon, 16)
+    rb = starts.RolloutBox.of_ranges(starts.box_ranges(task, box), recorded, 1.0, channels)
+    state = rb.sample(task, np.random.default_rng(1), n, box, k)
+    v, ch = state.vehicles, state.channel
+    got = np.stack([v.spacing_error, v.speed_error, v.acc])  # (3, n, N)
+    rest = np.arange(p.n_vehicles) != task.vehicle
+    senders = ch.link[0] // p.n_vehicles
+    checked = 0
+    for row in range(n):
+        same = np.isclose(recorded[:, k][..., rest], got[:, row, None][..., rest])
+        (m,) = np.flatnonzero(np.all(same, axis=(0, 2)))  # the row's roll-out
+        assert np.array_equal(ch.stamp[row], channels.states.stamp[k, m])
+        assert np.array_equal(ch.delays[row], channels.states.delays[k, m])
+        assert np.array_equal(ch.held[row, :, 3], channels.states.held[k, m, :, 3])  # recorded u
+        for link, (s, j) in enumerate(zip(ch.stamp[row], senders, strict=True)):
+            if s < 0:
+                assert np.all(ch.held[row, link, :3] == 0.0)  # nothing received yet
+            elif s < k:  # an older message: the roll-out's state when it was sent
+                assert np.allclose(ch.held[row, link, :3], recorded[:, s, m, j])
+                checked += 1
+            else:  # arrived now: the start state itself
+                assert np.allclose(ch.held[row, link, :3], got[:, row, j])
+        assert np.allclose(ch.sent[row, 0, :, :3].T, got[:, row])  # this step's messages
+        assert np.allclose(ch.sent[row, 1, :, :3].T, recorded[:, k - 1, m])
+        assert np.allclose(ch.sent[row, 1, :, 3], channels.inputs[k - 1, m])  # committed u
+    assert checked > n // 2  # older held messages were exercised
+    assert not np.isin(ch.key, channels.states.key[k]).any()  # fresh episode keys
+    cfg = preset("smoke", **{**TINY, **JOINT})
+    trainer = FHDDPGTrainer([(task, 0)], cfg)
+    (first,) = trainer.start_boxes
+    assert first.channels is not None and first.channels.states.stamp.shape[:2] == (p.horizon, 8)
 
 
 @pytest.mark.parametrize(

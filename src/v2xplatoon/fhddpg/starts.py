@@ -19,6 +19,12 @@ does not observe keep their relation to those it does (on a real trajectory a
 predecessor's acc follows its errors; in a box they are independent). Pass 1 then
 copies them from roll-outs recorded before it with the controlled vehicle at ``u = 0``
 (:class:`ZeroPolicy`; nothing is trained yet, and the vehicles ahead do not depend on it).
+Under a lossy or delayed V2X channel the roll-outs also record the channel's state, and
+a start state copied from roll-out ``m`` at step ``k`` takes its channel state from the
+same roll-out and step: which messages each receiver holds, their ages, the messages in
+flight and the loss chain. Their ``e_p, e_v, acc`` are the roll-out's (widened) states at
+the steps they were sent, the current step's messages carry the start state itself, and
+the episode key is drawn afresh (:func:`resume_channel`).
 Only the simulator and the member's own policy are used: the learner stays model-free.
 """
 
@@ -26,11 +32,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from v2xplatoon.sim import channel as chan
 from v2xplatoon.sim import dynamics, rollout
+from v2xplatoon.sim.channel import ChannelState
 from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import SSDP
 from v2xplatoon.sim.state import SimState, map_arrays
@@ -40,12 +49,29 @@ __all__ = [
     "RolloutBox",
     "ZeroPolicy",
     "record_states",
+    "record_rollouts",
+    "resume_channel",
+    "RecordedChannel",
     "box_ranges",
     "obs_bounds",
     "widen_about_step_mean",
 ]
 
 Array = NDArray[np.float64]
+
+
+class RecordedChannel(NamedTuple):
+    """The channel side of recorded roll-outs (:func:`record_rollouts`)."""
+
+    states: ChannelState
+    """The channel's state at steps ``0..K-1``, leaves ``(K, M, ...)`` (step, roll-out)."""
+    inputs: Array
+    """``(K, M, N)`` every vehicle's input ``u`` [m/s^2] at those steps."""
+
+    def widened(self, widen: float) -> RecordedChannel:
+        """With the inputs' deviations from each step's mean scaled by ``widen``
+        (:func:`widen_about_step_mean`), as the copied states are."""
+        return self._replace(inputs=widen_about_step_mean(self.inputs[None], widen)[0])
 
 
 @dataclass(frozen=True)
@@ -62,6 +88,10 @@ class RolloutBox:
     """``(3, K, M, N)`` recorded states: where given, the other vehicles' ``e_p``, ``e_v``,
     ``acc`` of a step-``k`` start state are copied together from one of the ``M`` recorded
     roll-outs at step ``k`` (``rollout_others="joint"``) instead of drawn from the box."""
+    channels: RecordedChannel | None = None
+    """The recorded roll-outs' channel states and inputs (widened as :attr:`others`); where
+    given with :attr:`others`, a start state's channel state is the one of its roll-out and
+    step (:func:`resume_channel`) instead of :meth:`VehicleTask.with_channel`'s sweep."""
 
     @classmethod
     def of(
@@ -72,8 +102,10 @@ class RolloutBox:
         centre: str = "pooled",
         others: str = "box",
         others_widen: float = 1.0,
+        channels: RecordedChannel | None = None,
     ) -> RolloutBox:
-        """The box of recorded states ``(3, K, M, N)``.
+        """The box of recorded states ``(3, K, M, N)`` (and their ``channels``, kept with
+        ``others="joint"``).
 
         ``centre="pooled"``: one box, mean and std pooled over steps and roll-outs.
         ``"step"``: one box per step ``k``, centred on the roll-outs' mean at step ``k``,
@@ -84,23 +116,29 @@ class RolloutBox:
         (:func:`widen_about_step_mean`).
         """
         joint = widen_about_step_mean(recorded, others_widen) if others == "joint" else None
+        ch = channels.widened(others_widen) if others == "joint" and channels else None
         pooled = recorded.std(axis=(1, 2))
         if centre == "pooled":
-            return cls(recorded.mean(axis=(1, 2)), widen * math.sqrt(3.0) * pooled, mix, joint)
+            half = widen * math.sqrt(3.0) * pooled
+            return cls(recorded.mean(axis=(1, 2)), half, mix, joint, ch)
         mean_k = recorded.mean(axis=2).transpose(1, 0, 2)  # (K, 3, N)
         std_k = np.maximum(recorded.std(axis=2).transpose(1, 0, 2), pooled)
-        return cls(mean_k, widen * math.sqrt(3.0) * std_k, mix, joint)
+        return cls(mean_k, widen * math.sqrt(3.0) * std_k, mix, joint, ch)
 
     @classmethod
     def of_ranges(
-        cls, ranges: Array, others: Array | None = None, others_widen: float = 1.0
+        cls,
+        ranges: Array,
+        others: Array | None = None,
+        others_widen: float = 1.0,
+        channels: RecordedChannel | None = None,
     ) -> RolloutBox:
         """The box ``[lo, hi]`` of ``ranges (3, N, 2)`` (pass 1's, :func:`box_ranges`), the
-        other vehicles from the recorded states ``others`` where given, widened as in
-        :meth:`of`."""
-        lo, hi = ranges[..., 0], ranges[..., 1]
+        other vehicles (and their ``channels``) from the recorded states ``others`` where
+        given, widened as in :meth:`of`."""
         joint = None if others is None else widen_about_step_mean(others, others_widen)
-        return cls((lo + hi) / 2.0, (hi - lo) / 2.0, 0.0, joint)
+        ch = None if others is None or channels is None else channels.widened(others_widen)
+        return cls(*_centre_half(ranges), 0.0, joint, ch)
 
     def sample(
         self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int = 0
@@ -117,9 +155,9 @@ class RolloutBox:
         if self.others is None:
             wide = task.sample_start(rng, batch, box)
         else:  # pass 1's box for the controlled vehicle, the others still from the roll-outs
-            wide = RolloutBox.of_ranges(box_ranges(task, box), self.others)._sample_box(
-                task, rng, batch, box, k
-            )
+            wide = RolloutBox(
+                *_centre_half(box_ranges(task, box)), 0.0, self.others, self.channels
+            )._sample_box(task, rng, batch, box, k)
         pick = rng.random(batch) < self.mix
 
         def choose(a: Array, b: Array) -> Array:
@@ -162,14 +200,78 @@ class RolloutBox:
             for c, h in zip(centre, half, strict=True)
         )
         acc[:, task.vehicle] = rng.uniform(*box.own_acc(p), size=batch)
-        if self.others is not None:  # the others' states of one recorded roll-out at step k
-            rec = self.others[:, k, rng.integers(self.others.shape[2], size=batch)]
-            rest = np.arange(p.n_vehicles) != task.vehicle
-            for arr, r in zip((e_p, e_v, acc), rec, strict=True):
-                arr[:, rest] = r[:, rest]
+        if self.others is None:
+            acc = np.clip(acc, p.acc_min, p.acc_max)
+            state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
+            return task.with_channel(state, rng, box)  # held messages drawn as in the box sweep
+        rows = rng.integers(self.others.shape[2], size=batch)  # one recorded roll-out per row
+        rec = self.others[:, k, rows]  # the others' states of that roll-out at step k
+        rest = np.arange(p.n_vehicles) != task.vehicle
+        for arr, r in zip((e_p, e_v, acc), rec, strict=True):
+            arr[:, rest] = r[:, rest]
         acc = np.clip(acc, p.acc_min, p.acc_max)
         state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
-        return task.with_channel(state, rng, box)  # held messages drawn as in the box sweep
+        cfg = task.channel
+        if self.channels is None or cfg is None or (cfg.is_perfect and not cfg.randomize):
+            return task.with_channel(state, rng, box)
+        recorded = map_arrays(lambda a: a[k, rows], self.channels.states)
+        current = np.stack([e_p, e_v, acc])
+        past = _Past(self.others, self.channels.inputs, rows, current, (p.acc_min, p.acc_max))
+        ch = resume_channel(recorded, past, chan.channel_keys(rng, batch))
+        return SimState(state.vehicles, ch)
+
+
+@dataclass(frozen=True)
+class _Past:
+    """The history of the start states' roll-outs: ``e_p, e_v, acc`` recorded ``(3, K, M, N)``
+    and inputs ``(K, M, N)`` before the start step, the start states ``current (3, B, N)`` at
+    it (``rows (B,)``: each start state's roll-out; recorded acc clipped to ``acc_range``)."""
+
+    states: Array
+    inputs: Array
+    rows: NDArray[np.int64]
+    current: Array
+    acc_range: tuple[float, float]
+
+    def message(self, step: NDArray[np.int64], vehicle: NDArray[np.int64], k: int) -> Array:
+        """``(..., 4)`` the message ``[e_p, e_v, acc, u]`` that ``vehicle`` sent at ``step``
+        (both ``(B, ...)``, ``0 <= step <= k``; the start step's ``u`` is not decided yet: 0)."""
+        rows = self.rows.reshape(-1, *([1] * (step.ndim - 1)))
+        before = np.minimum(step, k - 1).clip(0)
+        old = np.concatenate(
+            [self.states[:, before, rows, vehicle], self.inputs[None, before, rows, vehicle]]
+        )
+        old[2] = np.clip(old[2], *self.acc_range)
+        b = np.arange(step.shape[0]).reshape(rows.shape)
+        now = np.concatenate([self.current[:, b, vehicle], np.zeros((1, *step.shape))])
+        return np.moveaxis(np.where(step == k, now, old), 0, -1)
+
+
+def resume_channel(recorded: ChannelState, past: _Past, keys: NDArray[np.uint64]) -> ChannelState:
+    """A channel state recorded at step ``k`` of ``B`` roll-outs, resumed at start states.
+
+    Every held and in-flight message is ``past``'s message of the step it was sent (a
+    roll-out's channel starts at clock 0, so a stamp is a step; the start step's carry the
+    start states themselves), and the episode ``keys (B,)`` replace the recorded ones (fresh
+    draws from step ``k`` on); which messages are held, in flight or lost is the recording's.
+    """
+    k = int(recorded.clock[0])
+    batch, n = recorded.held.shape[0], recorded.n_vehicles
+    senders = np.broadcast_to(recorded.link[:1] // n, recorded.stamp.shape).astype(np.int64)
+    got = recorded.stamp >= 0
+    msg = past.message(np.where(got, recorded.stamp, 0), senders, k)
+    held = np.where(got[..., None], msg, recorded.held)  # nothing received yet: as recorded
+    sent = recorded.sent.copy()
+    every = np.broadcast_to(np.arange(n), (batch, n))
+    for lag in range(min(sent.shape[1], k + 1)):
+        sent[:, lag] = past.message(np.full((batch, n), k - lag), every, k)
+    return recorded._replace(key=np.asarray(keys, dtype=np.uint64), held=held, sent=sent)
+
+
+def _centre_half(ranges: Array) -> tuple[Array, Array]:
+    """``(centre, half_width)`` of ``ranges (..., 2)``."""
+    lo, hi = ranges[..., 0], ranges[..., 1]
+    return (lo + hi) / 2.0, (hi - lo) / 2.0
 
 
 def box_ranges(task: VehicleTask, box: StartBox) -> Array:
@@ -234,8 +336,18 @@ def _rows(pick: NDArray[np.bool_], ndim: int) -> NDArray[np.bool_]:
 def record_states(
     task: VehicleTask, policy: Controller, rng: np.random.Generator, episodes: int
 ) -> Array:
-    """``(3, K, M, N)`` ``e_p``, ``e_v``, ``acc`` of ``M = episodes`` roll-outs of ``policy``.
+    """``(3, K, M, N)`` ``e_p``, ``e_v``, ``acc`` of ``M = episodes`` roll-outs of ``policy``
+    (:func:`record_rollouts` without the channel states)."""
+    return record_rollouts(task, policy, rng, episodes)[0]
 
+
+def record_rollouts(
+    task: VehicleTask, policy: Controller, rng: np.random.Generator, episodes: int
+) -> tuple[Array, RecordedChannel | None]:
+    """``M = episodes`` roll-outs of ``policy``: ``(states, channels)``.
+
+    ``states (3, K, M, N)``: ``e_p``, ``e_v``, ``acc`` at steps ``0..K-1``; ``channels``:
+    the channel's state and every vehicle's input at those steps (``None`` without a channel).
     ``policy`` drives ``task``'s vehicle, the task's controllers the other followers;
     the leader's inputs come from ``task.leader`` and ``rng``.
     """
@@ -243,9 +355,15 @@ def record_states(
     leader_inputs = task.leader.sample(rng, episodes, p.horizon)
     controllers = {**task.controllers, task.vehicle: policy}
     out = np.empty((3, p.horizon, episodes, p.n_vehicles))
+    inputs = np.empty((p.horizon, episodes, p.n_vehicles))
+    channels: list[ChannelState] = []
     initial = task.initial_state(episodes, rng)  # under a channel, its draws from ``rng``
-    for k, state, _, _ in rollout.iterate(p, controllers, leader_inputs, initial):
+    for k, state, u, _ in rollout.iterate(p, controllers, leader_inputs, initial):
         if k < p.horizon:  # the final state K is never a decision state
             v = state.vehicles
-            out[:, k] = v.spacing_error, v.speed_error, v.acc
-    return out
+            out[:, k], inputs[k] = (v.spacing_error, v.speed_error, v.acc), u
+            if state.channel is not None:
+                channels.append(state.channel)
+    if not channels:
+        return out, None
+    return out, RecordedChannel(map_arrays(lambda *a: np.stack(a), *channels), inputs)

@@ -50,7 +50,7 @@ from v2xplatoon.fhddpg.starts import (
     RolloutBox,
     ZeroPolicy,
     box_ranges,
-    record_states,
+    record_rollouts,
 )
 from v2xplatoon.fhddpg.store import StepStore
 from v2xplatoon.fhddpg.update import EnsembleUpdate
@@ -173,16 +173,14 @@ class FHDDPGTrainer:
         initial state, its own vehicle at ``u = 0`` (nothing is trained yet), on its own
         stream."""
         cfg = self.config
-        return [
-            RolloutBox.of_ranges(
-                box_ranges(m.task, cfg.box),
-                record_states(
-                    m.task, ZeroPolicy(m.task.ssdp), prepass_rng(int(m.seed)), cfg.rollout_episodes
-                ),
-                cfg.rollout_others_widen,
+        boxes = []
+        for m in self.members:
+            recorded, channels = record_rollouts(
+                m.task, ZeroPolicy(m.task.ssdp), prepass_rng(int(m.seed)), cfg.rollout_episodes
             )
-            for m in self.members
-        ]
+            ranges = box_ranges(m.task, cfg.box)
+            boxes.append(RolloutBox.of_ranges(ranges, recorded, cfg.rollout_others_widen, channels))
+        return boxes
 
     def begin_second_pass(self) -> None:
         """Record roll-outs of the trained pass-1 policies; every step is pending again.
@@ -196,22 +194,22 @@ class FHDDPGTrainer:
         if self._second_pass or self.pending_steps:
             raise ValueError("begin_second_pass: pass 1 must be complete and pass 2 not begun")
         cfg = self.config
-        self._sampler.start_boxes = [
-            RolloutBox.of(
-                record_states(
-                    m.task,
-                    self.policy(i, critics=False),
-                    rollout_rng(int(m.seed)),
-                    cfg.rollout_episodes,
-                ),
-                cfg.rollout_widen,
-                cfg.rollout_mix,
-                cfg.rollout_centre,
-                cfg.rollout_others,
-                cfg.rollout_others_widen,
+        boxes = []
+        for i, m in enumerate(self.members):
+            policy, rng = self.policy(i, critics=False), rollout_rng(int(m.seed))
+            recorded, channels = record_rollouts(m.task, policy, rng, cfg.rollout_episodes)
+            boxes.append(
+                RolloutBox.of(
+                    recorded,
+                    cfg.rollout_widen,
+                    cfg.rollout_mix,
+                    cfg.rollout_centre,
+                    cfg.rollout_others,
+                    cfg.rollout_others_widen,
+                    channels,
+                )
             )
-            for i, m in enumerate(self.members)
-        ]
+        self._sampler.start_boxes = boxes
         self._store.reset_trained()
         self._store.start_from_own = cfg.rollout_init == "pass1"
         self._second_pass = True
