@@ -64,6 +64,13 @@ def test_channel_smoke_writes_every_file(channel_smoke):
             assert float(r["diff_low"]) <= float(r["diff_p1"]) <= float(r["diff_high"])
     exact = [r for r in rows if r["exact"]]
     assert [r["channel"] for r in exact] == ["q1_d0_b1"]  # fixed delay, no loss only
+    for channel in ("q1_d0_b1", "q0.6_d1_b1"):  # optimal-linear P4 paired with its own P1
+        ref = {r["controller"]: r for r in rows if r["channel"] == channel}
+        p4, p1 = ref["optimal-linear (P4)"], ref["optimal-linear (P1)"]
+        assert p1["diff_p1"] == "" and ref["LQR (P1)"]["diff_p1"] == ""
+        assert math.isclose(
+            float(p4["diff_p1"]), float(p4["mean"]) - float(p1["mean"]), abs_tol=1e-12
+        )
 
 
 def test_channel_markdown_tables_are_well_formed(channel_smoke):

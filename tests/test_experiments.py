@@ -347,7 +347,7 @@ def test_platoon_ablation_smoke_writes_every_row(tmp_path, capsys):
     cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]
     assert main([*cmd, "--rows", "none,preset,hand-tuned", "--backend", "serial"]) == 0
     out_text = capsys.readouterr().out
-    assert "| both + other vehicles copied from roll-outs, widened 1.5x (the preset) |" in out_text
+    assert "pass-2 box per step, critic 128-128 (the preset) |" in out_text
     with (out / "ablation.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [(r["row"], r["ssdp"]) for r in rows] == [
@@ -382,6 +382,7 @@ def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_pat
     shutil.copytree(linear, old)
     del recorded["spec"]["fhddpg"]["rollout_others"]  # and its widening: the defaults
     del recorded["spec"]["fhddpg"]["rollout_others_widen"]
+    recorded["spec"]["fhddpg"]["critic_hidden"] = [64, 64]  # the rows' pinned settings
     (old / "config.json").write_text(json.dumps(recorded))
     assert reusable(_spec(base, rows["both"], ["P4", "P5"]), old)
     assert not reusable(_spec(base, rows["preset"], ["P4", "P5"]), old)
@@ -407,17 +408,29 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 30
+    assert len(files) == 36
     quick = preset("platoon", "quick")["spec"]["fhddpg"]
+    two_vehicle = preset("two-vehicle", "quick")["spec"]["fhddpg"]
+    pooled, c64 = {"rollout_centre": "pooled"}, {"critic_hidden": [64, 64]}
+    before = {**pooled, **c64}  # the preset when the vehicle-1 probes ran
+    vehicle1 = {  # vehicle 1 behind the leader: the file's base and its named settings
+        "v1-preset": (quick, before),
+        "v1-e600": (quick, {**before, "episodes_per_step": 600}),
+        "v1-step": (quick, c64),
+        "v1-c128": (quick, pooled),
+        "v1-step-c128": (quick, {}),  # the preset now
+        "v1-p2e900": (quick, {**before, "rollout_pass_episodes": 900}),
+        "v1-2v": (two_vehicle, {}),
+        "v1-2v-norm": (two_vehicle, {"target_norm": "std"}),
+    }
     for path in files:
         spec = load_spec(path)  # every field valid
         fh = spec.fhddpg_config().to_dict()
-        if path.stem.startswith("v1-"):  # vehicle 1 behind the leader: today's preset
+        if path.stem.startswith("v1-"):
             assert spec.controlled == 1 and not spec.others, path.name
-            named = {**quick, "episodes_per_step": fh["episodes_per_step"]}
-            expected = FHDDPGConfig.from_dict(named).to_dict()
+            base, named = vehicle1[path.stem]
+            expected = FHDDPGConfig.from_dict({**base, **named}).to_dict()
             assert fh == {**expected, "compile": fh["compile"]}, path.name
-            assert fh["episodes_per_step"] == (600 if "e600" in path.stem else 300), path.name
             continue
         assert spec.controlled == 4 and set(spec.others) == {"1", "2", "3", "5"}, path.name
         e600 = path.stem in ("p1-e600", "lrc3e-4-pass1-init-e600")

@@ -27,7 +27,11 @@ from v2xplatoon.runs.train import train_job
 
 __all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation", "reusable"]
 
+_BEFORE = {"rollout_centre": "pooled", "critic_hidden": [64, 64]}
+"""The preset's settings before pass 2's box was centred per step and the critics widened
+(every row but ``preset`` keeps them, so each row's settings are those it was measured with)."""
 _OFF = {
+    **_BEFORE,
     "target_norm": "none",
     "start_states": "box",
     "rollout_others": "box",
@@ -64,10 +68,13 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
     AblationRow(
         "unwidened",
         "both + other vehicles copied from roll-outs",
-        {"rollout_others": "joint", "rollout_others_widen": 1.0},
+        {**_BEFORE, "rollout_others": "joint", "rollout_others_widen": 1.0},
     ),
+    AblationRow("widened", "both + other vehicles copied from roll-outs, widened 1.5x", _BEFORE),
     AblationRow(
-        "preset", "both + other vehicles copied from roll-outs, widened 1.5x (the preset)", {}
+        "preset",
+        "both + copied, widened 1.5x + pass-2 box per step, critic 128-128 (the preset)",
+        {},
     ),
     AblationRow(
         "quadratic",

@@ -215,6 +215,7 @@ def reference_returns(spec: TrainSpec) -> tuple[dict[str, np.ndarray], dict[str,
     from v2xplatoon.control.cacc import cacc_controller
     from v2xplatoon.control.channel_refs import delayed_expected_returns, predictor
     from v2xplatoon.control.lqr import default_controllers, lqr_controller
+    from v2xplatoon.control.optimal_linear import optimal_linear_controller
     from v2xplatoon.scenarios import make_task
     from v2xplatoon.sim.evaluation import evaluate_task
 
@@ -226,6 +227,10 @@ def reference_returns(spec: TrainSpec) -> tuple[dict[str, np.ndarray], dict[str,
         "LQR (P4)": ("P4", lqr4),
         "LQR (P4) + predictor": ("P4", predictor(lqr4, p, 4)),
         "CACC (P4)": ("P4", cacc_controller(p, 4, "P4")),
+        # the exact optimum over linear feedback on P1 / P4 for the perfect channel, deployed
+        # unchanged under every channel (docs/channel.md section 7)
+        "optimal-linear (P1)": ("P1", optimal_linear_controller(p, 4, "P1")),
+        "optimal-linear (P4)": ("P4", optimal_linear_controller(p, 4, "P4")),
     }
     returns: dict[str, np.ndarray] = {}
     summary: dict[str, Any] = {}
@@ -244,6 +249,12 @@ def reference_returns(spec: TrainSpec) -> tuple[dict[str, np.ndarray], dict[str,
         )
         summary["LQR (P4)"]["exact"] = float(exact[4])
     return returns, summary
+
+
+def _p1_of(reference: str) -> str:
+    """The P1 reference a reference's ``Pm - P1`` is paired with: the optimal-linear one for
+    the optimal-linear family, else ``LQR (P1)``."""
+    return "optimal-linear (P1)" if reference.startswith("optimal-linear") else "LQR (P1)"
 
 
 def _label(ssdp: str) -> tuple[str, str]:
@@ -279,11 +290,11 @@ def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name
             if r["channel"] == point.slug:
                 refs.setdefault(r["controller"], []).append(float(r["return"]))
         summ = read_json(out / "references" / f"{point.slug}.json")
-        p1_ref = np.array(refs["LQR (P1)"])
         for name, vals in refs.items():
             ret = np.array(vals)
             base = name[name.index("(") + 1 : name.index(")")]
-            diff = paired_difference(ret, p1_ref) if name != "LQR (P1)" else None
+            p1_name = _p1_of(name)
+            diff = paired_difference(ret, np.array(refs[p1_name])) if name != p1_name else None
             row = _row(point, name, base, "off", mean_interval(ret), diff, [summ[name]], 1)
             row["exact"] = summ[name].get("exact", "")
             rows.append(row)
@@ -413,7 +424,9 @@ def channel_markdown(rows: Sequence[Mapping[str, Any]], preset_name: str) -> str
         "Vehicle 4 of the paper's platoon; every vehicle's V2X fields go through the "
         "channel, the other followers run clipped LQR(P4) on what they receive. Means over "
         "the test episodes of the seed-averaged return; Pm − P1 is paired on the episodes "
-        "with P1 of the same kind (FH-DDPG with FH-DDPG P1, references with LQR (P1)). "
+        "with P1 of the same kind (FH-DDPG with FH-DDPG P1, optimal-linear with "
+        "optimal-linear (P1), the other references with LQR (P1)); optimal-linear is the "
+        "exact optimum over linear feedback for the perfect channel, deployed unchanged. "
         "min gap [m] and collided episodes of vehicle 4 / of any follower, over every run; "
         "**collides** marks a row where vehicle 4 or a follower collided. exact: the "
         "expected return of unclipped LQR(P4) under a fixed delay without loss "

@@ -104,15 +104,19 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             # the other vehicles' states are copied together from recorded roll-outs (their
             # deviations from each step's mean widened 1.5x), and
             # every step's critic regresses targets normalised by their own mean and std
-            # (docs/fhddpg.md §14; the README's ablation measures each piece)
+            # (docs/fhddpg.md §14; the README's ablation measures each piece); pass 2's box is
+            # centred per step and the critics are 128-128 (measured on vehicle 1 behind the
+            # leader: 6.9 % -> 1.6 % below clipped LQR(P4), docs/results/platoon-probes)
             "spec": {
                 "seeds": SEEDS,
                 "fhddpg": {
                     **_QUICK_FH,
+                    "critic_hidden": [128, 128],
                     "episodes_per_step": 300,
                     "target_norm": "std",
                     "start_states": "rollout",
                     "rollout_widen": 1.5,
+                    "rollout_centre": "step",
                     "rollout_others": "joint",
                     "rollout_others_widen": 1.5,
                     "compile": "auto",  # the ensembles of 15+ members (speed only)
