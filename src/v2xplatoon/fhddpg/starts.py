@@ -52,6 +52,7 @@ __all__ = [
     "record_rollouts",
     "resume_channel",
     "RecordedChannel",
+    "MessageHistory",
     "box_ranges",
     "obs_bounds",
     "widen_about_step_mean",
@@ -216,13 +217,14 @@ class RolloutBox:
             return task.with_channel(state, rng, box)
         recorded = map_arrays(lambda a: a[k, rows], self.channels.states)
         current = np.stack([e_p, e_v, acc])
-        past = _Past(self.others, self.channels.inputs, rows, current, (p.acc_min, p.acc_max))
+        bounds = (p.acc_min, p.acc_max)
+        past = MessageHistory(self.others, self.channels.inputs, rows, current, bounds)
         ch = resume_channel(recorded, past, chan.channel_keys(rng, batch))
         return SimState(state.vehicles, ch)
 
 
 @dataclass(frozen=True)
-class _Past:
+class MessageHistory:
     """The history of the start states' roll-outs: ``e_p, e_v, acc`` recorded ``(3, K, M, N)``
     and inputs ``(K, M, N)`` before the start step, the start states ``current (3, B, N)`` at
     it (``rows (B,)``: each start state's roll-out; recorded acc clipped to ``acc_range``)."""
@@ -247,7 +249,9 @@ class _Past:
         return np.moveaxis(np.where(step == k, now, old), 0, -1)
 
 
-def resume_channel(recorded: ChannelState, past: _Past, keys: NDArray[np.uint64]) -> ChannelState:
+def resume_channel(
+    recorded: ChannelState, past: MessageHistory, keys: NDArray[np.uint64]
+) -> ChannelState:
     """A channel state recorded at step ``k`` of ``B`` roll-outs, resumed at start states.
 
     Every held and in-flight message is ``past``'s message of the step it was sent (a
