@@ -116,8 +116,7 @@ class RolloutBox:
         their deviations from each step's mean scaled by ``others_widen``
         (:func:`widen_about_step_mean`).
         """
-        joint = widen_about_step_mean(recorded, others_widen) if others == "joint" else None
-        ch = channels.widened(others_widen) if others == "joint" and channels else None
+        joint, ch = _copied(recorded, channels, others_widen) if others == "joint" else (None, None)
         pooled = recorded.std(axis=(1, 2))
         if centre == "pooled":
             half = widen * math.sqrt(3.0) * pooled
@@ -137,8 +136,7 @@ class RolloutBox:
         """The box ``[lo, hi]`` of ``ranges (3, N, 2)`` (pass 1's, :func:`box_ranges`), the
         other vehicles (and their ``channels``) from the recorded states ``others`` where
         given, widened as in :meth:`of`."""
-        joint = None if others is None else widen_about_step_mean(others, others_widen)
-        ch = None if others is None or channels is None else channels.widened(others_widen)
+        joint, ch = (None, None) if others is None else _copied(others, channels, others_widen)
         return cls(*_centre_half(ranges), 0.0, joint, ch)
 
     def sample(
@@ -213,7 +211,7 @@ class RolloutBox:
         acc = np.clip(acc, p.acc_min, p.acc_max)
         state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
         cfg = task.channel
-        if self.channels is None or cfg is None or (cfg.is_perfect and not cfg.randomize):
+        if self.channels is None or cfg is None or cfg.draws_nothing:
             return task.with_channel(state, rng, box)
         recorded = map_arrays(lambda a: a[k, rows], self.channels.states)
         current = np.stack([e_p, e_v, acc])
@@ -270,6 +268,15 @@ def resume_channel(
     for lag in range(min(sent.shape[1], k + 1)):
         sent[:, lag] = past.message(np.full((batch, n), k - lag), every, k)
     return recorded._replace(key=np.asarray(keys, dtype=np.uint64), held=held, sent=sent)
+
+
+def _copied(
+    recorded: Array, channels: RecordedChannel | None, widen: float
+) -> tuple[Array, RecordedChannel | None]:
+    """The recorded states ``(3, K, M, N)`` and their channels as copied into start states:
+    both widened about each step's mean by ``widen``."""
+    ch = None if channels is None else channels.widened(widen)
+    return widen_about_step_mean(recorded, widen), ch
 
 
 def _centre_half(ranges: Array) -> tuple[Array, Array]:

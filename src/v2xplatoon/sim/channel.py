@@ -139,6 +139,12 @@ class ChannelConfig:
         return self.loss == 0.0 and self.max_delay == 0
 
     @property
+    def draws_nothing(self) -> bool:
+        """Perfect and not randomised: its state needs no random draws (training under it
+        consumes the same random numbers as training without a channel)."""
+        return self.is_perfect and not self.randomize
+
+    @property
     def fixed_delay(self) -> int | None:
         """The delay when it is fixed, else ``None``."""
         pmf = self.pmf()

@@ -156,7 +156,7 @@ class VehicleTask:
         if self.channel is None:
             return state
         cfg = self.channel
-        if cfg.is_perfect and not cfg.randomize:
+        if cfg.draws_nothing:
             ch = chan.perfect_state(cfg, state.vehicles, self.channel_links)
             return SimState(state.vehicles, ch)
         box = box if box is not None else StartBox()
