@@ -98,7 +98,7 @@ def instrument(timers: Timers) -> None:
         "simulation + targets", sampling.Sampler.episodes
     )
     sampling.Sampler.target_batch = timers.wrap("target statistics", sampling.Sampler.target_batch)
-    trainer.record_box = timers.wrap("pass-2 roll-outs", starts.record_box)
+    trainer.record_rollouts = timers.wrap("pass-2 roll-outs", starts.record_rollouts)
     evaluation.evaluate = timers.wrap("evaluation", evaluation.evaluate)
     ddpg.train_ddpg = timers.wrap("DDPG (other)", ddpg.train_ddpg)
 

@@ -156,3 +156,19 @@ def test_compiled_update_equals_eager():
         )
     for a, b in zip(compiled.critic.parameters(), eager.critic.parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_target_blocks_shrink_with_the_ensemble_and_leave_values_unchanged(monkeypatch):
+    from v2xplatoon.fhddpg import update as update_module
+
+    assert [update_module.block_rows(r) for r in (1, 5, 10, 35, 100)] == [512, 512, 256, 128, 64]
+    r = 3
+    actor, critic = EnsembleActor([4] * r, [8, 8], [2.0] * r), EnsembleCritic([4] * r, [8, 8])
+    draw_initial(actor, critic, [torch.Generator().manual_seed(i) for i in range(r)])
+    engine = EnsembleUpdate(actor, critic, 1e-4, 1e-3)
+    x = torch.randn(r, 1000, 4, generator=torch.Generator().manual_seed(0))
+    whole = engine.target_value(x)  # 1000 rows: two blocks of 512
+    monkeypatch.setattr(update_module, "block_rows", lambda _members: 7)  # 143 blocks
+    torch.testing.assert_close(engine.target_value(x), whole, rtol=1e-6, atol=1e-8)
+    split = torch.cat([engine.act(x[:, :600]), engine.act(x[:, 600:])], 1)
+    torch.testing.assert_close(engine.act(x), split, rtol=1e-6, atol=1e-8)

@@ -28,3 +28,24 @@ def test_nested_calls_and_iterators_are_charged_to_their_own_category(monkeypatc
     gen = timers.wrap_iterator("items", lambda: iter([1, 2]))
     assert list(gen()) == [1, 2]  # three nexts (the last one stops): 1 s each
     assert timers.seconds["items"] == 3.0 and timers.calls["items"] == 3
+
+
+def test_instrument_patches_functions_that_exist(monkeypatch):
+    """A renamed function fails here, not an hour into a profile run."""
+    from v2xplatoon.fhddpg import ddpg, sampling, starts, trainer, update
+    from v2xplatoon.sim import evaluation
+
+    targets = [
+        (update.EnsembleUpdate, "update"),
+        (sampling.Sampler, "episodes"),
+        (sampling.Sampler, "target_batch"),
+        (trainer, "record_rollouts"),
+        (starts, "record_rollouts"),
+        (evaluation, "evaluate"),
+        (ddpg, "train_ddpg"),
+    ]
+    for owner, name in targets:  # monkeypatch restores every one after the test
+        monkeypatch.setattr(owner, name, getattr(owner, name))
+    timers = prof.Timers()
+    prof.instrument(timers)
+    assert trainer.record_rollouts is not starts.record_rollouts

@@ -97,7 +97,7 @@ def mlp_forward(
         else:
             h = torch.baddbmm(b, h, w)
         if i < last:
-            h = torch.relu(h)
+            h = torch.relu_(h)  # in place: the layer output is a fresh tensor
     return h, inputs
 
 

@@ -212,17 +212,29 @@ def _adam_state(params: Sequence[Tensor]) -> dict[str, list[Tensor]]:
     }
 
 
-_BLOCK_ROWS = 512
-"""Rows per member evaluated at once by :meth:`EnsembleUpdate.act`/``target_value``: a
-chunk's thousands of rows in blocks keep the activations in cache (about 2x faster
-for R = 27, 4096 rows; every row's value is computed the same way)."""
+_BLOCK_ELEMENTS = 4608
+"""Member-rows evaluated at once by :meth:`EnsembleUpdate.act`/``target_value``: a chunk's
+thousands of rows per member in blocks of about ``_BLOCK_ELEMENTS / R`` rows keep the
+activations in cache. Measured on one thread, 4096 rows, 64-64 actor and 128-128 critic
+(``benchmarks/bench_preset_nets.py``): R = 5 fastest at 512 rows, R = 15 at 256,
+R = 35 at 128 (1.8x faster than at 512). Rows are independent, so the block changes the
+values by float rounding at most (none on this machine for blocks of 64 rows or more:
+the benchmark checks the values against 512-row blocks)."""
+
+
+def block_rows(members: int) -> int:
+    """Rows per member and block for an ensemble of ``members``: the largest power of two
+    ``<= _BLOCK_ELEMENTS / members``, within [64, 512]."""
+    rows = max(1, _BLOCK_ELEMENTS // max(1, members))
+    return min(512, max(64, 1 << (rows.bit_length() - 1)))
 
 
 def _in_blocks(fn: Callable[[Tensor], Tensor], x: Tensor) -> Tensor:
-    """``fn(x)`` for ``x (R, B, D)``, evaluated ``_BLOCK_ROWS`` rows at a time."""
-    if x.shape[1] <= _BLOCK_ROWS:
+    """``fn(x)`` for ``x (R, B, D)``, evaluated :func:`block_rows` rows at a time."""
+    rows = block_rows(x.shape[0])
+    if x.shape[1] <= rows:
         return fn(x)
-    return torch.cat([fn(x[:, i : i + _BLOCK_ROWS]) for i in range(0, x.shape[1], _BLOCK_ROWS)], 1)
+    return torch.cat([fn(x[:, i : i + rows]) for i in range(0, x.shape[1], rows)], 1)
 
 
 @dataclass(frozen=True)
