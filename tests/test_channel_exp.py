@@ -3,6 +3,7 @@
 import csv
 import math
 
+import numpy as np
 import pytest
 
 from markdown_tables import table_problems
@@ -169,3 +170,22 @@ def test_a_colliding_controller_is_marked():
     text = channel_markdown([row], "smoke")
     assert "FH-DDPG (P4) **collides**" in text and "| 3 / 3 |" in text
     assert problems(text) == []
+
+
+def test_seed_differences_pair_each_run_with_p1_of_its_seed():
+    from v2xplatoon.experiments.channel_exp import seed_differences, seeds_markdown
+
+    returns = {
+        ("P1", 0): np.array([-1.0, -3.0]),  # mean -2
+        ("P1", 1): np.array([-4.0, -4.0]),
+        ("P4", 0): np.array([-1.0, -1.0]),  # +1 over seed 0's P1
+        ("P4", 1): np.array([-5.0, -5.0]),  # -1 under seed 1's P1
+        ("P4", 2): np.array([0.0, 0.0]),  # no P1 run of seed 2: left out
+    }
+    diffs = seed_differences(returns)
+    assert diffs == {"P4": [{"seed": 0, "diff_p1": 1.0}, {"seed": 1, "diff_p1": -1.0}]}
+    rows = [{"channel": "q1_d0_b1", "ssdp": "P4", "age": "off", **d} for d in diffs["P4"]]
+    text = "\n".join(seeds_markdown(rows))
+    assert "2 differences, 1 of them negative" in text
+    assert "| q1_d0_b1 | P4 | off | +1.0000, -1.0000 | 2.0000 |" in text
+    assert seeds_markdown([]) == []

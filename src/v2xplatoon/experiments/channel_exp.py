@@ -46,6 +46,7 @@ __all__ = [
     "reference_returns",
     "write_channel_results",
     "string_stability_table",
+    "seed_differences",
 ]
 
 CHANNEL_SSDPS = ("P1", "P4", "PLF", "TPF", "P5")
@@ -267,6 +268,7 @@ def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name
     references' files only."""
     ref_rows = read_rows(out / "references.csv")
     rows: list[dict[str, Any]] = []
+    seed_rows: list[dict[str, Any]] = []
     for point in points:
         folder = RunFolder(run_dir(out, point.slug))
         drl = folder.read_eval_returns()  # (ssdp, seed) -> returns
@@ -276,6 +278,11 @@ def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name
             by_ssdp.setdefault(ssdp, []).append(ret)
         order = sorted(by_ssdp, key=lambda s: (CHANNEL_SSDPS.index(_label(s)[0]), s))
         per_ep = {s: np.mean(by_ssdp[s], axis=0) for s in order}  # seed-averaged
+        seed_rows += [
+            {"channel": point.slug, "ssdp": _label(ssdp)[0], "age": _label(ssdp)[1], **d}
+            for ssdp, diffs in seed_differences(drl).items()
+            for d in diffs
+        ]
         p1 = per_ep.get("P1")
         for ssdp, ret in per_ep.items():
             base, age = _label(ssdp)
@@ -320,11 +327,54 @@ def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name
         "exact",
     ]
     write_csv(out / "channel.csv", rows, columns)
+    write_csv(out / "channel_seeds.csv", seed_rows, ["channel", "ssdp", "age", "seed", "diff_p1"])
     from v2xplatoon.experiments.plots import fig_channel_return
 
     fig_channel_return(out / "channel.csv", out / "fig_channel_return.png")
-    atomic_write_text(out / "channel.md", channel_markdown(rows, preset_name))
+    atomic_write_text(out / "channel.md", channel_markdown(rows, preset_name, seed_rows))
     return out / "channel.md"
+
+
+def seed_differences(
+    returns: Mapping[tuple[str, int], np.ndarray],
+) -> dict[str, list[dict[str, Any]]]:
+    """SSDP -> ``[{"seed", "diff_p1"}]``: each FH-DDPG run's mean return minus that of P1's run
+    of the same seed, on the same test episodes (``returns``: ``(ssdp, seed) -> (episodes,)``;
+    seeds without a P1 run are left out). The spread of these across seeds is the training
+    variation the table's intervals, over test episodes, do not cover."""
+    p1 = {seed: float(np.mean(r)) for (ssdp, seed), r in returns.items() if ssdp == "P1"}
+    out: dict[str, list[dict[str, Any]]] = {}
+    for (ssdp, seed), ret in sorted(returns.items()):
+        if ssdp != "P1" and seed in p1:
+            out.setdefault(ssdp, []).append(
+                {"seed": seed, "diff_p1": float(np.mean(ret)) - p1[seed]}
+            )
+    return out
+
+
+def seeds_markdown(seed_rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The per-seed differences as lines of Markdown: one row per channel, SSDP and age."""
+    if not seed_rows:
+        return []
+    groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
+    for r in seed_rows:
+        groups.setdefault((str(r["channel"]), str(r["ssdp"]), str(r["age"])), []).append(r)
+    diffs = [float(r["diff_p1"]) for r in seed_rows]
+    negative = sum(d < 0 for d in diffs)
+    lines = [
+        "## Per seed",
+        "",
+        "Pm − P1 of each seed's run against P1's run of the same seed (same test episodes): "
+        f"{len(diffs)} differences, {negative} of them negative.",
+        "",
+        "| channel | SSDP | age | Pm − P1 per seed | range |",
+        "|---|---|---|---|---:|",
+    ]
+    for (channel, ssdp, age), rs in groups.items():
+        vals = [float(r["diff_p1"]) for r in sorted(rs, key=lambda r: int(r["seed"]))]
+        per = ", ".join(f"{v:+.4f}" for v in vals)
+        lines.append(f"| {channel} | {ssdp} | {age} | {per} | {max(vals) - min(vals):.4f} |")
+    return [*lines, ""]
 
 
 def _row(
@@ -412,8 +462,12 @@ def _span(line: Sequence[Mapping[str, Any]], axis: str) -> str:
     return ", ".join(f"{v:g}" for v in vals)
 
 
-def channel_markdown(rows: Sequence[Mapping[str, Any]], preset_name: str) -> str:
-    """The table of every row, and the reading."""
+def channel_markdown(
+    rows: Sequence[Mapping[str, Any]],
+    preset_name: str,
+    seed_rows: Sequence[Mapping[str, Any]] = (),
+) -> str:
+    """The table of every row, the reading and the per-seed differences."""
     head = (
         "| delivery | delay | burst | controller | age | runs | mean return [95 % CI] "
         "| Pm − P1 [95 % CI] | min gap v4 / all [m] | collisions v4 / all | exact |"
@@ -464,6 +518,7 @@ def channel_markdown(rows: Sequence[Mapping[str, Any]], preset_name: str) -> str
     ]
     if not any(r["age"] == "on" for r in rows):
         lines += ["No age variant in this grid.", ""]
+    lines += seeds_markdown(seed_rows)
     return "\n".join(lines)
 
 
