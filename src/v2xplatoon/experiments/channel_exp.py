@@ -47,6 +47,7 @@ __all__ = [
     "write_channel_results",
     "string_stability_table",
     "seed_differences",
+    "seeds_markdown",
 ]
 
 CHANNEL_SSDPS = ("P1", "P4", "PLF", "TPF", "P5")
