@@ -217,9 +217,9 @@ _BLOCK_ELEMENTS = 4608
 thousands of rows per member in blocks of about ``_BLOCK_ELEMENTS / R`` rows keep the
 activations in cache. Measured on one thread, 4096 rows, 64-64 actor and 128-128 critic
 (``benchmarks/bench_preset_nets.py``): R = 5 fastest at 512 rows, R = 15 at 256,
-R = 35 at 128 (1.8x faster than at 512). Rows are independent, so the block changes the
-values by float rounding at most (none on this machine for blocks of 64 rows or more:
-the benchmark checks the values against 512-row blocks)."""
+R = 35 at 128 (1.4-1.8x faster than at 512 in two runs). Rows are independent, so
+the block changes the values by float rounding at most (none on this machine for blocks
+of 64 rows or more: the benchmark checks the values against 512-row blocks)."""
 
 
 def block_rows(members: int) -> int:
