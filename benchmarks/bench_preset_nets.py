@@ -22,29 +22,17 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import torch
 
+from bench_fhddpg import timeit  # same folder: the scripts run as `python benchmarks/...`
 from v2xplatoon.fhddpg import update as update_module
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
 from v2xplatoon.fhddpg.update import EnsembleUpdate, block_rows
 
 OBS_DIM, BATCH, ROWS, U_MAX = 10, 128, 4096, 2.6
 ACTOR, CRITIC = (64, 64), (128, 128)
-
-
-def timeit(fn: Callable[[], object], min_time: float) -> float:
-    """Seconds per call of ``fn`` after two warm-up calls, over at least ``min_time``."""
-    fn()
-    fn()
-    reps, total = 0, 0.0
-    while total < min_time or reps < 3:
-        t0 = time.perf_counter()
-        fn()
-        total += time.perf_counter() - t0
-        reps += 1
-    return total / reps
 
 
 def engine(members: int, compile: bool) -> EnsembleUpdate:
