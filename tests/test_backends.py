@@ -61,22 +61,79 @@ def test_ray_matches_serial(tmp_path):
     assert _files(tmp_path / "serial") == _files(tmp_path / "ray")
 
 
-def test_chain_job_runs_its_jobs_in_order_and_stops_at_a_failure(tmp_path):
-    from v2xplatoon.runs.jobs import chain_job, chained_jobs
+def _after(job: Job, *names: str) -> Job:
+    return Job(job.name, job.fn, job.spec, job.out_dir, names)
 
-    inner = _jobs(tmp_path / "a")
-    chain = chain_job("chain", inner, str(tmp_path / "chain"))
-    assert chained_jobs(chain) == inner and chained_jobs(inner[0]) == [inner[0]]
-    (out,) = run_jobs([chain], backend="process", workers=2)
-    assert out.status == "done" and list(out.summary) == ["job0", "job1", "job2"]
-    direct = run_jobs(_jobs(tmp_path / "b"), backend="serial")
-    assert [o.status for o in direct] == ["done"] * 3
-    strip = {str(p.relative_to(tmp_path / "a")) for p in (tmp_path / "a").rglob("*.csv")}
-    assert _files(tmp_path / "a") == {k: v for k, v in _files(tmp_path / "b").items() if k in strip}
-    # inner jobs finished before are skipped; a failing link stops the chain before the next
-    bad = _jobs(tmp_path / "c", fail=True)
-    bad = [bad[0], bad[3], bad[1]]
-    with pytest.raises(JobsFailed, match="job asked to fail"):
-        run_jobs([chain_job("bad", bad, str(tmp_path / "badchain"))], backend="serial")
-    assert (tmp_path / "c" / "job0" / "job.json").exists()
-    assert not (tmp_path / "c" / "job1").exists()
+
+@pytest.mark.parametrize("backend", ["serial", "process"])
+def test_a_job_starts_only_after_the_jobs_it_names(tmp_path, backend):
+    jobs = _jobs(tmp_path / "deps")
+    jobs = [_after(jobs[0], "job2"), jobs[1], _after(jobs[2], "job1")]
+    order: list[str] = []
+    out = run_jobs(jobs, backend=backend, workers=2, on_outcome=lambda o: order.append(o.job.name))
+    assert [o.status for o in out] == ["done"] * 3 and [o.job for o in out] == jobs
+    assert order.index("job1") < order.index("job2") < order.index("job0")
+    marker = {j.name: (tmp_path / "deps" / j.name / "job.json").stat().st_mtime_ns for j in jobs}
+    assert marker["job1"] <= marker["job2"] <= marker["job0"]
+    run_jobs(_jobs(tmp_path / "free"), backend="serial")
+    assert _files(tmp_path / "deps") == _files(tmp_path / "free")
+
+
+@pytest.mark.parametrize("backend", ["serial", "process"])
+def test_a_failed_job_stops_its_dependants_only(tmp_path, backend):
+    jobs = _jobs(tmp_path, fail=True)
+    jobs = [
+        _after(jobs[0], "job3"),
+        jobs[1],
+        jobs[2],
+        jobs[3],
+        _after(Job("job4", jobs[1].fn, jobs[1].spec, str(tmp_path / "job4")), "job0"),
+    ]
+    with pytest.raises(JobsFailed, match="job0: not run: job3 failed") as info:
+        run_jobs(jobs, backend=backend, workers=2)
+    statuses = {
+        o.job.name: (o.status, o.error.splitlines()[-1] if o.error else "")
+        for o in info.value.outcomes
+    }
+    assert statuses["job1"] == statuses["job2"] == ("done", "")
+    assert statuses["job3"][0] == "failed" and "asked to fail" in statuses["job3"][1]
+    assert statuses["job0"] == ("failed", "not run: job3 failed")
+    assert statuses["job4"] == ("failed", "not run: job0 failed")
+    assert not (tmp_path / "job0").exists() and not (tmp_path / "job4").exists()
+
+
+def test_a_predecessor_finished_before_counts_as_done(tmp_path):
+    jobs = _jobs(tmp_path)
+    run_jobs(jobs[1:2], backend="serial")
+    out = run_jobs([_after(jobs[0], "job1"), jobs[1]], backend="process", workers=2)
+    assert [o.status for o in out] == ["done", "cached"]
+
+
+def test_unknown_predecessors_and_cycles_are_errors(tmp_path):
+    jobs = _jobs(tmp_path)
+    with pytest.raises(ValueError, match="runs after unknown job"):
+        run_jobs([_after(jobs[0], "nope")], backend="serial")
+    with pytest.raises(ValueError, match="cycle"):
+        run_jobs([_after(jobs[0], "job1"), _after(jobs[1], "job0")], backend="serial")
+    with pytest.raises(ValueError, match="share a name"):
+        run_jobs([jobs[0], Job("job0", jobs[1].fn, jobs[1].spec, str(tmp_path / "x"))])
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray not installed")
+def test_ray_honours_after(tmp_path):
+    jobs = _jobs(tmp_path / "ray", fail=True)
+    jobs = [
+        _after(jobs[0], "job2"),
+        jobs[1],
+        jobs[2],
+        jobs[3],
+        _after(Job("job4", jobs[1].fn, jobs[1].spec, str(tmp_path / "ray" / "job4")), "job3"),
+    ]
+    with pytest.raises(JobsFailed) as info:
+        run_jobs(jobs, backend="ray", workers=2)
+    statuses = [o.status for o in info.value.outcomes]
+    assert statuses == ["done", "done", "done", "failed", "failed"]
+    assert info.value.outcomes[4].error.strip() == "not run: job3 failed"
+    marker = {n: (tmp_path / "ray" / n / "job.json").stat().st_mtime_ns for n in ("job0", "job2")}
+    assert marker["job2"] <= marker["job0"]

@@ -281,18 +281,16 @@ def test_platoon_smoke_end_to_end_and_value_of_information(platoon_smoke):
         names = [r["name"] for r in csv.DictReader(fh)]
     assert names[:7] == ["P4", "PF2", "PLF", "TPF", "TPLF", "P5", "P6"]
     assert "LQR (P4), trained predecessors" in names
-    runs = {p.name for p in (platoon_smoke / "runs").iterdir()} - {"chain"}
+    runs = {p.name for p in (platoon_smoke / "runs").iterdir()}
     others = {"vehicle4_PF2-PLF-TPF", "vehicle4_TPLF-P5", "vehicle4_P6"}
-    assert runs == {f"vehicle{j}_P4" for j in range(1, 6)} | others | {"vehicle4_linear", "chain5"}
-    assert (platoon_smoke / "runs" / "chain" / "job.json").exists()
-    assert (platoon_smoke / "runs" / "chain5" / "job.json").exists()
+    assert runs == {f"vehicle{j}_P4" for j in range(1, 6)} | others | {"vehicle4_linear"}
     with (platoon_smoke / "followers.csv").open() as fh:
         assert [int(r["vehicle"]) for r in csv.DictReader(fh)] == [1, 2, 3, 4, 5]
     with (platoon_smoke / "linear.csv").open() as fh:
         linear = {r["ssdp"]: r for r in csv.DictReader(fh)}
     assert set(linear) == {"P4", "PF2", "PLF", "TPF", "TPLF", "P5", "P6", "P5-P4"}
     assert float(linear["P4"]["worst_ratio"]) >= 1.0 - 1e-9  # nothing beats the optimum
-    for stage in runs - {"chain5"}:  # a platoon stage writes no two-vehicle figure data
+    for stage in runs:  # a platoon run writes no two-vehicle figure data
         files = {p.name for p in (platoon_smoke / "runs" / stage).iterdir()}
         assert files == RUN_FILES | {"job.json"}, stage
     with (platoon_smoke / "fig7_kl.csv").open() as fh:
@@ -437,3 +435,18 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         episodes = 600 if e600 else quick["episodes_per_step"]  # pass 1
         assert fh["episodes_per_step"] == episodes, path.name
         assert fh["box"]["spacing_error"] == quick["box"]["spacing_error"], path.name
+
+
+def test_platoon_runs_start_after_exactly_the_runs_they_drive_behind(tmp_path):
+    from v2xplatoon.experiments.platoon import plan
+    from v2xplatoon.experiments.presets import preset
+
+    jobs = plan(tmp_path, preset("platoon", "quick")["spec"]).jobs()
+    by_name = {j.name: j for j in jobs}
+    assert len(by_name) == len(jobs) == 9
+    for i, job in enumerate(jobs):
+        behind = set(job.spec["others"].values())
+        assert {by_name[n].out_dir for n in job.after} == behind, job.name
+        assert all(jobs.index(by_name[n]) < i for n in job.after)  # priority order is valid
+    assert by_name["vehicle4_P6"].after == tuple(f"vehicle{j}_P4" for j in (1, 2, 3, 5))
+    assert by_name["vehicle4_linear"].after == ()

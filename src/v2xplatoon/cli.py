@@ -265,13 +265,13 @@ def _add_train(sub: Any) -> None:
 
 @command("train")
 def _train(args: argparse.Namespace) -> int:
-    from v2xplatoon.experiments.common import run_stages
+    from v2xplatoon.experiments.common import run_all
     from v2xplatoon.runs.spec import load_spec
     from v2xplatoon.runs.train import train_job
 
     spec = load_spec(args.config)
     job = train_job("train", spec, args.out)
-    (outcome,) = run_stages([[job]], "FH-DDPG", args.backend, args.workers, args.quiet)
+    (outcome,) = run_all([job], "FH-DDPG", args.backend, args.workers, args.quiet)
     for name, s in outcome.summary.items():
         print(f"{name}: performance {s['mean']:.4f} (std {s['std']:.4f})")
     print(f"results in {args.out}")

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from v2xplatoon.experiments.common import collect_returns, run_stages
+from v2xplatoon.experiments.common import collect_returns, run_all
 from v2xplatoon.experiments.optimum import optimum_gap_rows, optimum_returns, write_gap_table
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.runs.folder import RunFolder, run_dir
@@ -165,7 +165,7 @@ def reproduce_ablation(
         found = [Path(d) for d in reuse if reusable(spec, d)]
         folders[name] = found[0] if found else own[name]
     jobs = [train_job(f"ablation-{n}", specs[n], d) for n, d in folders.items() if d == own[n]]
-    run_stages([jobs], "platoon ablation", backend, workers, quiet)
+    run_all(jobs, "platoon ablation", backend, workers, quiet)
     table: list[dict[str, Any]] = []
     for name, spec in specs.items():
         # returns on the preset's reward scale, whatever the row's (the hand-tuned row x20)

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from v2xplatoon.analysis.stats import mean_interval, paired_difference
-from v2xplatoon.experiments.common import run_stages
+from v2xplatoon.experiments.common import run_all
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_rows, write_csv
 from v2xplatoon.runs.backends import Job
@@ -164,7 +164,7 @@ def reproduce_channel(
     out.mkdir(parents=True, exist_ok=True)
     grid = channel_grid(preset_name)
     jobs = channel_jobs(out, preset_name, overrides)
-    run_stages([jobs], "channel FH-DDPG", backend, workers, quiet)
+    run_all(jobs, "channel FH-DDPG", backend, workers, quiet)
     points = list(grid["channels"])
     specs = [TrainSpec.from_dict(j.spec) for j in jobs]
     refs = [reference_returns(spec) for spec in specs]

@@ -1,4 +1,4 @@
-"""Pieces shared by the reproductions: running training stages, collecting run files."""
+"""Pieces shared by the reproductions: running training jobs, collecting run files."""
 
 from __future__ import annotations
 
@@ -11,32 +11,29 @@ import numpy as np
 from v2xplatoon.io import read_rows, write_csv
 from v2xplatoon.runs.backends import Job, JobOutcome, run_jobs
 from v2xplatoon.runs.folder import RunFolder
-from v2xplatoon.runs.jobs import chained_jobs
 from v2xplatoon.runs.progress import StepProgress
 from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.runs.train import TRAIN_JOB
 
-__all__ = ["run_stages", "steps_total", "collect_returns", "concat_csv"]
+__all__ = ["run_all", "steps_total", "collect_returns", "concat_csv"]
 
 
-def run_stages(
-    stages: Sequence[Sequence[Job]], desc: str, backend: str, workers: int | None, quiet: bool
+def run_all(
+    jobs: Sequence[Job], desc: str, backend: str, workers: int | None, quiet: bool
 ) -> list[JobOutcome]:
-    """Run stages in order (the jobs of one stage in parallel) under one step progress bar.
+    """Run ``jobs`` (each as soon as the jobs it needs have finished, list order as the
+    priority) under one step progress bar.
 
     Progress counts the FH-DDPG steps (of every backward pass) of the jobs that are
-    training runs. Returns every job's outcome, in stage and job order.
+    training runs. Returns every job's outcome, in job order.
     """
-    train = [c for st in stages for j in st for c in chained_jobs(j) if c.fn == TRAIN_JOB]
+    train = [j for j in jobs if j.fn == TRAIN_JOB]
     specs = [TrainSpec.from_dict(j.spec) for j in train]
     steps = [steps_total(s) for s in specs]
-    outcomes: list[JobOutcome] = []
     with StepProgress(
         [j.out_dir for j in train], steps, sum(len(s.members) for s in specs), desc, quiet
     ):
-        for st in stages:
-            outcomes += run_jobs(st, backend=backend, workers=workers)
-    return outcomes
+        return run_jobs(jobs, backend=backend, workers=workers)
 
 
 def steps_total(spec: TrainSpec) -> int:

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from v2xplatoon.control.deploy import RecedingActor, platoon_controllers, select_k_star
-from v2xplatoon.experiments.common import run_stages
+from v2xplatoon.experiments.common import run_all
 from v2xplatoon.experiments.platoon import FOLLOWERS, plan
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_rows, write_csv
@@ -93,7 +93,7 @@ def _train_platoon(
     cfg = preset("platoon", preset_name)
     root = out / "platoon"
     chain = plan(root, cfg["spec"]).chain
-    run_stages([[j] for j in chain], "platoon FH-DDPG (vehicles 1-5, P4)", backend, workers, quiet)
+    run_all(chain, "platoon FH-DDPG (vehicles 1-5, P4)", backend, workers, quiet)
     return root
 
 

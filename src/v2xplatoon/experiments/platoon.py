@@ -1,13 +1,15 @@
 """``v2xplatoon reproduce platoon``: paper Table 6 (Sec. VI-C) for vehicle 4.
 
-Training protocol (docs/experiments.md §2): a chain of resumable runs, seed ``s`` of every
-vehicle trained behind seed ``s`` of its predecessors,
+Training protocol (docs/experiments.md §2): resumable runs, seed ``s`` of every vehicle
+trained behind seed ``s`` of its predecessors:
 
-1. vehicles 1, 2, 3, 4 under P4, in order, each behind its trained predecessors; beside
-   this chain, independent of it, vehicle 4 under all seven SSDPs in the linear platoon;
-2. then, in parallel: vehicle 4 under PF2, PLF, TPF and under TPLF, P5 behind trained
-   vehicles 1-3 (vehicle 5, which these SSDPs never see, on clipped LQR), and the chain
-   vehicle 5 under P4, then vehicle 4 under P6 (which observes vehicle 5).
+- the chain: vehicles 1, 2, 3, 4, 5 under P4, each behind its trained predecessors;
+- vehicle 4 under PF2, PLF, TPF and under TPLF, P5 behind trained vehicles 1-3 (vehicle 5,
+  which these SSDPs never see, on clipped LQR), and under P6 (which observes vehicle 5)
+  behind trained vehicles 1-3 and 5;
+- independent of all of them, vehicle 4 under all seven SSDPs in the linear platoon.
+
+Every run starts as soon as the runs it follows have finished (:meth:`Plan.jobs`).
 
 Vehicle 4's members are evaluated on one common test set. References on the
 same test set: clipped LQR(P4) for vehicle 4 behind the *trained* predecessors
@@ -23,12 +25,13 @@ tables and the run folders under ``runs/``.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from v2xplatoon.experiments.common import collect_returns, run_stages
+from v2xplatoon.experiments.common import collect_returns, run_all
 from v2xplatoon.experiments.optimum import (
     REFERENCE_FOR,
     VEHICLE4_SSDPS,
@@ -44,7 +47,6 @@ from v2xplatoon.experiments.tables import build_table, markdown_table
 from v2xplatoon.io import atomic_write_json, atomic_write_text, write_csv
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import run_dir, vehicle_run_name
-from v2xplatoon.runs.jobs import chain_job
 from v2xplatoon.runs.spec import TrainSpec, load_policies
 from v2xplatoon.runs.train import train_job
 from v2xplatoon.sim.ssdp import get_ssdp
@@ -56,7 +58,8 @@ FOLLOWERS = (1, 2, 3, 4, 5)
 
 OTHER_GROUPS = (("PF2", "PLF", "TPF"), ("TPLF", "P5"), ("P6",))
 """Vehicle 4's other SSDPs, one ensemble (run folder) per group; only the last observes
-vehicle 5. Two groups that need only vehicles 1-3 let stage 2 use both cores."""
+vehicle 5. Two groups that need only vehicles 1-3 keep both cores busy while vehicles 4
+and 5 train."""
 
 
 class Plan(NamedTuple):
@@ -70,15 +73,15 @@ class Plan(NamedTuple):
     linear: Job
     """Vehicle 4 under every SSDP behind clipped-LQR(P4) followers (independent)."""
 
-    def stages(self, out: Path) -> list[list[Job]]:
-        """The schedule: ``[[chain 1-4, linear], [others..., chain 5 -> P6]]``.
+    def jobs(self) -> list[Job]:
+        """Every run, each ``after`` the runs whose vehicles it trains behind.
 
-        Within a stage the larger jobs come first, so a two-worker pool stays busy.
+        The order is the priority among ready runs (measured run times, a two-worker
+        pool): vehicle 1, then the long linear run beside the chain, the chain to vehicle
+        4, the largest group of other SSDPs, vehicle 5 and the rest.
         """
-        first = chain_job("platoon chain", self.chain[:4], str(run_dir(out, "chain")))
-        last = [self.chain[4], self.others[-1]]
-        second = chain_job("platoon chain 5", last, str(run_dir(out, "chain5")))
-        return [[first, self.linear], [self.others[0], second, *self.others[1:-1]]]
+        (v1, *chain), (first, *others) = self.chain, self.others
+        return [v1, self.linear, *chain[:3], first, chain[3], *others]
 
 
 def plan(out: Path, base: Mapping[str, Any]) -> Plan:
@@ -86,6 +89,7 @@ def plan(out: Path, base: Mapping[str, Any]) -> Plan:
 
     def job(vehicle: int, ssdps: list[str], others: dict[int, str], what: str = "P4") -> Job:
         name = vehicle_run_name(vehicle, what)
+        after = tuple(vehicle_run_name(j) for j in sorted(others))
         spec = TrainSpec.from_dict(
             {
                 **base,
@@ -95,7 +99,7 @@ def plan(out: Path, base: Mapping[str, Any]) -> Plan:
                 "others": {str(k): v for k, v in others.items()},
             }
         )
-        return train_job(name, spec, run_dir(out, name))
+        return replace(train_job(name, spec, run_dir(out, name)), after=after)
 
     folder = {j: str(run_dir(out, vehicle_run_name(j))) for j in FOLLOWERS}
     chain = [job(j, ["P4"], {i: folder[i] for i in range(1, j)}) for j in FOLLOWERS]
@@ -122,14 +126,15 @@ def reproduce_platoon(
 ) -> dict[str, Any]:
     """Run every training run (resuming finished ones), then write Table 6.
 
-    The jobs of each stage (:meth:`Plan.stages`) share the pool's cores. ``overrides``
+    The runs share the pool's cores, each starting when its predecessors are done
+    (:meth:`Plan.jobs`). ``overrides``
     replace FHDDPGConfig fields of the preset (e.g. ``dtype``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = preset("platoon", preset_name, overrides)
     runs = plan(out, cfg["spec"])
-    run_stages(runs.stages(out), "platoon FH-DDPG", backend, workers, quiet)
+    run_all(runs.jobs(), "platoon FH-DDPG", backend, workers, quiet)
     return write_platoon_results(out, runs, preset_name)
 
 

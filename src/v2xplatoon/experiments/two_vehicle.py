@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.experiments.common import collect_returns, concat_csv, run_stages
+from v2xplatoon.experiments.common import collect_returns, concat_csv, run_all
 from v2xplatoon.experiments.paper import TABLE3
 from v2xplatoon.experiments.plots import (
     fig4_convergence,
@@ -160,7 +160,7 @@ def reproduce_two_vehicle(
             {**cfg["spec"], "ssdps": cfg["ddpg"]["ssdps"], "seeds": cfg["ddpg"]["seeds"]}
         )
         baseline = [ddpg_job(DDPG_RUN, train, cfg["ddpg"]["config"], run_dir(out, DDPG_RUN))]
-    run_stages([jobs + baseline], "two-vehicle FH-DDPG", backend, workers, quiet)
+    run_all(jobs + baseline, "two-vehicle FH-DDPG", backend, workers, quiet)
     return write_two_vehicle_results(
         out,
         [Path(j.out_dir) for j in jobs],

@@ -1,8 +1,11 @@
-"""Execution backends: run independent jobs serially, in a process pool, or on Ray.
+"""Execution backends: run jobs serially, in a process pool, or on Ray.
 
 A :class:`Job` is a pure function (named ``"module:function"``) of a JSON-able
 spec that writes everything into its own folder and returns a JSON-able
-summary. Because a job's result depends only on its spec, every backend
+summary. A job may name the jobs it needs (``after``, e.g. a vehicle trained
+behind its trained predecessors): it starts as soon as they have finished, so
+the pool never waits for a stage to drain (Ray gets the dependencies as object
+references). Because a job's result depends only on its spec, every backend
 yields identical result files. A finished job leaves ``job.json`` (its spec
 and summary) in its folder; rerunning skips it, so an interrupted or partly
 failed command redoes only what is missing. A failed job is reported with its
@@ -18,7 +21,7 @@ import json
 import os
 import traceback
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +51,9 @@ class Job:
     """JSON-able arguments; their hash identifies the job."""
     out_dir: str
     """Folder the job owns."""
+    after: tuple[str, ...] = ()
+    """Names of the jobs (of the same :func:`run_jobs` call) that must finish first. If
+    one fails, this job is not run and fails too. Not part of :attr:`key`."""
 
     @property
     def key(self) -> str:
@@ -143,16 +149,54 @@ def default_workers() -> int:
 Runner = Callable[[Sequence[Job], int, Callable[[JobOutcome], None]], list[JobOutcome]]
 
 
+class _Graph:
+    """Which of ``jobs`` may start: those whose ``after`` jobs have all finished.
+
+    Jobs outside ``jobs`` (finished before) count as done. Ready jobs come in list
+    order, so the caller's order is the priority.
+    """
+
+    def __init__(self, jobs: Sequence[Job]) -> None:
+        index = {j.name: i for i, j in enumerate(jobs)}
+        self.needs = [{index[n] for n in j.after if n in index} for j in jobs]
+        self.waiting = list(range(len(jobs)))
+        self.failed: dict[int, str] = {}
+        self.names = [j.name for j in jobs]
+
+    def pop_ready(self) -> int | None:
+        """The first waiting job whose predecessors are all done, removed; else ``None``."""
+        for i in self.waiting:
+            if not self.needs[i]:
+                self.waiting.remove(i)
+                return i
+        return None
+
+    def pop_blocked(self) -> tuple[int, str] | None:
+        """A waiting job with a failed predecessor (removed) and that predecessor's name."""
+        for i in self.waiting:
+            bad = sorted(self.needs[i] & set(self.failed))
+            if bad:
+                self.waiting.remove(i)
+                return i, self.names[bad[0]]
+        return None
+
+    def finish(self, i: int, ok: bool) -> None:
+        """Record job ``i``'s end; its dependants may become ready."""
+        if not ok:
+            self.failed[i] = self.names[i]
+            return
+        for needs in self.needs:
+            needs.discard(i)
+
+
+def _not_run(job: Job, predecessor: str) -> JobOutcome:
+    return JobOutcome(job, "failed", {}, f"not run: {predecessor} failed\n")
+
+
 def _serial(
     jobs: Sequence[Job], workers: int, report: Callable[[JobOutcome], None]
 ) -> list[JobOutcome]:
-    out = []
-    for job in jobs:
-        status, summary, err = _safe_execute(job)
-        outcome = JobOutcome(job, status, summary, err)
-        report(outcome)
-        out.append(outcome)
-    return out
+    return _scheduled(jobs, 1, report, None)
 
 
 def _process(
@@ -160,19 +204,54 @@ def _process(
 ) -> list[JobOutcome]:
     import multiprocessing as mp
 
-    results: dict[int, JobOutcome] = {}
     ctx = mp.get_context("spawn")  # no fork: torch and thread pools do not survive it
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as ex:
-        futures = {ex.submit(_safe_execute, job): i for i, job in enumerate(jobs)}
-        for fut in as_completed(futures):
-            i = futures[fut]
+        return _scheduled(jobs, workers, report, ex)
+
+
+def _scheduled(
+    jobs: Sequence[Job],
+    workers: int,
+    report: Callable[[JobOutcome], None],
+    pool: ProcessPoolExecutor | None,
+) -> list[JobOutcome]:
+    """Keep up to ``workers`` ready jobs running (in ``pool``, or here one at a time)."""
+    graph = _Graph(jobs)
+    results: dict[int, JobOutcome] = {}
+    running: dict[Future[tuple[str, dict[str, Any], str]], int] = {}
+
+    def record(i: int, outcome: JobOutcome) -> None:
+        results[i] = outcome
+        graph.finish(i, outcome.status != "failed")
+        report(outcome)
+
+    while len(results) < len(jobs):
+        while (blocked := graph.pop_blocked()) is not None:
+            record(blocked[0], _not_run(jobs[blocked[0]], blocked[1]))
+        while len(running) < workers and (i := graph.pop_ready()) is not None:
+            if pool is None:
+                record(i, JobOutcome(jobs[i], *_safe_execute(jobs[i])))
+            else:
+                running[pool.submit(_safe_execute, jobs[i])] = i
+        if not running:
+            continue
+        done, _ = wait(running, return_when=FIRST_COMPLETED)
+        for fut in done:
+            i = running.pop(fut)
             try:
                 status, summary, err = fut.result()
             except Exception:  # noqa: BLE001 - e.g. a worker killed by the OS
                 status, summary, err = "failed", {}, traceback.format_exc()
-            results[i] = JobOutcome(jobs[i], status, summary, err)
-            report(results[i])
+            record(i, JobOutcome(jobs[i], status, summary, err))
     return [results[i] for i in range(len(jobs))]
+
+
+def _execute_after(job: Job, *before: tuple[str, dict[str, Any], str]) -> tuple[str, dict, str]:
+    """Ray task: run ``job`` unless one of its predecessors' results ``before`` failed."""
+    for (status, _, _), name in zip(before, job.after, strict=False):
+        if status == "failed":
+            return "failed", {}, f"not run: {name} failed\n"
+    return _safe_execute(job)
 
 
 def _ray(
@@ -188,8 +267,17 @@ def _ray(
         address = os.environ.get("RAY_ADDRESS")
         kwargs: dict[str, Any] = {} if address else {"num_cpus": workers}
         ray.init(address=address or None, include_dashboard=False, log_to_driver=False, **kwargs)
-    remote = ray.remote(num_cpus=1)(_safe_execute)
-    refs = {remote.remote(job): i for i, job in enumerate(jobs)}
+    remote = ray.remote(num_cpus=1)(_execute_after)
+    by_name: dict[str, Any] = {}
+    refs: dict[Any, int] = {}
+    for i in _topological(jobs):  # Ray starts a task once the results it is given exist
+        job = jobs[i]
+        inside = tuple(n for n in job.after if n in by_name)
+        ref = remote.remote(
+            Job(job.name, job.fn, job.spec, job.out_dir, inside), *(by_name[n] for n in inside)
+        )
+        by_name[job.name] = ref
+        refs[ref] = i
     results: dict[int, JobOutcome] = {}
     pending = list(refs)
     while pending:
@@ -202,6 +290,15 @@ def _ray(
         results[i] = JobOutcome(jobs[i], status, summary, err)
         report(results[i])
     return [results[i] for i in range(len(jobs))]
+
+
+def _topological(jobs: Sequence[Job]) -> list[int]:
+    """Job indices, every job after the jobs it needs (list order otherwise)."""
+    graph, order = _Graph(jobs), []
+    while (i := graph.pop_ready()) is not None:
+        order.append(i)
+        graph.finish(i, True)
+    return order
 
 
 BACKENDS: dict[str, Runner] = {"serial": _serial, "process": _process, "ray": _ray}
@@ -219,7 +316,9 @@ def run_jobs(
 
     Parameters
     ----------
-    jobs : the jobs; names and folders must be unique.
+    jobs : the jobs; names and folders must be unique. A job's ``after`` names jobs of
+        this list (finished before or not); the list order is the priority among jobs
+        that are ready at the same time (put the long ones first).
     backend : ``"serial"``, ``"process"`` (default; one single-threaded worker per core)
         or ``"ray"`` (connects to ``RAY_ADDRESS`` when set, else starts a local Ray).
     workers : pool size (default: the machine's cores).
@@ -231,6 +330,7 @@ def run_jobs(
     jobs = list(jobs)
     if len({j.out_dir for j in jobs}) != len(jobs):
         raise ValueError("jobs: two jobs share an output folder")
+    _check_graph(jobs)
     report = on_outcome or (lambda _o: None)
     outcomes: dict[int, JobOutcome] = {}
     todo: list[tuple[int, Job]] = []
@@ -256,3 +356,16 @@ def run_jobs(
     if raise_on_failure and any(o.status == "failed" for o in ordered):
         raise JobsFailed(ordered)
     return ordered
+
+
+def _check_graph(jobs: Sequence[Job]) -> None:
+    """``ValueError`` for duplicate names, unknown ``after`` names or a cycle."""
+    names = [j.name for j in jobs]
+    if len(set(names)) != len(names):
+        raise ValueError("jobs: two jobs share a name")
+    for job in jobs:
+        unknown = sorted(set(job.after) - set(names))
+        if unknown:
+            raise ValueError(f"jobs: {job.name!r} runs after unknown job(s) {unknown}")
+    if len(_topological(jobs)) != len(jobs):
+        raise ValueError("jobs: the 'after' relations form a cycle")

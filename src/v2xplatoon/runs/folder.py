@@ -22,7 +22,6 @@ the run folders under ``runs/``::
     runs/ddpg                      the two-vehicle DDPG baseline
     runs/vehicle{j}_P4             platoon chain 1-5: follower j under P4
     runs/vehicle4_PF2-PLF-TPF      platoon: vehicle 4 under other SSDPs (one folder per group)
-    runs/chain, runs/chain5        the platoon chains' own job.json
     runs/vehicle4_linear           platoon: vehicle 4 under every SSDP, linear platoon
     runs/ablation-{row}            one row of the platoon ablation
 

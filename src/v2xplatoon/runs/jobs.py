@@ -12,10 +12,7 @@ import numpy as np
 from v2xplatoon.io import write_csv
 from v2xplatoon.runs.folder import REFERENCE_RETURNS, RunFolder
 
-__all__ = ["evaluate_reference", "run_chain", "chain_job", "CHAIN_JOB", "chained_jobs"]
-
-CHAIN_JOB = f"{__name__}:run_chain"
-"""Job function name of :func:`run_chain`."""
+__all__ = ["evaluate_reference"]
 
 
 def evaluate_reference(spec: dict[str, Any], out_dir: str) -> dict[str, Any]:
@@ -48,40 +45,3 @@ def evaluate_reference(spec: dict[str, Any], out_dir: str) -> dict[str, Any]:
     )
     summary["returns_mean_check"] = float(np.mean(res.returns))
     return summary
-
-
-def chain_job(name: str, jobs: list[Any], out_dir: str) -> Any:
-    """One backend job that runs ``jobs`` (:class:`~v2xplatoon.runs.backends.Job`) in order.
-
-    For a chain of dependent runs (a vehicle trained behind its trained predecessors)
-    that should share the pool with independent work: each chained job keeps its own
-    folder, so a rerun skips the finished ones whichever way they were run.
-    """
-    from dataclasses import asdict
-
-    from v2xplatoon.runs.backends import Job
-
-    return Job(name, CHAIN_JOB, {"jobs": [asdict(j) for j in jobs]}, out_dir)
-
-
-def chained_jobs(job: Any) -> list[Any]:
-    """The jobs a chain job runs (``[job]`` itself for any other job)."""
-    from v2xplatoon.runs.backends import Job
-
-    if job.fn != CHAIN_JOB:
-        return [job]
-    return [Job(**j) for j in job.spec["jobs"]]
-
-
-def run_chain(spec: dict[str, Any], out_dir: str) -> dict[str, Any]:
-    """Run the chained jobs of ``spec["jobs"]`` one after another in this process.
-
-    Returns ``{job name: its summary}``; the first failure stops the chain.
-    """
-    from v2xplatoon.runs.backends import Job, run_jobs
-
-    summaries = {}
-    for data in spec["jobs"]:  # one at a time: a failure raises before its dependants run
-        (outcome,) = run_jobs([Job(**data)], backend="serial", workers=1)
-        summaries[outcome.job.name] = outcome.summary
-    return summaries
