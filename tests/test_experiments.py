@@ -389,7 +389,10 @@ def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_pat
     cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]
     assert main([*cmd, "--rows", "preset", "--reuse", str(linear)]) == 0
     assert not (out / "runs").exists()  # nothing trained
-    assert "`preset` from `vehicle4_linear`" in (out / "ablation.md").read_text()
+    assert (
+        f"`preset` from `{platoon_smoke.name}/runs/vehicle4_linear`"
+        in (out / "ablation.md").read_text()
+    )
     with (out / "ablation.csv").open() as fh:
         mine = {r["ssdp"]: r for r in csv.DictReader(fh)}
     with (platoon_smoke / "linear.csv").open() as fh:

@@ -29,7 +29,8 @@ __all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation", "reusable"]
 
 _BEFORE = {"rollout_centre": "pooled", "critic_hidden": [64, 64]}
 """The preset's settings before pass 2's box was centred per step and the critics widened
-(every row but ``preset`` keeps them, so each row's settings are those it was measured with)."""
+(every row up to ``preset`` keeps them, so each row's settings are those it was measured
+with)."""
 _OFF = {
     **_BEFORE,
     "target_norm": "none",
@@ -76,6 +77,7 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
         "both + copied, widened 1.5x + pass-2 box per step, critic 128-128 (the preset)",
         {},
     ),
+    AblationRow("e200", "the preset with E = 200 instead of 300", {"episodes_per_step": 200}),
     AblationRow(
         "quadratic",
         "both + critic quadratic in the action",
@@ -190,7 +192,7 @@ def reproduce_ablation(
     if reused:
         note += (
             " Rows read from finished runs: "
-            + "; ".join(f"`{n}` from `{d.name}`" for n, d in reused.items())
+            + "; ".join(f"`{n}` from `{'/'.join(d.parts[-3:])}`" for n, d in reused.items())
             + "."
         )
     write_gap_table(out, "ablation", title, table, labels, note)

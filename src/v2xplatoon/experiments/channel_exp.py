@@ -164,9 +164,13 @@ def reproduce_channel(
     out.mkdir(parents=True, exist_ok=True)
     grid = channel_grid(preset_name)
     jobs = channel_jobs(out, preset_name, overrides)
-    run_all(jobs, "channel FH-DDPG", backend, workers, quiet)
-    points = list(grid["channels"])
     specs = [TrainSpec.from_dict(j.spec) for j in jobs]
+    members = {j.name: len(spec.members) for j, spec in zip(jobs, specs, strict=True)}
+    # the larger ensembles first: the pool's last job is then a short one
+    run_all(
+        sorted(jobs, key=lambda j: -members[j.name]), "channel FH-DDPG", backend, workers, quiet
+    )
+    points = list(grid["channels"])
     refs = [reference_returns(spec) for spec in specs]
     for point, spec in zip(points, specs, strict=True):
         folder = run_dir(out, point.slug)

@@ -112,7 +112,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                 "fhddpg": {
                     **_QUICK_FH,
                     "critic_hidden": [128, 128],
-                    "episodes_per_step": 200,
+                    "episodes_per_step": 300,
                     "target_norm": "std",
                     "start_states": "rollout",
                     "rollout_widen": 1.5,
