@@ -189,3 +189,19 @@ def test_seed_differences_pair_each_run_with_p1_of_its_seed():
     assert "2 differences, 1 of them negative" in text
     assert "| q1_d0_b1 | P4 | off | +1.0000, -1.0000 | 2.0000 |" in text
     assert seeds_markdown([]) == []
+
+
+def test_channel_figure_axis_spans_the_learned_controllers_and_the_optima():
+    from v2xplatoon.experiments.plots import channel_focus
+
+    def row(controller: str, low: float, high: float) -> dict[str, str]:
+        return {"controller": controller, "ci_low": str(low), "ci_high": str(high)}
+
+    rows = [
+        row("FH-DDPG (P4)", -0.110, -0.108),
+        row("optimal-linear (P4)", -0.107, -0.106),
+        row("CACC (P4)", -0.40, -0.30),
+    ]
+    low, high = channel_focus(rows, pad=0.1)
+    assert (low, high) == pytest.approx((-0.1104, -0.1056))
+    assert channel_focus(rows[2:], pad=0.0) == (-0.40, -0.30)  # nothing learned: all rows

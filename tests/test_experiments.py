@@ -409,7 +409,7 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 36
+    assert len(files) == 39
     quick = preset("platoon", "quick")["spec"]["fhddpg"]
     two_vehicle = preset("two-vehicle", "quick")["spec"]["fhddpg"]
     pooled, c64 = {"rollout_centre": "pooled"}, {"critic_hidden": [64, 64]}
@@ -421,6 +421,9 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         "v1-c128": (quick, pooled),
         "v1-step-c128": (quick, {}),  # the preset now
         "v1-p2e900": (quick, {**before, "rollout_pass_episodes": 900}),
+        "v1-e200": (quick, {"episodes_per_step": 200}),
+        "v1-p1e150": (quick, {"episodes_per_step": 150, "rollout_pass_episodes": 300}),
+        "v1-compile": (quick, {}),  # compile = "on": speed and float rounding only
         "v1-2v": (two_vehicle, {}),
         "v1-2v-norm": (two_vehicle, {"target_norm": "std"}),
     }

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -20,7 +21,14 @@ import numpy as np  # noqa: E402
 
 from v2xplatoon.io import read_rows  # noqa: E402
 
-__all__ = ["fig4_convergence", "fig5_q_scatter", "fig6_trajectory", "fig7_kl", "fig_channel_return"]
+__all__ = [
+    "fig4_convergence",
+    "fig5_q_scatter",
+    "fig6_trajectory",
+    "fig7_kl",
+    "fig_channel_return",
+    "channel_focus",
+]
 
 
 def _save(fig: plt.Figure, out: str | Path) -> Path:
@@ -112,18 +120,41 @@ def fig7_kl(csv_path: str | Path, out: str | Path) -> Path:
     return _save(fig, out)
 
 
+def channel_focus(rows: list[dict[str, str]], pad: float = 0.15) -> tuple[float, float]:
+    """``(low, high)`` of the channel figure's shared return axis: the 95 % intervals of
+    the trained controllers and of the optimal-linear references, padded by ``pad`` of
+    their span. The other references (LQR and CACC on held values) can be far below; they
+    are listed as off-scale instead of squeezing the learned lines together."""
+    focus = [r for r in rows if r["controller"].startswith(("FH-DDPG", "optimal-linear"))] or rows
+    lo = min(float(r["ci_low"]) for r in focus)
+    hi = max(float(r["ci_high"]) for r in focus)
+    margin = pad * max(hi - lo, 1e-12)
+    return lo - margin, hi + margin
+
+
 def fig_channel_return(csv_path: str | Path, out: str | Path) -> Path:
     """Mean return against delivery ratio, one line per trained SSDP (dashed: with ages),
-    one panel per delay; Gilbert-Elliott bursts as separate markers, references in grey."""
+    one panel per delay; Gilbert-Elliott bursts as separate markers, references dotted.
+
+    The panels share both axes; the return axis spans the trained controllers and the
+    optimal-linear references (:func:`channel_focus`), and every point below it is named
+    with its value at the panel's foot."""
     rows = read_rows(csv_path)
     delays = sorted({int(r["delay"]) for r in rows})
-    fig, axes = plt.subplots(1, len(delays), figsize=(4.2 * len(delays), 3.8), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(delays), figsize=(3.9 * len(delays) + 2.2, 4.2), squeeze=False, sharey=True
+    )
+    low, high = channel_focus(rows)
+    xs = [float(r["delivery"]) for r in rows]
+    xlim = (max(xs) + 0.03, min(min(xs), 0.9) - 0.03)  # delivery falls to the right
     colours: dict[str, str] = {}
+    legend: dict[str, Any] = {}
     for ax, d in zip(axes[0], delays, strict=True):
         mine = [r for r in rows if int(r["delay"]) == d]
         lines: dict[tuple[str, str], list[dict[str, str]]] = defaultdict(list)
         for r in mine:
             lines[(r["controller"], r["age"])].append(r)
+        below: dict[str, list[float]] = defaultdict(list)
         for (name, age), pts in lines.items():
             ref = not name.startswith("FH-DDPG")
             for bursty in (False, True):
@@ -139,19 +170,40 @@ def fig_channel_return(csv_path: str | Path, out: str | Path) -> Path:
                     [yy - float(r["ci_low"]) for yy, r in zip(y, sel, strict=True)],
                     [float(r["ci_high"]) - yy for yy, r in zip(y, sel, strict=True)],
                 ]
-                key = name + age
                 style = {
-                    "color": colours.get(key),
+                    "color": colours.get(name),
                     "linestyle": ":" if ref else ("--" if age == "on" else "-"),
                     "marker": "x" if bursty else ("s" if ref else "o"),
                     "alpha": 0.6 if ref else 1.0,
                 }
-                label = None if bursty else name + (" +age" if age == "on" else "")
-                h = ax.errorbar(x, y, yerr=err, label=label, capsize=2, **style)
-                colours.setdefault(key, h.lines[0].get_color())
+                h = ax.errorbar(x, y, yerr=err, capsize=2, **style)
+                colours.setdefault(name, h.lines[0].get_color())
+                if not bursty:
+                    legend.setdefault(name + (" +age" if age == "on" else ""), h)
+                below[name] += [yy for yy in y if yy < low]
+        notes = [
+            f"{name}: {max(v):.3f}" + (f" to {min(v):.3f}" if len(v) > 1 else "")
+            for name, v in below.items()
+            if v
+        ]
+        if notes:
+            ax.text(
+                0.98,
+                0.02,
+                "below the axis:\n" + "\n".join(notes),
+                transform=ax.transAxes,
+                fontsize=6.5,
+                va="bottom",
+                ha="right",
+                color="0.3",
+            )
         ax.set_title(f"delay {d} steps")
         ax.set_xlabel("delivery ratio (x: bursts)")
-        ax.invert_xaxis()
+        ax.set_xlim(*xlim)
+        ax.set_ylim(low, high)
     axes[0][0].set_ylabel("mean return (vehicle 4)")
-    axes[0][-1].legend(fontsize=7, loc="best")
-    return _save(fig, out)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0 - 2.0 / fig.get_figwidth(), 1.0))
+    fig.legend(list(legend.values()), list(legend), fontsize=7, loc="center right")
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)
