@@ -1,8 +1,8 @@
 """Split a reproduction's wall time into updates, simulation, evaluation and the rest.
 
-Runs ``reproduce {two-vehicle,platoon,platoon-ablation}`` in this process (serial
-backend, so every job is seen) with timers wrapped around the functions that do
-each kind of work, and prints one table of *exclusive* seconds (a nested timed
+Runs ``reproduce {two-vehicle,platoon,platoon-ablation}``, or ``train`` on one config,
+in this process (serial backend, so every job is seen) with timers wrapped around the
+functions that do each kind of work, and prints one table of *exclusive* seconds (a nested timed
 call is charged to its own category, not to its caller's):
 
 * ``updates``: :meth:`EnsembleUpdate.update` (critic and actor steps, Adam) of
@@ -21,6 +21,7 @@ Usage::
     python benchmarks/profile_reproduction.py two-vehicle --preset quick
     python benchmarks/profile_reproduction.py platoon --preset smoke --set episodes_per_step=20
     python benchmarks/profile_reproduction.py platoon-ablation --rows preset --ssdps P4  # one run
+    python benchmarks/profile_reproduction.py train --config docs/results/channel/profile-q0.7.toml
 
 The timers cost a few microseconds per call; the shares, not the absolute times,
 are what transfers to another machine.
@@ -103,15 +104,30 @@ def instrument(timers: Timers) -> None:
     ddpg.train_ddpg = timers.wrap("DDPG (other)", ddpg.train_ddpg)
 
 
+def _train(out: str, preset: str, *, config: str, overrides: Any = None, **_: Any) -> None:
+    """``v2xplatoon train --config CONFIG`` into ``out`` (``preset`` and ``overrides`` unused:
+    the config is the whole spec)."""
+    from v2xplatoon.runs.backends import execute
+    from v2xplatoon.runs.spec import load_spec
+    from v2xplatoon.runs.train import train_job
+
+    if overrides:
+        raise SystemExit("--set does not apply to train: edit the config")
+    execute(train_job("train", load_spec(config), out))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("experiment", choices=["two-vehicle", "platoon", "platoon-ablation"])
+    ap.add_argument("experiment", choices=["two-vehicle", "platoon", "platoon-ablation", "train"])
     ap.add_argument("--preset", default="quick", choices=["smoke", "quick", "paper"])
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="FH-DDPG override")
     ap.add_argument("--out", default=None, help="results folder (default: a temporary one)")
     ap.add_argument("--rows", default=None, help="platoon-ablation: rows (default all)")
     ap.add_argument("--ssdps", default="P4,P5", help="platoon-ablation: vehicle 4's SSDPs")
+    ap.add_argument("--config", default=None, help="train: the TOML config (as `v2xplatoon train`)")
     args = ap.parse_args()
+    if (args.experiment == "train") != (args.config is not None):
+        ap.error("--config goes with the train experiment, and only with it")
     timers = Timers()
     instrument(timers)
     from v2xplatoon.experiments.ablation import reproduce_ablation
@@ -122,6 +138,7 @@ def main() -> None:
         "two-vehicle": reproduce_two_vehicle,
         "platoon": reproduce_platoon,
         "platoon-ablation": reproduce_ablation,
+        "train": _train,
     }[args.experiment]
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or tmp
@@ -130,13 +147,20 @@ def main() -> None:
         if args.experiment == "platoon-ablation":
             rows = None if args.rows is None else args.rows.split(",")
             extra = {"rows": rows, "ssdps": args.ssdps.split(",")}
+        if args.experiment == "train":
+            extra = {"config": args.config}
         overrides = _parse_overrides(args.set)
         run(out, args.preset, backend="serial", quiet=True, overrides=overrides, **extra)
         total = time.perf_counter() - start
     timed = sum(timers.seconds.values())
     rows = sorted(timers.seconds.items(), key=lambda kv: -kv[1])
     rows.append(("rest", total - timed))
-    print(f"reproduce {args.experiment} --preset {args.preset}: {total:.1f} s wall, serial")
+    what = (
+        f"train {args.config}"
+        if args.config
+        else f"reproduce {args.experiment} --preset {args.preset}"
+    )
+    print(f"{what}: {total:.1f} s wall, serial")
     print("| part | seconds | share | calls |")
     print("|---|---:|---:|---:|")
     for name, sec in rows:

@@ -154,3 +154,29 @@ def test_pass_two_start_states_and_roll_outs_carry_the_channel(monkeypatch):
     policy = _train(task, **levers, target_norm_samples=16)
     assert seen and all(s.channel is not None for s in seen)
     assert np.isfinite(evaluate_task(task, policy, 5, 0).returns).all()
+
+
+def test_message_history_reads_each_message_from_its_step_or_the_start_state():
+    from v2xplatoon.fhddpg.starts import MessageHistory
+
+    rng = np.random.default_rng(3)
+    steps, runs, n, batch, k = 6, 4, 3, 5, 4
+    states, inputs = rng.normal(size=(3, steps, runs, n)), rng.normal(size=(steps, runs, n))
+    rows, current = rng.integers(runs, size=batch), rng.normal(size=(3, batch, n))
+    past = MessageHistory(MessageHistory.table_of(states, inputs, (-0.5, 0.5)), rows, current)
+
+    def want(b: int, s: int, v: int) -> list[float]:
+        if s == k:  # the start state's own message: its u is not decided yet
+            return [*current[:, b, v], 0.0]
+        e_p, e_v, acc = states[:, s, rows[b], v]
+        return [e_p, e_v, float(np.clip(acc, -0.5, 0.5)), inputs[s, rows[b], v]]
+
+    vehicle = rng.integers(n, size=(batch, 7))
+    mixed = rng.integers(0, k + 1, size=(batch, 7))
+    assert (mixed == k).any() and (mixed < k).any()
+    for step in (mixed, np.full((batch, 7), k), np.minimum(mixed, k - 1)):  # all three paths
+        got = past.message(step, vehicle, k)
+        assert got.shape == (batch, 7, 4)
+        for b in range(batch):
+            for j in range(7):
+                assert got[b, j].tolist() == want(b, step[b, j], vehicle[b, j])

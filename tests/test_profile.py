@@ -1,7 +1,10 @@
 """The timers of benchmarks/profile_reproduction.py charge nested calls exclusively."""
 
 import importlib.util
+import sys
 from pathlib import Path
+
+import pytest
 
 spec = importlib.util.spec_from_file_location(
     "profile_reproduction", Path(__file__).parents[1] / "benchmarks" / "profile_reproduction.py"
@@ -30,8 +33,8 @@ def test_nested_calls_and_iterators_are_charged_to_their_own_category(monkeypatc
     assert timers.seconds["items"] == 3.0 and timers.calls["items"] == 3
 
 
-def test_instrument_patches_functions_that_exist(monkeypatch):
-    """A renamed function fails here, not an hour into a profile run."""
+def _patched(monkeypatch) -> None:
+    """Let monkeypatch restore every function :func:`instrument` replaces."""
     from v2xplatoon.fhddpg import ddpg, sampling, starts, trainer, update
     from v2xplatoon.sim import evaluation
 
@@ -46,6 +49,31 @@ def test_instrument_patches_functions_that_exist(monkeypatch):
     ]
     for owner, name in targets:  # monkeypatch restores every one after the test
         monkeypatch.setattr(owner, name, getattr(owner, name))
+
+
+def test_instrument_patches_functions_that_exist(monkeypatch):
+    """A renamed function fails here, not an hour into a profile run."""
+    from v2xplatoon.fhddpg import starts, trainer
+
+    _patched(monkeypatch)
     timers = prof.Timers()
     prof.instrument(timers)
     assert trainer.record_rollouts is not starts.record_rollouts
+
+
+def test_train_profiles_one_config(tmp_path, monkeypatch, capsys):
+    _patched(monkeypatch)
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(
+        'scenario = "two-vehicle"\nssdps = ["P1"]\nseeds = [0]\neval_episodes = 4\n'
+        "convergence_episodes = 2\n[params]\nhorizon = 4\n[fhddpg]\nepisodes_per_step = 3\n"
+        'actor_hidden = [8]\ncritic_hidden = [8]\nbatch_size = 8\nsampling = "fresh"\n'
+        "eval_every = 3\n"
+    )
+    monkeypatch.setattr(sys, "argv", ["profile", "train", "--config", str(cfg)])
+    prof.main()
+    out = capsys.readouterr().out
+    assert f"train {cfg}:" in out and "| updates |" in out and "| rest |" in out
+    monkeypatch.setattr(sys, "argv", ["profile", "train"])
+    with pytest.raises(SystemExit):
+        prof.main()

@@ -31,7 +31,7 @@ Only the simulator and the member's own policy are used: the learner stays model
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -93,6 +93,10 @@ class RolloutBox:
     """The recorded roll-outs' channel states and inputs (widened as :attr:`others`); where
     given with :attr:`others`, a start state's channel state is the one of its roll-out and
     step (:func:`resume_channel`) instead of :meth:`VehicleTask.with_channel`'s sweep."""
+    _messages: dict[tuple[float, float], Array] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+    """:meth:`MessageHistory.table_of` the recorded roll-outs, per acc range (built once)."""
 
     @classmethod
     def of(
@@ -154,9 +158,7 @@ class RolloutBox:
         if self.others is None:
             wide = task.sample_start(rng, batch, box)
         else:  # pass 1's box for the controlled vehicle, the others still from the roll-outs
-            wide = RolloutBox(
-                *_centre_half(box_ranges(task, box)), 0.0, self.others, self.channels
-            )._sample_box(task, rng, batch, box, k)
+            wide = self._sample_box(task, rng, batch, box, k, _centre_half(box_ranges(task, box)))
         pick = rng.random(batch) < self.mix
 
         def choose(a: Array, b: Array) -> Array:
@@ -190,10 +192,18 @@ class RolloutBox:
         return out
 
     def _sample_box(
-        self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int
+        self,
+        task: VehicleTask,
+        rng: np.random.Generator,
+        batch: int,
+        box: StartBox,
+        k: int,
+        at: tuple[Array, Array] | None = None,
     ) -> SimState:
+        """``batch`` start states of step ``k`` from the box ``at = (centre, half_width)``
+        (default: this box's at ``k``), the other vehicles as :meth:`sample` says."""
         p = task.params
-        centre, half = self.at(k)
+        centre, half = self.at(k) if at is None else at
         e_p, e_v, acc = (
             rng.uniform(c - h, c + h, size=(batch, c.shape[0]))
             for c, h in zip(centre, half, strict=True)
@@ -216,35 +226,54 @@ class RolloutBox:
         recorded = map_arrays(lambda a: a[k, rows], self.channels.states)
         current = np.stack([e_p, e_v, acc])
         bounds = (p.acc_min, p.acc_max)
-        past = MessageHistory(self.others, self.channels.inputs, rows, current, bounds)
+        if bounds not in self._messages:
+            self._messages[bounds] = MessageHistory.table_of(
+                self.others, self.channels.inputs, bounds
+            )
+        past = MessageHistory(self._messages[bounds], rows, current)
         ch = resume_channel(recorded, past, chan.channel_keys(rng, batch))
         return SimState(state.vehicles, ch)
 
 
 @dataclass(frozen=True)
 class MessageHistory:
-    """The history of the start states' roll-outs: ``e_p, e_v, acc`` recorded ``(3, K, M, N)``
-    and inputs ``(K, M, N)`` before the start step, the start states ``current (3, B, N)`` at
-    it (``rows (B,)``: each start state's roll-out; recorded acc clipped to ``acc_range``)."""
+    """The history of the start states' roll-outs: the messages ``table (K, M, N, 4)``
+    (:meth:`table_of`) recorded before the start step, and the start states ``current
+    (3, B, N)`` at it (``rows (B,)``: each start state's roll-out)."""
 
-    states: Array
-    inputs: Array
+    table: Array
     rows: NDArray[np.int64]
     current: Array
-    acc_range: tuple[float, float]
+
+    @staticmethod
+    def table_of(states: Array, inputs: Array, acc_range: tuple[float, float]) -> Array:
+        """``(K, M, N, 4)`` every recorded message ``[e_p, e_v, acc, u]`` by step, roll-out
+        and sender, from the states ``(3, K, M, N)`` (acc clipped to ``acc_range``) and the
+        inputs ``(K, M, N)``."""
+        table = np.empty((*inputs.shape, 4))
+        table[..., :3] = np.moveaxis(states, 0, -1)
+        table[..., 2] = np.clip(table[..., 2], *acc_range)
+        table[..., 3] = inputs
+        return table
 
     def message(self, step: NDArray[np.int64], vehicle: NDArray[np.int64], k: int) -> Array:
         """``(..., 4)`` the message ``[e_p, e_v, acc, u]`` that ``vehicle`` sent at ``step``
         (both ``(B, ...)``, ``0 <= step <= k``; the start step's ``u`` is not decided yet: 0)."""
         rows = self.rows.reshape(-1, *([1] * (step.ndim - 1)))
-        before = np.minimum(step, k - 1).clip(0)
-        old = np.concatenate(
-            [self.states[:, before, rows, vehicle], self.inputs[None, before, rows, vehicle]]
-        )
-        old[2] = np.clip(old[2], *self.acc_range)
+        now = step == k
         b = np.arange(step.shape[0]).reshape(rows.shape)
-        now = np.concatenate([self.current[:, b, vehicle], np.zeros((1, *step.shape))])
-        return np.moveaxis(np.where(step == k, now, old), 0, -1)
+        if now.all():  # e.g. the messages of the start step itself
+            return self._current()[b, vehicle]
+        old = self.table[np.minimum(step, k - 1).clip(0), rows, vehicle]
+        if not now.any():
+            return old
+        return np.where(now[..., None], self._current()[b, vehicle], old)
+
+    def _current(self) -> Array:
+        """``(B, N, 4)`` the start states' own messages (``u = 0``)."""
+        out = np.zeros((*self.current.shape[1:], 4))
+        out[..., :3] = np.moveaxis(self.current, 0, -1)
+        return out
 
 
 def resume_channel(
