@@ -248,7 +248,7 @@ def _scheduled(
 
 def _execute_after(job: Job, *before: tuple[str, dict[str, Any], str]) -> tuple[str, dict, str]:
     """Ray task: run ``job`` unless one of its predecessors' results ``before`` failed."""
-    for (status, _, _), name in zip(before, job.after, strict=False):
+    for (status, _, _), name in zip(before, job.after, strict=True):
         if status == "failed":
             return "failed", {}, f"not run: {name} failed\n"
     return _safe_execute(job)
