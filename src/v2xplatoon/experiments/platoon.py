@@ -79,9 +79,10 @@ class Plan(NamedTuple):
         The order is the priority among ready runs, chosen from measured run times on a
         two-worker pool: vehicle 1, the long linear run beside the chain, the chain to
         vehicle 5, then TPLF-P5 while the linear run ends, PF2-PLF-TPF when it has, and P6
-        last. Replayed on the run times of three timed reproductions, this order ends
-        within 2 % of a perfect split over two cores, and 2-4 % before the order that
-        starts PF2-PLF-TPF right after vehicle 4.
+        last. Replayed on the run times of three timed reproductions
+        (``benchmarks/replay_schedule.py``), this order ends within 2.2 % of a perfect
+        split over two cores, and 2-4 % before the order that starts PF2-PLF-TPF right
+        after vehicle 4.
         """
         pf2, tplf, p6 = self.others
         return [*self.chain[:1], self.linear, *self.chain[1:], tplf, pf2, p6]
