@@ -20,7 +20,7 @@ from pathlib import Path
 from v2xplatoon.experiments.platoon import plan
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.io import read_rows
-from v2xplatoon.runs.backends import Job
+from v2xplatoon.runs.backends import Job, _Graph
 
 
 def run_seconds(folder: Path) -> float:
@@ -30,19 +30,18 @@ def run_seconds(folder: Path) -> float:
 
 
 def makespan(jobs: list[Job], seconds: dict[str, float], workers: int) -> float:
-    """When the last job ends under list scheduling of ``jobs`` on ``workers`` workers."""
-    done: dict[str, float] = {}
-    running: list[tuple[float, str]] = []
-    waiting, now = list(jobs), 0.0
-    while waiting or running:
-        ready = [j for j in waiting if all(done.get(n, float("inf")) <= now for n in j.after)]
-        while ready and len(running) < workers:
-            job = ready.pop(0)
-            waiting.remove(job)
-            heapq.heappush(running, (now + seconds[job.name], job.name))
-        now, name = heapq.heappop(running)
-        done[name] = now
-    return now
+    """When the last job ends under the pool's list scheduling of ``jobs`` (the backends'
+    own ready-job graph) on ``workers`` workers."""
+    graph = _Graph(jobs)
+    running: list[tuple[float, int]] = []
+    now = 0.0
+    while True:
+        while len(running) < workers and (i := graph.pop_ready()) is not None:
+            heapq.heappush(running, (now + seconds[jobs[i].name], i))
+        if not running:
+            return now
+        now, i = heapq.heappop(running)
+        graph.finish(i, True)
 
 
 def main() -> None:

@@ -31,9 +31,13 @@ __all__ = [
 ]
 
 
-def _save(fig: plt.Figure, out: str | Path) -> Path:
+def _save(
+    fig: plt.Figure, out: str | Path, rect: tuple[float, float, float, float] | None = None
+) -> Path:
+    """Lay ``fig`` out (inside ``rect`` of the figure, e.g. to leave room for a legend) and
+    write it to ``out``."""
     out = Path(out)
-    fig.tight_layout()
+    fig.tight_layout(rect=rect)
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
@@ -202,8 +206,5 @@ def fig_channel_return(csv_path: str | Path, out: str | Path) -> Path:
         ax.set_xlim(*xlim)
         ax.set_ylim(low, high)
     axes[0][0].set_ylabel("mean return (vehicle 4)")
-    fig.tight_layout(rect=(0.0, 0.0, 1.0 - 2.0 / fig.get_figwidth(), 1.0))
     fig.legend(list(legend.values()), list(legend), fontsize=7, loc="center right")
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return Path(out)
+    return _save(fig, out, rect=(0.0, 0.0, 1.0 - 2.0 / fig.get_figwidth(), 1.0))

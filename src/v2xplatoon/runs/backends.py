@@ -22,7 +22,7 @@ import os
 import traceback
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -160,7 +160,7 @@ class _Graph:
         index = {j.name: i for i, j in enumerate(jobs)}
         self.needs = [{index[n] for n in j.after if n in index} for j in jobs]
         self.waiting = list(range(len(jobs)))
-        self.failed: dict[int, str] = {}
+        self.failed: set[int] = set()
         self.names = [j.name for j in jobs]
 
     def pop_ready(self) -> int | None:
@@ -174,7 +174,7 @@ class _Graph:
     def pop_blocked(self) -> tuple[int, str] | None:
         """A waiting job with a failed predecessor (removed) and that predecessor's name."""
         for i in self.waiting:
-            bad = sorted(self.needs[i] & set(self.failed))
+            bad = sorted(self.needs[i] & self.failed)
             if bad:
                 self.waiting.remove(i)
                 return i, self.names[bad[0]]
@@ -183,7 +183,7 @@ class _Graph:
     def finish(self, i: int, ok: bool) -> None:
         """Record job ``i``'s end; its dependants may become ready."""
         if not ok:
-            self.failed[i] = self.names[i]
+            self.failed.add(i)
             return
         for needs in self.needs:
             needs.discard(i)
@@ -273,9 +273,7 @@ def _ray(
     for i in _topological(jobs):  # Ray starts a task once the results it is given exist
         job = jobs[i]
         inside = tuple(n for n in job.after if n in by_name)
-        ref = remote.remote(
-            Job(job.name, job.fn, job.spec, job.out_dir, inside), *(by_name[n] for n in inside)
-        )
+        ref = remote.remote(replace(job, after=inside), *(by_name[n] for n in inside))
         by_name[job.name] = ref
         refs[ref] = i
     results: dict[int, JobOutcome] = {}
