@@ -409,11 +409,12 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 39
+    assert len(files) == 51
     quick = preset("platoon", "quick")["spec"]["fhddpg"]
     two_vehicle = preset("two-vehicle", "quick")["spec"]["fhddpg"]
     pooled, c64 = {"rollout_centre": "pooled"}, {"critic_hidden": [64, 64]}
-    before = {**pooled, **c64}  # the preset when the vehicle-1 probes ran
+    before = {**pooled, **c64}  # the preset when the first vehicle-1 probes ran
+    b64e400 = {"batch_size": 64, "episodes_per_step": 400}
     vehicle1 = {  # vehicle 1 behind the leader: the file's base and its named settings
         "v1-preset": (quick, before),
         "v1-e600": (quick, {**before, "episodes_per_step": 600}),
@@ -424,6 +425,18 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         "v1-e200": (quick, {"episodes_per_step": 200}),
         "v1-p1e150": (quick, {"episodes_per_step": 150, "rollout_pass_episodes": 300}),
         "v1-compile": (quick, {}),  # compile = "on": speed and float rounding only
+        "v1-p2e200": (quick, {"rollout_pass_episodes": 200}),
+        "v1-b64": (quick, {"batch_size": 64}),
+        "v1-b32": (quick, {"batch_size": 32}),
+        "v1-b64-e200": (quick, {"batch_size": 64, "episodes_per_step": 200}),
+        "v1-b64-la3e-4": (quick, {"batch_size": 64, "lr_actor": 3e-4}),
+        "v1-b64-e400": (quick, b64e400),
+        "v1-b64-e400-compile": (quick, b64e400),  # compile = "on"
+        "v1-b64-e400-seeds5-9": (quick, b64e400),
+        "v1-seeds5-9": (quick, {}),
+        "v1-b64-e400-lrc5e-4": (quick, {**b64e400, "lr_critic": 5e-4}),
+        "v1-b64-p2e400": (quick, {"batch_size": 64, "rollout_pass_episodes": 400}),
+        "v1-b64-p1e400": (quick, {**b64e400, "rollout_pass_episodes": 300}),
         "v1-2v": (two_vehicle, {}),
         "v1-2v-norm": (two_vehicle, {"target_norm": "std"}),
     }
@@ -432,6 +445,8 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         fh = spec.fhddpg_config().to_dict()
         if path.stem.startswith("v1-"):
             assert spec.controlled == 1 and not spec.others, path.name
+            seeds = [5, 6, 7, 8, 9] if path.stem.endswith("seeds5-9") else [0, 1, 2, 3, 4]
+            assert list(spec.seeds) == seeds, path.name
             base, named = vehicle1[path.stem]
             expected = FHDDPGConfig.from_dict({**base, **named}).to_dict()
             assert fh == {**expected, "compile": fh["compile"]}, path.name

@@ -78,6 +78,17 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
         {},
     ),
     AblationRow("e200", "the preset with E = 200 instead of 300", {"episodes_per_step": 200}),
+    AblationRow("b64", "the preset with batches of 64 instead of 128", {"batch_size": 64}),
+    AblationRow(
+        "b64-e400",
+        "the preset with batches of 64 at E = 400",
+        {"batch_size": 64, "episodes_per_step": 400},
+    ),
+    AblationRow(
+        "b64-p2e400",
+        "the preset with batches of 64, E = 400 in pass 2",
+        {"batch_size": 64, "rollout_pass_episodes": 400},
+    ),
     AblationRow(
         "quadratic",
         "both + critic quadratic in the action",
