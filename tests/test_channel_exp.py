@@ -205,3 +205,16 @@ def test_channel_figure_axis_spans_the_learned_controllers_and_the_optima():
     low, high = channel_focus(rows, pad=0.1)
     assert (low, high) == pytest.approx((-0.1104, -0.1056))
     assert channel_focus(rows[2:], pad=0.0) == (-0.40, -0.30)  # nothing learned: all rows
+
+
+def test_quick_grid_trains_the_learner_it_was_measured_with(tmp_path):
+    from v2xplatoon.experiments.presets import preset
+
+    pinned = ("batch_size", "rollout_pass_episodes")
+    platoon = preset("platoon", "quick")["spec"]["fhddpg"]
+    fh = channel_exp.channel_jobs(tmp_path, "quick")[0].spec["fhddpg"]
+    # batches of 128, pass 2 as pass 1: the defaults, unnamed as the measured runs recorded them
+    assert not set(pinned) & set(fh)
+    assert {k: v for k, v in fh.items()} == {k: v for k, v in platoon.items() if k not in pinned}
+    over = channel_exp.channel_jobs(tmp_path, "quick", {"batch_size": 64})
+    assert over[0].spec["fhddpg"]["batch_size"] == 64

@@ -345,7 +345,7 @@ def test_platoon_ablation_smoke_writes_every_row(tmp_path, capsys):
     cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]
     assert main([*cmd, "--rows", "none,preset,hand-tuned", "--backend", "serial"]) == 0
     out_text = capsys.readouterr().out
-    assert "pass-2 box per step, critic 128-128 (the preset) |" in out_text
+    assert "batches of 64, pass 2 at E = 400 (the preset) |" in out_text
     with (out / "ablation.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [(r["row"], r["ssdp"]) for r in rows] == [
@@ -381,6 +381,7 @@ def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_pat
     del recorded["spec"]["fhddpg"]["rollout_others"]  # and its widening: the defaults
     del recorded["spec"]["fhddpg"]["rollout_others_widen"]
     recorded["spec"]["fhddpg"]["critic_hidden"] = [64, 64]  # the rows' pinned settings
+    recorded["spec"]["fhddpg"].pop("batch_size")  # the default, as the rows pin it
     (old / "config.json").write_text(json.dumps(recorded))
     assert reusable(_spec(base, rows["both"], ["P4", "P5"]), old)
     assert not reusable(_spec(base, rows["preset"], ["P4", "P5"]), old)
@@ -402,6 +403,21 @@ def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_pat
     assert mine["P5-P4"]["diff_mean"] == theirs["P5-P4"]["diff_mean"]
 
 
+def test_ablation_rows_keep_the_settings_they_were_measured_with():
+    from v2xplatoon.experiments.ablation import ABLATION_ROWS, _spec
+    from v2xplatoon.experiments.presets import preset
+
+    base = preset("platoon", "quick")["spec"]
+    rows = {r.name: r for r in ABLATION_ROWS}
+    for name in ("none", "widened", "b128", "e200", "quadratic", "hand-tuned"):
+        fh = _spec(base, rows[name], ["P4", "P5"]).to_dict()["fhddpg"]
+        # batches of 128 and pass 2 as pass 1: the defaults, unnamed as their runs recorded them
+        assert "batch_size" not in fh and "rollout_pass_episodes" not in fh, name
+    fh = _spec(base, rows["preset"], ["P4", "P5"]).to_dict()["fhddpg"]
+    pinned = (fh["batch_size"], fh["episodes_per_step"], fh["rollout_pass_episodes"])
+    assert pinned == (64, 300, 400)
+
+
 def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings():
     from pathlib import Path
 
@@ -410,7 +426,9 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
     assert len(files) == 51
-    quick = preset("platoon", "quick")["spec"]["fhddpg"]
+    # the preset when these probes ran: batches of 128, pass 2 as pass 1
+    quick = {**preset("platoon", "quick")["spec"]["fhddpg"], "batch_size": 128}
+    quick["rollout_pass_episodes"] = 0
     two_vehicle = preset("two-vehicle", "quick")["spec"]["fhddpg"]
     pooled, c64 = {"rollout_centre": "pooled"}, {"critic_hidden": [64, 64]}
     before = {**pooled, **c64}  # the preset when the first vehicle-1 probes ran
@@ -420,7 +438,7 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         "v1-e600": (quick, {**before, "episodes_per_step": 600}),
         "v1-step": (quick, c64),
         "v1-c128": (quick, pooled),
-        "v1-step-c128": (quick, {}),  # the preset now
+        "v1-step-c128": (quick, {}),
         "v1-p2e900": (quick, {**before, "rollout_pass_episodes": 900}),
         "v1-e200": (quick, {"episodes_per_step": 200}),
         "v1-p1e150": (quick, {"episodes_per_step": 150, "rollout_pass_episodes": 300}),

@@ -20,17 +20,21 @@ from typing import Any
 
 from v2xplatoon.experiments.common import collect_returns, run_all
 from v2xplatoon.experiments.optimum import optimum_gap_rows, optimum_returns, write_gap_table
-from v2xplatoon.experiments.presets import preset
+from v2xplatoon.experiments.presets import preset, without_unset
 from v2xplatoon.runs.folder import RunFolder, run_dir
 from v2xplatoon.runs.spec import TrainSpec, read_spec
 from v2xplatoon.runs.train import train_job
 
 __all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation", "reusable"]
 
-_BEFORE = {"rollout_centre": "pooled", "critic_hidden": [64, 64]}
+_B128 = {"batch_size": None, "rollout_pass_episodes": None}
+"""The preset's batch and pass-2 episodes before batches of 64 with pass 2 at ``E = 400``:
+the defaults (128; pass 2 as pass 1), which ``None`` leaves unnamed as the rows' specs
+recorded them (every row but ``preset`` keeps them, so each row's settings are those it
+was measured with)."""
+_BEFORE = {**_B128, "rollout_centre": "pooled", "critic_hidden": [64, 64]}
 """The preset's settings before pass 2's box was centred per step and the critics widened
-(every row up to ``preset`` keeps them, so each row's settings are those it was measured
-with)."""
+(every row up to ``b128`` keeps them)."""
 _OFF = {
     **_BEFORE,
     "target_norm": "none",
@@ -73,22 +77,18 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
     ),
     AblationRow("widened", "both + other vehicles copied from roll-outs, widened 1.5x", _BEFORE),
     AblationRow(
-        "preset",
-        "both + copied, widened 1.5x + pass-2 box per step, critic 128-128 (the preset)",
-        {},
+        "b128",
+        "both + copied, widened 1.5x + pass-2 box per step, critic 128-128 (batches of 128)",
+        _B128,
     ),
-    AblationRow("e200", "the preset with E = 200 instead of 300", {"episodes_per_step": 200}),
-    AblationRow("b64", "the preset with batches of 64 instead of 128", {"batch_size": 64}),
+    AblationRow("e200", "the same with E = 200", {**_B128, "episodes_per_step": 200}),
+    AblationRow("b64", "the same with batches of 64", {"rollout_pass_episodes": None}),
     AblationRow(
         "b64-e400",
-        "the preset with batches of 64 at E = 400",
-        {"batch_size": 64, "episodes_per_step": 400},
+        "the same with batches of 64 at E = 400",
+        {"episodes_per_step": 400, "rollout_pass_episodes": None},
     ),
-    AblationRow(
-        "b64-p2e400",
-        "the preset with batches of 64, E = 400 in pass 2",
-        {"batch_size": 64, "rollout_pass_episodes": 400},
-    ),
+    AblationRow("preset", "the same with batches of 64, pass 2 at E = 400 (the preset)", {}),
     AblationRow(
         "quadratic",
         "both + critic quadratic in the action",
@@ -120,7 +120,7 @@ def _spec(base: Mapping[str, Any], row: AblationRow, ssdps: Sequence[str]) -> Tr
             "vehicle": 4,
             "ssdps": list(ssdps),
             "params": {**spec.get("params", {}), **row.params},
-            "fhddpg": {**spec.get("fhddpg", {}), **row.fhddpg},
+            "fhddpg": without_unset({**spec.get("fhddpg", {}), **row.fhddpg}),
             "others": {},
         }
     )

@@ -82,6 +82,10 @@ class ChannelPoint:
 
 
 _Q = (1.0, 0.9, 0.7, 0.5)
+_MEASURED = {"batch_size": None, "rollout_pass_episodes": None}
+"""The platoon ``quick`` learner as the channel grid was measured: batches of 128 and pass 2
+as pass 1 (the defaults, which ``None`` leaves unnamed as the runs' specs recorded them;
+the platoon preset has since moved to batches of 64 with pass 2 at ``E = 400``)."""
 CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
         "platoon": "smoke",
@@ -91,6 +95,7 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
     },
     "quick": {
         "platoon": "quick",
+        "fhddpg": _MEASURED,
         "seeds": [0, 1, 2],
         "channels": [ChannelPoint(q) for q in _Q]
         + [ChannelPoint(1.0, 1), ChannelPoint(1.0, 3), ChannelPoint(0.7, 0, 5.0)],
@@ -98,6 +103,7 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
     },
     "full": {
         "platoon": "quick",
+        "fhddpg": _MEASURED,
         "seeds": [0, 1, 2, 3, 4],
         "channels": [
             ChannelPoint(q, d, b)
@@ -109,7 +115,8 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
         "ss_delays": [0, 1, 2, 3, 4, 5],
     },
 }
-"""Channel grids; ``platoon`` names the platoon preset whose FH-DDPG settings are used."""
+"""Channel grids; ``platoon`` names the platoon preset whose FH-DDPG settings are used,
+``fhddpg`` (optional) replaces some of them (``--set`` overrides replace both)."""
 
 
 def channel_grid(name: str) -> dict[str, Any]:
@@ -133,7 +140,8 @@ def channel_jobs(
 ) -> list[Job]:
     """One training job (an ensemble) per channel of the grid."""
     grid = channel_grid(preset_name)
-    base = preset("platoon", grid["platoon"], overrides)["spec"]
+    pins = {**grid.get("fhddpg", {}), **(overrides or {})}
+    base = preset("platoon", grid["platoon"], pins)["spec"]
     jobs = []
     for point in grid["channels"]:
         spec = TrainSpec.from_dict(

@@ -15,7 +15,7 @@ from typing import Any
 
 from v2xplatoon.fhddpg.config import CONFIG_PRESETS
 
-__all__ = ["PRESETS", "preset"]
+__all__ = ["PRESETS", "preset", "without_unset"]
 
 SEEDS = [0, 1, 2, 3, 4]
 
@@ -106,13 +106,17 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             # every step's critic regresses targets normalised by their own mean and std
             # (docs/fhddpg.md §14; the README's ablation measures each piece); pass 2's box is
             # centred per step and the critics are 128-128 (measured on vehicle 1 behind the
-            # leader: 6.9 % -> 1.6 % below clipped LQR(P4), docs/results/platoon-probes)
+            # leader: 6.9 % -> 1.6 % below clipped LQR(P4), docs/results/platoon-probes);
+            # batches of 64 with E = 400 in pass 2 (300 in pass 1) instead of 128 at 300:
+            # the same probes, and the README's platoon section for the whole table
             "spec": {
                 "seeds": SEEDS,
                 "fhddpg": {
                     **_QUICK_FH,
                     "critic_hidden": [128, 128],
+                    "batch_size": 64,
                     "episodes_per_step": 300,
+                    "rollout_pass_episodes": 400,
                     "target_norm": "std",
                     "start_states": "rollout",
                     "rollout_widen": 1.5,
@@ -136,8 +140,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 def preset(scenario: str, name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """A deep copy of preset ``name`` of ``scenario`` with FHDDPGConfig ``overrides``.
 
-    ``ValueError`` lists the preset names; unknown override keys are rejected when the
-    run's spec is built.
+    An override of ``None`` removes the preset's value (the field's default then applies,
+    and the spec does not name it). ``ValueError`` lists the preset names; unknown
+    override keys are rejected when the run's spec is built.
     """
     if scenario not in PRESETS:
         raise ValueError(f"scenario: no presets for {scenario!r}; available: {sorted(PRESETS)}")
@@ -145,5 +150,10 @@ def preset(scenario: str, name: str, overrides: Mapping[str, Any] | None = None)
         raise ValueError(f"preset: unknown preset {name!r}; available: {sorted(PRESETS[scenario])}")
     out = copy.deepcopy(PRESETS[scenario][name])
     if overrides:
-        out["spec"]["fhddpg"] = {**out["spec"].get("fhddpg", {}), **overrides}
+        out["spec"]["fhddpg"] = without_unset({**out["spec"].get("fhddpg", {}), **overrides})
     return out
+
+
+def without_unset(fields: Mapping[str, Any]) -> dict[str, Any]:
+    """``fields`` without the ones set to ``None`` (left to their defaults)."""
+    return {k: v for k, v in fields.items() if v is not None}
