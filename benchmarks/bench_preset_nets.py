@@ -1,7 +1,8 @@
 """The platoon ``quick`` preset's networks: target blocks and compiled updates, side by side.
 
 The platoon ``quick`` preset trains 64-64 actors and 128-128 critics on fresh batches
-of 128 transitions, ensembles of R = 5 (one SSDP, five seeds) to R = 35 (seven SSDPs).
+(of 64 transitions now; this script keeps the 128 its README numbers were measured with),
+ensembles of R = 5 (one SSDP, five seeds) to R = 35 (seven SSDPs).
 For each R this script measures, in one run and on the same threads:
 
 * ``Q'(s', mu'(s'))`` of 4096 rows per member (one chunk of targets) evaluated in
