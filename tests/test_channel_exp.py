@@ -208,9 +208,9 @@ def test_channel_figure_axis_spans_the_learned_controllers_and_the_optima():
 
 
 def test_quick_grid_trains_the_learner_it_was_measured_with(tmp_path):
-    from v2xplatoon.experiments.presets import preset
+    from v2xplatoon.experiments.presets import BATCH_128, preset
 
-    pinned = ("batch_size", "rollout_pass_episodes")
+    pinned = tuple(BATCH_128)
     platoon = preset("platoon", "quick")["spec"]["fhddpg"]
     fh = channel_exp.channel_jobs(tmp_path, "quick")[0].spec["fhddpg"]
     # batches of 128, pass 2 as pass 1: the defaults, unnamed as the measured runs recorded them

@@ -421,14 +421,13 @@ def test_ablation_rows_keep_the_settings_they_were_measured_with():
 def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings():
     from pathlib import Path
 
-    from v2xplatoon.experiments.presets import preset
+    from v2xplatoon.experiments.presets import BATCH_128, preset
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
     assert len(files) == 51
     # the preset when these probes ran: batches of 128, pass 2 as pass 1
-    quick = {**preset("platoon", "quick")["spec"]["fhddpg"], "batch_size": 128}
-    quick["rollout_pass_episodes"] = 0
+    quick = preset("platoon", "quick", BATCH_128)["spec"]["fhddpg"]
     two_vehicle = preset("two-vehicle", "quick")["spec"]["fhddpg"]
     pooled, c64 = {"rollout_centre": "pooled"}, {"critic_hidden": [64, 64]}
     before = {**pooled, **c64}  # the preset when the first vehicle-1 probes ran

@@ -20,21 +20,17 @@ from typing import Any
 
 from v2xplatoon.experiments.common import collect_returns, run_all
 from v2xplatoon.experiments.optimum import optimum_gap_rows, optimum_returns, write_gap_table
-from v2xplatoon.experiments.presets import preset, without_unset
+from v2xplatoon.experiments.presets import BATCH_128, preset, without_unset
 from v2xplatoon.runs.folder import RunFolder, run_dir
 from v2xplatoon.runs.spec import TrainSpec, read_spec
 from v2xplatoon.runs.train import train_job
 
 __all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation", "reusable"]
 
-_B128 = {"batch_size": None, "rollout_pass_episodes": None}
-"""The preset's batch and pass-2 episodes before batches of 64 with pass 2 at ``E = 400``:
-the defaults (128; pass 2 as pass 1), which ``None`` leaves unnamed as the rows' specs
-recorded them (every row but ``preset`` keeps them, so each row's settings are those it
-was measured with)."""
-_BEFORE = {**_B128, "rollout_centre": "pooled", "critic_hidden": [64, 64]}
+_BEFORE = {**BATCH_128, "rollout_centre": "pooled", "critic_hidden": [64, 64]}
 """The preset's settings before pass 2's box was centred per step and the critics widened
-(every row up to ``b128`` keeps them)."""
+(every row up to ``b128`` keeps them; every row but the last three keeps ``BATCH_128``, so
+each row's settings are those it was measured with)."""
 _OFF = {
     **_BEFORE,
     "target_norm": "none",
@@ -79,9 +75,9 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
     AblationRow(
         "b128",
         "both + copied, widened 1.5x + pass-2 box per step, critic 128-128 (batches of 128)",
-        _B128,
+        BATCH_128,
     ),
-    AblationRow("e200", "the same with E = 200", {**_B128, "episodes_per_step": 200}),
+    AblationRow("e200", "the same with E = 200", {**BATCH_128, "episodes_per_step": 200}),
     AblationRow("b64", "the same with batches of 64", {"rollout_pass_episodes": None}),
     AblationRow(
         "b64-e400",

@@ -27,7 +27,7 @@ import numpy as np
 
 from v2xplatoon.analysis.stats import mean_interval, paired_difference
 from v2xplatoon.experiments.common import run_all
-from v2xplatoon.experiments.presets import preset
+from v2xplatoon.experiments.presets import BATCH_128, preset
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_rows, write_csv
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import RunFolder, run_dir
@@ -82,10 +82,6 @@ class ChannelPoint:
 
 
 _Q = (1.0, 0.9, 0.7, 0.5)
-_MEASURED = {"batch_size": None, "rollout_pass_episodes": None}
-"""The platoon ``quick`` learner as the channel grid was measured: batches of 128 and pass 2
-as pass 1 (the defaults, which ``None`` leaves unnamed as the runs' specs recorded them;
-the platoon preset has since moved to batches of 64 with pass 2 at ``E = 400``)."""
 CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
         "platoon": "smoke",
@@ -95,7 +91,7 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
     },
     "quick": {
         "platoon": "quick",
-        "fhddpg": _MEASURED,
+        "fhddpg": BATCH_128,  # the learner as the grid was measured
         "seeds": [0, 1, 2],
         "channels": [ChannelPoint(q) for q in _Q]
         + [ChannelPoint(1.0, 1), ChannelPoint(1.0, 3), ChannelPoint(0.7, 0, 5.0)],
@@ -103,7 +99,7 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
     },
     "full": {
         "platoon": "quick",
-        "fhddpg": _MEASURED,
+        "fhddpg": BATCH_128,
         "seeds": [0, 1, 2, 3, 4],
         "channels": [
             ChannelPoint(q, d, b)

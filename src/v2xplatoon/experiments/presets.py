@@ -15,7 +15,7 @@ from typing import Any
 
 from v2xplatoon.fhddpg.config import CONFIG_PRESETS
 
-__all__ = ["PRESETS", "preset", "without_unset"]
+__all__ = ["PRESETS", "BATCH_128", "preset", "without_unset"]
 
 SEEDS = [0, 1, 2, 3, 4]
 
@@ -135,6 +135,13 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "paper": {"spec": {"seeds": SEEDS, "fhddpg": {}}},
     },
 }
+
+
+BATCH_128: dict[str, Any] = {"batch_size": None, "rollout_pass_episodes": None}
+"""Overrides that give the platoon ``quick`` learner its settings before batches of 64 with
+``E = 400`` in pass 2: batches of 128 and pass 2 as pass 1, the defaults, which ``None``
+leaves unnamed as the specs of the runs measured then recorded them (the ablation rows and
+the channel grid of that time keep them, so their run folders still resume)."""
 
 
 def preset(scenario: str, name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -263,14 +264,15 @@ class MessageHistory:
         now = step == k
         b = np.arange(step.shape[0]).reshape(rows.shape)
         if now.all():  # e.g. the messages of the start step itself
-            return self._current()[b, vehicle]
+            return self.own[b, vehicle]
         old = self.table[np.minimum(step, k - 1).clip(0), rows, vehicle]
         if not now.any():
             return old
-        return np.where(now[..., None], self._current()[b, vehicle], old)
+        return np.where(now[..., None], self.own[b, vehicle], old)
 
-    def _current(self) -> Array:
-        """``(B, N, 4)`` the start states' own messages (``u = 0``)."""
+    @cached_property
+    def own(self) -> Array:
+        """``(B, N, 4)`` the start states' own messages (``u = 0``; built once)."""
         out = np.zeros((*self.current.shape[1:], 4))
         out[..., :3] = np.moveaxis(self.current, 0, -1)
         return out
