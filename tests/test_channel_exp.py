@@ -207,14 +207,13 @@ def test_channel_figure_axis_spans_the_learned_controllers_and_the_optima():
     assert channel_focus(rows[2:], pad=0.0) == (-0.40, -0.30)  # nothing learned: all rows
 
 
-def test_quick_grid_trains_the_learner_it_was_measured_with(tmp_path):
-    from v2xplatoon.experiments.presets import BATCH_128, preset
+def test_quick_grid_trains_the_platoon_quick_learner(tmp_path):
+    from v2xplatoon.experiments.presets import preset
 
-    pinned = tuple(BATCH_128)
     platoon = preset("platoon", "quick")["spec"]["fhddpg"]
-    fh = channel_exp.channel_jobs(tmp_path, "quick")[0].spec["fhddpg"]
-    # batches of 128, pass 2 as pass 1: the defaults, unnamed as the measured runs recorded them
-    assert not set(pinned) & set(fh)
-    assert {k: v for k, v in fh.items()} == {k: v for k, v in platoon.items() if k not in pinned}
-    over = channel_exp.channel_jobs(tmp_path, "quick", {"batch_size": 64})
-    assert over[0].spec["fhddpg"]["batch_size"] == 64
+    for job in channel_exp.channel_jobs(tmp_path, "quick"):
+        assert job.spec["fhddpg"] == platoon
+    assert platoon["batch_size"] == 64 and platoon["rollout_pass_episodes"] == 400
+    over = channel_exp.channel_jobs(tmp_path, "quick", {"batch_size": None, "lr_critic": 5e-4})
+    fh = over[0].spec["fhddpg"]
+    assert "batch_size" not in fh and fh["lr_critic"] == 5e-4

@@ -27,7 +27,7 @@ import numpy as np
 
 from v2xplatoon.analysis.stats import mean_interval, paired_difference
 from v2xplatoon.experiments.common import run_all
-from v2xplatoon.experiments.presets import BATCH_128, preset
+from v2xplatoon.experiments.presets import preset
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_rows, write_csv
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import RunFolder, run_dir
@@ -91,7 +91,6 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
     },
     "quick": {
         "platoon": "quick",
-        "fhddpg": BATCH_128,  # the learner as the grid was measured
         "seeds": [0, 1, 2],
         "channels": [ChannelPoint(q) for q in _Q]
         + [ChannelPoint(1.0, 1), ChannelPoint(1.0, 3), ChannelPoint(0.7, 0, 5.0)],
@@ -99,7 +98,6 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
     },
     "full": {
         "platoon": "quick",
-        "fhddpg": BATCH_128,
         "seeds": [0, 1, 2, 3, 4],
         "channels": [
             ChannelPoint(q, d, b)
@@ -111,8 +109,8 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
         "ss_delays": [0, 1, 2, 3, 4, 5],
     },
 }
-"""Channel grids; ``platoon`` names the platoon preset whose FH-DDPG settings are used,
-``fhddpg`` (optional) replaces some of them (``--set`` overrides replace both)."""
+"""Channel grids; ``platoon`` names the platoon preset whose FH-DDPG settings are used
+(``--set`` overrides replace them)."""
 
 
 def channel_grid(name: str) -> dict[str, Any]:
@@ -136,8 +134,7 @@ def channel_jobs(
 ) -> list[Job]:
     """One training job (an ensemble) per channel of the grid."""
     grid = channel_grid(preset_name)
-    pins = {**grid.get("fhddpg", {}), **(overrides or {})}
-    base = preset("platoon", grid["platoon"], pins)["spec"]
+    base = preset("platoon", grid["platoon"], overrides)["spec"]
     jobs = []
     for point in grid["channels"]:
         spec = TrainSpec.from_dict(

@@ -140,8 +140,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 BATCH_128: dict[str, Any] = {"batch_size": None, "rollout_pass_episodes": None}
 """Overrides that give the platoon ``quick`` learner its settings before batches of 64 with
 ``E = 400`` in pass 2: batches of 128 and pass 2 as pass 1, the defaults, which ``None``
-leaves unnamed as the specs of the runs measured then recorded them (the ablation rows and
-the channel grid of that time keep them, so their run folders still resume)."""
+leaves unnamed as the specs of the runs measured then recorded them (the ablation rows of
+that time keep them, so their run folders still resume)."""
 
 
 def preset(scenario: str, name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
