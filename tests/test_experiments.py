@@ -425,7 +425,7 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 51
+    assert len(files) == 57
     # the preset when these probes ran: batches of 128, pass 2 as pass 1
     quick = preset("platoon", "quick", BATCH_128)["spec"]["fhddpg"]
     two_vehicle = preset("two-vehicle", "quick")["spec"]["fhddpg"]
@@ -457,6 +457,13 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         "v1-2v": (two_vehicle, {}),
         "v1-2v-norm": (two_vehicle, {"target_norm": "std"}),
     }
+    today = preset("platoon", "quick")["spec"]["fhddpg"]
+    vehicle4_linear = {  # the preset of today and the file's named settings
+        "v4lin-p6": {},
+        "v4lin-pf2": {},
+        "v4lin-p6-p2e600": {"rollout_pass_episodes": 600},
+        "v4lin-p6-a128": {"actor_hidden": [128, 128]},
+    }
     for path in files:
         spec = load_spec(path)  # every field valid
         fh = spec.fhddpg_config().to_dict()
@@ -467,6 +474,14 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
             base, named = vehicle1[path.stem]
             expected = FHDDPGConfig.from_dict({**base, **named}).to_dict()
             assert fh == {**expected, "compile": fh["compile"]}, path.name
+            continue
+        if path.stem.startswith("v4lin-"):  # the linear platoon, the preset of today
+            assert spec.controlled == 4 and not spec.others, path.name
+            seeds = [5, 6, 7, 8, 9] if path.stem.endswith("seeds5-9") else [0, 1, 2, 3, 4]
+            assert list(spec.seeds) == seeds, path.name
+            named = vehicle4_linear[path.stem.rsplit("-seeds", 1)[0]]
+            expected = FHDDPGConfig.from_dict({**today, **named}).to_dict()
+            assert fh == expected, path.name
             continue
         assert spec.controlled == 4 and set(spec.others) == {"1", "2", "3", "5"}, path.name
         e600 = path.stem in ("p1-e600", "lrc3e-4-pass1-init-e600")
