@@ -467,9 +467,9 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
     for path in files:
         spec = load_spec(path)  # every field valid
         fh = spec.fhddpg_config().to_dict()
+        seeds = [5, 6, 7, 8, 9] if path.stem.endswith("seeds5-9") else [0, 1, 2, 3, 4]
         if path.stem.startswith("v1-"):
             assert spec.controlled == 1 and not spec.others, path.name
-            seeds = [5, 6, 7, 8, 9] if path.stem.endswith("seeds5-9") else [0, 1, 2, 3, 4]
             assert list(spec.seeds) == seeds, path.name
             base, named = vehicle1[path.stem]
             expected = FHDDPGConfig.from_dict({**base, **named}).to_dict()
@@ -477,7 +477,6 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
             continue
         if path.stem.startswith("v4lin-"):  # the linear platoon, the preset of today
             assert spec.controlled == 4 and not spec.others, path.name
-            seeds = [5, 6, 7, 8, 9] if path.stem.endswith("seeds5-9") else [0, 1, 2, 3, 4]
             assert list(spec.seeds) == seeds, path.name
             named = vehicle4_linear[path.stem.rsplit("-seeds", 1)[0]]
             expected = FHDDPGConfig.from_dict({**today, **named}).to_dict()
