@@ -425,13 +425,15 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 57
+    assert len(files) == 65
     # the preset when these probes ran: batches of 128, pass 2 as pass 1
     quick = preset("platoon", "quick", BATCH_128)["spec"]["fhddpg"]
     two_vehicle = preset("two-vehicle", "quick")["spec"]["fhddpg"]
     pooled, c64 = {"rollout_centre": "pooled"}, {"critic_hidden": [64, 64]}
     before = {**pooled, **c64}  # the preset when the first vehicle-1 probes ran
     b64e400 = {"batch_size": 64, "episodes_per_step": 400}
+    today = preset("platoon", "quick")["spec"]["fhddpg"]
+    ou = {"exploration": "ou", "ou_theta": 1.0, "ou_sigma": 0.5}
     vehicle1 = {  # vehicle 1 behind the leader: the file's base and its named settings
         "v1-preset": (quick, before),
         "v1-e600": (quick, {**before, "episodes_per_step": 600}),
@@ -456,13 +458,20 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         "v1-b64-p1e400": (quick, {**b64e400, "rollout_pass_episodes": 300}),
         "v1-2v": (two_vehicle, {}),
         "v1-2v-norm": (two_vehicle, {"target_norm": "std"}),
+        "v1-b64-p2e400-elu": (today, {"critic_activation": "elu"}),
+        "v1-b64-p2e400-tanh": (today, {"critic_activation": "tanh"}),
+        "v1-b64-p2e400-last1600": (today, {"last_step_episodes": 1600}),
+        "v1-b64-p2e400-ou0.5": (today, ou),
     }
-    today = preset("platoon", "quick")["spec"]["fhddpg"]
     vehicle4_linear = {  # the preset of today and the file's named settings
         "v4lin-p6": {},
         "v4lin-pf2": {},
+        "v4lin-p5": {},
         "v4lin-p6-p2e600": {"rollout_pass_episodes": 600},
         "v4lin-p6-a128": {"actor_hidden": [128, 128]},
+        "v4lin-p6-elu": {"critic_activation": "elu"},
+        "v4lin-p6-last1600": {"last_step_episodes": 1600},
+        "v4lin-p6-ou0.5": ou,
     }
     for path in files:
         spec = load_spec(path)  # every field valid

@@ -315,6 +315,67 @@ def test_quadratic_critic_is_concave_in_the_action_and_round_trips(tmp_path) -> 
     assert np.array_equal(back.critic_value(1, o, u), policy.critic_value(1, o, u))
 
 
+@pytest.mark.parametrize("activation", ["elu", "tanh"])
+def test_smooth_critic_activation_is_used_everywhere_and_round_trips(tmp_path, activation) -> None:
+    """A critic of another activation computes that MLP; training, targets and policy
+    files (header ``critic_activation``) keep it; the actors stay relu."""
+    act = {"elu": torch.nn.functional.elu, "tanh": torch.tanh}[activation]
+    critic = EnsembleCritic([3, 5], [8, 8], activation=activation)
+    draw_initial(
+        EnsembleActor([3, 5], [8, 8], [2.6, 2.6]),
+        critic,
+        [torch.Generator().manual_seed(i) for i in (0, 1)],
+    )
+    obs, a = torch.randn(2, 6, 5), torch.randn(2, 6, 1)
+    layers = critic.stacked()
+    x = act(torch.baddbmm(layers[0][1], obs, layers[0][0]))
+    x = act(torch.baddbmm(layers[1][1], torch.cat([x, a], -1), layers[1][0]))
+    want = torch.baddbmm(layers[2][1], x, layers[2][0])
+    relu = EnsembleCritic([3, 5], [8, 8])
+    relu.load_state_dict(critic.state_dict())
+    assert torch.allclose(critic(obs, a), want, atol=1e-6)
+    assert not torch.allclose(relu(obs, a), want, atol=1e-4)
+    with pytest.raises(ValueError, match="activation"):
+        EnsembleCritic([3], [8], activation="sigmoid")
+
+    cfg = FHDDPGConfig.from_dict({**TINY, "critic_activation": activation})
+    trainer = FHDDPGTrainer([(_task("P3"), 0)], cfg)
+    assert trainer._engine.critic.activation == activation
+    assert trainer._engine.target_critic.activation == activation
+    trainer.train()
+    policy = trainer.policy(0)
+    assert policy.critic_activation == activation
+    policy.save(tmp_path / "p.pt")
+    back = FHDDPGPolicy.load(tmp_path / "p.pt")
+    assert back.header["critic_activation"] == activation
+    o = np.random.default_rng(1).normal(size=(4, policy.obs_dim))
+    u = np.array([-1.0, 0.0, 0.5, 2.0])
+    assert np.array_equal(back.critic_value(1, o, u), policy.critic_value(1, o, u))
+    relu_policy = FHDDPGTrainer([(_task("P3"), 0)], FHDDPGConfig.from_dict(TINY)).policy(
+        0, copy=False
+    )
+    assert "critic_activation" not in relu_policy.header  # relu files are as before
+    with pytest.raises(ValueError, match="critic_activation"):
+        FHDDPGConfig.from_dict({**TINY, "critic_activation": "sigmoid"})
+
+
+def test_last_step_episodes_trains_step_k_minus_2_longer_in_every_pass() -> None:
+    cfg = FHDDPGConfig.from_dict({**TINY, **LEVERS, "last_step_episodes": 7})
+    trainer = FHDDPGTrainer([(_task("P3"), 0)], cfg)
+    episodes: dict[tuple[int, bool], int] = {}
+    trainer.train(on_step=lambda m: episodes.update({(m.k, trainer.second_pass): m.episodes}))
+    assert episodes == {
+        (2, False): 7,
+        (1, False): 40,
+        (0, False): 40,
+        (2, True): 7,
+        (1, True): 20,
+        (0, True): 20,
+    }
+    with pytest.raises(ValueError, match="last_step_episodes"):
+        FHDDPGConfig.from_dict({**TINY, "last_step_episodes": -1})
+
+
 def test_target_norm_scale_is_the_targets_std_and_values_are_true(tmp_path) -> None:
     """scale_k = std(y), shift_k = mean(y) of step k's targets; Q_k's value is in true units."""
     task = _task("P3")

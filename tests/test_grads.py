@@ -12,7 +12,7 @@ from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initi
 from v2xplatoon.fhddpg.update import EnsembleUpdate
 
 
-def _nets(hidden, obs_dims=(5, 3, 5), quadratic=False):
+def _nets(hidden, obs_dims=(5, 3, 5), quadratic=False, activation="relu"):
     r, width = len(obs_dims), max(obs_dims)
     g = torch.Generator().manual_seed(7)
     in_scale = torch.rand(r, 1, width, generator=g) + 0.5
@@ -20,7 +20,12 @@ def _nets(hidden, obs_dims=(5, 3, 5), quadratic=False):
         in_scale[i, 0, d:] = 0.0
     actor = EnsembleActor(obs_dims, hidden, [2.6, 1.0, 3.0], in_scale)
     critic = EnsembleCritic(
-        obs_dims, hidden, in_scale, torch.full((r, 1, 1), 0.4), quadratic=quadratic
+        obs_dims,
+        hidden,
+        in_scale,
+        torch.full((r, 1, 1), 0.4),
+        quadratic=quadratic,
+        activation=activation,
     )
     draw_initial(actor, critic, [torch.Generator().manual_seed(i) for i in range(r)])
     with torch.no_grad():  # larger output weights than Table 2's, so every path matters
@@ -35,13 +40,13 @@ def _batch(r, width, b=64, seed=0):
     return obs, torch.randn(r, b, 1, generator=g), torch.randn(r, b, 1, generator=g)
 
 
+@pytest.mark.parametrize("activation", ["relu", "elu", "tanh"])
 @pytest.mark.parametrize("hidden", [(16, 12), (20, 16, 8)])
-def test_gradients_equal_autograd(hidden):
-    actor, critic = _nets(hidden)
+def test_gradients_equal_autograd(hidden, activation):
+    actor, critic = _nets(hidden, activation=activation)
     obs, action, target = _batch(3, 5)
-    grads, loss, q_mean = critic_grads(
-        critic.stacked(), critic.input_scale, critic.action_input_scale, obs, action, target
-    )
+    c = critic.stacked(), critic.input_scale, critic.action_input_scale
+    grads, loss, q_mean = critic_grads(*c, obs, action, target, activation)
     q = critic(obs, action)
     ref_loss = (q - target).square().mean(dim=(1, 2))
     ref = torch.autograd.grad(ref_loss.sum(), list(critic.parameters()))
@@ -59,6 +64,7 @@ def test_gradients_equal_autograd(hidden):
         critic.input_scale,
         critic.action_input_scale,
         obs,
+        activation,
     )
     q = critic(obs, actor(obs)).mean(dim=(1, 2))
     ref = torch.autograd.grad(-q.sum(), list(actor.parameters()))

@@ -32,6 +32,11 @@ COMPILE_MIN_MEMBERS = 15
 """Smallest ensemble that ``compile="auto"`` compiles (measured: below it the compile
 time outweighs the gain over a quick run)."""
 
+ACTIVATIONS = ("relu", "elu", "tanh")
+"""Hidden-layer activations of the critics: ``relu`` (Table 2; the actors' only one) and
+the smooth ``elu`` (``z`` for ``z > 0``, ``exp(z) - 1`` else) and ``tanh``, whose ``Q`` has an
+action gradient continuous in the action (docs/fhddpg.md §14)."""
+
 _CHOICES: dict[str, tuple[str, ...]] = {
     "sampling": ("replay", "fresh"),
     "exploration": ("ou", "uniform"),
@@ -44,6 +49,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "rollout_others": ("box", "joint"),
     "rollout_init": ("transfer", "pass1"),
     "critic_form": ("mlp", "quadratic"),
+    "critic_activation": ACTIVATIONS,
     "compile": ("off", "on", "auto"),
 }
 
@@ -163,11 +169,19 @@ class FHDDPGConfig:
     ``rollout_others="joint"``, of ``u = 0`` before pass 1). >= 2."""
     rollout_pass_episodes: int = 0
     """Episodes per step E of pass 2; 0 = ``episodes_per_step``. >= 0."""
+    last_step_episodes: int = 0
+    """Episodes of step ``K-2`` in every pass, the one step trained from the initial weights
+    (every earlier one starts from its successor's with ``weight_transfer``); 0 = the
+    pass's E. >= 0."""
     critic_form: str = "mlp"
     """``"mlp"``: the action joins the critic's second hidden layer (Table 2).
     ``"quadratic"``: the critic's MLP sees the observation only and outputs
     ``(v, g, c)``; ``Q = v + g a - softplus(c) a^2 / 2`` (beyond the paper,
     docs/fhddpg.md §14)."""
+    critic_activation: str = "relu"
+    """Activation of the critics' hidden layers: ``"relu"`` (Table 2), or the smooth
+    ``"elu"`` or ``"tanh"``, whose ``Q_k`` has an action gradient continuous in the action
+    (beyond the paper, docs/fhddpg.md §14). The actors stay relu."""
 
     def __post_init__(self) -> None:
         _int_at_least("episodes_per_step", self.episodes_per_step, 1)
@@ -177,6 +191,7 @@ class FHDDPGConfig:
         _int_at_least("target_norm_samples", self.target_norm_samples, 2)
         _int_at_least("rollout_episodes", self.rollout_episodes, 2)
         _int_at_least("rollout_pass_episodes", self.rollout_pass_episodes, 0)
+        _int_at_least("last_step_episodes", self.last_step_episodes, 0)
         if not (_is_real(self.rollout_widen) and self.rollout_widen >= 0.0):
             raise ValueError(
                 f"FHDDPGConfig.rollout_widen: must be >= 0, got {self.rollout_widen!r}"

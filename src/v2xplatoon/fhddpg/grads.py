@@ -1,7 +1,8 @@
 """Hand-written gradients of the (FH-)DDPG losses for stacked ensembles (docs/fhddpg.md §9).
 
-For the Table 2 networks (relu MLPs; the critic's action joins its second layer; the
-actor's output is ``tanh(.) * u_max``) the critic's and the actor's gradients are a
+For the Table 2 networks (relu MLPs, or critics with another activation of
+:data:`.networks.ACTIVATIONS`; the critic's action joins its second layer; the actor's
+output is ``tanh(.) * u_max``) the critic's and the actor's gradients are a
 handful of batched matmuls. Writing them out, instead of recording an autograd graph
 on every update, removes the graph's bookkeeping and the gradients the actor step
 does not need (the critic's weights, the first critic layer entirely), which is most
@@ -26,7 +27,7 @@ import torch
 from torch import Tensor
 from torch.optim.adam import adam
 
-from v2xplatoon.fhddpg.networks import mlp_forward
+from v2xplatoon.fhddpg.networks import activation_grad, mlp_forward
 
 __all__ = ["backward", "critic_grads", "actor_grads", "adam_step"]
 
@@ -34,9 +35,15 @@ Layers = Sequence[tuple[Tensor, Tensor]]
 
 
 def backward(
-    layers: Layers, inputs: Sequence[Tensor], d_out: Tensor, weights: bool = True, down_to: int = 0
+    layers: Layers,
+    inputs: Sequence[Tensor],
+    d_out: Tensor,
+    weights: bool = True,
+    down_to: int = 0,
+    activation: str = "relu",
 ) -> tuple[list[Tensor], Tensor | None]:
-    """Back-propagate ``d_out (R, B, out)`` from the output to layer ``down_to``.
+    """Back-propagate ``d_out (R, B, out)`` from the output to layer ``down_to``
+    through hidden layers of ``activation``.
 
     Returns the weight gradients ``[gW_0, gb_0, gW_1, ...]`` of layers ``down_to..`` (empty
     with ``weights=False``) and, for ``down_to >= 1``, the gradient with respect to
@@ -58,13 +65,8 @@ def backward(
         d = d * w.transpose(-1, -2) if w.shape[-1] == 1 else torch.bmm(d, w.transpose(1, 2))
         if i == down_to:
             return grads, d
-        d = _relu_grad(d, h)
+        d = activation_grad(d, h, activation)
     return grads, d
-
-
-def _relu_grad(d: Tensor, h: Tensor) -> Tensor:
-    """``d * relu'(z)`` from the relu's output ``h = relu(z)`` (``h > 0 <=> z > 0``)."""
-    return torch.ops.aten.threshold_backward(d, h, 0.0)
 
 
 def critic_grads(
@@ -74,19 +76,22 @@ def critic_grads(
     obs: Tensor,
     action: Tensor,
     target: Tensor,
+    activation: str = "relu",
 ) -> tuple[list[Tensor], Tensor, Tensor]:
     """Gradients of ``sum_r mean_B (Q_r(s, a) - y)^2`` with respect to the critic.
 
     ``obs (R, B, D)``, ``action (R, B, 1)`` [m/s^2], ``target (R, B, 1)``; ``in_scale
-    (R, 1, D)`` and ``action_scale (R, 1, 1)`` are the critic's input factors.
+    (R, 1, D)`` and ``action_scale (R, 1, 1)`` are the critic's input factors,
+    ``activation`` its hidden layers'.
     Returns the gradients (layer order, weight then bias), the loss ``(R,)`` and the
     mean Q ``(R,)``.
     """
     x = obs if in_scale is None else obs * in_scale
     a = action if action_scale is None else action * action_scale
-    q, inputs = mlp_forward(critic, x, a)
+    q, inputs = mlp_forward(critic, x, a, activation)
     err = q.float() - target  # the loss in float32 whatever the layers' dtype
-    grads, _ = backward(critic, inputs, (err * (2.0 / q.shape[1])).to(q.dtype))
+    d_q = (err * (2.0 / q.shape[1])).to(q.dtype)
+    grads, _ = backward(critic, inputs, d_q, activation=activation)
     return grads, err.square().mean(dim=(1, 2)), q.float().mean(dim=(1, 2))
 
 
@@ -98,11 +103,13 @@ def actor_grads(
     critic_in_scale: Tensor | None,
     action_scale: Tensor | None,
     obs: Tensor,
+    critic_activation: str = "relu",
 ) -> tuple[list[Tensor], Tensor]:
     """Gradients of ``-sum_r mean_B Q_r(s, mu_r(s))`` with respect to the actor.
 
-    The critic is only differentiated with respect to its action input (it enters at
-    layer 1, so layer 0 needs no backward pass). ``u_max (R, 1, 1)`` [m/s^2].
+    The critic (hidden layers of ``critic_activation``) is only differentiated with respect
+    to its action input (it enters at layer 1, so layer 0 needs no backward pass); the
+    actor is relu. ``u_max (R, 1, 1)`` [m/s^2].
     Returns the actor's gradients and the objective ``mean_B Q(s, mu(s))`` ``(R,)``.
     """
     xa = obs if actor_in_scale is None else obs * actor_in_scale
@@ -111,11 +118,13 @@ def actor_grads(
     mu = t * u_max
     xc = obs if critic_in_scale is None else obs * critic_in_scale
     a = mu if action_scale is None else mu * action_scale
-    q, c_inputs = mlp_forward(critic, xc, a)
+    q, c_inputs = mlp_forward(critic, xc, a, critic_activation)
     d_q = torch.full_like(q, -1.0 / q.shape[1])
-    _, d_out1 = backward(critic, c_inputs, d_q, weights=False, down_to=2)  # at layer 1's output
+    # at layer 1's output
+    _, d_out1 = backward(critic, c_inputs, d_q, False, 2, critic_activation)
     assert d_out1 is not None
-    d_out1 = _relu_grad(d_out1, c_inputs[2]) if len(critic) > 2 else d_out1
+    if len(critic) > 2:
+        d_out1 = activation_grad(d_out1, c_inputs[2], critic_activation)
     w1 = critic[1][0]
     d_a = torch.bmm(d_out1, w1[:, -1:].transpose(1, 2))  # the action's row of W_1 only
     if action_scale is not None:

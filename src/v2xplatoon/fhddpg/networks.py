@@ -23,6 +23,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from v2xplatoon.fhddpg.config import ACTIVATIONS
+
 __all__ = [
     "EnsembleLinear",
     "EnsembleActor",
@@ -35,6 +37,9 @@ __all__ = [
     "critic_forward",
     "FINAL_INIT",
     "QUADRATIC_OUTPUTS",
+    "ACTIVATIONS",
+    "activate",
+    "activation_grad",
 ]
 
 FINAL_INIT = 3e-3
@@ -42,6 +47,30 @@ FINAL_INIT = 3e-3
 
 Layers = list[tuple[Tensor, Tensor]]
 """``[(weight (R, in, out), bias (R, 1, out)), ...]`` from input to output."""
+
+
+def activate(h: Tensor, activation: str = "relu") -> Tensor:
+    """``activation(h)`` in place (``h`` is a layer's fresh pre-activation)."""
+    if activation == "relu":
+        return torch.relu_(h)
+    if activation == "elu":
+        return nn.functional.elu_(h)
+    if activation == "tanh":
+        return torch.tanh_(h)
+    raise ValueError(f"activation: must be one of {list(ACTIVATIONS)}, got {activation!r}")
+
+
+def activation_grad(d: Tensor, h: Tensor, activation: str = "relu") -> Tensor:
+    """``d * f'(z)`` from the activation's output ``h = f(z)``: relu ``[h > 0]``, elu
+    ``1`` for ``h > 0`` else ``h + 1``, tanh ``1 - h^2`` (each derivative is a function of
+    the output, which is all the hand-written gradients keep)."""
+    if activation == "relu":
+        return torch.ops.aten.threshold_backward(d, h, 0.0)
+    if activation == "elu":
+        return d * torch.where(h > 0, 1.0, h + 1.0)
+    if activation == "tanh":
+        return d * (1.0 - h * h)
+    raise ValueError(f"activation: must be one of {list(ACTIVATIONS)}, got {activation!r}")
 
 
 class EnsembleLinear(nn.Module):
@@ -77,13 +106,16 @@ def draw_mlp(generator: torch.Generator, fan_ins: Sequence[int], widths: Sequenc
 
 
 def mlp_forward(
-    layers: Sequence[tuple[Tensor, Tensor]], x: Tensor, extra: Tensor | None
+    layers: Sequence[tuple[Tensor, Tensor]],
+    x: Tensor,
+    extra: Tensor | None,
+    activation: str = "relu",
 ) -> tuple[Tensor, list[Tensor]]:
-    """Shared trunk on ``x (R, B, in)``: relu after every layer but the last; ``extra``
-    joins at layer 1.
+    """Shared trunk on ``x (R, B, in)``: ``activation`` (:data:`ACTIVATIONS`) after every
+    layer but the last; ``extra`` joins at layer 1.
 
     Returns the output layer's pre-activation ``(R, B, out)`` and every layer's input
-    (``inputs[i]``: for ``i >= 1`` the previous layer's relu output, with ``extra``
+    (``inputs[i]``: for ``i >= 1`` the previous layer's activated output, with ``extra``
     appended at layer 1), which the hand-written gradients (:mod:`.grads`) need.
     """
     inputs, h = [], x
@@ -97,13 +129,18 @@ def mlp_forward(
         else:
             h = torch.baddbmm(b, h, w)
         if i < last:
-            h = torch.relu_(h)  # in place: the layer output is a fresh tensor
+            h = activate(h, activation)  # in place: the layer output is a fresh tensor
     return h, inputs
 
 
-def _relu_mlp(layers: Sequence[tuple[Tensor, Tensor]], x: Tensor, extra: Tensor | None) -> Tensor:
+def _mlp(
+    layers: Sequence[tuple[Tensor, Tensor]],
+    x: Tensor,
+    extra: Tensor | None,
+    activation: str = "relu",
+) -> Tensor:
     """:func:`mlp_forward`'s output only."""
-    return mlp_forward(layers, x, extra)[0]
+    return mlp_forward(layers, x, extra, activation)[0]
 
 
 def actor_forward(
@@ -126,7 +163,7 @@ def actor_forward(
     (R, B, 1) actions [m/s^2].
     """
     x = obs if input_scale is None else obs * input_scale
-    return torch.tanh(_relu_mlp(layers, x, None)) * action_scale
+    return torch.tanh(_mlp(layers, x, None)) * action_scale
 
 
 QUADRATIC_OUTPUTS = 3
@@ -139,21 +176,23 @@ def critic_forward(
     action: Tensor,
     input_scale: Tensor | None = None,
     action_input_scale: Tensor | None = None,
+    activation: str = "relu",
 ) -> Tensor:
     """Q-values ``(R, B, 1)`` of ``obs (R, B, D)`` and ``action (R, B, 1)``.
 
-    The form follows from the output width. One output (Table 2): ``obs`` enters
-    layer 0, the action joins layer 1. :data:`QUADRATIC_OUTPUTS` outputs: the MLP
-    sees ``obs`` only and ``Q = v(s) + g(s) a - softplus(c(s)) a^2 / 2``, concave in
-    the (scaled) action ``a`` with its maximum at ``g / softplus(c)`` (docs/fhddpg.md §14).
+    ``activation`` is the hidden layers' (:data:`ACTIVATIONS`). The form follows from the
+    output width. One output (Table 2): ``obs`` enters layer 0, the action joins layer 1.
+    :data:`QUADRATIC_OUTPUTS` outputs: the MLP sees ``obs`` only and
+    ``Q = v(s) + g(s) a - softplus(c(s)) a^2 / 2``, concave in the (scaled) action ``a``
+    with its maximum at ``g / softplus(c)`` (docs/fhddpg.md §14).
     """
     x = obs if input_scale is None else obs * input_scale
     a = action if action_input_scale is None else action * action_input_scale
     if layers[-1][0].shape[-1] == QUADRATIC_OUTPUTS:
-        v, g, c = _relu_mlp(layers, x, None).unbind(dim=-1)
+        v, g, c = _mlp(layers, x, None, activation).unbind(dim=-1)
         q = v + g * a[..., 0] - 0.5 * nn.functional.softplus(c) * a[..., 0].square()
         return q.unsqueeze(-1)
-    return _relu_mlp(layers, x, a)
+    return _mlp(layers, x, a, activation)
 
 
 class _EnsembleMLP(nn.Module):
@@ -251,7 +290,7 @@ class EnsembleActor(_EnsembleMLP):
 class EnsembleCritic(_EnsembleMLP):
     """``R`` critics ``Q(s, a)``: state to the first hidden layer, action joins the second;
     with ``quadratic`` the MLP sees the state only and Q is quadratic in the action
-    (:func:`critic_forward`)."""
+    (:func:`critic_forward`); ``activation`` of the hidden layers from :data:`ACTIVATIONS`."""
 
     def __init__(
         self,
@@ -261,11 +300,15 @@ class EnsembleCritic(_EnsembleMLP):
         action_input_scale: Tensor | None = None,
         device: torch.device | str = "cpu",
         quadratic: bool = False,
+        activation: str = "relu",
     ) -> None:
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"activation: must be one of {list(ACTIVATIONS)}, got {activation!r}")
         if quadratic:
             super().__init__(obs_dims, hidden, 0, device, QUADRATIC_OUTPUTS)
         else:
             super().__init__(obs_dims, hidden, 1, device)
+        self.activation = activation
         self.input_scale = None if input_scale is None else input_scale.to(device)
         self.action_input_scale = (
             None if action_input_scale is None else action_input_scale.to(device)
@@ -274,7 +317,7 @@ class EnsembleCritic(_EnsembleMLP):
     def forward(self, obs: Tensor, action: Tensor) -> Tensor:
         """``obs (R, B, D), action (R, B, 1) -> Q (R, B, 1)``."""
         return critic_forward(
-            self.stacked(), obs, action, self.input_scale, self.action_input_scale
+            self.stacked(), obs, action, self.input_scale, self.action_input_scale, self.activation
         )
 
 

@@ -21,6 +21,7 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
+from v2xplatoon.fhddpg.config import ACTIVATIONS
 from v2xplatoon.fhddpg.networks import QUADRATIC_OUTPUTS, Layers, actor_forward, critic_forward
 from v2xplatoon.io import atomic_write
 from v2xplatoon.sim import dynamics
@@ -52,6 +53,7 @@ class FHDDPGPolicy:
     config : the JSON-able training config, kept in the header.
     value_affine : optional ``(K-1, 2)`` ``(scale, shift)`` per step (``target_norm``): the
         critic's true value is ``scale * output + shift``; ``None`` = the output itself.
+    critic_activation : the critics' hidden-layer activation (``FHDDPGConfig.critic_activation``).
     """
 
     def __init__(
@@ -68,7 +70,13 @@ class FHDDPGPolicy:
         action_input_scale: float | None = None,
         config: Mapping[str, Any] | None = None,
         value_affine: Tensor | None = None,
+        critic_activation: str = "relu",
     ) -> None:
+        if critic_activation not in ACTIVATIONS:
+            raise ValueError(
+                f"critic_activation: must be one of {list(ACTIVATIONS)}, got {critic_activation!r}"
+            )
+        self.critic_activation = critic_activation
         self.ssdp = get_ssdp(ssdp)
         self.vehicle = int(vehicle)
         self.n_vehicles = int(n_vehicles)
@@ -126,7 +134,9 @@ class FHDDPGPolicy:
         at = torch.from_numpy(a).float().view(1, -1, 1)
         a_scale = None if self.action_input_scale is None else torch.tensor(self.action_input_scale)
         with torch.inference_mode():
-            q = critic_forward(_at(self.critic, k), x, at, self._in_scale(), a_scale)
+            q = critic_forward(
+                _at(self.critic, k), x, at, self._in_scale(), a_scale, self.critic_activation
+            )
         value = q[0, :, 0].double().numpy()
         if self.value_affine is not None:  # the critic regressed normalised targets
             scale, shift = (float(v) for v in self.value_affine[k])
@@ -158,7 +168,8 @@ class FHDDPGPolicy:
     def header(self) -> dict[str, Any]:
         """JSON-able description of the policy (written into its file).
 
-        ``value_affine`` is present only when the critics were trained with ``target_norm``.
+        ``value_affine`` is present only when the critics were trained with ``target_norm``,
+        ``critic_activation`` only when it is not relu.
         """
         header: dict[str, Any] = {
             "ssdp": self.ssdp.name,
@@ -178,6 +189,8 @@ class FHDDPGPolicy:
         }
         if self.value_affine is not None:
             header["value_affine"] = self.value_affine.tolist()
+        if self.critic_activation != "relu":
+            header["critic_activation"] = self.critic_activation
         return header
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -250,6 +263,7 @@ class FHDDPGPolicy:
                 h["action_input_scale"],
                 h["config"],
                 _affine_from(h.get("value_affine")),
+                h.get("critic_activation", "relu"),
             )
         except (KeyError, TypeError, IndexError) as exc:
             raise ValueError(f"policy file {path}: missing or malformed entry ({exc!r})") from None

@@ -233,6 +233,7 @@ class StepStore:
             None if a_scale is None else float(a_scale[member]),
             self.config.to_dict(),
             self._member_affine(member, copy) if critics else None,
+            critic.activation,
         )
 
     def _member_affine(self, member: int, copy: bool) -> Tensor | None:

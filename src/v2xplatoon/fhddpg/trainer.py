@@ -278,7 +278,7 @@ class FHDDPGTrainer:
             raise ValueError(
                 f"k: step {k} needs steps {missing} trained first (backward induction)"
             )
-        cfg, r, e_total = self.config, len(self.members), self.episodes
+        cfg, r, e_total = self.config, len(self.members), self.step_episodes(k)
         start = time.perf_counter()
         self._store.load_start(k)
         target_value = self._true_target_value(k)
@@ -342,6 +342,12 @@ class FHDDPGTrainer:
             return cfg.rollout_pass_episodes
         return cfg.episodes_per_step
 
+    def step_episodes(self, k: int) -> int:
+        """Episodes of step ``k`` in the current pass: :attr:`episodes`, or for the pass's
+        first step ``K-2`` (trained from the initial weights) ``last_step_episodes`` if set."""
+        last = self.config.last_step_episodes
+        return last if k == self.horizon - 2 and last > 0 else self.episodes
+
     def _true_target_value(self, k: int) -> Net:
         """``Q_k+1(s', mu_k+1(s'))`` in true units (step ``k+1``'s affine, ``target_norm``)."""
         nxt = self._store.value_affine(k + 1) if k + 1 <= self.horizon - 2 else None
@@ -379,7 +385,13 @@ def _build_engine(ens: Ensemble, cfg: FHDDPGConfig, device: torch.device) -> Ens
     u_max = ens.bounds[:, 1].tolist()
     actor = EnsembleActor(ens.obs_dims, cfg.actor_hidden, u_max, in_scale, device)
     critic = EnsembleCritic(
-        ens.obs_dims, cfg.critic_hidden, in_scale, a_scale, device, cfg.critic_form == "quadratic"
+        ens.obs_dims,
+        cfg.critic_hidden,
+        in_scale,
+        a_scale,
+        device,
+        cfg.critic_form == "quadratic",
+        cfg.critic_activation,
     )
     draw_initial(actor, critic, ens.init_generators())
     compile_now = cfg.compile == "on" or (cfg.compile == "auto" and len(ens) >= COMPILE_MIN_MEMBERS)

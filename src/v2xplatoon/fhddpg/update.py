@@ -85,6 +85,7 @@ class EnsembleUpdate:
         if compile and self.hand_written:
             self._critic_grads = torch.compile(critic_grads, dynamic=False)
             self._actor_grads = torch.compile(actor_grads, dynamic=False)
+        self._activation = critic.activation
         self._factor = 1.0
         self.reset_optimizers()
 
@@ -173,12 +174,19 @@ class EnsembleUpdate:
             obs, action = obs.to(torch.bfloat16), action.to(torch.bfloat16)
         with torch.no_grad():
             grads, loss, q_mean = self._critic_grads(
-                c.layers, c.in_scale, c.action_scale, obs, action, target
+                c.layers, c.in_scale, c.action_scale, obs, action, target, self._activation
             )
             self._apply("critic", grads, c)
             assert a.action_scale is not None
             grads, objective = self._actor_grads(
-                a.layers, c.layers, a.in_scale, a.action_scale, c.in_scale, c.action_scale, obs
+                a.layers,
+                c.layers,
+                a.in_scale,
+                a.action_scale,
+                c.in_scale,
+                c.action_scale,
+                obs,
+                self._activation,
             )
             self._apply("actor", grads, a)
         return torch.stack([loss, objective, q_mean])
