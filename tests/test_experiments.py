@@ -425,7 +425,7 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 65
+    assert len(files) == 67
     # the preset when these probes ran: batches of 128, pass 2 as pass 1
     quick = preset("platoon", "quick", BATCH_128)["spec"]["fhddpg"]
     two_vehicle = preset("two-vehicle", "quick")["spec"]["fhddpg"]
@@ -462,6 +462,7 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         "v1-b64-p2e400-tanh": (today, {"critic_activation": "tanh"}),
         "v1-b64-p2e400-last1600": (today, {"last_step_episodes": 1600}),
         "v1-b64-p2e400-ou0.5": (today, ou),
+        "v1-b64-p2e400-seeds5-9": (today, {}),
     }
     vehicle4_linear = {  # the preset of today and the file's named settings
         "v4lin-p6": {},

@@ -12,6 +12,10 @@ step, then averaged over the steps, is the change of the action [m/s^2] per stan
 deviation of each input. Columns are named vehicle and quantity (``5e_p``: the spacing error of the
 follower behind, which P6 observes and the optimum ignores). The first row is the same
 for the optimum itself (linear: finite differences).
+
+A second table compares each actor's first-layer weights at steps 90, 50 and 0 with the
+member's initial ones (drawn again from its seed): per group of input rows (own state,
+vehicles ahead, follower behind) the norm ratio and the cosine between the two.
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ import numpy as np
 import torch
 
 from v2xplatoon.control.registry import make_task_controller
-from v2xplatoon.fhddpg.networks import actor_forward
+from v2xplatoon.fhddpg.members import init_generator
+from v2xplatoon.fhddpg.networks import actor_forward, draw_mlp
 from v2xplatoon.runs.spec import load_policies
 from v2xplatoon.scenarios import make_task
 from v2xplatoon.sim import rollout
@@ -55,6 +60,22 @@ def main(run: str, ssdp: str) -> None:
             per_step.append(grad[0].numpy().mean(axis=0) * obs[k].std(axis=0))
         row = np.mean(per_step, axis=0)
         print(f"| seed {seed} | " + " | ".join(f"{v:.3f}" for v in row) + " |")
+    groups = {"own": [0, 1, 2], "ahead": list(range(3, 17)), "behind": list(range(17, len(names)))}
+    groups = {g: rows for g, rows in groups.items() if rows}
+    print("\n| seed | step | " + " | ".join(f"{g}: norm / initial, cosine" for g in groups) + " |")
+    print("|---|---|" + "---|" * len(groups))
+    for (_, seed), policy in sorted(load_policies(run).items()):
+        widths = [int(w.shape[-1]) for w, _ in policy.actor]
+        fan_ins = [len(names)] + widths[:-1]
+        initial = draw_mlp(init_generator(seed), fan_ins, widths)[0][0]
+        for k in (90, 50, 0):
+            trained = policy.actor[0][0][k]
+            cells = []
+            for rows in groups.values():
+                w, w0 = trained[rows], initial[rows]
+                cos = float((w * w0).sum() / (w.norm() * w0.norm()))
+                cells.append(f"{float(w.norm() / w0.norm()):.2f}, {cos:.2f}")
+            print(f"| {seed} | {k} | " + " | ".join(cells) + " |")
 
 
 def _states(task, controller, leader):  # type: ignore[no-untyped-def]
