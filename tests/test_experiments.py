@@ -421,18 +421,20 @@ def test_ablation_rows_keep_the_settings_they_were_measured_with():
 def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings():
     from pathlib import Path
 
-    from v2xplatoon.experiments.presets import BATCH_128, preset
+    from v2xplatoon.experiments.presets import BATCH_128, BEFORE_PREPASS, preset
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 67
+    assert len(files) == 70
     # the preset when these probes ran: batches of 128, pass 2 as pass 1
     quick = preset("platoon", "quick", BATCH_128)["spec"]["fhddpg"]
     two_vehicle = preset("two-vehicle", "quick")["spec"]["fhddpg"]
     pooled, c64 = {"rollout_centre": "pooled"}, {"critic_hidden": [64, 64]}
     before = {**pooled, **c64}  # the preset when the first vehicle-1 probes ran
     b64e400 = {"batch_size": 64, "episodes_per_step": 400}
-    today = preset("platoon", "quick")["spec"]["fhddpg"]
+    # the preset when the later probes ran: before the uniform pre-pass inputs
+    today = preset("platoon", "quick", BEFORE_PREPASS)["spec"]["fhddpg"]
+    now = preset("platoon", "quick")["spec"]["fhddpg"]
     ou = {"exploration": "ou", "ou_theta": 1.0, "ou_sigma": 0.5}
     vehicle1 = {  # vehicle 1 behind the leader: the file's base and its named settings
         "v1-preset": (quick, before),
@@ -464,15 +466,17 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         "v1-b64-p2e400-ou0.5": (today, ou),
         "v1-b64-p2e400-seeds5-9": (today, {}),
     }
-    vehicle4_linear = {  # the preset of today and the file's named settings
-        "v4lin-p6": {},
-        "v4lin-pf2": {},
-        "v4lin-p5": {},
-        "v4lin-p6-p2e600": {"rollout_pass_episodes": 600},
-        "v4lin-p6-a128": {"actor_hidden": [128, 128]},
-        "v4lin-p6-elu": {"critic_activation": "elu"},
-        "v4lin-p6-last1600": {"last_step_episodes": 1600},
-        "v4lin-p6-ou0.5": ou,
+    vehicle4_linear = {  # the file's base and its named settings
+        "v4lin-p6": (today, {}),
+        "v4lin-pf2": (today, {}),
+        "v4lin-p5": (today, {}),
+        "v4lin-p6-p2e600": (today, {"rollout_pass_episodes": 600}),
+        "v4lin-p6-a128": (today, {"actor_hidden": [128, 128]}),
+        "v4lin-p6-elu": (today, {"critic_activation": "elu"}),
+        "v4lin-p6-last1600": (today, {"last_step_episodes": 1600}),
+        "v4lin-p6-ou0.5": (today, ou),
+        "v4lin-p6-prepass": (now, {}),
+        "v4lin-p5-prepass": (now, {}),
     }
     for path in files:
         spec = load_spec(path)  # every field valid
@@ -488,8 +492,8 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         if path.stem.startswith("v4lin-"):  # the linear platoon, the preset of today
             assert spec.controlled == 4 and not spec.others, path.name
             assert list(spec.seeds) == seeds, path.name
-            named = vehicle4_linear[path.stem.rsplit("-seeds", 1)[0]]
-            expected = FHDDPGConfig.from_dict({**today, **named}).to_dict()
+            base, named = vehicle4_linear[path.stem.rsplit("-seeds", 1)[0]]
+            expected = FHDDPGConfig.from_dict({**base, **named}).to_dict()
             assert fh == expected, path.name
             continue
         assert spec.controlled == 4 and set(spec.others) == {"1", "2", "3", "5"}, path.name

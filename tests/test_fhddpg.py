@@ -30,6 +30,7 @@ from v2xplatoon.fhddpg.starts import (
 )
 from v2xplatoon.fhddpg.store import named_layers
 from v2xplatoon.sim import params as params_mod
+from v2xplatoon.sim.channel import ChannelConfig
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.rollout import Controller, rollout
 from v2xplatoon.sim.task import StartBox, VehicleTask
@@ -567,6 +568,39 @@ def test_rollout_others_joint_records_roll_outs_at_u_zero_for_pass_one() -> None
     assert trainer.trained_steps == [0, 1, 2]
     default = FHDDPGTrainer([(task, seed)], FHDDPGConfig.from_dict({**TINY, **LEVERS}))
     assert default.start_boxes is None
+
+
+def test_rollout_prepass_uniform_moves_only_the_followers_behind() -> None:
+    """With uniform inputs before pass 1 the vehicles ahead are recorded as with u = 0 and
+    the followers behind vary from roll-out to roll-out (u = 0: alike in every one); an
+    SSDP that does not observe them trains exactly as before, P6 does not."""
+    params = params_mod.paper_platoon(horizon=4)
+    others = {j: c for j, c in default_controllers(params).items() if j != 2}
+    seed = 3
+    zero_cfg = FHDDPGConfig.from_dict({**TINY, **LEVERS, "rollout_others": "joint"})
+    cfg = zero_cfg.replace(rollout_prepass="uniform")
+    task = VehicleTask(params, 2, "PF2", controllers=others)
+    zero_box, box = (
+        FHDDPGTrainer([(task, seed)], c).start_boxes[0].others  # type: ignore[index]
+        for c in (zero_cfg, cfg)
+    )
+    assert np.array_equal(box[:, :, :, :2], zero_box[:, :, :, :2])  # leader, vehicle 1
+    assert np.allclose(zero_box[:, 2:, :, 3:].std(axis=2), 0.0)  # u = 0: behind move alike
+    assert (box[:, 3, :, 3].std(axis=1) > 1e-3).all()  # uniform inputs: they vary
+    with pytest.raises(ValueError, match="rollout_prepass"):
+        zero_cfg.replace(rollout_prepass="ou")
+
+    def trained(ssdp: str, c: FHDDPGConfig, channel: object = None) -> dict[str, torch.Tensor]:
+        member = VehicleTask(params, 2, ssdp, controllers=others, channel=channel)
+        trainer = FHDDPGTrainer([(member, seed)], c)
+        trainer.train()
+        return trainer.get_step_state(0)
+
+    lossy = ChannelConfig(loss=0.3)
+    for ssdp, channel in (("PF2", None), ("PF2", lossy), ("P6", None)):
+        a, b = trained(ssdp, zero_cfg, channel), trained(ssdp, cfg, channel)
+        same = all(torch.equal(a[n], b[n]) for n in a)
+        assert same == (ssdp != "P6"), (ssdp, channel)
 
 
 def test_pass_two_starts_from_the_box_of_the_members_own_roll_outs(monkeypatch) -> None:

@@ -20,7 +20,7 @@ from typing import Any
 
 from v2xplatoon.experiments.common import collect_returns, run_all
 from v2xplatoon.experiments.optimum import optimum_gap_rows, optimum_returns, write_gap_table
-from v2xplatoon.experiments.presets import BATCH_128, preset, without_unset
+from v2xplatoon.experiments.presets import BATCH_128, BEFORE_PREPASS, preset, without_unset
 from v2xplatoon.runs.folder import RunFolder, run_dir
 from v2xplatoon.runs.spec import TrainSpec, read_spec
 from v2xplatoon.runs.train import train_job
@@ -78,11 +78,15 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
         BATCH_128,
     ),
     AblationRow("e200", "the same with E = 200", {**BATCH_128, "episodes_per_step": 200}),
-    AblationRow("b64", "the same with batches of 64", {"rollout_pass_episodes": None}),
+    AblationRow(
+        "b64",
+        "the same with batches of 64",
+        {"rollout_pass_episodes": None, **BEFORE_PREPASS},
+    ),
     AblationRow(
         "b64-e400",
         "the same with batches of 64 at E = 400",
-        {"episodes_per_step": 400, "rollout_pass_episodes": None},
+        {"episodes_per_step": 400, "rollout_pass_episodes": None, **BEFORE_PREPASS},
     ),
     AblationRow("preset", "the same with batches of 64, pass 2 at E = 400 (the preset)", {}),
     AblationRow(

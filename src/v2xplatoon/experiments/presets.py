@@ -15,7 +15,7 @@ from typing import Any
 
 from v2xplatoon.fhddpg.config import CONFIG_PRESETS
 
-__all__ = ["PRESETS", "BATCH_128", "preset", "without_unset"]
+__all__ = ["PRESETS", "BATCH_128", "BEFORE_PREPASS", "preset", "without_unset"]
 
 SEEDS = [0, 1, 2, 3, 4]
 
@@ -108,7 +108,10 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             # centred per step and the critics are 128-128 (measured on vehicle 1 behind the
             # leader: 6.9 % -> 1.6 % below clipped LQR(P4), docs/results/platoon-probes);
             # batches of 64 with E = 400 in pass 2 (300 in pass 1) instead of 128 at 300:
-            # the same probes, and the README's platoon section for the whole table
+            # the same probes, and the README's platoon section for the whole table; the
+            # roll-outs before pass 1 drive the controlled vehicle with uniform inputs, so
+            # that the follower behind it, which P6 observes, moves as it does behind a
+            # vehicle that acts (P6 1.67 % -> 0.91 % below its optimum, the same probes)
             "spec": {
                 "seeds": SEEDS,
                 "fhddpg": {
@@ -123,6 +126,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                     "rollout_centre": "step",
                     "rollout_others": "joint",
                     "rollout_others_widen": 1.5,
+                    "rollout_prepass": "uniform",
                     "compile": "auto",  # the ensembles of 15+ members (speed only)
                     "box": {
                         "spacing_error": [-2.0, 2.0],
@@ -137,11 +141,21 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
-BATCH_128: dict[str, Any] = {"batch_size": None, "rollout_pass_episodes": None}
+BEFORE_PREPASS: dict[str, Any] = {"rollout_prepass": None}
+"""The override that gives the platoon ``quick`` learner its roll-outs before pass 1 as they
+were before ``rollout_prepass = "uniform"`` (``u = 0``, the default, unnamed as the specs of
+the runs measured then recorded it)."""
+
+BATCH_128: dict[str, Any] = {
+    "batch_size": None,
+    "rollout_pass_episodes": None,
+    **BEFORE_PREPASS,
+}
 """Overrides that give the platoon ``quick`` learner its settings before batches of 64 with
 ``E = 400`` in pass 2: batches of 128 and pass 2 as pass 1, the defaults, which ``None``
 leaves unnamed as the specs of the runs measured then recorded them (the ablation rows of
-that time keep them, so their run folders still resume)."""
+that time keep them, so their run folders still resume); the pre-pass at ``u = 0``, as
+then (:data:`BEFORE_PREPASS`)."""
 
 
 def preset(scenario: str, name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:

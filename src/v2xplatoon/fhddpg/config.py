@@ -47,6 +47,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "start_states": ("box", "rollout"),
     "rollout_centre": ("pooled", "step"),
     "rollout_others": ("box", "joint"),
+    "rollout_prepass": ("zero", "uniform"),
     "rollout_init": ("transfer", "pass1"),
     "critic_form": ("mlp", "quadratic"),
     "critic_activation": ACTIVATIONS,
@@ -154,6 +155,14 @@ class FHDDPGConfig:
     """With ``rollout_others="joint"``: every copied roll-out's deviation from its step's
     mean over the roll-outs is scaled by this factor (the other vehicles' states move
     together, so the relations between them are kept while each spreads wider). > 0."""
+    rollout_prepass: str = "zero"
+    """With ``rollout_others="joint"``: the controlled vehicle's inputs in the roll-outs
+    recorded before pass 1. ``"zero"``: ``u = 0``, it coasts, so the followers behind it
+    (whose states pass 1 copies) follow a vehicle that never reacts to anything and move
+    alike in every roll-out; ``"uniform"``: ``u`` uniform over ``[u_min, u_max]`` at every
+    step, from its own stream, so they move as they do behind a vehicle that acts. The
+    vehicles ahead do not depend on it: their recorded states are the same either way
+    (docs/fhddpg.md §14)."""
     rollout_init: str = "transfer"
     """Where pass 2's step ``k`` starts: ``"transfer"``, as in pass 1 (the initial weights,
     or pass 2's step ``k+1`` with ``weight_transfer``); ``"pass1"``, pass 1's trained

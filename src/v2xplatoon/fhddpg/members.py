@@ -44,10 +44,13 @@ __all__ = [
     "ddpg_rng",
     "norm_rng",
     "rollout_rng",
+    "prepass_rng",
+    "prepass_action_rng",
 ]
 
 Array = NDArray[np.float64]
-_INIT, _STEP, _DDPG, _NORM, _PASS2, _ROLLOUT, _PREPASS = range(7)  # spawn_key tags, one per stream
+# spawn_key tags, one per stream
+_INIT, _STEP, _DDPG, _NORM, _PASS2, _ROLLOUT, _PREPASS, _PREPASS_ACTIONS = range(8)
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,12 @@ def prepass_rng(seed: int) -> np.random.Generator:
     """The generator of the roll-outs recorded before pass 1 (``rollout_others="joint"``,
     ``spawn_key=(6,)``)."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_PREPASS,)))
+
+
+def prepass_action_rng(seed: int) -> np.random.Generator:
+    """The generator of the controlled vehicle's uniform inputs in the roll-outs recorded
+    before pass 1 (``rollout_prepass="uniform"``, ``spawn_key=(7,)``)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_PREPASS_ACTIONS,)))
 
 
 def ddpg_rng(seed: int) -> np.random.Generator:

@@ -49,6 +49,7 @@ from v2xplatoon.sim.task import StartBox, VehicleTask
 __all__ = [
     "RolloutBox",
     "ZeroPolicy",
+    "UniformPolicy",
     "record_states",
     "record_rollouts",
     "resume_channel",
@@ -357,6 +358,22 @@ class ZeroPolicy:
     def act(self, obs: Array, k: int) -> Array:
         """Zeros ``(B,)`` [m/s^2] for observations ``(B, dim)``."""
         return np.zeros(obs.shape[0])
+
+
+@dataclass(frozen=True)
+class UniformPolicy:
+    """``u`` uniform over ``[u_min, u_max]`` at every step and row, from ``rng``: drives the
+    controlled vehicle in the roll-outs recorded before pass 1 with
+    ``rollout_prepass="uniform"`` (the behaviour actions of ``exploration="uniform"``)."""
+
+    ssdp: SSDP
+    bounds: tuple[float, float]
+    """``(u_min, u_max)`` [m/s^2]."""
+    rng: np.random.Generator
+
+    def act(self, obs: Array, k: int) -> Array:
+        """``(B,)`` uniform inputs [m/s^2] for observations ``(B, dim)``."""
+        return np.asarray(self.rng.uniform(*self.bounds, size=obs.shape[0]), dtype=np.float64)
 
 
 def widen_about_step_mean(recorded: Array, widen: float) -> Array:

@@ -39,6 +39,7 @@ from v2xplatoon.fhddpg.members import (
     Member,
     input_scale,
     norm_rng,
+    prepass_action_rng,
     prepass_rng,
     rollout_rng,
     step_rng,
@@ -48,6 +49,7 @@ from v2xplatoon.fhddpg.policy import FHDDPGPolicy
 from v2xplatoon.fhddpg.sampling import Net, Sampler
 from v2xplatoon.fhddpg.starts import (
     RolloutBox,
+    UniformPolicy,
     ZeroPolicy,
     box_ranges,
     record_rollouts,
@@ -170,13 +172,18 @@ class FHDDPGTrainer:
     def _first_pass_boxes(self) -> list[RolloutBox]:
         """Pass 1's box with the other vehicles' states copied from roll-outs (``rollout_others
         ="joint"``): each member records ``rollout_episodes`` roll-outs from the paper's
-        initial state, its own vehicle at ``u = 0`` (nothing is trained yet), on its own
-        stream."""
+        initial state, its own vehicle at ``u = 0`` or, with ``rollout_prepass="uniform"``,
+        at uniform inputs (nothing is trained yet), on its own streams."""
         cfg = self.config
         boxes = []
         for m in self.members:
+            policy: ZeroPolicy | UniformPolicy = ZeroPolicy(m.task.ssdp)
+            if cfg.rollout_prepass == "uniform":
+                p = m.task.params
+                rng = prepass_action_rng(int(m.seed))
+                policy = UniformPolicy(m.task.ssdp, (p.u_min, p.u_max), rng)
             recorded, channels = record_rollouts(
-                m.task, ZeroPolicy(m.task.ssdp), prepass_rng(int(m.seed)), cfg.rollout_episodes
+                m.task, policy, prepass_rng(int(m.seed)), cfg.rollout_episodes
             )
             ranges = box_ranges(m.task, cfg.box)
             boxes.append(RolloutBox.of_ranges(ranges, recorded, cfg.rollout_others_widen, channels))
