@@ -413,9 +413,12 @@ def test_ablation_rows_keep_the_settings_they_were_measured_with():
         fh = _spec(base, rows[name], ["P4", "P5"]).to_dict()["fhddpg"]
         # batches of 128 and pass 2 as pass 1: the defaults, unnamed as their runs recorded them
         assert "batch_size" not in fh and "rollout_pass_episodes" not in fh, name
+    for row in ABLATION_ROWS:  # every row but the preset's was measured with u = 0 before pass 1
+        fh = _spec(base, row, ["P4", "P5"]).to_dict()["fhddpg"]
+        assert ("rollout_prepass" in fh) == (row.name == "preset"), row.name
     fh = _spec(base, rows["preset"], ["P4", "P5"]).to_dict()["fhddpg"]
     pinned = (fh["batch_size"], fh["episodes_per_step"], fh["rollout_pass_episodes"])
-    assert pinned == (64, 300, 400)
+    assert pinned == (64, 300, 400) and fh["rollout_prepass"] == "uniform"
 
 
 def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings():
