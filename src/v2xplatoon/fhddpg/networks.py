@@ -38,6 +38,7 @@ __all__ = [
     "FINAL_INIT",
     "QUADRATIC_OUTPUTS",
     "ACTIVATIONS",
+    "check_activation",
     "activate",
     "activation_grad",
 ]
@@ -49,6 +50,13 @@ Layers = list[tuple[Tensor, Tensor]]
 """``[(weight (R, in, out), bias (R, 1, out)), ...]`` from input to output."""
 
 
+def check_activation(activation: str, name: str = "activation") -> str:
+    """``activation`` if it is one of :data:`ACTIVATIONS`, else ``ValueError`` naming ``name``."""
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"{name}: must be one of {list(ACTIVATIONS)}, got {activation!r}")
+    return activation
+
+
 def activate(h: Tensor, activation: str = "relu") -> Tensor:
     """``activation(h)`` in place (``h`` is a layer's fresh pre-activation)."""
     if activation == "relu":
@@ -57,7 +65,8 @@ def activate(h: Tensor, activation: str = "relu") -> Tensor:
         return nn.functional.elu_(h)
     if activation == "tanh":
         return torch.tanh_(h)
-    raise ValueError(f"activation: must be one of {list(ACTIVATIONS)}, got {activation!r}")
+    check_activation(activation)  # raises ValueError for an unknown name
+    raise AssertionError(f"activation {activation!r} has no implementation")
 
 
 def activation_grad(d: Tensor, h: Tensor, activation: str = "relu") -> Tensor:
@@ -70,7 +79,8 @@ def activation_grad(d: Tensor, h: Tensor, activation: str = "relu") -> Tensor:
         return d * torch.where(h > 0, 1.0, h + 1.0)
     if activation == "tanh":
         return d * (1.0 - h * h)
-    raise ValueError(f"activation: must be one of {list(ACTIVATIONS)}, got {activation!r}")
+    check_activation(activation)  # raises ValueError for an unknown name
+    raise AssertionError(f"activation {activation!r} has no implementation")
 
 
 class EnsembleLinear(nn.Module):
@@ -302,8 +312,7 @@ class EnsembleCritic(_EnsembleMLP):
         quadratic: bool = False,
         activation: str = "relu",
     ) -> None:
-        if activation not in ACTIVATIONS:
-            raise ValueError(f"activation: must be one of {list(ACTIVATIONS)}, got {activation!r}")
+        check_activation(activation)
         if quadratic:
             super().__init__(obs_dims, hidden, 0, device, QUADRATIC_OUTPUTS)
         else:

@@ -21,8 +21,13 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
-from v2xplatoon.fhddpg.config import ACTIVATIONS
-from v2xplatoon.fhddpg.networks import QUADRATIC_OUTPUTS, Layers, actor_forward, critic_forward
+from v2xplatoon.fhddpg.networks import (
+    QUADRATIC_OUTPUTS,
+    Layers,
+    actor_forward,
+    check_activation,
+    critic_forward,
+)
 from v2xplatoon.io import atomic_write
 from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
@@ -72,11 +77,7 @@ class FHDDPGPolicy:
         value_affine: Tensor | None = None,
         critic_activation: str = "relu",
     ) -> None:
-        if critic_activation not in ACTIVATIONS:
-            raise ValueError(
-                f"critic_activation: must be one of {list(ACTIVATIONS)}, got {critic_activation!r}"
-            )
-        self.critic_activation = critic_activation
+        self.critic_activation = check_activation(critic_activation, "critic_activation")
         self.ssdp = get_ssdp(ssdp)
         self.vehicle = int(vehicle)
         self.n_vehicles = int(n_vehicles)

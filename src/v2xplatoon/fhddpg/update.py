@@ -85,7 +85,6 @@ class EnsembleUpdate:
         if compile and self.hand_written:
             self._critic_grads = torch.compile(critic_grads, dynamic=False)
             self._actor_grads = torch.compile(actor_grads, dynamic=False)
-        self._activation = critic.activation
         self._factor = 1.0
         self.reset_optimizers()
 
@@ -174,7 +173,7 @@ class EnsembleUpdate:
             obs, action = obs.to(torch.bfloat16), action.to(torch.bfloat16)
         with torch.no_grad():
             grads, loss, q_mean = self._critic_grads(
-                c.layers, c.in_scale, c.action_scale, obs, action, target, self._activation
+                c.layers, c.in_scale, c.action_scale, obs, action, target, self.critic.activation
             )
             self._apply("critic", grads, c)
             assert a.action_scale is not None
@@ -186,7 +185,7 @@ class EnsembleUpdate:
                 c.in_scale,
                 c.action_scale,
                 obs,
-                self._activation,
+                self.critic.activation,
             )
             self._apply("actor", grads, a)
         return torch.stack([loss, objective, q_mean])
