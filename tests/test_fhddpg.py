@@ -738,6 +738,67 @@ def test_bfloat16_mode_trains() -> None:
 # --- transitions and exploration noise ---------------------------------------------------
 
 
+def test_paired_actions_share_start_states_and_leader_inputs() -> None:
+    """Rows t and t + T/2 of an episode share the start state and the leader's inputs (the
+    draws are those of an unpaired run), so equal actions give equal targets."""
+    task, n, half = _task("P3"), 3, TINY["batch_size"] // 2
+    plain = {**TINY, "sampling": "fresh", "exploration": "uniform"}
+    samplers = [
+        Sampler(Ensemble.of([(task, 0)]), FHDDPGConfig.from_dict(c), torch.device("cpu"))
+        for c in (plain, {**plain, "paired_actions": True})
+    ]
+    unpaired, paired = (s.draw([np.random.default_rng(5)], n, 1) for s in samplers)
+    obs = paired.obs[:, 0]  # (n, T, D); P3 observes the leader's input u_0,k
+    assert torch.equal(obs[:, half:], obs[:, :half])
+    assert torch.equal(obs[:, :half], unpaired.obs[:, 0, :half])
+    assert not torch.equal(obs, unpaired.obs[:, 0])
+    nxt = paired.leader_next[:, 0]
+    np.testing.assert_array_equal(nxt[:, half:], nxt[:, :half])
+    np.testing.assert_array_equal(nxt[:, :half], unpaired.leader_next[:, 0, :half])
+    np.testing.assert_array_equal(paired.noise, unpaired.noise)  # the actions are not paired
+    assert not np.array_equal(paired.noise[..., half:], paired.noise[..., :half])
+
+    def next_value(next_obs: torch.Tensor) -> torch.Tensor:  # reads u_0,k+1 (last column)
+        return next_obs.sum(dim=-1, keepdim=True)
+
+    same = np.concatenate([paired.noise[..., :half]] * 2, axis=-1)
+    y = samplers[1].targets(paired, slice(0, n), same, 1, next_value)
+    torch.testing.assert_close(y[..., half:], y[..., :half], rtol=0, atol=0)
+    y = samplers[1].targets(paired, slice(0, n), paired.noise, 1, next_value)
+    assert not torch.equal(y[..., half:], y[..., :half])
+
+
+def test_paired_actions_need_fresh_even_batches() -> None:
+    for bad, match in (
+        ({"paired_actions": True}, "sampling"),  # TINY replays
+        ({"paired_actions": True, "sampling": "fresh", "batch_size": 15}, "batch_size"),
+        (
+            {"paired_actions": True, "sampling": "fresh", "target_norm_samples": 255},
+            "target_norm_samples",
+        ),
+        ({"pair_weight": -1.0}, "pair_weight"),
+        ({"paired_actions": 1}, "paired_actions"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            FHDDPGConfig.from_dict({**TINY, **bad})
+
+
+def test_paired_training_passes_its_weight_to_the_critic_loss() -> None:
+    cfg = {**TINY, **LEVERS, "sampling": "fresh", "exploration": "uniform", "weight_transfer": True}
+    runs = {}
+    for name, extra in (
+        ("plain", {}),
+        ("paired", {"paired_actions": True, "pair_weight": 2.0}),
+        ("unweighted", {"paired_actions": True, "pair_weight": 0.0}),
+    ):
+        trainer = FHDDPGTrainer([(_task("P3"), 0)], FHDDPGConfig.from_dict({**cfg, **extra}))
+        assert trainer._engine.pair_weight == extra.get("pair_weight", 0.0)
+        trainer.train()
+        runs[name] = trainer.get_step_state(0)["actor.0.weight"]
+    assert not torch.equal(runs["paired"], runs["plain"])
+    assert not torch.equal(runs["paired"], runs["unweighted"])
+
+
 @pytest.mark.parametrize("k", [1, 2], ids=["bootstrap", "myopic"])
 def test_transitions_are_the_simulators_step(k: int) -> None:
     """Start states, transitions and targets are VehicleTask.observe/advance on the draws."""

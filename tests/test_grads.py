@@ -7,7 +7,7 @@ import copy
 import pytest
 import torch
 
-from v2xplatoon.fhddpg.grads import actor_grads, critic_grads
+from v2xplatoon.fhddpg.grads import actor_grads, critic_grads, pair_loss
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
 from v2xplatoon.fhddpg.update import EnsembleUpdate
 
@@ -74,10 +74,31 @@ def test_gradients_equal_autograd(hidden, activation):
     assert any(g.abs().max() > 1e-3 for g in grads)
 
 
+def test_pair_weight_adds_the_pairs_difference_loss():
+    """critic_grads with pair_weight w is the gradient of mean (Q - y)^2 + w pair_loss."""
+    _, critic = _nets((16, 12))
+    obs, action, target = _batch(3, 5)
+    obs[:, 32:] = obs[:, :32]  # pairs (j, j + 32) share the state, not the action
+    c = critic.stacked(), critic.input_scale, critic.action_input_scale
+    grads, loss, _ = critic_grads(*c, obs, action, target, "relu", 0.7)
+    err = critic(obs, action) - target
+    plain = err.square().mean(dim=(1, 2))
+    ref = torch.autograd.grad((plain + 0.7 * pair_loss(err)).sum(), list(critic.parameters()))
+    torch.testing.assert_close(loss, plain.detach())  # the reported loss is the plain one
+    for mine, theirs in zip(grads, ref, strict=True):
+        torch.testing.assert_close(mine, theirs, rtol=1e-5, atol=1e-6)
+    plain_grads, _, _ = critic_grads(*c, obs, action, target, "relu")
+    assert any(not torch.allclose(a, b) for a, b in zip(grads, plain_grads, strict=True))
+    half = err[:, :32] - err[:, 32:]
+    torch.testing.assert_close(pair_loss(err), half.square().mean(dim=(1, 2)))
+
+
 def test_padded_columns_stay_zero_and_updates_match():
     actor, critic = _nets((16, 12))
-    fast = EnsembleUpdate(copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2)
-    ref = EnsembleUpdate(copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2, autograd=True)
+    fast = EnsembleUpdate(copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2, pair_weight=0.5)
+    ref = EnsembleUpdate(
+        copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2, autograd=True, pair_weight=0.5
+    )
     assert fast.hand_written and not ref.hand_written
     for step in range(20):
         obs, action, target = _batch(3, 5, seed=step)

@@ -191,6 +191,17 @@ class FHDDPGConfig:
     """Activation of the critics' hidden layers: ``"relu"`` (Table 2), or the smooth
     ``"elu"`` or ``"tanh"``, whose ``Q_k`` has an action gradient continuous in the action
     (beyond the paper, docs/fhddpg.md §14). The actors stay relu."""
+    paired_actions: bool = False
+    """Draw every minibatch as ``B/2`` start states with two behaviour actions each (rows
+    ``j`` and ``j + B/2``), the pair sharing its start state and the leader's inputs
+    ``u_0,k``, ``u_0,k+1`` (and the channel's draws): common random numbers, so the
+    difference of a pair's targets is the effect of the action alone (beyond the paper,
+    docs/fhddpg.md §14). ``sampling="fresh"`` only; ``batch_size`` and
+    ``target_norm_samples`` even (the statistics batch is paired too)."""
+    pair_weight: float = 1.0
+    """With ``paired_actions``: the critic's loss adds ``pair_weight`` times the mean over
+    the pairs of ``((Q_j - Q_j') - (y_j - y_j'))^2``, the error in the action's effect
+    (metrics report the plain loss). >= 0."""
 
     def __post_init__(self) -> None:
         _int_at_least("episodes_per_step", self.episodes_per_step, 1)
@@ -239,11 +250,25 @@ class FHDDPGConfig:
                     f"FHDDPGConfig.{name}: must be one of {list(allowed)}, "
                     f"got {getattr(self, name)!r}"
                 )
-        for name in ("weight_transfer", "normalize_inputs", "target_clamp"):
+        for name in ("weight_transfer", "normalize_inputs", "target_clamp", "paired_actions"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"FHDDPGConfig.{name}: must be true or false, got {getattr(self, name)!r}"
                 )
+        if not (_is_real(self.pair_weight) and self.pair_weight >= 0.0):
+            raise ValueError(f"FHDDPGConfig.pair_weight: must be >= 0, got {self.pair_weight!r}")
+        if self.paired_actions:
+            if self.sampling != "fresh":
+                raise ValueError(
+                    'FHDDPGConfig.paired_actions: needs sampling = "fresh" (a replay '
+                    "minibatch draws its rows one by one)"
+                )
+            for name in ("batch_size", "target_norm_samples"):
+                if getattr(self, name) % 2:
+                    raise ValueError(
+                        f"FHDDPGConfig.{name}: must be even with paired_actions (rows come "
+                        f"in pairs), got {getattr(self, name)}"
+                    )
         if not isinstance(self.box, StartBox):
             raise ValueError(f"FHDDPGConfig.box: must be a StartBox, got {type(self.box).__name__}")
 

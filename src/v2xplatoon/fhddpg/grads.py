@@ -29,7 +29,7 @@ from torch.optim.adam import adam
 
 from v2xplatoon.fhddpg.networks import activation_grad, mlp_forward
 
-__all__ = ["backward", "critic_grads", "actor_grads", "adam_step"]
+__all__ = ["backward", "critic_grads", "pair_loss", "actor_grads", "adam_step"]
 
 Layers = Sequence[tuple[Tensor, Tensor]]
 
@@ -77,22 +77,36 @@ def critic_grads(
     action: Tensor,
     target: Tensor,
     activation: str = "relu",
+    pair_weight: float = 0.0,
 ) -> tuple[list[Tensor], Tensor, Tensor]:
-    """Gradients of ``sum_r mean_B (Q_r(s, a) - y)^2`` with respect to the critic.
+    """Gradients of ``sum_r mean_B (Q_r(s, a) - y)^2`` with respect to the critic, plus
+    ``pair_weight`` times :func:`pair_loss` where it is positive.
 
     ``obs (R, B, D)``, ``action (R, B, 1)`` [m/s^2], ``target (R, B, 1)``; ``in_scale
     (R, 1, D)`` and ``action_scale (R, 1, 1)`` are the critic's input factors,
     ``activation`` its hidden layers'.
-    Returns the gradients (layer order, weight then bias), the loss ``(R,)`` and the
+    Returns the gradients (layer order, weight then bias), the plain loss ``(R,)`` and the
     mean Q ``(R,)``.
     """
     x = obs if in_scale is None else obs * in_scale
     a = action if action_scale is None else action * action_scale
     q, inputs = mlp_forward(critic, x, a, activation)
     err = q.float() - target  # the loss in float32 whatever the layers' dtype
-    d_q = (err * (2.0 / q.shape[1])).to(q.dtype)
-    grads, _ = backward(critic, inputs, d_q, activation=activation)
+    d_q = err * (2.0 / q.shape[1])
+    if pair_weight > 0.0:  # d/d err_j of w mean_j (err_j - err_j')^2, and minus it for j'
+        half = q.shape[1] // 2
+        g = (err[:, :half] - err[:, half:]) * (2.0 * pair_weight / half)
+        d_q = d_q + torch.cat([g, -g], dim=1)
+    grads, _ = backward(critic, inputs, d_q.to(q.dtype), activation=activation)
     return grads, err.square().mean(dim=(1, 2)), q.float().mean(dim=(1, 2))
+
+
+def pair_loss(err: Tensor) -> Tensor:
+    """``(R,)`` the mean over pairs ``(j, j + B/2)`` of ``(err_j - err_j')^2`` for critic
+    errors ``err = Q - y (R, B, 1)``: the error in the pairs' differences ``Q_j - Q_j'``
+    against ``y_j - y_j'`` (``FHDDPGConfig.paired_actions``)."""
+    half = err.shape[1] // 2
+    return (err[:, :half] - err[:, half:]).square().mean(dim=(1, 2))
 
 
 def actor_grads(

@@ -18,7 +18,10 @@ transition is generated. Randomness is drawn a chunk of episodes at a time
 (the chunk length depends on the config only), per member in a fixed order:
 start states, ``u_0,k``, ``u_0,k+1``, behaviour noise, minibatch uniforms.
 Members of one :class:`~v2xplatoon.fhddpg.members.Group` are simulated in one
-call, their rows ordered ``(episode, member, t)``.
+call, their rows ordered ``(episode, member, t)``. With ``paired_actions`` rows
+``t`` and ``t + T/2`` of an episode share the start state and the leader's inputs
+(the second half copied after the draws, so the draws are those of an unpaired run)
+and differ in the action only.
 """
 
 from __future__ import annotations
@@ -201,6 +204,10 @@ class Sampler:
                 starts.append(self.start_boxes[i].sample(task, rng, n * per_ep, cfg.box, k))
             lead[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
             lead_next[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
+            if cfg.paired_actions:  # drawn as unpaired, then each pair's second row copied
+                starts[-1] = map_arrays(lambda a: _paired(a, n), starts[-1])
+                for inputs in (lead, lead_next):
+                    inputs[:, i] = _paired(inputs[:, i].reshape(-1), n).reshape(n, per_ep)
             if cfg.exploration == "uniform":
                 lo, hi = ens.bounds[i]
                 noise[:, i] = rng.uniform(lo, hi, size=(n, per_ep))
@@ -258,6 +265,15 @@ class Sampler:
                 s2 = torch.minimum(torch.maximum(s2, lo), hi)
             y = y + target_value(s2).view(r, n, per_ep).transpose(0, 1)
         return y
+
+
+def _paired(rows: Array, n: int) -> Array:
+    """``rows (n * T, ...)`` of ``n`` episodes of ``T`` rows each, with each episode's rows
+    ``T/2 ..`` copied from its rows ``.. T/2`` (paired actions)."""
+    out = rows.reshape(n, -1, *rows.shape[1:]).copy()
+    half = out.shape[1] // 2
+    out[:, half:] = out[:, :half]
+    return out.reshape(rows.shape)
 
 
 def _stack_members(states: list[SimState], n: int, per_ep: int) -> SimState:

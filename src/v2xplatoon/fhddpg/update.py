@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from v2xplatoon.fhddpg.grads import actor_grads, adam_step, critic_grads
+from v2xplatoon.fhddpg.grads import actor_grads, adam_step, critic_grads, pair_loss
 from v2xplatoon.fhddpg.networks import QUADRATIC_OUTPUTS, EnsembleActor, EnsembleCritic
 
 __all__ = ["EnsembleUpdate", "make_adam"]
@@ -54,6 +54,8 @@ class EnsembleUpdate:
         gradients apply (the reference implementation).
     compile : wrap the hand-written gradients in :func:`torch.compile` (fuses their
         elementwise work; each new shape compiles once, tens of seconds).
+    pair_weight : weight of :func:`.grads.pair_loss` in the critic's loss (0: none), for
+        minibatches of paired actions (``FHDDPGConfig.paired_actions``).
 
     The target networks ``target_actor``, ``target_critic`` (no gradients) start as
     copies of the online ones; FH-DDPG overwrites them with the trained step ``k+1``,
@@ -69,8 +71,10 @@ class EnsembleUpdate:
         bf16: bool = False,
         autograd: bool = False,
         compile: bool = False,
+        pair_weight: float = 0.0,
     ) -> None:
         self.actor, self.critic = actor, critic
+        self.pair_weight = pair_weight
         self.target_actor = copy.deepcopy(actor).requires_grad_(False)
         self.target_critic = copy.deepcopy(critic).requires_grad_(False)
         self.lr_actor, self.lr_critic = lr_actor, lr_critic
@@ -141,9 +145,11 @@ class EnsembleUpdate:
         """One critic step on ``(R, B, D), (R, B, 1), (R, B, 1)``; returns loss, mean Q ``(R,)``."""
         with self.autocast():
             q = self.critic(obs, action).float()
-        loss = (q - target).square().mean(dim=(1, 2))
+        err = q - target
+        loss = err.square().mean(dim=(1, 2))
+        total = loss + self.pair_weight * pair_loss(err) if self.pair_weight > 0.0 else loss
         self.critic_opt.zero_grad(set_to_none=True)
-        loss.sum().backward()
+        total.sum().backward()
         self.critic_opt.step()
         return loss.detach(), q.detach().mean(dim=(1, 2))
 
@@ -173,7 +179,14 @@ class EnsembleUpdate:
             obs, action = obs.to(torch.bfloat16), action.to(torch.bfloat16)
         with torch.no_grad():
             grads, loss, q_mean = self._critic_grads(
-                c.layers, c.in_scale, c.action_scale, obs, action, target, self.critic.activation
+                c.layers,
+                c.in_scale,
+                c.action_scale,
+                obs,
+                action,
+                target,
+                self.critic.activation,
+                self.pair_weight,
             )
             self._apply("critic", grads, c)
             assert a.action_scale is not None
