@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import shutil
 
 import numpy as np
@@ -345,7 +346,7 @@ def test_platoon_ablation_smoke_writes_every_row(tmp_path, capsys):
     cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]
     assert main([*cmd, "--rows", "none,preset,hand-tuned", "--backend", "serial"]) == 0
     out_text = capsys.readouterr().out
-    assert "batches of 64, pass 2 at E = 400 (the preset) |" in out_text
+    assert "the same with paired actions (the preset) |" in out_text
     with (out / "ablation.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [(r["row"], r["ssdp"]) for r in rows] == [
@@ -382,6 +383,7 @@ def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_pat
     del recorded["spec"]["fhddpg"]["rollout_others_widen"]
     recorded["spec"]["fhddpg"]["critic_hidden"] = [64, 64]  # the rows' pinned settings
     recorded["spec"]["fhddpg"].pop("batch_size")  # the default, as the rows pin it
+    recorded["spec"]["fhddpg"].pop("paired_actions")  # unpaired, as the rows pin it
     (old / "config.json").write_text(json.dumps(recorded))
     assert reusable(_spec(base, rows["both"], ["P4", "P5"]), old)
     assert not reusable(_spec(base, rows["preset"], ["P4", "P5"]), old)
@@ -413,22 +415,25 @@ def test_ablation_rows_keep_the_settings_they_were_measured_with():
         fh = _spec(base, rows[name], ["P4", "P5"]).to_dict()["fhddpg"]
         # batches of 128 and pass 2 as pass 1: the defaults, unnamed as their runs recorded them
         assert "batch_size" not in fh and "rollout_pass_episodes" not in fh, name
-    for row in ABLATION_ROWS:  # every row but the preset's was measured with u = 0 before pass 1
+    for row in ABLATION_ROWS:  # the last two presets' rows have uniform inputs before pass 1
         fh = _spec(base, row, ["P4", "P5"]).to_dict()["fhddpg"]
-        assert ("rollout_prepass" in fh) == (row.name == "preset"), row.name
-    fh = _spec(base, rows["preset"], ["P4", "P5"]).to_dict()["fhddpg"]
-    pinned = (fh["batch_size"], fh["episodes_per_step"], fh["rollout_pass_episodes"])
-    assert pinned == (64, 300, 400) and fh["rollout_prepass"] == "uniform"
+        assert ("rollout_prepass" in fh) == (row.name in ("b64-p2e400", "preset")), row.name
+        assert ("paired_actions" in fh) == (row.name == "preset"), row.name  # paired: only it
+    for name in ("b64-p2e400", "preset"):
+        fh = _spec(base, rows[name], ["P4", "P5"]).to_dict()["fhddpg"]
+        pinned = (fh["batch_size"], fh["episodes_per_step"], fh["rollout_pass_episodes"])
+        assert pinned == (64, 300, 400) and fh["rollout_prepass"] == "uniform", name
+    assert _spec(base, rows["preset"], ["P4"]).fhddpg_config().paired_actions
 
 
 def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings():
     from pathlib import Path
 
-    from v2xplatoon.experiments.presets import BATCH_128, BEFORE_PREPASS, preset
+    from v2xplatoon.experiments.presets import BATCH_128, BEFORE_PAIRED, BEFORE_PREPASS, preset
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 70
+    assert len(files) == 80
     # the preset when these probes ran: batches of 128, pass 2 as pass 1
     quick = preset("platoon", "quick", BATCH_128)["spec"]["fhddpg"]
     two_vehicle = preset("two-vehicle", "quick")["spec"]["fhddpg"]
@@ -437,8 +442,10 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
     b64e400 = {"batch_size": 64, "episodes_per_step": 400}
     # the preset when the later probes ran: before the uniform pre-pass inputs
     today = preset("platoon", "quick", BEFORE_PREPASS)["spec"]["fhddpg"]
-    now = preset("platoon", "quick")["spec"]["fhddpg"]
+    # the preset when the pre-pass probes ran: before paired actions
+    now = preset("platoon", "quick", BEFORE_PAIRED)["spec"]["fhddpg"]
     ou = {"exploration": "ou", "ou_theta": 1.0, "ou_sigma": 0.5}
+    paired = {"paired_actions": True}
     vehicle1 = {  # vehicle 1 behind the leader: the file's base and its named settings
         "v1-preset": (quick, before),
         "v1-e600": (quick, {**before, "episodes_per_step": 600}),
@@ -468,6 +475,13 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         "v1-b64-p2e400-last1600": (today, {"last_step_episodes": 1600}),
         "v1-b64-p2e400-ou0.5": (today, ou),
         "v1-b64-p2e400-seeds5-9": (today, {}),
+        "v1-b64-p2e400-seeds10-14": (today, {}),
+        "v1-b64-p2e400-paired": (today, paired),
+        "v1-b64-p2e400-paired-seeds5-9": (today, paired),
+        "v1-b64-p2e400-paired-seeds10-14": (today, paired),
+        "v1-b64-p2e400-paired-w0-seeds5-9": (today, {**paired, "pair_weight": 0.0}),
+        "v1-b64-p2e400-paired-w0.3-seeds5-9": (today, {**paired, "pair_weight": 0.3}),
+        "v1-b64-p2e400-paired-w10-seeds5-9": (today, {**paired, "pair_weight": 10.0}),
     }
     vehicle4_linear = {  # the file's base and its named settings
         "v4lin-p6": (today, {}),
@@ -480,11 +494,16 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         "v4lin-p6-ou0.5": (today, ou),
         "v4lin-p6-prepass": (now, {}),
         "v4lin-p5-prepass": (now, {}),
+        "v4lin-p6-paired": (now, paired),
+        "v4lin-pf2-paired": (today, paired),
+        "v4lin-p5-paired": (today, paired),
     }
     for path in files:
         spec = load_spec(path)  # every field valid
         fh = spec.fhddpg_config().to_dict()
-        seeds = [5, 6, 7, 8, 9] if path.stem.endswith("seeds5-9") else [0, 1, 2, 3, 4]
+        named_seeds = re.search(r"-seeds(\d+)-\d+$", path.stem)  # else seeds 0-4
+        first = int(named_seeds[1]) if named_seeds else 0
+        seeds = list(range(first, first + 5))
         if path.stem.startswith("v1-"):
             assert spec.controlled == 1 and not spec.others, path.name
             assert list(spec.seeds) == seeds, path.name

@@ -20,7 +20,13 @@ from typing import Any
 
 from v2xplatoon.experiments.common import collect_returns, run_all
 from v2xplatoon.experiments.optimum import optimum_gap_rows, optimum_returns, write_gap_table
-from v2xplatoon.experiments.presets import BATCH_128, BEFORE_PREPASS, preset, without_unset
+from v2xplatoon.experiments.presets import (
+    BATCH_128,
+    BEFORE_PAIRED,
+    BEFORE_PREPASS,
+    preset,
+    without_unset,
+)
 from v2xplatoon.runs.folder import RunFolder, run_dir
 from v2xplatoon.runs.spec import TrainSpec, read_spec
 from v2xplatoon.runs.train import train_job
@@ -29,8 +35,8 @@ __all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation", "reusable"]
 
 _BEFORE = {**BATCH_128, "rollout_centre": "pooled", "critic_hidden": [64, 64]}
 """The preset's settings before pass 2's box was centred per step and the critics widened
-(every row up to ``b128`` keeps them; every row but the last three keeps ``BATCH_128``, so
-each row's settings are those it was measured with)."""
+(every row up to ``b128`` keeps them; every row but ``b64``, ``b64-e400``, ``b64-p2e400`` and
+``preset`` keeps ``BATCH_128``, so each row's settings are those it was measured with)."""
 _OFF = {
     **_BEFORE,
     "target_norm": "none",
@@ -88,7 +94,12 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
         "the same with batches of 64 at E = 400",
         {"episodes_per_step": 400, "rollout_pass_episodes": None, **BEFORE_PREPASS},
     ),
-    AblationRow("preset", "the same with batches of 64, pass 2 at E = 400 (the preset)", {}),
+    AblationRow(
+        "b64-p2e400",
+        "the same with batches of 64, pass 2 at E = 400",
+        BEFORE_PAIRED,
+    ),
+    AblationRow("preset", "the same with paired actions (the preset)", {}),
     AblationRow(
         "quadratic",
         "both + critic quadratic in the action",

@@ -15,7 +15,7 @@ from typing import Any
 
 from v2xplatoon.fhddpg.config import CONFIG_PRESETS
 
-__all__ = ["PRESETS", "BATCH_128", "BEFORE_PREPASS", "preset", "without_unset"]
+__all__ = ["PRESETS", "BATCH_128", "BEFORE_PAIRED", "BEFORE_PREPASS", "preset", "without_unset"]
 
 SEEDS = [0, 1, 2, 3, 4]
 
@@ -95,6 +95,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                     "rollout_others": "joint",
                     "rollout_others_widen": 1.5,
                     "rollout_episodes": 16,
+                    "paired_actions": True,
                 },
             },
         },
@@ -111,7 +112,10 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             # the same probes, and the README's platoon section for the whole table; the
             # roll-outs before pass 1 drive the controlled vehicle with uniform inputs, so
             # that the follower behind it, which P6 observes, moves as it does behind a
-            # vehicle that acts (P6 1.67 % -> 0.91 % below its optimum, the same probes)
+            # vehicle that acts (P6 1.67 % -> 0.91 % below its optimum, the same probes); every
+            # minibatch pairs its start states, two actions on the same leader inputs, and the
+            # critic weights the pairs' differences (vehicle 1 behind the leader: 2.35 % ->
+            # 1.58 % below clipped LQR(P4) over seeds 0-9, the same probes)
             "spec": {
                 "seeds": SEEDS,
                 "fhddpg": {
@@ -127,6 +131,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                     "rollout_others": "joint",
                     "rollout_others_widen": 1.5,
                     "rollout_prepass": "uniform",
+                    "paired_actions": True,
                     "compile": "auto",  # the ensembles of 15+ members (speed only)
                     "box": {
                         "spacing_error": [-2.0, 2.0],
@@ -141,10 +146,16 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
-BEFORE_PREPASS: dict[str, Any] = {"rollout_prepass": None}
+BEFORE_PAIRED: dict[str, Any] = {"paired_actions": None}
+"""The override that gives the platoon ``quick`` learner its minibatches as they were before
+``paired_actions``: unpaired (the default, unnamed as the specs of the runs measured then
+recorded it)."""
+
+BEFORE_PREPASS: dict[str, Any] = {"rollout_prepass": None, **BEFORE_PAIRED}
 """The override that gives the platoon ``quick`` learner its roll-outs before pass 1 as they
 were before ``rollout_prepass = "uniform"`` (``u = 0``, the default, unnamed as the specs of
-the runs measured then recorded it)."""
+the runs measured then recorded it), and unpaired minibatches, as then
+(:data:`BEFORE_PAIRED`)."""
 
 BATCH_128: dict[str, Any] = {
     "batch_size": None,
