@@ -23,23 +23,14 @@ import sys
 
 import numpy as np
 import torch
+from v1_gains import lqr_trajectories  # this folder's script (on the path when run)
 
-from v2xplatoon.control.lqr import lqr_controller
 from v2xplatoon.runs.spec import load_policies
-from v2xplatoon.scenarios import make_task
-from v2xplatoon.sim import rollout
 
 
 def main(run: str) -> None:
-    task = make_task("platoon", ssdp="P4", vehicle=1)
+    task, _, obs, act = lqr_trajectories()
     p = task.params
-    lqr = lqr_controller(p, 1, "P4")
-    leader = task.leader.sample(np.random.default_rng(2022), 400, p.horizon)
-    obs, act = [], []
-    for k, state, u, _ in rollout.iterate(p, {**task.controllers, 1: lqr}, leader):
-        if k < p.horizon:
-            obs.append(rollout.observe(state, u, task.ssdp, 1))
-            act.append(u[:, 1])
     grid = np.linspace(-2.6, 2.6, 261)
     for member, ((_, seed), pol) in enumerate(sorted(load_policies(run).items())):
         first = copy.deepcopy(pol)

@@ -14,6 +14,7 @@ e_p, e_v, acc, leader acc, leader u).
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +25,10 @@ from v2xplatoon.sim import rollout
 from v2xplatoon.sim.evaluation import evaluate_task
 
 
-def main(run: str) -> None:
+def lqr_trajectories() -> tuple[Any, Any, list[Any], list[Any]]:
+    """``(task, lqr, obs, act)``: vehicle 1's P4 task, clipped LQR(P4) and, per step, the
+    observations ``(400, D)`` and LQR's actions ``(400,)`` along LQR's own trajectories
+    (400 episodes of the training leader model, seed 2022)."""
     task = make_task("platoon", ssdp="P4", vehicle=1)
     p = task.params
     lqr = lqr_controller(p, 1, "P4")
@@ -34,6 +38,11 @@ def main(run: str) -> None:
         if k < p.horizon:
             obs.append(rollout.observe(state, u, task.ssdp, 1))
             act.append(u[:, 1])
+    return task, lqr, obs, act
+
+
+def main(run: str) -> None:
+    task, lqr, obs, act = lqr_trajectories()
     ref = evaluate_task(task, lqr, 200, 2022).returns.mean()
     steps = range(10, 50)
     print(
