@@ -39,7 +39,7 @@ import torch
 from torch import nn
 
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
-from v2xplatoon.fhddpg.update import EnsembleUpdate
+from v2xplatoon.fhddpg.update import EnsembleUpdate, cpu_bf16_fast
 
 SIZES = {"paper": (400, 300, 100), "small": (64, 64)}
 OBS_DIM, BATCH, U_MAX = 5, 128, 2.6
@@ -254,7 +254,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     print(
         f"# FH-DDPG update benchmark\n\ntorch {torch.__version__}, {args.threads} thread(s), "
-        f"batch {BATCH}, state dim {OBS_DIM}\n"
+        f"batch {BATCH}, state dim {OBS_DIM}; CPU capability "
+        f"{torch.backends.cpu.get_cpu_capability()}, native bf16 kernels: "
+        f"{'yes' if cpu_bf16_fast() else 'no (bf16 runs on slow conversions)'}\n"
     )
     peaks: dict[str, tuple[float, float]] = {}
     for name in args.dtypes:

@@ -7,10 +7,16 @@ call is charged to its own category, not to its caller's):
 
 * ``updates``: :meth:`EnsembleUpdate.update` (critic and actor steps, Adam) of
   FH-DDPG and DDPG;
-* ``simulation + targets``: FH-DDPG's transition sampling (start states, the other
-  followers' and the leader's inputs, one simulator step, the targets
-  ``r + Q'(s', mu'(s'))``), i.e. everything the trainer's episode iterator does;
-* ``target statistics``: the per-step batch of ``target_norm``;
+* ``simulation + targets``: FH-DDPG's transition sampling apart from the two parts
+  below: the other followers' and the leader's inputs, one simulator step (with the
+  channel), the targets ``r + Q'(s', mu'(s'))``, i.e. what the trainer's episode iterator
+  does;
+* ``start states and draws``: :meth:`Sampler.draw`, the start states (with their held
+  messages under a channel), the leader's inputs, the behaviour actions and the first
+  observations of every chunk of fresh transitions;
+* ``target networks``: the forward pass ``Q'(s', mu'(s'))`` of the targets;
+* ``target statistics``: the per-step batch of ``target_norm`` (apart from its draws and
+  target networks, charged above);
 * ``pass-2 roll-outs``: the roll-outs that fit pass 2's start states;
 * ``evaluation``: every test-set roll-out (per member, references, Fig 4 points);
 * ``DDPG (other)``: the DDPG baseline apart from its updates;
@@ -99,6 +105,10 @@ def instrument(timers: Timers) -> None:
         "simulation + targets", sampling.Sampler.episodes
     )
     sampling.Sampler.target_batch = timers.wrap("target statistics", sampling.Sampler.target_batch)
+    sampling.Sampler.draw = timers.wrap("start states and draws", sampling.Sampler.draw)
+    update.EnsembleUpdate.target_value = timers.wrap(
+        "target networks", update.EnsembleUpdate.target_value
+    )
     trainer.record_rollouts = timers.wrap("pass-2 roll-outs", starts.record_rollouts)
     evaluation.evaluate = timers.wrap("evaluation", evaluation.evaluate)
     ddpg.train_ddpg = timers.wrap("DDPG (other)", ddpg.train_ddpg)

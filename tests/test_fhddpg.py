@@ -727,6 +727,7 @@ def test_trainer_rejects_out_of_order_and_bad_state() -> None:
         FHDDPGTrainer([(_task("P3"), -1)], cfg)
 
 
+@pytest.mark.filterwarnings("ignore:dtype bfloat16")
 def test_bfloat16_mode_trains() -> None:
     cfg = FHDDPGConfig.from_dict({**TINY, "dtype": "bfloat16", "sampling": "fresh"})
     trainer = FHDDPGTrainer([(_task("P3", horizon=3), 0)], cfg)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import copy
+import warnings
 
 import pytest
 import torch
 
+from v2xplatoon.fhddpg import update
 from v2xplatoon.fhddpg.grads import actor_grads, critic_grads, pair_loss
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
 from v2xplatoon.fhddpg.update import EnsembleUpdate
@@ -130,6 +132,20 @@ def test_autograd_path_where_hand_written_does_not_apply():
     assert not EnsembleUpdate(actor, critic, 1e-3, 1e-2, autograd=True).hand_written
 
 
+@pytest.mark.parametrize("fast", [False, True])
+def test_bf16_warns_only_on_cpus_without_native_bf16(monkeypatch, fast):
+    monkeypatch.setattr(update, "cpu_bf16_fast", lambda: fast)
+    actor, critic = _nets((8, 8))
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        EnsembleUpdate(actor, critic, 1e-3, 1e-2, bf16=True)
+        EnsembleUpdate(actor, critic, 1e-3, 1e-2)  # float32 never warns
+    messages = [str(w.message) for w in seen if issubclass(w.category, RuntimeWarning)]
+    assert len(messages) == (0 if fast else 1)
+    assert all("no native bf16 kernels" in m and "float32" in m for m in messages)
+
+
+@pytest.mark.filterwarnings("ignore:dtype bfloat16")
 def test_bf16_working_copies_follow_float32_training():
     """bf16 hand-written updates: float32 master weights, bf16 copies refreshed after
     every Adam step, results close to float32 (bf16 keeps about 3 significant digits)."""

@@ -106,7 +106,8 @@ class FHDDPGConfig:
     dtype: str = "float32"
     """``"float32"``, or ``"bfloat16"``: the updates compute on bf16 working copies of the
     weights (refreshed after every Adam step; the targets under bf16 autocast), while the
-    weights, Adam state and losses stay float32."""
+    weights, Adam state and losses stay float32. Pays only on CPUs with native bf16 kernels
+    (AVX-512, AMX) or a GPU; elsewhere it runs several times slower and warns."""
     compile: str = "off"
     """``"on"``: wrap the hand-written float32 gradients (:mod:`.grads`) in
     ``torch.compile`` (fused elementwise work; each run compiles once per process, tens

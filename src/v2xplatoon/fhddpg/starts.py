@@ -225,7 +225,7 @@ class RolloutBox:
         cfg = task.channel
         if self.channels is None or cfg is None or cfg.draws_nothing:
             return task.with_channel(state, rng, box)
-        recorded = map_arrays(lambda a: a[k, rows], self.channels.states)
+        recorded = map_arrays(lambda a: np.take(a[k], rows, axis=0), self.channels.states)
         current = np.stack([e_p, e_v, acc])
         bounds = (p.acc_min, p.acc_max)
         if bounds not in self._messages:
@@ -261,22 +261,26 @@ class MessageHistory:
     def message(self, step: NDArray[np.int64], vehicle: NDArray[np.int64], k: int) -> Array:
         """``(..., 4)`` the message ``[e_p, e_v, acc, u]`` that ``vehicle`` sent at ``step``
         (both ``(B, ...)``, ``0 <= step <= k``; the start step's ``u`` is not decided yet: 0)."""
-        rows = self.rows.reshape(-1, *([1] * (step.ndim - 1)))
+        shape = (-1, *([1] * (step.ndim - 1)))
+        _, m, n, _ = self.table.shape
         now = step == k
-        b = np.arange(step.shape[0]).reshape(rows.shape)
-        if now.all():  # e.g. the messages of the start step itself
-            return self.own[b, vehicle]
-        old = self.table[np.minimum(step, k - 1).clip(0), rows, vehicle]
-        if not now.any():
+        # flat row indices and np.take: the same elements as fancy indexing, ~3x faster
+        own = (np.arange(step.shape[0]).reshape(shape) * n + vehicle) if now.any() else None
+        if own is not None and now.all():  # e.g. the messages of the start step itself
+            return np.take(self.own, own, axis=0)
+        at = (np.minimum(step, k - 1).clip(0) * m + self.rows.reshape(shape)) * n + vehicle
+        old = np.take(self.table.reshape(-1, 4), at, axis=0)
+        if own is None:
             return old
-        return np.where(now[..., None], self.own[b, vehicle], old)
+        return np.where(now[..., None], np.take(self.own, own, axis=0), old)
 
     @cached_property
     def own(self) -> Array:
-        """``(B, N, 4)`` the start states' own messages (``u = 0``; built once)."""
+        """``(B * N, 4)`` the start states' own messages (``u = 0``; built once), row
+        ``b * N + i`` for start state ``b`` and sender ``i``."""
         out = np.zeros((*self.current.shape[1:], 4))
         out[..., :3] = np.moveaxis(self.current, 0, -1)
-        return out
+        return out.reshape(-1, 4)
 
 
 def resume_channel(

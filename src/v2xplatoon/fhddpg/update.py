@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -27,7 +28,18 @@ from torch import Tensor
 from v2xplatoon.fhddpg.grads import actor_grads, adam_step, critic_grads, pair_loss
 from v2xplatoon.fhddpg.networks import QUADRATIC_OUTPUTS, EnsembleActor, EnsembleCritic
 
-__all__ = ["EnsembleUpdate", "make_adam"]
+__all__ = ["EnsembleUpdate", "make_adam", "cpu_bf16_fast"]
+
+
+def cpu_bf16_fast() -> bool:
+    """Whether this CPU runs oneDNN's bfloat16 kernels natively (AVX-512 and newer: AVX512-BF16,
+    AMX); without them bf16 matmuls go through slow conversions (README "Performance": bf16
+    updates at 0.06-0.14x the float32 rate on an AVX2 CPU), so ``dtype = "bfloat16"`` does
+    not pay there and :class:`EnsembleUpdate` warns."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a build without oneDNN
+        return False
 
 
 def make_adam(params: Sequence[Tensor], lr: float) -> torch.optim.Adam:
@@ -79,6 +91,14 @@ class EnsembleUpdate:
         self.target_critic = copy.deepcopy(critic).requires_grad_(False)
         self.lr_actor, self.lr_critic = lr_actor, lr_critic
         self.bf16 = bf16
+        if bf16 and next(actor.parameters()).device.type == "cpu" and not cpu_bf16_fast():
+            warnings.warn(
+                f"dtype bfloat16: this CPU ({torch.backends.cpu.get_cpu_capability()}) has no "
+                "native bf16 kernels, so bf16 updates run several times slower than float32 "
+                'here; use dtype = "float32"',
+                RuntimeWarning,
+                stacklevel=2,
+            )
         self.actor_params = list(actor.parameters())
         self.critic_params = list(critic.parameters())
         quadratic = critic.outputs == QUADRATIC_OUTPUTS

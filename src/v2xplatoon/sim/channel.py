@@ -590,12 +590,15 @@ def observe(
     holds the step's decided inputs, read for links whose step message has delay 0.
     """
     out = obs.copy()
-    i = vehicle
+    i, n = vehicle, ch.n_vehicles
     now = ch.clock
+    position = {int(lk): m for m, lk in enumerate(ch.link[0])}
     for c, (j, q) in enumerate(columns):
         if j == i:
             continue
-        m = ch.link_index(j, i)
+        m = position.get(j * n + i)
+        if m is None:
+            m = ch.link_index(j, i)  # raises: the link is not simulated
         if q == "age":
             out[:, c] = np.clip(now - ch.stamp[:, m], 0, age_max)
             continue
