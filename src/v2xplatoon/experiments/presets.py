@@ -29,8 +29,15 @@ _SMOKE_FH = {
 _QUICK_FH = {**CONFIG_PRESETS["quick"], "eval_every": 50}
 # two-vehicle: sweep the predecessor's acc over +-1 m/s^2 (about 3 std of what it reaches on
 # test episodes, 0.35 m/s^2) instead of +-2.6; measured: P1 2.96 -> 1.82 % below LQR (P3);
-# paired actions as in the platoon preset (P1, P2, P3 1.75, 2.30, 2.62 -> 1.54, 1.68, 2.35 %)
-_QUICK_FH_2V = {**_QUICK_FH, "box": {"other_acc": [-1.0, 1.0]}, "paired_actions": True}
+# paired actions as in the platoon preset (P1, P2, P3 1.75, 2.30, 2.62 -> 1.54, 1.68, 2.35 %);
+# with them batches of 64 instead of 128 (32 start states, two actions each): on an AVX2 CPU
+# 1.71, 2.05, 1.96 -> 1.78, 1.98, 1.30 % in 0.55x the FH-DDPG time (README "Two-vehicle")
+_QUICK_FH_2V = {
+    **_QUICK_FH,
+    "box": {"other_acc": [-1.0, 1.0]},
+    "paired_actions": True,
+    "batch_size": 64,
+}
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "two-vehicle": {
