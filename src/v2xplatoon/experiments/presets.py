@@ -31,7 +31,8 @@ _QUICK_FH = {**CONFIG_PRESETS["quick"], "eval_every": 50}
 # test episodes, 0.35 m/s^2) instead of +-2.6; measured: P1 2.96 -> 1.82 % below LQR (P3);
 # paired actions as in the platoon preset (P1, P2, P3 1.75, 2.30, 2.62 -> 1.54, 1.68, 2.35 %);
 # with them batches of 64 instead of 128 (32 start states, two actions each): on an AVX2 CPU
-# 1.71, 2.05, 1.96 -> 1.78, 1.98, 1.30 % in 0.36-0.55x the FH-DDPG time (README "Two-vehicle")
+# over seeds 0-9 2.23, 1.83, 1.88 -> 1.64, 1.83, 2.15 % (every paired interval containing 0)
+# in 0.62x the FH-DDPG time side by side (README "Two-vehicle")
 _QUICK_FH_2V = {
     **_QUICK_FH,
     "box": {"other_acc": [-1.0, 1.0]},
