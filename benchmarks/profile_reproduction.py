@@ -14,12 +14,13 @@ call is charged to its own category, not to its caller's):
 * ``start states and draws``: :meth:`Sampler.draw`, the start states (with their held
   messages under a channel), the leader's inputs, the behaviour actions and the first
   observations of every chunk of fresh transitions;
-* ``target networks``: the forward pass ``Q'(s', mu'(s'))`` of the targets;
+* ``target networks``: the forward pass ``Q'(s', mu'(s'))`` of the targets (FH-DDPG's
+  and the DDPG baseline's);
 * ``target statistics``: the per-step batch of ``target_norm`` (apart from its draws and
   target networks, charged above);
 * ``pass-2 roll-outs``: the roll-outs that fit pass 2's start states;
 * ``evaluation``: every test-set roll-out (per member, references, Fig 4 points);
-* ``DDPG (other)``: the DDPG baseline apart from its updates;
+* ``DDPG (other)``: the DDPG baseline apart from its updates and target networks;
 * ``rest``: everything else (checkpoints, files, tables, figures, set-up).
 
 Usage::

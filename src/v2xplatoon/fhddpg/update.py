@@ -91,7 +91,10 @@ class EnsembleUpdate:
         self.target_critic = copy.deepcopy(critic).requires_grad_(False)
         self.lr_actor, self.lr_critic = lr_actor, lr_critic
         self.bf16 = bf16
-        if bf16 and next(actor.parameters()).device.type == "cpu" and not cpu_bf16_fast():
+        self.actor_params = list(actor.parameters())
+        self.critic_params = list(critic.parameters())
+        device = self.actor_params[0].device.type
+        if bf16 and device == "cpu" and not cpu_bf16_fast():
             warnings.warn(
                 f"dtype bfloat16: this CPU ({torch.backends.cpu.get_cpu_capability()}) has no "
                 "native bf16 kernels, so bf16 updates run several times slower than float32 "
@@ -99,12 +102,10 @@ class EnsembleUpdate:
                 RuntimeWarning,
                 stacklevel=2,
             )
-        self.actor_params = list(actor.parameters())
-        self.critic_params = list(critic.parameters())
         quadratic = critic.outputs == QUADRATIC_OUTPUTS
         self.hand_written = not (autograd or quadratic)
         """Whether :meth:`update` uses :mod:`.grads` (else autograd)."""
-        self._fused = self.actor_params[0].device.type in ("cpu", "cuda")
+        self._fused = device in ("cpu", "cuda")
         self._critic_grads, self._actor_grads = critic_grads, actor_grads
         if compile and self.hand_written:
             self._critic_grads = torch.compile(critic_grads, dynamic=False)
