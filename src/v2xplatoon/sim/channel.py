@@ -317,15 +317,23 @@ class ChannelState(NamedTuple):
         """``N``."""
         return int(self.sent.shape[2])
 
-    def link_index(self, sender: int, receiver: int) -> int:
-        """Position of link ``sender -> receiver`` among the simulated links."""
-        hit = np.flatnonzero(self.link[0] == sender * self.n_vehicles + receiver)
-        if hit.size == 0:
+    def link_positions(self) -> dict[int, int]:
+        """``{sender * N + receiver: position}`` of every simulated link."""
+        return {int(lk): m for m, lk in enumerate(self.link[0])}
+
+    def link_index(
+        self, sender: int, receiver: int, positions: Mapping[int, int] | None = None
+    ) -> int:
+        """Position of link ``sender -> receiver`` among the simulated links (``positions``:
+        :meth:`link_positions`, when one caller looks up many links)."""
+        pos = self.link_positions() if positions is None else positions
+        m = pos.get(sender * self.n_vehicles + receiver)
+        if m is None:
             raise ValueError(
                 f"channel: link {sender} -> {receiver} is not simulated (the channel was "
                 "built for other SSDPs; see channel_links)"
             )
-        return int(hit[0])
+        return m
 
     def dense(self, values: NDArray[Any], fill: Any = 0) -> NDArray[Any]:
         """``values (B, M, ...)`` per link scattered to ``(B, N, N, ...)`` [sender, receiver],
@@ -590,15 +598,13 @@ def observe(
     holds the step's decided inputs, read for links whose step message has delay 0.
     """
     out = obs.copy()
-    i, n = vehicle, ch.n_vehicles
+    i = vehicle
     now = ch.clock
-    position = {int(lk): m for m, lk in enumerate(ch.link[0])}
+    positions = ch.link_positions()
     for c, (j, q) in enumerate(columns):
         if j == i:
             continue
-        m = position.get(j * n + i)
-        if m is None:
-            m = ch.link_index(j, i)  # raises: the link is not simulated
+        m = ch.link_index(j, i, positions)
         if q == "age":
             out[:, c] = np.clip(now - ch.stamp[:, m], 0, age_max)
             continue
