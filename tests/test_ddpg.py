@@ -8,7 +8,10 @@ import torch
 
 from v2xplatoon.control.registry import make_controller
 from v2xplatoon.fhddpg import DDPGConfig, DDPGPolicy, train_ddpg
+from v2xplatoon.fhddpg.ddpg import _sim_groups
+from v2xplatoon.fhddpg.members import Ensemble
 from v2xplatoon.sim import params as params_mod
+from v2xplatoon.sim.channel import ChannelConfig
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.rollout import Controller, rollout
 from v2xplatoon.sim.task import VehicleTask
@@ -81,3 +84,16 @@ def test_ddpg_ensemble_member_equals_alone() -> None:
     alone = train_ddpg([(p1, 2)], cfg)
     for a, b in zip(_weights(ensemble[1]), _weights(alone[0]), strict=True):
         assert a.shape == b.shape and float((a - b).abs().max()) < 1e-5
+
+
+def test_ddpg_members_that_simulate_alike_share_one_batch() -> None:
+    p = params_mod.two_vehicle(horizon=5)
+    cfg = DDPGConfig.from_dict({**SMALL.to_dict(), "episodes": 30})
+    a, b, p1 = VehicleTask(p, 1, "P3"), VehicleTask(p, 1, "P3"), VehicleTask(p, 1, "P1")
+    lossy = [VehicleTask(p, 1, "P3", channel=ChannelConfig(loss=0.3)) for _ in range(2)]
+    groups = _sim_groups(Ensemble.of([(a, 0), (p1, 1), (b, 2), (lossy[0], 3), (lossy[1], 4)]))
+    assert [g.rows for g in groups] == [[0, 2], [1], [3], [4]]  # a channel's members alone
+    together = train_ddpg([(a, 0), (b, 1)], cfg)
+    alone = train_ddpg([(b, 1)], cfg)
+    for x, y in zip(_weights(together[1]), _weights(alone[0]), strict=True):
+        assert float((x - y).abs().max()) < 1e-5

@@ -1,9 +1,11 @@
 """Replay buffer of an ensemble: one ring of transitions per member (docs/fhddpg.md §6).
 
-Each field (``obs``, ``action``, ...) is one ``(R, capacity, width)`` tensor on the
-training device. Minibatches are indexed by uniforms the caller drew in its fixed
-order of draws: row ``floor(u * filled)`` of the ``filled = min(stored, capacity)``
-rows stored so far, i.e. uniform with replacement, the newest transition included.
+The fields (``obs``, ``action``, ...) are column ranges of one ``(R, capacity, W)``
+tensor on the training device (``W`` the sum of their widths), so a transition is
+written and a minibatch gathered in one indexing operation each. Minibatches are
+indexed by uniforms the caller drew in its fixed order of draws: row
+``floor(u * filled)`` of the ``filled = min(stored, capacity)`` rows stored so far,
+i.e. uniform with replacement, the newest transition included.
 """
 
 from __future__ import annotations
@@ -39,18 +41,29 @@ class ReplayBuffer:
         device: torch.device | str = "cpu",
     ) -> None:
         self.capacity = capacity
-        self.data = {
-            name: torch.zeros((members, capacity, w), device=device) for name, w in widths.items()
-        }
+        self.columns: dict[str, slice] = {}
+        """Field name -> its columns of :attr:`storage`."""
+        start = 0
+        for name, w in widths.items():
+            self.columns[name] = slice(start, start + w)
+            start += w
+        self.storage = torch.zeros((members, capacity, start), device=device)
+        """Every field, ``(R, capacity, W)``."""
         self.stored = 0
         """Transitions added so far (including overwritten ones)."""
         self._rows = torch.arange(members, device=device).view(-1, 1)
 
+    @property
+    def data(self) -> dict[str, Tensor]:
+        """Field name -> its ``(R, capacity, width)`` view of :attr:`storage`."""
+        return {name: self.storage[..., cols] for name, cols in self.columns.items()}
+
     def add(self, **fields: Tensor | Array) -> None:
         """Append one transition per member; ``fields[name]`` is ``(R, width)``."""
         pos = self.stored % self.capacity
-        for name, store in self.data.items():
-            store[:, pos] = torch.as_tensor(fields[name], dtype=torch.float32, device=store.device)
+        row = self.storage[:, pos]
+        for name, cols in self.columns.items():
+            row[:, cols] = torch.as_tensor(fields[name], dtype=torch.float32, device=row.device)
         self.stored += 1
 
     def sample(self, uniforms: Array) -> dict[str, Tensor]:
@@ -59,4 +72,5 @@ class ReplayBuffer:
         idx = torch.as_tensor(
             np.floor(uniforms * filled).astype(np.int64), device=self._rows.device
         )
-        return {name: store[self._rows, idx] for name, store in self.data.items()}
+        batch = self.storage[self._rows, idx]
+        return {name: batch[..., cols] for name, cols in self.columns.items()}

@@ -171,6 +171,7 @@ def train_ddpg(
     widths = {"obs": ens.width, "next": ens.width, "action": 1, "reward": 1, "cont": 1}
     buffer = ReplayBuffer(r, cfg.buffer_size, widths, dev)
     ou = OUNoise(cfg.ou_theta, cfg.ou_sigma, (r,))
+    groups = _sim_groups(ens)
     for episode in range(cfg.episodes):
         lead = np.stack(
             [
@@ -182,17 +183,20 @@ def train_ddpg(
         draws = np.stack([g.random((horizon, cfg.batch_size)) for g in rngs])  # (R, K, B)
         ou.reset()
         noise = ou.path(eps.T)  # (K, R)
-        states = [m.task.initial_state(1, g) for m, g in zip(ens.members, rngs, strict=True)]
-        inputs, obs = _observe(ens, states, lead[:, 0], 0)
+        states = [g.task.initial_state(len(g.rows), rngs[g.rows[0]]) for g in groups]
+        inputs, obs = _observe(ens, groups, states, lead[:, 0], 0)
         for k in range(horizon):
             x = torch.as_tensor(obs, dtype=torch.float32, device=dev).unsqueeze(1)
             mu = engine.act(x)[:, 0, 0].cpu().double().numpy()
             action = np.clip(mu + noise[k], lo, hi)
             reward = np.empty(r)
-            for i, m in enumerate(ens.members):
-                states[i], rew, _ = m.task.advance(states[i], inputs[i], action[i : i + 1], k)
-                reward[i] = rew[0]
-            inputs, obs_next = _observe(ens, states, lead[:, k + 1], min(k + 1, horizon - 1))
+            for j, g in enumerate(groups):
+                states[j], reward[g.rows], _ = g.task.advance(
+                    states[j], inputs[j], action[g.rows], k
+                )
+            inputs, obs_next = _observe(
+                ens, groups, states, lead[:, k + 1], min(k + 1, horizon - 1)
+            )
             done = cfg.terminal_at_horizon and k == horizon - 1
             buffer.add(
                 obs=obs,
@@ -225,13 +229,38 @@ def _unsqueeze(layers: Layers) -> Layers:
     return [(w.unsqueeze(0), b.unsqueeze(0)) for w, b in layers]
 
 
-def _observe(
-    ens: Ensemble, states: list[SimState], leader_u: Array, k: int
-) -> tuple[list[Array], Array]:
-    """Predecessors decide at ``k``: each member's inputs ``u (1, N)``, padded ``obs (R, D)``."""
-    inputs, obs = [], np.zeros((len(ens), ens.width))
+@dataclass(frozen=True)
+class _SimGroup:
+    """Members whose episodes one batched simulation runs (one row each)."""
+
+    task: VehicleTask
+    rows: list[int]
+    """The members' indices, in ensemble order."""
+
+
+def _sim_groups(ens: Ensemble) -> list[_SimGroup]:
+    """Members that simulate alike - same parameters, vehicle, SSDP and other followers'
+    controllers, no channel - share one batch; the simulator is elementwise over its
+    batch, so each member's episode is the one it would have alone, bit for bit. A
+    channel draws per-member episode keys, so its members stay alone."""
+    groups: dict[Any, _SimGroup] = {}
     for i, m in enumerate(ens.members):
-        u, o = m.task.observe(states[i], leader_u[i : i + 1], k)
+        t = m.task
+        key: Any = ("alone", i)
+        if t.channel is None:
+            others = tuple(sorted((j, id(c)) for j, c in t.controllers.items()))
+            key = (t.params, t.vehicle, t.ssdp.name, others)
+        groups.setdefault(key, _SimGroup(t, [])).rows.append(i)
+    return list(groups.values())
+
+
+def _observe(
+    ens: Ensemble, groups: Sequence[_SimGroup], states: list[SimState], leader_u: Array, k: int
+) -> tuple[list[Array], Array]:
+    """Predecessors decide at ``k``: each group's inputs ``u (G, N)``, padded ``obs (R, D)``."""
+    inputs, obs = [], np.zeros((len(ens), ens.width))
+    for g, state in zip(groups, states, strict=True):
+        u, o = g.task.observe(state, leader_u[g.rows], k)
         inputs.append(u)
-        obs[i, : o.shape[1]] = o[0]
+        obs[g.rows, : o.shape[1]] = o
     return inputs, obs
