@@ -436,8 +436,10 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
     assert len(files) == 80
     # the preset when these probes ran: batches of 128, pass 2 as pass 1
     quick = preset("platoon", "quick", BATCH_128)["spec"]["fhddpg"]
-    # the two-vehicle preset then: unpaired, batches of 128
-    two_vehicle = preset("two-vehicle", "quick", {**BEFORE_PAIRED, "batch_size": None})
+    # the two-vehicle preset then: unpaired, batches of 128, E = 500
+    two_vehicle = preset(
+        "two-vehicle", "quick", {**BEFORE_PAIRED, "batch_size": None, "episodes_per_step": 500}
+    )
     two_vehicle = two_vehicle["spec"]["fhddpg"]
     pooled, c64 = {"rollout_centre": "pooled"}, {"critic_hidden": [64, 64]}
     before = {**pooled, **c64}  # the preset when the first vehicle-1 probes ran

@@ -32,7 +32,7 @@ import numpy as np
 from v2xplatoon.control.deploy import RecedingActor, platoon_controllers, select_k_star
 from v2xplatoon.experiments.common import run_all
 from v2xplatoon.experiments.platoon import FOLLOWERS, plan
-from v2xplatoon.experiments.presets import preset
+from v2xplatoon.experiments.presets import QUICK_DDPG, preset
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_rows, write_csv
 from v2xplatoon.runs.folder import run_dir, vehicle_run_name
 from v2xplatoon.runs.spec import TrainSpec, policy_for_seed, read_spec
@@ -66,21 +66,22 @@ DRIVE_PRESETS: dict[str, dict[str, Any]] = {
         "k_candidates": None,
         "k_episodes": 5,
         "k_horizon": 200,
-        "ddpg_preset": "smoke",
+        "ddpg": preset("two-vehicle", "smoke")["ddpg"]["config"],
     },
     "quick": {
         "profile_seconds": None,
         "k_candidates": [0, 10, 25, 50, 75, 90],
         "k_episodes": 20,
         "k_horizon": 600,
-        "ddpg_preset": "quick",
+        "ddpg": QUICK_DDPG,
     },
 }
 """Settings of the drive-cycle stage itself (the FH-DDPG training settings are the
 platoon preset's): ``profile_seconds`` truncates every profile (``None``: whole),
 ``k_candidates`` the actor indices tried for ``k*`` (``None``: 0, K/2, K-2),
-``k_episodes`` x ``k_horizon`` the Gaussian-leader selection episodes, ``ddpg_preset``
-the two-vehicle preset whose DDPG settings are used."""
+``k_episodes`` x ``k_horizon`` the Gaussian-leader selection episodes, ``ddpg`` the
+DDPG baseline's :class:`~v2xplatoon.fhddpg.ddpg.DDPGConfig` fields (``quick``: 495 episodes,
+as the published drive-cycle runs trained, not the two-vehicle baseline's 248)."""
 
 SERIES_COLUMNS = ("controller", "vehicle", "t", "speed", "gap", "spacing_error")
 ROW_COLUMNS = ("profile", "controller", "seed", "vehicle", *FOLLOWER_METRICS)
@@ -114,7 +115,7 @@ def _trained_policies(platoon_dir: Path) -> tuple[TrainSpec, dict[int, dict[int,
 
 
 def _ddpg_policies(
-    out: Path, params: PlatoonParams, leader_std: float, preset_name: str
+    out: Path, params: PlatoonParams, leader_std: float, ddpg: Mapping[str, Any]
 ) -> dict[int, Any]:
     """One stationary DDPG agent per follower (seed 0), cached in ``out/ddpg/``."""
     import torch
@@ -124,7 +125,7 @@ def _ddpg_policies(
 
     folder = out / "ddpg"
     files = {j: folder / f"vehicle{j}_P4_seed0.pt" for j in FOLLOWERS}
-    config = DDPGConfig.from_dict(preset("two-vehicle", preset_name)["ddpg"]["config"])
+    config = DDPGConfig.from_dict(ddpg)
     if not all(f.exists() for f in files.values()):
         tasks = [
             make_task("platoon", ssdp="P4", vehicle=j, params=params, leader_std=leader_std)
@@ -245,7 +246,7 @@ def reproduce_drive_cycles(
     spec, fh = _trained_policies(Path(platoon_dir))
     base = spec.platoon_params()
     t0 = time.perf_counter()
-    ddpg = _ddpg_policies(out, base, spec.leader_std, settings["ddpg_preset"])
+    ddpg = _ddpg_policies(out, base, spec.leader_std, settings["ddpg"])
     timings["train_ddpg_s"] = time.perf_counter() - t0
 
     # k*: long Gaussian-leader episodes from the paper's initial state (not the test profiles)

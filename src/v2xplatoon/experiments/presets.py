@@ -15,7 +15,15 @@ from typing import Any
 
 from v2xplatoon.fhddpg.config import CONFIG_PRESETS
 
-__all__ = ["PRESETS", "BATCH_128", "BEFORE_PAIRED", "BEFORE_PREPASS", "preset", "without_unset"]
+__all__ = [
+    "PRESETS",
+    "QUICK_DDPG",
+    "BATCH_128",
+    "BEFORE_PAIRED",
+    "BEFORE_PREPASS",
+    "preset",
+    "without_unset",
+]
 
 SEEDS = [0, 1, 2, 3, 4]
 
@@ -32,13 +40,25 @@ _QUICK_FH = {**CONFIG_PRESETS["quick"], "eval_every": 50}
 # paired actions as in the platoon preset (P1, P2, P3 1.75, 2.30, 2.62 -> 1.54, 1.68, 2.35 %);
 # with them batches of 64 instead of 128 (32 start states, two actions each): on an AVX2 CPU
 # over seeds 0-9 2.23, 1.83, 1.88 -> 1.64, 1.83, 2.15 % (every paired interval containing 0)
-# in 0.62x the FH-DDPG time side by side (README "Two-vehicle")
+# in 0.62x the FH-DDPG time side by side; and E = 250 instead of 500: over seeds 0-9
+# 1.64, 1.83, 2.15 -> 1.99, 2.03, 2.11 % (every paired interval containing 0) in 0.52x the
+# FH-DDPG time side by side (README "Two-vehicle")
 _QUICK_FH_2V = {
     **_QUICK_FH,
     "box": {"other_acc": [-1.0, 1.0]},
     "paired_actions": True,
     "batch_size": 64,
+    "episodes_per_step": 250,
 }
+QUICK_DDPG: dict[str, Any] = {
+    "episodes": 495,
+    "actor_hidden": [64, 64],
+    "critic_hidden": [64, 64],
+    "lr_actor": 1e-4,
+    "lr_critic": 1e-3,
+}
+"""The ``quick`` DDPG baseline as the drive cycles train it: the number of updates of the
+two-vehicle FH-DDPG ensemble with ``E = 500`` (99 steps x 500 = 495 episodes of 100 steps)."""
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "two-vehicle": {
@@ -66,18 +86,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "quick": {
             "spec": {"scenario": "two-vehicle", "fhddpg": _QUICK_FH_2V},
             "groups": [{"ssdps": ["P1", "P2", "P3"], "seeds": SEEDS}],
-            # the same number of updates as FH-DDPG's 99 steps x E = 500
-            "ddpg": {
-                "ssdps": ["P3"],
-                "seeds": SEEDS,
-                "config": {
-                    "episodes": 495,
-                    "actor_hidden": [64, 64],
-                    "critic_hidden": [64, 64],
-                    "lr_actor": 1e-4,
-                    "lr_critic": 1e-3,
-                },
-            },
+            # the same number of updates as FH-DDPG's 99 steps x E = 250
+            "ddpg": {"ssdps": ["P3"], "seeds": SEEDS, "config": {**QUICK_DDPG, "episodes": 248}},
         },
         "paper": {
             "spec": {"scenario": "two-vehicle", "fhddpg": {}},
