@@ -779,6 +779,11 @@ def test_paired_actions_need_fresh_even_batches() -> None:
         ),
         ({"pair_weight": -1.0}, "pair_weight"),
         ({"paired_actions": 1}, "paired_actions"),
+        ({"actor_distinct_states": True, "sampling": "fresh"}, "actor_distinct_states"),
+        (
+            {"paired_actions": True, "sampling": "fresh", "actor_distinct_states": 1},
+            "actor_distinct_states",
+        ),
     ):
         with pytest.raises(ValueError, match=match):
             FHDDPGConfig.from_dict({**TINY, **bad})
@@ -798,6 +803,20 @@ def test_paired_training_passes_its_weight_to_the_critic_loss() -> None:
         runs[name] = trainer.get_step_state(0)["actor.0.weight"]
     assert not torch.equal(runs["paired"], runs["plain"])
     assert not torch.equal(runs["paired"], runs["unweighted"])
+
+
+def test_actor_on_distinct_states_trains_the_paired_run_up_to_rounding() -> None:
+    """actor_distinct_states halves the actor step's rows, not the run: a short paired run
+    ends where the run on all rows ends, up to float rounding."""
+    cfg = {**TINY, **LEVERS, "sampling": "fresh", "exploration": "uniform", "paired_actions": True}
+    runs = []
+    for distinct in (False, True):
+        run = FHDDPGConfig.from_dict({**cfg, "actor_distinct_states": distinct})
+        trainer = FHDDPGTrainer([(_task("P3"), 0)], run)
+        assert trainer._engine.actor_half is distinct
+        trainer.train()
+        runs.append(trainer.get_step_state(0)["actor.0.weight"])
+    torch.testing.assert_close(runs[1], runs[0], rtol=1e-3, atol=1e-4)
 
 
 @pytest.mark.parametrize("k", [1, 2], ids=["bootstrap", "myopic"])

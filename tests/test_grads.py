@@ -95,6 +95,39 @@ def test_pair_weight_adds_the_pairs_difference_loss():
     torch.testing.assert_close(pair_loss(err), half.square().mean(dim=(1, 2)))
 
 
+@pytest.mark.parametrize("autograd", [False, True])
+def test_actor_half_steps_on_the_distinct_states_alike(autograd):
+    """With paired rows (j + 32 repeats state j) the actor step on rows < 32 moves the
+    weights as the step on all 64 rows does, up to float rounding, and the critic alike."""
+    actor, critic = _nets((16, 12))
+    engines = [
+        EnsembleUpdate(
+            copy.deepcopy(actor),
+            copy.deepcopy(critic),
+            1e-3,
+            1e-2,
+            autograd=autograd,
+            pair_weight=0.5,
+            actor_half=half,
+        )
+        for half in (False, True)
+    ]
+    for step in range(5):
+        obs, action, target = _batch(3, 5, seed=step)
+        obs[:, 32:] = obs[:, :32]
+        stats = [e.update(obs, action, target) for e in engines]
+        torch.testing.assert_close(stats[1], stats[0], rtol=1e-5, atol=1e-6)
+    full, half = engines
+    for a, b in zip(
+        [*full.actor.parameters(), *full.critic.parameters()],
+        [*half.actor.parameters(), *half.critic.parameters()],
+        strict=True,
+    ):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    moved = zip(actor.parameters(), half.actor.parameters(), strict=True)
+    assert any(not torch.equal(p, q) for p, q in moved)
+
+
 def test_padded_columns_stay_zero_and_updates_match():
     actor, critic = _nets((16, 12))
     fast = EnsembleUpdate(copy.deepcopy(actor), copy.deepcopy(critic), 1e-3, 1e-2, pair_weight=0.5)

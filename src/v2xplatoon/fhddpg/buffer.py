@@ -72,5 +72,7 @@ class ReplayBuffer:
         idx = torch.as_tensor(
             np.floor(uniforms * filled).astype(np.int64), device=self._rows.device
         )
-        batch = self.storage[self._rows, idx]
+        rows = (self._rows * self.capacity + idx).view(-1)  # of the (R * capacity, W) rows
+        batch = self.storage.view(-1, self.storage.shape[-1]).index_select(0, rows)
+        batch = batch.view(*idx.shape, -1)
         return {name: batch[..., cols] for name, cols in self.columns.items()}

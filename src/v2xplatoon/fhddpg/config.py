@@ -203,6 +203,12 @@ class FHDDPGConfig:
     """With ``paired_actions``: the critic's loss adds ``pair_weight`` times the mean over
     the pairs of ``((Q_j - Q_j') - (y_j - y_j'))^2``, the error in the action's effect
     (metrics report the plain loss). >= 0."""
+    actor_distinct_states: bool = False
+    """With ``paired_actions``: run the actor step on the ``B/2`` distinct start states
+    (rows ``j < B/2``) instead of all ``B`` rows, whose second half repeats them. The
+    actor's objective ``mean Q(s, mu(s))`` depends on the states alone, so objective and
+    gradient are the same up to float rounding, at about half the actor step's cost
+    (docs/fhddpg.md §14)."""
 
     def __post_init__(self) -> None:
         _int_at_least("episodes_per_step", self.episodes_per_step, 1)
@@ -251,13 +257,24 @@ class FHDDPGConfig:
                     f"FHDDPGConfig.{name}: must be one of {list(allowed)}, "
                     f"got {getattr(self, name)!r}"
                 )
-        for name in ("weight_transfer", "normalize_inputs", "target_clamp", "paired_actions"):
+        for name in (
+            "weight_transfer",
+            "normalize_inputs",
+            "target_clamp",
+            "paired_actions",
+            "actor_distinct_states",
+        ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"FHDDPGConfig.{name}: must be true or false, got {getattr(self, name)!r}"
                 )
         if not (_is_real(self.pair_weight) and self.pair_weight >= 0.0):
             raise ValueError(f"FHDDPGConfig.pair_weight: must be >= 0, got {self.pair_weight!r}")
+        if self.actor_distinct_states and not self.paired_actions:
+            raise ValueError(
+                "FHDDPGConfig.actor_distinct_states: needs paired_actions = true (only "
+                "paired minibatches repeat their start states)"
+            )
         if self.paired_actions:
             if self.sampling != "fresh":
                 raise ValueError(

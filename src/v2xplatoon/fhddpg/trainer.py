@@ -410,4 +410,5 @@ def _build_engine(ens: Ensemble, cfg: FHDDPGConfig, device: torch.device) -> Ens
         bf16=cfg.dtype == "bfloat16",
         compile=compile_now,
         pair_weight=cfg.pair_weight if cfg.paired_actions else 0.0,
+        actor_half=cfg.actor_distinct_states,
     )

@@ -68,6 +68,9 @@ class EnsembleUpdate:
         elementwise work; each new shape compiles once, tens of seconds).
     pair_weight : weight of :func:`.grads.pair_loss` in the critic's loss (0: none), for
         minibatches of paired actions (``FHDDPGConfig.paired_actions``).
+    actor_half : the minibatch's rows ``B/2 ..`` repeat the states of rows ``.. B/2``
+        (paired actions): the actor step, which sees states only, runs on the first
+        half (``FHDDPGConfig.actor_distinct_states``).
 
     The target networks ``target_actor``, ``target_critic`` (no gradients) start as
     copies of the online ones; FH-DDPG overwrites them with the trained step ``k+1``,
@@ -84,15 +87,21 @@ class EnsembleUpdate:
         autograd: bool = False,
         compile: bool = False,
         pair_weight: float = 0.0,
+        actor_half: bool = False,
     ) -> None:
         self.actor, self.critic = actor, critic
         self.pair_weight = pair_weight
+        self.actor_half = actor_half
         self.target_actor = copy.deepcopy(actor).requires_grad_(False)
         self.target_critic = copy.deepcopy(critic).requires_grad_(False)
         self.lr_actor, self.lr_critic = lr_actor, lr_critic
         self.bf16 = bf16
         self.actor_params = list(actor.parameters())
         self.critic_params = list(critic.parameters())
+        self._polyak: tuple[list[Tensor], list[Tensor]] = (  # the parameters: writes are in place
+            [*self.target_actor.parameters(), *self.target_critic.parameters()],
+            [*self.actor_params, *self.critic_params],
+        )
         device = self.actor_params[0].device.type
         if bf16 and device == "cpu" and not cpu_bf16_fast():
             warnings.warn(
@@ -191,7 +200,7 @@ class EnsembleUpdate:
         """
         if not self.hand_written:
             loss, q_mean = self.critic_step(obs, action, target)
-            objective = self.actor_step(obs)
+            objective = self.actor_step(self._actor_rows(obs))
             return torch.stack([loss, objective, q_mean])
         low = self._low
         a = _Operands.of(self.actor) if low is None else low["actor"]
@@ -218,11 +227,16 @@ class EnsembleUpdate:
                 a.action_scale,
                 c.in_scale,
                 c.action_scale,
-                obs,
+                self._actor_rows(obs),
                 self.critic.activation,
             )
             self._apply("actor", grads, a)
         return torch.stack([loss, objective, q_mean])
+
+    def _actor_rows(self, obs: Tensor) -> Tensor:
+        """The actor step's states: ``obs (R, B, D)``, or its first ``B/2`` rows with
+        ``actor_half``."""
+        return obs[:, : obs.shape[1] // 2] if self.actor_half else obs
 
     def _apply(self, kind: str, grads: Sequence[Tensor], operands: _Operands) -> None:
         """Adam on network ``kind`` ("actor"/"critic") with float32 ``grads``, then refresh
@@ -238,10 +252,8 @@ class EnsembleUpdate:
     @torch.no_grad()
     def soft_update(self, tau: float) -> None:
         """Polyak-average the targets: ``target <- (1 - tau) target + tau online``."""
-        online = [*self.actor.parameters(), *self.critic.parameters()]
-        targets = [*self.target_actor.parameters(), *self.target_critic.parameters()]
-        for t, p in zip(targets, online, strict=True):
-            t.lerp_(p, tau)
+        targets, online = self._polyak
+        torch._foreach_lerp_(targets, online, tau)
 
 
 def _adam_state(params: Sequence[Tensor]) -> dict[str, list[Tensor]]:
