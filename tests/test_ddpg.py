@@ -92,7 +92,7 @@ def test_ddpg_members_that_simulate_alike_share_one_batch() -> None:
     a, b, p1 = VehicleTask(p, 1, "P3"), VehicleTask(p, 1, "P3"), VehicleTask(p, 1, "P1")
     lossy = [VehicleTask(p, 1, "P3", channel=ChannelConfig(loss=0.3)) for _ in range(2)]
     groups = _sim_groups(Ensemble.of([(a, 0), (p1, 1), (b, 2), (lossy[0], 3), (lossy[1], 4)]))
-    assert [g.rows for g in groups] == [[0, 2], [1], [3], [4]]  # a channel's members alone
+    assert [list(g.members) for g in groups] == [[0, 2], [1], [3], [4]]  # a channel's members alone
     together = train_ddpg([(a, 0), (b, 1)], cfg)
     alone = train_ddpg([(b, 1)], cfg)
     for x, y in zip(_weights(together[1]), _weights(alone[0]), strict=True):

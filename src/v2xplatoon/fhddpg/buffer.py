@@ -51,12 +51,8 @@ class ReplayBuffer:
         """Every field, ``(R, capacity, W)``."""
         self.stored = 0
         """Transitions added so far (including overwritten ones)."""
-        self._rows = torch.arange(members, device=device).view(-1, 1)
-
-    @property
-    def data(self) -> dict[str, Tensor]:
-        """Field name -> its ``(R, capacity, width)`` view of :attr:`storage`."""
-        return {name: self.storage[..., cols] for name, cols in self.columns.items()}
+        self._offsets = torch.arange(members, device=device).view(-1, 1) * capacity
+        """``(R, 1)`` each member's first row in the flat ``(R * capacity, W)`` storage."""
 
     def add(self, **fields: Tensor | Array) -> None:
         """Append one transition per member; ``fields[name]`` is ``(R, width)``."""
@@ -70,9 +66,9 @@ class ReplayBuffer:
         """Minibatch ``name -> (R, B, width)`` at rows ``floor(uniforms (R, B) * filled)``."""
         filled = min(self.stored, self.capacity)
         idx = torch.as_tensor(
-            np.floor(uniforms * filled).astype(np.int64), device=self._rows.device
+            np.floor(uniforms * filled).astype(np.int64), device=self._offsets.device
         )
-        rows = (self._rows * self.capacity + idx).view(-1)  # of the (R * capacity, W) rows
+        rows = (self._offsets + idx).view(-1)
         batch = self.storage.view(-1, self.storage.shape[-1]).index_select(0, rows)
         batch = batch.view(*idx.shape, -1)
         return {name: batch[..., cols] for name, cols in self.columns.items()}

@@ -24,7 +24,7 @@ import torch
 from numpy.typing import NDArray
 
 from v2xplatoon.fhddpg.buffer import ReplayBuffer
-from v2xplatoon.fhddpg.members import Ensemble, Member, ddpg_rng
+from v2xplatoon.fhddpg.members import Ensemble, Group, Member, ddpg_rng
 from v2xplatoon.fhddpg.networks import (
     EnsembleActor,
     EnsembleCritic,
@@ -183,7 +183,7 @@ def train_ddpg(
         draws = np.stack([g.random((horizon, cfg.batch_size)) for g in rngs])  # (R, K, B)
         ou.reset()
         noise = ou.path(eps.T)  # (K, R)
-        states = [g.task.initial_state(len(g.rows), rngs[g.rows[0]]) for g in groups]
+        states = [g.task.initial_state(len(g.members), rngs[g.members[0]]) for g in groups]
         inputs, obs = _observe(ens, groups, states, lead[:, 0], 0)
         for k in range(horizon):
             x = torch.as_tensor(obs, dtype=torch.float32, device=dev).unsqueeze(1)
@@ -191,9 +191,8 @@ def train_ddpg(
             action = np.clip(mu + noise[k], lo, hi)
             reward = np.empty(r)
             for j, g in enumerate(groups):
-                states[j], reward[g.rows], _ = g.task.advance(
-                    states[j], inputs[j], action[g.rows], k
-                )
+                rows = list(g.members)
+                states[j], reward[rows], _ = g.task.advance(states[j], inputs[j], action[rows], k)
             inputs, obs_next = _observe(
                 ens, groups, states, lead[:, k + 1], min(k + 1, horizon - 1)
             )
@@ -229,38 +228,28 @@ def _unsqueeze(layers: Layers) -> Layers:
     return [(w.unsqueeze(0), b.unsqueeze(0)) for w, b in layers]
 
 
-@dataclass(frozen=True)
-class _SimGroup:
-    """Members whose episodes one batched simulation runs (one row each)."""
-
-    task: VehicleTask
-    rows: list[int]
-    """The members' indices, in ensemble order."""
-
-
-def _sim_groups(ens: Ensemble) -> list[_SimGroup]:
-    """Members that simulate alike - same parameters, vehicle, SSDP and other followers'
-    controllers, no channel - share one batch; the simulator is elementwise over its
-    batch, so each member's episode is the one it would have alone, bit for bit. A
-    channel draws per-member episode keys, so its members stay alone."""
-    groups: dict[Any, _SimGroup] = {}
-    for i, m in enumerate(ens.members):
-        t = m.task
-        key: Any = ("alone", i)
-        if t.channel is None:
-            others = tuple(sorted((j, id(c)) for j, c in t.controllers.items()))
-            key = (t.params, t.vehicle, t.ssdp.name, others)
-        groups.setdefault(key, _SimGroup(t, [])).rows.append(i)
-    return list(groups.values())
+def _sim_groups(ens: Ensemble) -> list[Group]:
+    """The ensemble's groups of members that simulate alike, each stepped as one batch;
+    the simulator is elementwise over its batch, so each member's episode is the one it
+    would have alone, bit for bit. Under a channel the episode keys come from each
+    member's own stream (``initial_state``), so those members step one by one."""
+    out: list[Group] = []
+    for g in ens.groups:
+        if g.task.channel is None:
+            out.append(g)
+        else:
+            out.extend(Group(g.task, (i,)) for i in g.members)
+    return out
 
 
 def _observe(
-    ens: Ensemble, groups: Sequence[_SimGroup], states: list[SimState], leader_u: Array, k: int
+    ens: Ensemble, groups: Sequence[Group], states: list[SimState], leader_u: Array, k: int
 ) -> tuple[list[Array], Array]:
     """Predecessors decide at ``k``: each group's inputs ``u (G, N)``, padded ``obs (R, D)``."""
     inputs, obs = [], np.zeros((len(ens), ens.width))
     for g, state in zip(groups, states, strict=True):
-        u, o = g.task.observe(state, leader_u[g.rows], k)
+        rows = list(g.members)
+        u, o = g.task.observe(state, leader_u[rows], k)
         inputs.append(u)
-        obs[g.rows, : o.shape[1]] = o
+        obs[rows, : o.shape[1]] = o
     return inputs, obs

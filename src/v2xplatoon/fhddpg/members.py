@@ -73,13 +73,13 @@ def group_members(tasks: Sequence[VehicleTask]) -> list[Group]:
     """Partition member indices into groups of interchangeable tasks (first-seen order).
 
     Tasks are interchangeable when they observe and move alike: same platoon
-    parameters, vehicle, SSDP and controllers of the other followers.
+    parameters, vehicle, SSDP, controllers of the other followers and V2X channel.
     """
     groups: dict[Hashable, list[int]] = {}
     first: dict[Hashable, VehicleTask] = {}
     for m, task in enumerate(tasks):
         controllers = tuple(sorted((j, id(c)) for j, c in task.controllers.items()))
-        key = (task.params, task.vehicle, task.ssdp, controllers)
+        key = (task.params, task.vehicle, task.ssdp, controllers, task.channel)
         groups.setdefault(key, []).append(m)
         first.setdefault(key, task)
     return [Group(first[key], tuple(ms)) for key, ms in groups.items()]
