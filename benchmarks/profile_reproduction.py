@@ -43,7 +43,7 @@ from collections import defaultdict
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from v2xplatoon.cli import _parse_overrides
+from v2xplatoon.cli import parse_overrides
 
 
 class Timers:
@@ -160,7 +160,7 @@ def main() -> None:
             extra = {"rows": rows, "ssdps": args.ssdps.split(",")}
         if args.experiment == "train":
             extra = {"config": args.config}
-        overrides = _parse_overrides(args.set)
+        overrides = parse_overrides(args.set)
         run(out, args.preset, backend="serial", quiet=True, overrides=overrides, **extra)
         total = time.perf_counter() - start
     timed = sum(timers.seconds.values())

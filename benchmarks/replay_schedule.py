@@ -24,8 +24,10 @@ from v2xplatoon.runs.backends import Job, _Graph
 
 
 def run_seconds(folder: Path) -> float:
-    """Training seconds of the run in ``folder`` (one value per step and pass)."""
-    steps = {(r["k"], r["pass"]): float(r["seconds"]) for r in read_rows(folder / "metrics.csv")}
+    """Training seconds of the run in ``folder`` (one value per step and pass; one-pass runs
+    have no ``pass`` column)."""
+    rows = read_rows(folder / "metrics.csv")
+    steps = {(r["k"], r.get("pass", "1")): float(r["seconds"]) for r in rows}
     return sum(steps.values())
 
 

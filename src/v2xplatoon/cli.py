@@ -320,7 +320,7 @@ def _add_reproduce(sub: Any) -> None:
     _add_backend_args(p)
 
 
-def _parse_overrides(items: list[str] | None) -> dict[str, Any]:
+def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     """``KEY=VALUE`` pairs (VALUE as JSON, else a string) -> dict."""
     out: dict[str, Any] = {}
     for item in items or []:
@@ -338,7 +338,7 @@ def _parse_overrides(items: list[str] | None) -> dict[str, Any]:
 def _reproduce(args: argparse.Namespace) -> int:
     if args.experiment == "drive-cycles":
         return _reproduce_drive_cycles(args)
-    overrides = _parse_overrides(args.set)
+    overrides = parse_overrides(args.set)
     common = {
         "backend": args.backend,
         "workers": args.workers,

@@ -35,6 +35,7 @@ from v2xplatoon.sim.evaluation import evaluate_task
 
 __all__ = [
     "reproduce_two_vehicle",
+    "two_vehicle_jobs",
     "reference_returns",
     "member_figure_rows",
     "write_two_vehicle_results",
@@ -61,13 +62,20 @@ def reference_returns(spec: TrainSpec, ssdps: tuple[str, ...]) -> dict[str, np.n
     return out
 
 
-def _jobs(out: Path, base: Mapping[str, Any], groups: list[dict[str, Any]]) -> list[Job]:
+def two_vehicle_jobs(out: Path, cfg: Mapping[str, Any]) -> tuple[list[Job], list[Job]]:
+    """The FH-DDPG ensembles of preset ``cfg`` (:func:`.presets.preset`) and its DDPG
+    baseline (empty without one), each writing into its folder of ``out``."""
     jobs = []
-    for g in groups:
-        spec = TrainSpec.from_dict({**base, **g})
+    for g in cfg["groups"]:
+        spec = TrainSpec.from_dict({**cfg["spec"], **g})
         name = ensemble_run_name(spec.ssdps, spec.seeds)
         jobs.append(train_job(name, spec, run_dir(out, name)))
-    return jobs
+    baseline: list[Job] = []
+    if "ddpg" in cfg:  # the standard-DDPG baseline rows
+        d = cfg["ddpg"]
+        train = TrainSpec.from_dict({**cfg["spec"], "ssdps": d["ssdps"], "seeds": d["seeds"]})
+        baseline = [ddpg_job(DDPG_RUN, train, d["config"], run_dir(out, DDPG_RUN))]
+    return jobs, baseline
 
 
 FIG5_EPISODES = 10
@@ -152,14 +160,8 @@ def reproduce_two_vehicle(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = preset("two-vehicle", preset_name, overrides)
-    jobs = _jobs(out, cfg["spec"], cfg["groups"])
+    jobs, baseline = two_vehicle_jobs(out, cfg)
     specs = [TrainSpec.from_dict(j.spec) for j in jobs]
-    baseline: list[Job] = []
-    if "ddpg" in cfg:  # the standard-DDPG baseline rows
-        train = TrainSpec.from_dict(
-            {**cfg["spec"], "ssdps": cfg["ddpg"]["ssdps"], "seeds": cfg["ddpg"]["seeds"]}
-        )
-        baseline = [ddpg_job(DDPG_RUN, train, cfg["ddpg"]["config"], run_dir(out, DDPG_RUN))]
     run_all(jobs + baseline, "two-vehicle FH-DDPG", backend, workers, quiet)
     return write_two_vehicle_results(
         out,

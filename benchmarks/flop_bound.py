@@ -1,0 +1,273 @@
+"""How fast a reproduction could possibly train on this machine: its matmul work against the
+measured peak.
+
+For every training job of ``reproduce {two-vehicle, platoon, channel} --preset P`` (the
+jobs the command itself builds) the script
+
+* counts the floating-point operations of the matmul kernels the run executes, with
+  :class:`torch.utils.flop_counter.FlopCounterMode` around one real update (critic and actor
+  step) and one real ``Q'(s', mu'(s'))`` pass of an ensemble of the job's size, width,
+  networks and batch, multiplied by the run's number of updates and of target rows (every
+  step: ``E`` updates, ``E * B`` fresh target rows with fresh sampling, plus
+  ``target_norm_samples``; no target rows at the myopic step ``K-2``; the DDPG baseline: one
+  update and one target minibatch per environment step after ``learning_starts``);
+* times that same update and target pass on one thread (the rate the job's own process gets
+  from the pool, one thread per worker);
+* measures this machine's fp32 matmul peak at 2048^3 on all threads and on one.
+
+It prints, per job and in total, the time the matmuls alone take at the 2048^3 peak and at
+the measured rate of the job's own update, and the reproduction's lower bounds on
+``workers`` cores: ``sum / workers`` and the longest chain of runs that wait for each other,
+combined by the pool's own list scheduling (:func:`replay_schedule.makespan`). The
+simulator (numpy), Adam, elementwise work and the networks' one-unit output layers (a
+mul-sum, under 1 % of the FLOPs at these widths) are not counted, so each bound is below
+what any implementation of these matmuls can reach. With ``--results DIR`` (a finished run
+folder of the same command) it adds each run's measured training seconds (``metrics.csv``)
+and the GFLOP/s the run achieved.
+
+Usage::
+
+    OMP_NUM_THREADS=1 python benchmarks/flop_bound.py platoon --preset quick
+    OMP_NUM_THREADS=1 python benchmarks/flop_bound.py channel --preset quick
+    OMP_NUM_THREADS=1 python benchmarks/flop_bound.py two-vehicle --results results/two-vehicle
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from bench_fhddpg import matmul_peak, timeit  # same folder: run as `python benchmarks/...`
+from replay_schedule import makespan, run_seconds
+from v2xplatoon.cli import parse_overrides
+from v2xplatoon.experiments.channel_exp import channel_jobs
+from v2xplatoon.experiments.platoon import plan
+from v2xplatoon.experiments.presets import preset
+from v2xplatoon.experiments.two_vehicle import two_vehicle_jobs
+from v2xplatoon.fhddpg.ddpg import DDPGConfig
+from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
+from v2xplatoon.fhddpg.update import EnsembleUpdate
+from v2xplatoon.runs.backends import Job
+from v2xplatoon.runs.spec import TrainSpec
+from v2xplatoon.runs.train import DDPG_JOB
+
+GOALS_S = {"two-vehicle": 120.0, "platoon": 600.0, "channel": 1800.0}
+"""The wall-time goals of the ``quick`` presets on 2 cores [s] (README "Performance")."""
+CHUNK = 4096
+"""Target rows per timed ``Q'(s', mu'(s'))`` pass (one chunk of the sampler)."""
+
+
+@dataclass(frozen=True)
+class Shape:
+    """What fixes an ensemble update's matmuls."""
+
+    members: int
+    width: int
+    actor: tuple[int, ...]
+    critic: tuple[int, ...]
+    batch: int
+    paired: bool
+    actor_half: bool
+    critic_half: bool = False
+
+
+@dataclass(frozen=True)
+class Work:
+    """A job's matmul work: its shape, and how many updates and target rows it runs."""
+
+    name: str
+    shape: Shape
+    updates: int
+    target_rows: int
+
+
+def reproduction_jobs(
+    scenario: str, name: str, out: Path, overrides: dict[str, Any] | None = None
+) -> list[Job]:
+    """The training jobs of ``reproduce scenario --preset name --out out`` with FHDDPGConfig
+    ``overrides`` (``--set``), as the command builds them."""
+    if scenario == "channel":
+        return channel_jobs(out, name, overrides)
+    if scenario == "platoon":
+        return plan(out, preset("platoon", name, overrides)["spec"]).jobs()
+    jobs, baseline = two_vehicle_jobs(out, preset("two-vehicle", name, overrides))
+    return jobs + baseline
+
+
+def job_work(job: Job) -> Work:
+    """Counts of ``job``'s updates and target rows, and its ensemble's shape."""
+    ddpg = job.fn == DDPG_JOB
+    spec = TrainSpec.from_dict(job.spec["train"] if ddpg else job.spec)
+    width = max(spec.task(s, seed, check_others=False).obs_dim for s, seed in spec.members)
+    horizon, members = spec.platoon_params().horizon, len(spec.members)
+    if ddpg:
+        d = DDPGConfig.from_dict(job.spec["ddpg"])
+        shape = Shape(members, width, d.actor_hidden, d.critic_hidden, d.batch_size, False, False)
+        updates = d.episodes * horizon - d.learning_starts + 1
+        return Work(job.name, shape, updates, updates * d.batch_size)
+    cfg = spec.fhddpg_config()
+    shape = Shape(
+        members,
+        width,
+        cfg.actor_hidden,
+        cfg.critic_hidden,
+        cfg.batch_size,
+        bool(cfg.paired_actions),
+        bool(cfg.actor_distinct_states),
+        bool(cfg.critic_distinct_states),
+    )
+    rows = 1 if cfg.sampling == "replay" else cfg.batch_size
+    updates = target_rows = 0
+    for p in range(cfg.passes):
+        e = cfg.rollout_pass_episodes if p == 1 and cfg.rollout_pass_episodes > 0 else None
+        e = e or cfg.episodes_per_step
+        last = cfg.last_step_episodes or e  # the pass's first step, K-2, is myopic
+        updates += e * (horizon - 2) + last
+        norm = cfg.target_norm_samples if cfg.target_norm == "std" else 0
+        target_rows += (e * rows + norm) * (horizon - 2)
+    return Work(job.name, shape, updates, target_rows)
+
+
+def engine(shape: Shape) -> EnsembleUpdate:
+    """An eager ensemble update of ``shape`` (the trainer's own class)."""
+    dims = [shape.width] * shape.members
+    actor = EnsembleActor(dims, shape.actor, [2.6] * shape.members)
+    critic = EnsembleCritic(dims, shape.critic)
+    draw_initial(actor, critic, [torch.Generator().manual_seed(0)] * shape.members)
+    return EnsembleUpdate(
+        actor,
+        critic,
+        1e-4,
+        1e-3,
+        pair_weight=1.0 if shape.paired else 0.0,
+        actor_half=shape.actor_half,
+        critic_half=shape.critic_half,
+    )
+
+
+@dataclass(frozen=True)
+class Rates:
+    """Matmul FLOPs of one update and of one target row, and their measured one-thread rates."""
+
+    update_flops: float
+    row_flops: float
+    update_s: float
+    row_s: float
+
+
+def measure(shape: Shape, min_time: float) -> Rates:
+    """Count and time one update and one chunk of targets of ``shape`` (per member-set)."""
+    eng = engine(shape)
+    r, b = shape.members, shape.batch
+    obs, act, tgt = torch.randn(r, b, shape.width), torch.randn(r, b, 1), torch.randn(r, b, 1)
+    if shape.paired:  # rows j + B/2 repeat the states of rows j
+        obs[:, b // 2 :] = obs[:, : b // 2]
+    nxt = torch.randn(r, CHUNK, shape.width)
+    with FlopCounterMode(display=False) as count:
+        eng.update(obs, act, tgt)
+    update_flops = count.get_total_flops()
+    with FlopCounterMode(display=False) as count:
+        eng.target_value(nxt)
+    row_flops = count.get_total_flops() / CHUNK
+    update_s = timeit(lambda: eng.update(obs, act, tgt), min_time, 20)
+    row_s = timeit(lambda: eng.target_value(nxt), min_time) / CHUNK
+    return Rates(float(update_flops), float(row_flops), update_s, row_s)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("scenario", choices=sorted(GOALS_S))
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="as in `reproduce`")
+    ap.add_argument("--workers", type=int, default=2, help="cores of the pool (default 2)")
+    ap.add_argument("--results", type=Path, help="a finished folder of the same command")
+    ap.add_argument("--min-time", type=float, default=0.5, help="seconds per timing")
+    args = ap.parse_args(argv)
+
+    out = args.results or Path(tempfile.mkdtemp())
+    overrides = parse_overrides(args.set)
+    jobs = reproduction_jobs(args.scenario, args.preset, out, overrides)
+    works = [job_work(j) for j in jobs]
+    torch.set_num_threads(1)
+    rates = {w.shape: measure(w.shape, args.min_time) for w in works}
+    peak1 = 1e9 * matmul_peak(2048, 2048, 2048, torch.float32, 2 * args.min_time)  # FLOP/s
+    torch.set_num_threads(args.workers)
+    peak_all = 1e9 * matmul_peak(2048, 2048, 2048, torch.float32, 2 * args.min_time)
+
+    print(
+        f"torch {torch.__version__}, {torch.backends.cpu.get_cpu_capability()}, "
+        f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}; fp32 2048^3 peak "
+        f"{peak_all / 1e9:.1f} GFLOP/s on {args.workers} threads, {peak1 / 1e9:.1f} on one"
+    )
+    sets = "".join(f" --set {item}" for item in args.set or [])
+    print(f"`reproduce {args.scenario} --preset {args.preset}{sets}`: {len(jobs)} training jobs\n")
+    head = "| job | R | width | updates | target rows | TFLOP | at 1-thread peak [s] "
+    head += "| update rate [GFLOP/s] | at that rate [s] |"
+    cols = 9
+    if args.results:
+        head += " measured [s] | achieved [GFLOP/s] |"
+        cols += 2
+    print(head)
+    print("|---|" + "---:|" * (cols - 1))
+    total = 0.0
+    at_rate: dict[str, float] = {}
+    measured: dict[str, float] = {}
+    for job, w in zip(jobs, works, strict=True):
+        rt = rates[w.shape]
+        flops = w.updates * rt.update_flops + w.target_rows * rt.row_flops
+        seconds = w.updates * rt.update_s + w.target_rows * rt.row_s
+        total += flops
+        at_rate[job.name] = seconds
+        s = w.shape
+        line = (
+            f"| {job.name} | {s.members} | {s.width} | {w.updates:,} | {w.target_rows:,} "
+            f"| {flops / 1e12:.2f} | {flops / peak1:.0f} | {flops / seconds / 1e9:.1f} "
+            f"| {seconds:.0f} |"
+        )
+        if args.results:
+            m = _measured(job)
+            if m is not None:
+                measured[job.name] = m
+            line += f" {m:.0f} | {flops / m / 1e9:.1f} |" if m else " - | - |"
+        print(line)
+    goal = GOALS_S[args.scenario]
+    print()
+    print(f"total {total / 1e12:.2f} TFLOP of matmuls; goal {goal / 60:.0f} min\n")
+    print("| lower bound on the wall time | seconds | minutes | / goal |")
+    print("|---|---:|---:|---:|")
+    rows = [
+        (f"all matmuls at the 2048^3 peak on {args.workers} threads", total / peak_all),
+        (
+            f"at the jobs' own update rates, pool of {args.workers} (sum / {args.workers})",
+            sum(at_rate.values()) / args.workers,
+        ),
+        ("the same, the pool's schedule", makespan(jobs, at_rate, args.workers)),
+    ]
+    if len(measured) == len(jobs):
+        rows.append(
+            ("measured run times, the pool's schedule", makespan(jobs, measured, args.workers))
+        )
+    for label, s in rows:
+        print(f"| {label} | {s:.0f} | {s / 60:.1f} | {s / goal:.2f} |")
+    return 0
+
+
+def _measured(job: Job) -> float | None:
+    """The run's training seconds from its ``metrics.csv`` (None without one)."""
+    folder = Path(job.out_dir)
+    if not (folder / "metrics.csv").exists():
+        return None
+    return run_seconds(folder)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
