@@ -11,7 +11,7 @@ import torch
 from v2xplatoon.control import lqr as lqr_mod
 from v2xplatoon.control.lqr import default_controllers, lqr_controller
 from v2xplatoon.control.registry import make_controller
-from v2xplatoon.fhddpg import FHDDPGConfig, FHDDPGPolicy, FHDDPGTrainer, Member, preset
+from v2xplatoon.fhddpg import FHDDPGConfig, FHDDPGPolicy, FHDDPGTrainer, Member, grads, preset
 from v2xplatoon.fhddpg.members import Ensemble, prepass_rng, rollout_rng
 from v2xplatoon.fhddpg.networks import (
     FINAL_INIT,
@@ -784,6 +784,7 @@ def test_paired_actions_need_fresh_even_batches() -> None:
             {"paired_actions": True, "sampling": "fresh", "actor_distinct_states": 1},
             "actor_distinct_states",
         ),
+        ({"critic_distinct_states": True, "sampling": "fresh"}, "critic_distinct_states"),
     ):
         with pytest.raises(ValueError, match=match):
             FHDDPGConfig.from_dict({**TINY, **bad})
@@ -805,18 +806,26 @@ def test_paired_training_passes_its_weight_to_the_critic_loss() -> None:
     assert not torch.equal(runs["paired"], runs["unweighted"])
 
 
-def test_actor_on_distinct_states_trains_the_paired_run_up_to_rounding() -> None:
-    """actor_distinct_states halves the actor step's rows, not the run: a short paired run
-    ends where the run on all rows ends, up to float rounding."""
+@pytest.mark.parametrize("option", ["actor_distinct_states", "critic_distinct_states"])
+def test_distinct_states_train_the_paired_run_up_to_rounding(option: str) -> None:
+    """actor_/critic_distinct_states halve a step's state-only rows, not the run: a short
+    paired run ends where the run on all rows ends, up to float rounding."""
     cfg = {**TINY, **LEVERS, "sampling": "fresh", "exploration": "uniform", "paired_actions": True}
     runs = []
     for distinct in (False, True):
-        run = FHDDPGConfig.from_dict({**cfg, "actor_distinct_states": distinct})
+        run = FHDDPGConfig.from_dict({**cfg, option: distinct})
         trainer = FHDDPGTrainer([(_task("P3"), 0)], run)
-        assert trainer._engine.actor_half is distinct
+        if option == "actor_distinct_states":
+            assert trainer._engine.actor_half is distinct
+        else:
+            paired = trainer._engine._critic_grads is grads.paired_critic_grads
+            assert paired is distinct
         trainer.train()
-        runs.append(trainer.get_step_state(0)["actor.0.weight"])
-    torch.testing.assert_close(runs[1], runs[0], rtol=1e-3, atol=1e-4)
+        runs.append(trainer.get_step_state(0))
+    for name in ("actor.0.weight", "critic.0.weight"):
+        torch.testing.assert_close(runs[1][name], runs[0][name], rtol=1e-3, atol=1e-4)
+    if option == "critic_distinct_states":  # another summation order, not the same floats
+        assert not torch.equal(runs[1]["critic.0.weight"], runs[0]["critic.0.weight"])
 
 
 @pytest.mark.parametrize("k", [1, 2], ids=["bootstrap", "myopic"])

@@ -9,7 +9,13 @@ import pytest
 import torch
 
 from v2xplatoon.fhddpg import update
-from v2xplatoon.fhddpg.grads import actor_grads, critic_grads, pair_loss
+from v2xplatoon.fhddpg.grads import (
+    actor_grads,
+    adam_step,
+    critic_grads,
+    pair_loss,
+    paired_critic_grads,
+)
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
 from v2xplatoon.fhddpg.update import EnsembleUpdate
 
@@ -95,10 +101,34 @@ def test_pair_weight_adds_the_pairs_difference_loss():
     torch.testing.assert_close(pair_loss(err), half.square().mean(dim=(1, 2)))
 
 
+@pytest.mark.parametrize("pair_weight", [0.0, 0.7])
+@pytest.mark.parametrize("activation", ["relu", "elu", "tanh"])
+@pytest.mark.parametrize("hidden", [(16, 12), (20, 16, 8)])
+def test_paired_critic_grads_equal_autograd_on_every_row(hidden, activation, pair_weight):
+    """The state-only layers once per pair: autograd's loss and gradients on all rows."""
+    _, critic = _nets(hidden, activation=activation)
+    obs, action, target = _batch(3, 5)
+    obs[:, 32:] = obs[:, :32]  # pairs (j, j + 32) share the state, not the action
+    c = critic.stacked(), critic.input_scale, critic.action_input_scale
+    grads, loss, q_mean = paired_critic_grads(*c, obs, action, target, activation, pair_weight)
+    q = critic(obs, action)
+    err = q - target
+    plain = err.square().mean(dim=(1, 2))
+    ref = torch.autograd.grad(
+        (plain + pair_weight * pair_loss(err)).sum(), list(critic.parameters())
+    )
+    torch.testing.assert_close(loss, plain.detach())
+    torch.testing.assert_close(q_mean, q.detach().mean(dim=(1, 2)))
+    for mine, theirs in zip(grads, ref, strict=True):
+        torch.testing.assert_close(mine, theirs, rtol=1e-5, atol=1e-6)
+    assert all(g.abs().max() > 1e-4 for g in grads[:4])  # the pair-shared layers move
+
+
 @pytest.mark.parametrize("autograd", [False, True])
-def test_actor_half_steps_on_the_distinct_states_alike(autograd):
-    """With paired rows (j + 32 repeats state j) the actor step on rows < 32 moves the
-    weights as the step on all 64 rows does, up to float rounding, and the critic alike."""
+def test_distinct_states_step_on_the_paired_rows_alike(autograd):
+    """With paired rows (j + 32 repeats state j) the actor step on rows < 32 and the critic
+    step with its state-only layers once per pair move the weights as the steps on all 64
+    rows do, up to float rounding (autograd computes the critic on every row)."""
     actor, critic = _nets((16, 12))
     engines = [
         EnsembleUpdate(
@@ -109,23 +139,27 @@ def test_actor_half_steps_on_the_distinct_states_alike(autograd):
             autograd=autograd,
             pair_weight=0.5,
             actor_half=half,
+            critic_half=critic_half,
         )
-        for half in (False, True)
+        for half, critic_half in ((False, False), (True, False), (True, True))
     ]
+    assert (engines[2]._critic_grads is paired_critic_grads) is not autograd
     for step in range(5):
         obs, action, target = _batch(3, 5, seed=step)
         obs[:, 32:] = obs[:, :32]
         stats = [e.update(obs, action, target) for e in engines]
-        torch.testing.assert_close(stats[1], stats[0], rtol=1e-5, atol=1e-6)
-    full, half = engines
-    for a, b in zip(
-        [*full.actor.parameters(), *full.critic.parameters()],
-        [*half.actor.parameters(), *half.critic.parameters()],
-        strict=True,
-    ):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
-    moved = zip(actor.parameters(), half.actor.parameters(), strict=True)
-    assert any(not torch.equal(p, q) for p, q in moved)
+        for other in stats[1:]:
+            torch.testing.assert_close(other, stats[0], rtol=1e-5, atol=1e-6)
+    full = engines[0]
+    for half in engines[1:]:
+        for a, b in zip(
+            [*full.actor.parameters(), *full.critic.parameters()],
+            [*half.actor.parameters(), *half.critic.parameters()],
+            strict=True,
+        ):
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+        moved = zip(actor.parameters(), half.actor.parameters(), strict=True)
+        assert any(not torch.equal(p, q) for p, q in moved)
 
 
 def test_padded_columns_stay_zero_and_updates_match():
@@ -248,3 +282,24 @@ def test_target_blocks_shrink_with_the_ensemble_and_leave_values_unchanged(monke
     torch.testing.assert_close(engine.target_value(x), whole, rtol=1e-6, atol=1e-8)
     split = torch.cat([engine.act(x[:, :600]), engine.act(x[:, 600:])], 1)
     torch.testing.assert_close(engine.act(x), split, rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_adam_step_is_pytorchs_adam_bit_for_bit(fused):
+    """adam_step (the fused path advances one shared step counter) against torch.optim.Adam."""
+    g = torch.Generator().manual_seed(3)
+    params = [torch.randn(3, 5, 4, generator=g), torch.randn(3, 1, 4, generator=g)]
+    ours = [p.clone() for p in params]
+    theirs = [p.clone().requires_grad_(True) for p in params]
+    opt = torch.optim.Adam(theirs, lr=1e-2, fused=True) if fused else None
+    opt = opt or torch.optim.Adam(theirs, lr=1e-2, foreach=True)
+    state = update._adam_state(ours, fused)
+    for _ in range(6):
+        grads = [torch.randn(p.shape, generator=g) for p in params]
+        adam_step(ours, grads, state, 1e-2, fused)
+        for p, grad in zip(theirs, grads, strict=True):
+            p.grad = grad.clone()
+        opt.step()
+    for mine, ref in zip(ours, theirs, strict=True):
+        assert torch.equal(mine, ref.detach())
+    assert float(state["step"][-1]) == 6.0

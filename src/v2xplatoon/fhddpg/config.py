@@ -209,6 +209,11 @@ class FHDDPGConfig:
     actor's objective ``mean Q(s, mu(s))`` depends on the states alone, so objective and
     gradient are the same up to float rounding, at about half the actor step's cost
     (docs/fhddpg.md §14)."""
+    critic_distinct_states: bool = False
+    """With ``paired_actions``: the critic step computes what a pair shares, its first
+    layer and the state part of its second (the action joins there), once per pair on
+    ``B/2`` rows, forward and backward; the same loss and gradients up to float rounding,
+    for about half the critic step's matmuls (docs/fhddpg.md §14)."""
 
     def __post_init__(self) -> None:
         _int_at_least("episodes_per_step", self.episodes_per_step, 1)
@@ -263,6 +268,7 @@ class FHDDPGConfig:
             "target_clamp",
             "paired_actions",
             "actor_distinct_states",
+            "critic_distinct_states",
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
@@ -270,11 +276,12 @@ class FHDDPGConfig:
                 )
         if not (_is_real(self.pair_weight) and self.pair_weight >= 0.0):
             raise ValueError(f"FHDDPGConfig.pair_weight: must be >= 0, got {self.pair_weight!r}")
-        if self.actor_distinct_states and not self.paired_actions:
-            raise ValueError(
-                "FHDDPGConfig.actor_distinct_states: needs paired_actions = true (only "
-                "paired minibatches repeat their start states)"
-            )
+        for name in ("actor_distinct_states", "critic_distinct_states"):
+            if getattr(self, name) and not self.paired_actions:
+                raise ValueError(
+                    f"FHDDPGConfig.{name}: needs paired_actions = true (only "
+                    "paired minibatches repeat their start states)"
+                )
         if self.paired_actions:
             if self.sampling != "fresh":
                 raise ValueError(

@@ -27,9 +27,16 @@ import torch
 from torch import Tensor
 from torch.optim.adam import adam
 
-from v2xplatoon.fhddpg.networks import activation_grad, mlp_forward
+from v2xplatoon.fhddpg.networks import activate, activation_grad, mlp_forward
 
-__all__ = ["backward", "critic_grads", "pair_loss", "actor_grads", "adam_step"]
+__all__ = [
+    "backward",
+    "critic_grads",
+    "paired_critic_grads",
+    "pair_loss",
+    "actor_grads",
+    "adam_step",
+]
 
 Layers = Sequence[tuple[Tensor, Tensor]]
 
@@ -101,6 +108,60 @@ def critic_grads(
     return grads, err.square().mean(dim=(1, 2)), q.float().mean(dim=(1, 2))
 
 
+def paired_critic_grads(
+    critic: Layers,
+    in_scale: Tensor | None,
+    action_scale: Tensor | None,
+    obs: Tensor,
+    action: Tensor,
+    target: Tensor,
+    activation: str = "relu",
+    pair_weight: float = 0.0,
+) -> tuple[list[Tensor], Tensor, Tensor]:
+    """:func:`critic_grads` of a paired minibatch, whose rows ``j + B/2`` repeat the states
+    of rows ``j`` (``FHDDPGConfig.paired_actions``), with the state-only work done once per
+    pair (``FHDDPGConfig.critic_distinct_states``).
+
+    Layer 0 sees the state alone, and layer 1 sees ``[h_0(s), a]``, so ``h_0 W_1`` (all of
+    layer 1 but the action's row) is shared by a pair: forward, both on ``B/2`` rows; and
+    backward, since the pair's rows meet ``h_0`` with the sum of their layer-1 gradients,
+    so layer 1's weight gradient (but the action's row), the gradient into ``h_0`` and
+    layer 0's gradients are ``B/2``-row matmuls too. Layers 2.. see every row. The same
+    values and gradients as :func:`critic_grads` up to float rounding (sums in another
+    order). Needs at least two hidden layers (``critic`` of 3+ layers).
+    """
+    half = obs.shape[1] // 2
+    states = obs[:, :half]
+    x = states if in_scale is None else states * in_scale
+    a = action if action_scale is None else action * action_scale
+    (w0, b0), (w1, b1) = critic[0], critic[1]
+    h0 = activate(torch.baddbmm(b0, x, w0), activation)  # (R, B/2, h_0)
+    w1_h, w1_a = w1[:, :-1], w1[:, -1:]
+    shared = torch.baddbmm(b1, h0, w1_h)  # (R, B/2, h_1)
+    h1 = activate(torch.cat([shared, shared], dim=1) + a * w1_a, activation)
+    q, rest = mlp_forward(critic[2:], h1, None, activation)
+    err = q.float() - target
+    d_q = err * (2.0 / q.shape[1])
+    if pair_weight > 0.0:
+        g = (err[:, :half] - err[:, half:]) * (2.0 * pair_weight / half)
+        d_q = d_q + torch.cat([g, -g], dim=1)
+    # layers 2..: every row; d_h1 is the gradient into layer 1's activated output
+    top, d_h1 = backward(critic, [x, h0, *rest], d_q.to(q.dtype), True, 2, activation)
+    assert d_h1 is not None
+    d_z1 = activation_grad(d_h1, h1, activation)  # (R, B, h_1)
+    d_pair = d_z1[:, :half] + d_z1[:, half:]
+    g_w1 = torch.cat([torch.bmm(h0.transpose(1, 2), d_pair), torch.bmm(a.transpose(1, 2), d_z1)], 1)
+    d_z0 = activation_grad(torch.bmm(d_pair, w1_h.transpose(1, 2)), h0, activation)
+    grads = [
+        torch.bmm(x.transpose(1, 2), d_z0),
+        d_z0.sum(dim=1, keepdim=True),
+        g_w1,
+        d_z1.sum(dim=1, keepdim=True),
+        *top,
+    ]
+    return grads, err.square().mean(dim=(1, 2)), q.float().mean(dim=(1, 2))
+
+
 def pair_loss(err: Tensor) -> Tensor:
     """``(R,)`` the mean over pairs ``(j, j + B/2)`` of ``(err_j - err_j')^2`` for critic
     errors ``err = Q - y (R, B, 1)``: the error in the pairs' differences ``Q_j - Q_j'``
@@ -158,9 +219,34 @@ def adam_step(
     """One Adam step (PyTorch's defaults: betas 0.9/0.999, eps 1e-8) in place.
 
     ``state`` holds ``exp_avg``, ``exp_avg_sq`` and ``step`` lists (one tensor per
-    parameter); ``fused`` picks PyTorch's fused kernel, else its ``foreach`` one.
+    parameter); ``fused`` picks PyTorch's fused kernel, else its ``foreach`` one. With
+    ``fused`` the ``step`` list holds one shared 0-dim tensor (every parameter takes every
+    step), advanced once before the kernel runs as :func:`torch.optim.adam.adam` runs it:
+    PyTorch advances 0-dim CPU step tensors one by one, about a third of the step's time
+    for the platoon preset's small networks. The values are bit for bit PyTorch's
+    (``tests/test_grads.py``).
     """
     with torch.no_grad():
+        if fused:
+            state["step"][0].add_(1.0)  # the one tensor every entry is
+            torch._fused_adam_(
+                list(params),
+                list(grads),
+                state["exp_avg"],
+                state["exp_avg_sq"],
+                [],
+                state["step"],
+                amsgrad=False,
+                lr=lr,
+                beta1=0.9,
+                beta2=0.999,
+                weight_decay=0.0,
+                eps=1e-8,
+                maximize=False,
+                grad_scale=None,
+                found_inf=None,
+            )
+            return
         adam(
             list(params),
             list(grads),

@@ -411,4 +411,5 @@ def _build_engine(ens: Ensemble, cfg: FHDDPGConfig, device: torch.device) -> Ens
         compile=compile_now,
         pair_weight=cfg.pair_weight if cfg.paired_actions else 0.0,
         actor_half=cfg.actor_distinct_states,
+        critic_half=cfg.critic_distinct_states,
     )

@@ -25,7 +25,13 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from v2xplatoon.fhddpg.grads import actor_grads, adam_step, critic_grads, pair_loss
+from v2xplatoon.fhddpg.grads import (
+    actor_grads,
+    adam_step,
+    critic_grads,
+    pair_loss,
+    paired_critic_grads,
+)
 from v2xplatoon.fhddpg.networks import QUADRATIC_OUTPUTS, EnsembleActor, EnsembleCritic
 
 __all__ = ["EnsembleUpdate", "make_adam", "cpu_bf16_fast"]
@@ -71,6 +77,10 @@ class EnsembleUpdate:
     actor_half : the minibatch's rows ``B/2 ..`` repeat the states of rows ``.. B/2``
         (paired actions): the actor step, which sees states only, runs on the first
         half (``FHDDPGConfig.actor_distinct_states``).
+    critic_half : with the same minibatches, the hand-written critic step computes its
+        state-only layers once per pair (:func:`.grads.paired_critic_grads`,
+        ``FHDDPGConfig.critic_distinct_states``); autograd (and a critic of one hidden
+        layer) computes them on every row, the same maths.
 
     The target networks ``target_actor``, ``target_critic`` (no gradients) start as
     copies of the online ones; FH-DDPG overwrites them with the trained step ``k+1``,
@@ -88,6 +98,7 @@ class EnsembleUpdate:
         compile: bool = False,
         pair_weight: float = 0.0,
         actor_half: bool = False,
+        critic_half: bool = False,
     ) -> None:
         self.actor, self.critic = actor, critic
         self.pair_weight = pair_weight
@@ -115,9 +126,11 @@ class EnsembleUpdate:
         self.hand_written = not (autograd or quadratic)
         """Whether :meth:`update` uses :mod:`.grads` (else autograd)."""
         self._fused = device in ("cpu", "cuda")
-        self._critic_grads, self._actor_grads = critic_grads, actor_grads
+        paired = critic_half and self.hand_written and len(critic.stacked()) >= 3
+        self._critic_grads = paired_critic_grads if paired else critic_grads
+        self._actor_grads = actor_grads
         if compile and self.hand_written:
-            self._critic_grads = torch.compile(critic_grads, dynamic=False)
+            self._critic_grads = torch.compile(self._critic_grads, dynamic=False)
             self._actor_grads = torch.compile(actor_grads, dynamic=False)
         self._factor = 1.0
         self.reset_optimizers()
@@ -130,8 +143,8 @@ class EnsembleUpdate:
         """
         if self.hand_written:
             self._adam = {
-                "actor": _adam_state(self.actor_params),
-                "critic": _adam_state(self.critic_params),
+                "actor": _adam_state(self.actor_params, self._fused),
+                "critic": _adam_state(self.critic_params, self._fused),
             }
             self._low: dict[str, _Operands] | None = None
             if self.bf16:
@@ -256,12 +269,14 @@ class EnsembleUpdate:
         torch._foreach_lerp_(targets, online, tau)
 
 
-def _adam_state(params: Sequence[Tensor]) -> dict[str, list[Tensor]]:
-    """Zero Adam moments and step counters for :func:`.grads.adam_step`."""
+def _adam_state(params: Sequence[Tensor], fused: bool) -> dict[str, list[Tensor]]:
+    """Zero Adam moments and step counters for :func:`.grads.adam_step` (``fused``: one
+    counter shared by every parameter)."""
+    steps = [torch.zeros((), dtype=torch.float32, device=p.device) for p in params]
     return {
         "exp_avg": [torch.zeros_like(p) for p in params],
         "exp_avg_sq": [torch.zeros_like(p) for p in params],
-        "step": [torch.zeros((), dtype=torch.float32, device=p.device) for p in params],
+        "step": [steps[0]] * len(steps) if fused else steps,
     }
 
 
