@@ -183,37 +183,45 @@ def measure(shape: Shape, min_time: float) -> Rates:
     return Rates(float(update_flops), float(row_flops), update_s, row_s)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("scenario", choices=sorted(GOALS_S))
-    ap.add_argument("--preset", default="quick")
-    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="as in `reproduce`")
-    ap.add_argument("--workers", type=int, default=2, help="cores of the pool (default 2)")
-    ap.add_argument("--results", type=Path, help="a finished folder of the same command")
-    ap.add_argument("--min-time", type=float, default=0.5, help="seconds per timing")
-    args = ap.parse_args(argv)
+def measure_all(shapes: Sequence[Shape], min_time: float, rounds: int = 3) -> dict[Shape, Rates]:
+    """:func:`measure` of every shape, ``rounds`` times in turn (side by side: a host whose
+    speed drifts slows every shape alike); the fastest round of each."""
+    best: dict[Shape, Rates] = {}
+    for _ in range(rounds):
+        for shape in shapes:
+            r = measure(shape, min_time)
+            old = best.get(shape)
+            best[shape] = r if old is None else min(old, r, key=lambda x: x.update_s + x.row_s)
+    return best
 
-    out = args.results or Path(tempfile.mkdtemp())
-    overrides = parse_overrides(args.set)
-    jobs = reproduction_jobs(args.scenario, args.preset, out, overrides)
-    works = [job_work(j) for j in jobs]
-    torch.set_num_threads(1)
-    rates = {w.shape: measure(w.shape, args.min_time) for w in works}
-    peak1 = 1e9 * matmul_peak(2048, 2048, 2048, torch.float32, 2 * args.min_time)  # FLOP/s
-    torch.set_num_threads(args.workers)
-    peak_all = 1e9 * matmul_peak(2048, 2048, 2048, torch.float32, 2 * args.min_time)
 
-    print(
-        f"torch {torch.__version__}, {torch.backends.cpu.get_cpu_capability()}, "
-        f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}; fp32 2048^3 peak "
-        f"{peak_all / 1e9:.1f} GFLOP/s on {args.workers} threads, {peak1 / 1e9:.1f} on one"
-    )
-    sets = "".join(f" --set {item}" for item in args.set or [])
-    print(f"`reproduce {args.scenario} --preset {args.preset}{sets}`: {len(jobs)} training jobs\n")
+@dataclass(frozen=True)
+class Bounds:
+    """A reproduction's matmul work and its lower bounds on the wall time [s]."""
+
+    flops: float
+    at_peak: float
+    at_rates: float
+    scheduled: float
+    measured: float | None
+
+
+def report(
+    label: str,
+    jobs: Sequence[Job],
+    works: Sequence[Work],
+    rates: dict[Shape, Rates],
+    peaks: tuple[float, float],
+    workers: int,
+    results: bool,
+) -> Bounds:
+    """Print the job table of one reproduction and return its bounds."""
+    peak1, peak_all = peaks
+    print(f"`{label}`: {len(jobs)} training jobs\n")
     head = "| job | R | width | updates | target rows | TFLOP | at 1-thread peak [s] "
     head += "| update rate [GFLOP/s] | at that rate [s] |"
     cols = 9
-    if args.results:
+    if results:
         head += " measured [s] | achieved [GFLOP/s] |"
         cols += 2
     print(head)
@@ -233,31 +241,96 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"| {flops / 1e12:.2f} | {flops / peak1:.0f} | {flops / seconds / 1e9:.1f} "
             f"| {seconds:.0f} |"
         )
-        if args.results:
+        if results:
             m = _measured(job)
             if m is not None:
                 measured[job.name] = m
             line += f" {m:.0f} | {flops / m / 1e9:.1f} |" if m else " - | - |"
         print(line)
-    goal = GOALS_S[args.scenario]
-    print()
-    print(f"total {total / 1e12:.2f} TFLOP of matmuls; goal {goal / 60:.0f} min\n")
-    print("| lower bound on the wall time | seconds | minutes | / goal |")
-    print("|---|---:|---:|---:|")
-    rows = [
-        (f"all matmuls at the 2048^3 peak on {args.workers} threads", total / peak_all),
-        (
-            f"at the jobs' own update rates, pool of {args.workers} (sum / {args.workers})",
-            sum(at_rate.values()) / args.workers,
-        ),
-        ("the same, the pool's schedule", makespan(jobs, at_rate, args.workers)),
-    ]
-    if len(measured) == len(jobs):
-        rows.append(
-            ("measured run times, the pool's schedule", makespan(jobs, measured, args.workers))
+    print(f"\ntotal {total / 1e12:.2f} TFLOP of matmuls\n")
+    return Bounds(
+        total,
+        total / peak_all,
+        sum(at_rate.values()) / workers,
+        makespan(list(jobs), at_rate, workers),
+        makespan(list(jobs), measured, workers) if len(measured) == len(jobs) else None,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("scenario", choices=sorted(GOALS_S))
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="as in `reproduce`")
+    ap.add_argument(
+        "--baseline", action="store_true", help="beside it, the preset without the --set values"
+    )
+    ap.add_argument("--workers", type=int, default=2, help="cores of the pool (default 2)")
+    ap.add_argument("--results", type=Path, help="a finished folder of the same command")
+    ap.add_argument("--min-time", type=float, default=0.3, help="seconds per timing")
+    args = ap.parse_args(argv)
+
+    out = args.results or Path(tempfile.mkdtemp())
+    sets = "".join(f" --set {item}" for item in args.set or [])
+    command = f"reproduce {args.scenario} --preset {args.preset}"
+    variants = [(command + sets, parse_overrides(args.set))]
+    if args.baseline:
+        variants.append((command, {}))
+    runs = []
+    for label, overrides in variants:
+        jobs = reproduction_jobs(args.scenario, args.preset, out, overrides)
+        runs.append((label, jobs, [job_work(j) for j in jobs]))
+    torch.set_num_threads(1)
+    shapes = list(dict.fromkeys(w.shape for _, _, works in runs for w in works))
+    rates = measure_all(shapes, args.min_time)
+    peak1 = 1e9 * matmul_peak(2048, 2048, 2048, torch.float32, 2 * args.min_time)  # FLOP/s
+    torch.set_num_threads(args.workers)
+    peak_all = 1e9 * matmul_peak(2048, 2048, 2048, torch.float32, 2 * args.min_time)
+
+    print(
+        f"torch {torch.__version__}, {torch.backends.cpu.get_cpu_capability()}, "
+        f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}; fp32 2048^3 peak "
+        f"{peak_all / 1e9:.1f} GFLOP/s on {args.workers} threads, {peak1 / 1e9:.1f} on one\n"
+    )
+    bounds = [
+        report(
+            label,
+            jobs,
+            works,
+            rates,
+            (peak1, peak_all),
+            args.workers,
+            i == 0 and bool(args.results),
         )
-    for label, s in rows:
-        print(f"| {label} | {s:.0f} | {s / 60:.1f} | {s / goal:.2f} |")
+        for i, (label, jobs, works) in enumerate(runs)
+    ]
+    goal = GOALS_S[args.scenario]
+    names = [label for label, _, _ in runs]
+    print(f"Lower bounds on the wall time [min]; the quick preset's goal: {goal / 60:.0f} min\n")
+    head = "| bound | " + " | ".join(f"`{n}`" for n in names) + " |"
+    if len(runs) == 2:
+        head += " ratio |"
+    print(head)
+    print("|---|" + "---:|" * (len(names) + (len(runs) == 2)))
+    rows = [
+        ("matmul work [TFLOP]", [b.flops / 1e12 for b in bounds]),
+        (
+            f"all matmuls at the 2048^3 peak on {args.workers} threads",
+            [b.at_peak / 60 for b in bounds],
+        ),
+        (f"at the jobs' own update rates, sum / {args.workers}", [b.at_rates / 60 for b in bounds]),
+        ("the same, the pool's schedule", [b.scheduled / 60 for b in bounds]),
+    ]
+    if bounds[0].measured is not None:
+        rows.append(("measured run times, the pool's schedule", [bounds[0].measured / 60]))
+    for label, values in rows:
+        cells = " | ".join(f"{v:.1f}" for v in values) + " |" * (len(names) - len(values))
+        ratio = (
+            f" {values[0] / values[1]:.2f} |"
+            if len(values) == 2
+            else (" |" if len(runs) == 2 else "")
+        )
+        print(f"| {label} | {cells} |{ratio}")
     return 0
 
 

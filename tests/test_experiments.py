@@ -433,7 +433,7 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
-    assert len(files) == 80
+    assert len(files) == 81
     # the preset when these probes ran: batches of 128, pass 2 as pass 1
     quick = preset("platoon", "quick", BATCH_128)["spec"]["fhddpg"]
     # the two-vehicle preset then: unpaired, batches of 128, E = 500
@@ -486,6 +486,10 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
         "v1-b64-p2e400-paired-w0-seeds5-9": (today, {**paired, "pair_weight": 0.0}),
         "v1-b64-p2e400-paired-w0.3-seeds5-9": (today, {**paired, "pair_weight": 0.3}),
         "v1-b64-p2e400-paired-w10-seeds5-9": (today, {**paired, "pair_weight": 10.0}),
+        "v1-b64-p2e400-paired-distinct": (
+            today,
+            {**paired, "actor_distinct_states": True, "critic_distinct_states": True},
+        ),
     }
     vehicle4_linear = {  # the file's base and its named settings
         "v4lin-p6": (today, {}),
