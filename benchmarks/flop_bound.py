@@ -137,17 +137,19 @@ def job_work(job: Job) -> Work:
     return Work(job.name, shape, updates, target_rows)
 
 
-def engine(shape: Shape) -> EnsembleUpdate:
-    """An eager ensemble update of ``shape`` (the trainer's own class)."""
+def engine(shape: Shape, device: str = "cpu", bf16: bool = False) -> EnsembleUpdate:
+    """An eager ensemble update of ``shape`` on ``device`` (the trainer's own class; every
+    call the same initial weights)."""
     dims = [shape.width] * shape.members
-    actor = EnsembleActor(dims, shape.actor, [2.6] * shape.members)
-    critic = EnsembleCritic(dims, shape.critic)
-    draw_initial(actor, critic, [torch.Generator().manual_seed(0)] * shape.members)
+    actor = EnsembleActor(dims, shape.actor, [2.6] * shape.members, device=device)
+    critic = EnsembleCritic(dims, shape.critic, device=device)
+    draw_initial(actor, critic, [torch.Generator().manual_seed(r) for r in range(shape.members)])
     return EnsembleUpdate(
         actor,
         critic,
         1e-4,
         1e-3,
+        bf16=bf16,
         pair_weight=1.0 if shape.paired else 0.0,
         actor_half=shape.actor_half,
         critic_half=shape.critic_half,

@@ -40,51 +40,29 @@ from pathlib import Path
 import torch
 
 from bench_paper_step import one_step  # same folder: run as `python benchmarks/...`
+from flop_bound import Shape, engine
 from v2xplatoon.cli import main as cli_main
-from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
-from v2xplatoon.fhddpg.update import EnsembleUpdate
-
-Nets = tuple[tuple[int, ...], tuple[int, ...], int, int]
-"""Actor widths, critic widths, state width, batch."""
-
-PLATOON: Nets = ((64, 64), (128, 128), 10, 64)
-"""The platoon ``quick`` preset's actor and critic widths, state width and batch."""
-PAPER: Nets = ((400, 300, 100), (400, 300, 100), 5, 128)
-"""Table 2's networks, the two-vehicle state width and batch."""
 
 
-def make_engine(
-    members: int,
-    nets: Nets,
-    device: str,
-    distinct: bool = False,
-    bf16: bool = False,
-) -> EnsembleUpdate:
-    """An ensemble update of ``nets`` on ``device`` (the same initial weights every call)."""
-    actor_h, critic_h, width, _ = nets
-    dims = [width] * members
-    actor = EnsembleActor(dims, actor_h, [2.6] * members, device=device)
-    critic = EnsembleCritic(dims, critic_h, device=device)
-    draw_initial(actor, critic, [torch.Generator().manual_seed(r) for r in range(members)])
-    return EnsembleUpdate(
-        actor,
-        critic,
-        1e-4,
-        1e-3,
-        bf16=bf16,
-        pair_weight=1.0,
-        actor_half=distinct,
-        critic_half=distinct,
-    )
+def platoon(members: int, distinct: bool = False) -> Shape:
+    """The platoon ``quick`` preset's networks (64-64 actors, 128-128 critics, paired batches
+    of 64, state width 10), optionally with both distinct-state options."""
+    return Shape(members, 10, (64, 64), (128, 128), 64, True, distinct, distinct)
 
 
-def batches(members: int, width: int, batch: int, n: int) -> list[tuple[torch.Tensor, ...]]:
-    """``n`` paired minibatches ``(obs, action, target)`` on the CPU, fixed seed."""
+PAPER = Shape(15, 5, (400, 300, 100), (400, 300, 100), 128, False, False)
+"""Table 2's networks at the two-vehicle state width, batches of 128, R = 15."""
+
+
+def batches(shape: Shape, n: int) -> list[tuple[torch.Tensor, ...]]:
+    """``n`` minibatches ``(obs, action, target)`` of ``shape`` on the CPU, fixed seed."""
     g = torch.Generator().manual_seed(11)
+    members, batch, width = shape.members, shape.batch, shape.width
     out = []
     for _ in range(n):
         obs = torch.randn(members, batch, width, generator=g)
-        obs[:, batch // 2 :] = obs[:, : batch // 2]
+        if shape.paired:  # rows j + B/2 repeat the states of rows j
+            obs[:, batch // 2 :] = obs[:, : batch // 2]
         out.append(
             (
                 obs,
@@ -101,10 +79,9 @@ def agreement(device: str, updates: int) -> list[tuple[str, float]]:
     torch.backends.cudnn.allow_tf32 = False
     rows = []
     for distinct in (False, True):
-        members, width, batch = 5, PLATOON[2], PLATOON[3]
-        cpu = make_engine(members, PLATOON, "cpu", distinct)
-        dev = make_engine(members, PLATOON, device, distinct)
-        for obs, act, tgt in batches(members, width, batch, updates):
+        shape = platoon(5, distinct)
+        cpu, dev = engine(shape), engine(shape, device)
+        for obs, act, tgt in batches(shape, updates):
             cpu.update(obs, act, tgt)
             dev.update(obs.to(device), act.to(device), tgt.to(device))
         theirs = [*dev.actor.parameters(), *dev.critic.parameters()]
@@ -115,49 +92,38 @@ def agreement(device: str, updates: int) -> list[tuple[str, float]]:
     return rows
 
 
-def rate(
-    engine: EnsembleUpdate, device: str, members: int, width: int, batch: int, min_time: float
-) -> float:
-    """Pair-updates per second of ``engine`` on one fixed batch."""
-    obs, act, tgt = (t.to(device) for t in batches(members, width, batch, 1)[0])
+def rate(shape: Shape, device: str, bf16: bool, min_time: float) -> float:
+    """Pair-updates per second of an ensemble update of ``shape`` on one fixed batch."""
+    eng = engine(shape, device, bf16)
+    obs, act, tgt = (t.to(device) for t in batches(shape, 1)[0])
     sync: Callable[[], None] = (
         torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     )
     for _ in range(3):
-        engine.update(obs, act, tgt)
+        eng.update(obs, act, tgt)
     sync()
     reps, start = 0, time.perf_counter()
     while time.perf_counter() - start < min_time or reps < 5:
-        engine.update(obs, act, tgt)
+        eng.update(obs, act, tgt)
         reps += 1
         if reps % 10 == 0:
             sync()
     sync()
-    return members * reps / (time.perf_counter() - start)
+    return shape.members * reps / (time.perf_counter() - start)
 
 
-def throughput(device: str, sizes: Sequence[tuple[str, int, Nets]], min_time: float) -> list[str]:
+def throughput(device: str, sizes: Sequence[tuple[str, Shape]], min_time: float) -> list[str]:
     """Markdown rows: pair-updates/s on ``device`` beside the CPU, float32 and bfloat16."""
     rows = []
     # a CPU without bf16 units warns that bf16 is slow there: its column shows how slow
     warnings.filterwarnings("ignore", "dtype bfloat16", RuntimeWarning)
-    for name, members, nets in sizes:
-        width, batch = nets[2], nets[3]
+    for name, shape in sizes:
         for bf16 in (False, True):
-            dev = rate(
-                make_engine(members, nets, device, bf16=bf16),
-                device,
-                members,
-                width,
-                batch,
-                min_time,
-            )
-            cpu = rate(
-                make_engine(members, nets, "cpu", bf16=bf16), "cpu", members, width, batch, min_time
-            )
+            dev, cpu = (rate(shape, d, bf16, min_time) for d in (device, "cpu"))
             dtype = "bfloat16" if bf16 else "float32"
             rows.append(
-                f"| {name} | {members} | {dtype} | {dev:,.0f} | {cpu:,.0f} | {dev / cpu:.2f}x |"
+                f"| {name} | {shape.members} | {dtype} | {dev:,.0f} | {cpu:,.0f} "
+                f"| {dev / cpu:.2f}x |"
             )
     return rows
 
@@ -184,9 +150,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"| {label} | {worst:.2e} |")
 
     sizes = (
-        [("platoon quick", 5, PLATOON)]
+        [("platoon quick", platoon(5))]
         if args.tiny
-        else [("platoon quick", 5, PLATOON), ("platoon quick", 35, PLATOON), ("Table 2", 15, PAPER)]
+        else [("platoon quick", platoon(5)), ("platoon quick", platoon(35)), ("Table 2", PAPER)]
     )
     print(f"\n| networks | R | dtype | {args.device} pair-upd/s | cpu pair-upd/s | ratio |")
     print("|---|---:|---|---:|---:|---:|")

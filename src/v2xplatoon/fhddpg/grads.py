@@ -98,14 +98,21 @@ def critic_grads(
     x = obs if in_scale is None else obs * in_scale
     a = action if action_scale is None else action * action_scale
     q, inputs = mlp_forward(critic, x, a, activation)
-    err = q.float() - target  # the loss in float32 whatever the layers' dtype
+    err, d_q = _loss_grad(q, target, pair_weight)
+    grads, _ = backward(critic, inputs, d_q.to(q.dtype), activation=activation)
+    return grads, err.square().mean(dim=(1, 2)), q.float().mean(dim=(1, 2))
+
+
+def _loss_grad(q: Tensor, target: Tensor, pair_weight: float) -> tuple[Tensor, Tensor]:
+    """The errors ``err = Q - y`` (float32 whatever the layers' dtype) and the gradient of
+    ``sum_r mean_B err^2 + pair_weight * pair_loss(err)`` with respect to ``Q``, ``(R, B, 1)``."""
+    err = q.float() - target
     d_q = err * (2.0 / q.shape[1])
     if pair_weight > 0.0:  # d/d err_j of w mean_j (err_j - err_j')^2, and minus it for j'
         half = q.shape[1] // 2
         g = (err[:, :half] - err[:, half:]) * (2.0 * pair_weight / half)
         d_q = d_q + torch.cat([g, -g], dim=1)
-    grads, _ = backward(critic, inputs, d_q.to(q.dtype), activation=activation)
-    return grads, err.square().mean(dim=(1, 2)), q.float().mean(dim=(1, 2))
+    return err, d_q
 
 
 def paired_critic_grads(
@@ -140,11 +147,7 @@ def paired_critic_grads(
     shared = torch.baddbmm(b1, h0, w1_h)  # (R, B/2, h_1)
     h1 = activate(torch.cat([shared, shared], dim=1) + a * w1_a, activation)
     q, rest = mlp_forward(critic[2:], h1, None, activation)
-    err = q.float() - target
-    d_q = err * (2.0 / q.shape[1])
-    if pair_weight > 0.0:
-        g = (err[:, :half] - err[:, half:]) * (2.0 * pair_weight / half)
-        d_q = d_q + torch.cat([g, -g], dim=1)
+    err, d_q = _loss_grad(q, target, pair_weight)
     # layers 2..: every row; d_h1 is the gradient into layer 1's activated output
     top, d_h1 = backward(critic, [x, h0, *rest], d_q.to(q.dtype), True, 2, activation)
     assert d_h1 is not None
