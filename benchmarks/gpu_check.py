@@ -54,7 +54,7 @@ PAPER = Shape(15, 5, (400, 300, 100), (400, 300, 100), 128, False, False)
 """Table 2's networks at the two-vehicle state width, batches of 128, R = 15."""
 
 
-def batches(shape: Shape, n: int) -> list[tuple[torch.Tensor, ...]]:
+def batches(shape: Shape, n: int) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """``n`` minibatches ``(obs, action, target)`` of ``shape`` on the CPU, fixed seed."""
     g = torch.Generator().manual_seed(11)
     members, batch, width = shape.members, shape.batch, shape.width

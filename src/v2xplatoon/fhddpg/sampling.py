@@ -206,8 +206,8 @@ class Sampler:
             lead_next[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
             if cfg.paired_actions:  # drawn as unpaired, then each pair's second row copied
                 starts[-1] = map_arrays(lambda a: _paired(a, n), starts[-1])
-                for inputs in (lead, lead_next):
-                    inputs[:, i] = _paired(inputs[:, i].reshape(-1), n).reshape(n, per_ep)
+                for drawn in (lead, lead_next):
+                    drawn[:, i] = _paired(drawn[:, i].reshape(-1), n).reshape(n, per_ep)
             if cfg.exploration == "uniform":
                 lo, hi = ens.bounds[i]
                 noise[:, i] = rng.uniform(lo, hi, size=(n, per_ep))
