@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch import Tensor
 from torch.utils.flop_counter import FlopCounterMode
 
 from bench_fhddpg import matmul_peak, timeit  # same folder: run as `python benchmarks/...`
@@ -166,14 +167,25 @@ class Rates:
     row_s: float
 
 
+def batches(shape: Shape, n: int) -> list[tuple[Tensor, Tensor, Tensor]]:
+    """``n`` minibatches ``(obs, action, target)`` of ``shape`` on the CPU, fixed seed."""
+    g = torch.Generator().manual_seed(11)
+    members, batch, width = shape.members, shape.batch, shape.width
+    out = []
+    for _ in range(n):
+        obs = torch.randn(members, batch, width, generator=g)
+        if shape.paired:  # rows j + B/2 repeat the states of rows j
+            obs[:, batch // 2 :] = obs[:, : batch // 2]
+        action = torch.randn(members, batch, 1, generator=g)
+        out.append((obs, action, torch.randn(members, batch, 1, generator=g)))
+    return out
+
+
 def measure(shape: Shape, min_time: float) -> Rates:
     """Count and time one update and one chunk of targets of ``shape`` (per member-set)."""
     eng = engine(shape)
-    r, b = shape.members, shape.batch
-    obs, act, tgt = torch.randn(r, b, shape.width), torch.randn(r, b, 1), torch.randn(r, b, 1)
-    if shape.paired:  # rows j + B/2 repeat the states of rows j
-        obs[:, b // 2 :] = obs[:, : b // 2]
-    nxt = torch.randn(r, CHUNK, shape.width)
+    obs, act, tgt = batches(shape, 1)[0]
+    nxt = torch.randn(shape.members, CHUNK, shape.width)
     with FlopCounterMode(display=False) as count:
         eng.update(obs, act, tgt)
     update_flops = count.get_total_flops()

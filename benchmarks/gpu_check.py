@@ -32,15 +32,15 @@ import contextlib
 import io
 import sys
 import tempfile
-import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import torch
 
+from bench_fhddpg import timeit
 from bench_paper_step import one_step  # same folder: run as `python benchmarks/...`
-from flop_bound import Shape, engine
+from flop_bound import Shape, batches, engine
 from v2xplatoon.cli import main as cli_main
 
 
@@ -52,25 +52,6 @@ def platoon(members: int, distinct: bool = False) -> Shape:
 
 PAPER = Shape(15, 5, (400, 300, 100), (400, 300, 100), 128, False, False)
 """Table 2's networks at the two-vehicle state width, batches of 128, R = 15."""
-
-
-def batches(shape: Shape, n: int) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-    """``n`` minibatches ``(obs, action, target)`` of ``shape`` on the CPU, fixed seed."""
-    g = torch.Generator().manual_seed(11)
-    members, batch, width = shape.members, shape.batch, shape.width
-    out = []
-    for _ in range(n):
-        obs = torch.randn(members, batch, width, generator=g)
-        if shape.paired:  # rows j + B/2 repeat the states of rows j
-            obs[:, batch // 2 :] = obs[:, : batch // 2]
-        out.append(
-            (
-                obs,
-                torch.randn(members, batch, 1, generator=g),
-                torch.randn(members, batch, 1, generator=g),
-            )
-        )
-    return out
 
 
 def agreement(device: str, updates: int) -> list[tuple[str, float]]:
@@ -93,23 +74,20 @@ def agreement(device: str, updates: int) -> list[tuple[str, float]]:
 
 
 def rate(shape: Shape, device: str, bf16: bool, min_time: float) -> float:
-    """Pair-updates per second of an ensemble update of ``shape`` on one fixed batch."""
+    """Pair-updates per second of an ensemble update of ``shape`` on one fixed batch (timed
+    ten updates at a time, the device synchronised after each ten)."""
     eng = engine(shape, device, bf16)
     obs, act, tgt = (t.to(device) for t in batches(shape, 1)[0])
     sync: Callable[[], None] = (
         torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     )
-    for _ in range(3):
-        eng.update(obs, act, tgt)
-    sync()
-    reps, start = 0, time.perf_counter()
-    while time.perf_counter() - start < min_time or reps < 5:
-        eng.update(obs, act, tgt)
-        reps += 1
-        if reps % 10 == 0:
-            sync()
-    sync()
-    return shape.members * reps / (time.perf_counter() - start)
+
+    def ten() -> None:
+        for _ in range(10):
+            eng.update(obs, act, tgt)
+        sync()
+
+    return 10 * shape.members / timeit(ten, min_time)
 
 
 def throughput(device: str, sizes: Sequence[tuple[str, Shape]], min_time: float) -> list[str]:

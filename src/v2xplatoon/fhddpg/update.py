@@ -126,7 +126,7 @@ class EnsembleUpdate:
         self.hand_written = not (autograd or quadratic)
         """Whether :meth:`update` uses :mod:`.grads` (else autograd)."""
         self._fused = device in ("cpu", "cuda")
-        paired = critic_half and self.hand_written and len(critic.stacked()) >= 3
+        paired = critic_half and self.hand_written and len(critic.layers) >= 3
         self._critic_grads = paired_critic_grads if paired else critic_grads
         self._actor_grads = actor_grads
         if compile and self.hand_written:
