@@ -282,13 +282,21 @@ def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce a table of the paper with its figures")
     p.add_argument(
         "experiment",
-        choices=["two-vehicle", "platoon", "platoon-ablation", "channel", "drive-cycles"],
+        choices=[
+            "two-vehicle",
+            "platoon",
+            "platoon-ablation",
+            "paper-learner",
+            "channel",
+            "drive-cycles",
+        ],
     )
     p.add_argument(
         "--preset",
         default="quick",
         choices=["smoke", "quick", "paper", "full"],
-        help="smoke, quick, paper (two-vehicle, platoon, platoon-ablation) or full (channel)",
+        help="smoke, quick, paper (two-vehicle, platoon, platoon-ablation), smoke or paper "
+        "(paper-learner), or full (channel)",
     )
     p.add_argument("--out", required=True, help="results folder; rerun to resume")
     p.add_argument(
@@ -355,6 +363,11 @@ def _reproduce(args: argparse.Namespace) -> int:
 
         reproduce_platoon(args.out, args.preset, **common)
         table = "table6.md"
+    elif args.experiment == "paper-learner":
+        from v2xplatoon.experiments.paper_learner import reproduce_paper_learner
+
+        reproduce_paper_learner(args.out, args.preset, **common)
+        table = "table.md"
     elif args.experiment == "channel":
         from v2xplatoon.experiments.channel_exp import reproduce_channel
 
