@@ -14,7 +14,8 @@ Seeds come in groups (:data:`SEED_GROUPS`), one ensemble per group and stage, so
 seeds can be added later without retraining the finished ones. Every run resumes after
 its last finished step. Evaluated on the test episodes (:data:`~v2xplatoon.seeds.TEST_SEED`):
 nothing is chosen here. Files: ``table.csv``, ``table.md`` (with the paired P5 - P4
-across seeds) and the run folders under ``runs/``.
+across seeds), ``fig4_convergence.csv``/``.png`` (Fig 4: vehicle 4's test performance
+while its step 0 trains) and the run folders under ``runs/``.
 """
 
 from __future__ import annotations
@@ -30,10 +31,11 @@ from v2xplatoon.analysis.stats import mean_interval
 from v2xplatoon.experiments.common import collect_returns, run_all
 from v2xplatoon.experiments.optimum import optimum_returns
 from v2xplatoon.experiments.paper import TABLE6
+from v2xplatoon.experiments.plots import fig4_convergence
 from v2xplatoon.experiments.tables import markdown_table
-from v2xplatoon.io import atomic_write_text, write_csv
+from v2xplatoon.io import atomic_write_text, read_rows, write_csv
 from v2xplatoon.runs.backends import Job
-from v2xplatoon.runs.folder import run_dir, vehicle_run_name
+from v2xplatoon.runs.folder import RunFolder, run_dir, vehicle_run_name
 from v2xplatoon.runs.spec import TrainSpec, load_policies
 from v2xplatoon.runs.train import train_job
 from v2xplatoon.seeds import TEST_SEED
@@ -199,7 +201,22 @@ def write_results(out: Path, runs: PaperPlan) -> dict[str, Any]:
     columns = list(rows[0]) + [k for r in rows for k in r if k not in rows[0]]
     write_csv(out / "table.csv", rows, list(dict.fromkeys(columns)))
     atomic_write_text(out / "table.md", _markdown(rows, diffs, optimum, spec))
+    _write_convergence(out, runs)
     return {"rows": rows, "p5_minus_p4": {k: v.to_dict() for k, v in diffs.items()}}
+
+
+def _write_convergence(out: Path, runs: PaperPlan) -> None:
+    """Fig 4 of vehicle 4's runs: one curve per SSDP and kind of predecessors, the runs of
+    every seed group numbered by seed."""
+    rows: list[dict[str, Any]] = []
+    for predecessors, jobs in (("lqr", runs.linear), ("trained", runs.trained)):
+        seeds = sorted(s for j in jobs for s in TrainSpec.from_dict(j.spec).seeds)
+        for j in jobs:
+            for r in read_rows(RunFolder(j.out_dir).convergence):
+                label = f"{r['ssdp']}, {predecessors} predecessors"
+                rows.append({**r, "ssdp": label, "run": seeds.index(int(r["seed"])) + 1})
+    csv = write_csv(out / "fig4_convergence.csv", rows, list(rows[0]))
+    fig4_convergence(csv, out / "fig4_convergence.png")
 
 
 def _markdown(rows: list[dict], diffs: Mapping[str, Any], optimum: Mapping, spec: TrainSpec) -> str:
@@ -229,6 +246,6 @@ def _markdown(rows: list[dict], diffs: Mapping[str, Any], optimum: Mapping, spec
         "",
         "Paired P5 - P4 across seeds (95 % t-interval): "
         + "; ".join(f"{k} predecessors {v}" for k, v in diffs.items())
-        + f". At the optimum: {opt:+.6f}; the paper: {TABLE6['P5'][6] - TABLE6['P4'][6]:+.4f}.",
+        + f". At the optimum: {opt:+.1e}; the paper: {TABLE6['P5'][6] - TABLE6['P4'][6]:+.4f}.",
     ]
     return "\n".join(lines) + "\n"

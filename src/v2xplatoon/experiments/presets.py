@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from v2xplatoon.fhddpg.config import CONFIG_PRESETS
+from v2xplatoon.seeds import TEST_SEED
 
 __all__ = [
     "PRESETS",
@@ -65,6 +66,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "smoke": {
             "spec": {
                 "scenario": "two-vehicle",
+                "eval_seed": TEST_SEED,
                 "params": {"horizon": 20},
                 "eval_episodes": 20,
                 "convergence_episodes": 5,
@@ -84,13 +86,13 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             },
         },
         "quick": {
-            "spec": {"scenario": "two-vehicle", "fhddpg": _QUICK_FH_2V},
+            "spec": {"scenario": "two-vehicle", "eval_seed": TEST_SEED, "fhddpg": _QUICK_FH_2V},
             "groups": [{"ssdps": ["P1", "P2", "P3"], "seeds": SEEDS}],
             # the same number of updates as FH-DDPG's 99 steps x E = 250
             "ddpg": {"ssdps": ["P3"], "seeds": SEEDS, "config": {**QUICK_DDPG, "episodes": 248}},
         },
         "paper": {
-            "spec": {"scenario": "two-vehicle", "fhddpg": {}},
+            "spec": {"scenario": "two-vehicle", "eval_seed": TEST_SEED, "fhddpg": {}},
             "groups": [
                 {"ssdps": [s], "seeds": [seed]} for s in ("P1", "P2", "P3") for seed in SEEDS
             ],
