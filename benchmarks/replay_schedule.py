@@ -20,7 +20,7 @@ from pathlib import Path
 from v2xplatoon.experiments.platoon import plan
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.io import read_rows
-from v2xplatoon.runs.backends import Job, _Graph
+from v2xplatoon.runs.backends import Job, JobGraph
 
 
 def run_seconds(folder: Path) -> float:
@@ -34,7 +34,7 @@ def run_seconds(folder: Path) -> float:
 def makespan(jobs: list[Job], seconds: dict[str, float], workers: int) -> float:
     """When the last job ends under the pool's list scheduling of ``jobs`` (the backends'
     own ready-job graph) on ``workers`` workers."""
-    graph = _Graph(jobs)
+    graph = JobGraph(jobs)
     running: list[tuple[float, int]] = []
     now = 0.0
     while True:

@@ -431,7 +431,7 @@ def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings(
 
     from v2xplatoon.experiments.presets import BATCH_128, BEFORE_PAIRED, BEFORE_PREPASS, preset
 
-    folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
+    folder = Path(__file__).resolve().parents[1] / "studies" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
     assert len(files) == 81
     # the preset when these probes ran: batches of 128, pass 2 as pass 1

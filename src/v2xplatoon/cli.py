@@ -16,7 +16,7 @@ from typing import Any
 
 from v2xplatoon.runs.backends import JobsFailed
 
-__all__ = ["main", "build_parser", "COMMANDS"]
+__all__ = ["main", "build_parser", "COMMANDS", "parse_overrides"]
 
 Handler = Callable[[argparse.Namespace], int]
 COMMANDS: dict[str, Handler] = {}

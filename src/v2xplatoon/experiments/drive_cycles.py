@@ -667,7 +667,7 @@ def fig_drive_series(csv_path: str | Path, out: str | Path, title: str) -> Path:
     drawn from a ``series_<profile>.csv`` file."""
     from collections import defaultdict
 
-    from v2xplatoon.experiments.plots import _save, plt
+    from v2xplatoon.experiments.plots import plt, save_figure
 
     data: dict[str, dict[int, dict[str, list[float]]]] = defaultdict(
         lambda: defaultdict(lambda: defaultdict(list))
@@ -697,4 +697,4 @@ def fig_drive_series(csv_path: str | Path, out: str | Path, title: str) -> Path:
         axes[row, 0].set_ylabel(label)
     axes[0, 0].legend(fontsize=7, loc="best")
     fig.suptitle(f"{title}: the whole platoon (vehicle 0 leads)")
-    return _save(fig, out)
+    return save_figure(fig, out)

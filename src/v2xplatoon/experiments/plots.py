@@ -28,14 +28,16 @@ __all__ = [
     "fig7_kl",
     "fig_channel_return",
     "channel_focus",
+    "save_figure",
 ]
 
 
-def _save(
+def save_figure(
     fig: plt.Figure, out: str | Path, rect: tuple[float, float, float, float] | None = None
 ) -> Path:
-    """Lay ``fig`` out (inside ``rect`` of the figure, e.g. to leave room for a legend) and
-    write it to ``out``."""
+    """Lay ``fig`` out (inside ``rect`` of the figure, e.g. to leave room for a legend), write
+    it to ``out`` (PNG, 120 dpi) and close it; returns ``out``. Every figure of the package
+    is saved through it."""
     out = Path(out)
     fig.tight_layout(rect=rect)
     fig.savefig(out, dpi=120)
@@ -60,7 +62,7 @@ def fig4_convergence(csv_path: str | Path, out: str | Path) -> Path:
     ax.set_ylabel("performance (10 test episodes)")
     ax.set_title("Fig 4: convergence")
     ax.legend()
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def fig5_q_scatter(csv_path: str | Path, out: str | Path) -> Path:
@@ -78,7 +80,7 @@ def fig5_q_scatter(csv_path: str | Path, out: str | Path) -> Path:
         ax.set_xlabel("observed return-to-go")
         ax.set_ylabel("critic Q_k(s_k, a_k)")
     fig.suptitle("Fig 5: Q-value estimates vs returns")
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def fig6_trajectory(csv_path: str | Path, out: str | Path) -> Path:
@@ -96,7 +98,7 @@ def fig6_trajectory(csv_path: str | Path, out: str | Path) -> Path:
     axes[0].legend()
     axes[-1].set_xlabel("time step k")
     axes[0].set_title("Fig 6: one test episode")
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def fig7_kl(csv_path: str | Path, out: str | Path) -> Path:
@@ -121,7 +123,7 @@ def fig7_kl(csv_path: str | Path, out: str | Path) -> Path:
         ax.set_ylabel(f"eq38 vs {pn} [nats]")
         ax.legend(fontsize=8)
     fig.suptitle("Fig 7: value of V2X information")
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def channel_focus(rows: list[dict[str, str]], pad: float = 0.15) -> tuple[float, float]:
@@ -207,4 +209,4 @@ def fig_channel_return(csv_path: str | Path, out: str | Path) -> Path:
         ax.set_ylim(low, high)
     axes[0][0].set_ylabel("mean return (vehicle 4)")
     fig.legend(list(legend.values()), list(legend), fontsize=7, loc="center right")
-    return _save(fig, out, rect=(0.0, 0.0, 1.0 - 2.0 / fig.get_figwidth(), 1.0))
+    return save_figure(fig, out, rect=(0.0, 0.0, 1.0 - 2.0 / fig.get_figwidth(), 1.0))

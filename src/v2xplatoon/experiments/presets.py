@@ -126,7 +126,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             # every step's critic regresses targets normalised by their own mean and std
             # (docs/fhddpg.md §14; the README's ablation measures each piece); pass 2's box is
             # centred per step and the critics are 128-128 (measured on vehicle 1 behind the
-            # leader: 6.9 % -> 1.6 % below clipped LQR(P4), docs/results/platoon-probes);
+            # leader: 6.9 % -> 1.6 % below clipped LQR(P4), studies/platoon-probes);
             # batches of 64 with E = 400 in pass 2 (300 in pass 1) instead of 128 at 300:
             # the same probes, and the README's platoon section for the whole table; the
             # roll-outs before pass 1 drive the controlled vehicle with uniform inputs, so

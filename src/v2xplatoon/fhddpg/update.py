@@ -34,7 +34,7 @@ from v2xplatoon.fhddpg.grads import (
 )
 from v2xplatoon.fhddpg.networks import QUADRATIC_OUTPUTS, EnsembleActor, EnsembleCritic
 
-__all__ = ["EnsembleUpdate", "make_adam", "cpu_bf16_fast"]
+__all__ = ["EnsembleUpdate", "make_adam", "cpu_bf16_fast", "block_rows"]
 
 
 def cpu_bf16_fast() -> bool:

@@ -36,6 +36,8 @@ __all__ = [
     "run_jobs",
     "JobsFailed",
     "default_workers",
+    "JobGraph",
+    "execute",
 ]
 
 
@@ -149,11 +151,13 @@ def default_workers() -> int:
 Runner = Callable[[Sequence[Job], int, Callable[[JobOutcome], None]], list[JobOutcome]]
 
 
-class _Graph:
+class JobGraph:
     """Which of ``jobs`` may start: those whose ``after`` jobs have all finished.
 
     Jobs outside ``jobs`` (finished before) count as done. Ready jobs come in list
-    order, so the caller's order is the priority.
+    order, so the caller's order is the priority. Every backend schedules with it
+    (take :meth:`pop_ready`, run, :meth:`finish`); ``benchmarks/replay_schedule.py``
+    replays the same schedule on measured run times.
     """
 
     def __init__(self, jobs: Sequence[Job]) -> None:
@@ -216,7 +220,7 @@ def _scheduled(
     pool: ProcessPoolExecutor | None,
 ) -> list[JobOutcome]:
     """Keep up to ``workers`` ready jobs running (in ``pool``, or here one at a time)."""
-    graph = _Graph(jobs)
+    graph = JobGraph(jobs)
     results: dict[int, JobOutcome] = {}
     running: dict[Future[tuple[str, dict[str, Any], str]], int] = {}
 
@@ -292,7 +296,7 @@ def _ray(
 
 def _topological(jobs: Sequence[Job]) -> list[int]:
     """Job indices, every job after the jobs it needs (list order otherwise)."""
-    graph, order = _Graph(jobs), []
+    graph, order = JobGraph(jobs), []
     while (i := graph.pop_ready()) is not None:
         order.append(i)
         graph.finish(i, True)

@@ -1,11 +1,11 @@
 """Vehicle 1 of the platoon on P4: where a trained run's actions and critics leave LQR's.
 
-Usage: ``python docs/results/platoon-probes/v1_bias.py RUN_FOLDER`` (a finished
+Usage: ``python studies/platoon-probes/v1_bias.py RUN_FOLDER`` (a finished
 ``v2xplatoon train`` run of vehicle 1 with two passes, e.g.
 ``results/probes/v1-b64-p2e400-seeds5-9``).
 
 Along clipped LQR(P4)'s own trajectories (400 episodes of the training leader
-model, seed 2022), per member:
+model, the validation seed 2022), per member:
 
 * ``pass 1`` / ``pass 2``: the mean over the episodes of the actor's action minus
   LQR's [m/s^2] at every second step 0..38 (pass 1's actors from the run's
@@ -18,17 +18,27 @@ model, seed 2022), per member:
 
 from __future__ import annotations
 
+import argparse
 import copy
-import sys
+from collections.abc import Sequence
 
 import numpy as np
 import torch
-from v1_gains import lqr_trajectories  # this folder's script (on the path when run)
 
+from v1_gains import lqr_trajectories  # this folder's script (on the path when run)
 from v2xplatoon.runs.spec import load_policies
 
 
-def main(run: str) -> None:
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line: one finished run folder of vehicle 1 with its step checkpoints."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", help="a finished `v2xplatoon train` run folder of vehicle 1 on P4")
+    return ap.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Print the action offsets and critic readings of every member (see the module doc)."""
+    run = parse_args(argv).run
     task, _, obs, act = lqr_trajectories()
     p = task.params
     grid = np.linspace(-2.6, 2.6, 261)
@@ -57,4 +67,4 @@ def main(run: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main()

@@ -1,14 +1,14 @@
 """Vehicle 4 of the linear platoon: how strongly each trained actor responds to each input.
 
-Usage: ``python docs/results/platoon-probes/p6_sensitivity.py RUN_FOLDER SSDP`` (a finished
+Usage: ``python studies/platoon-probes/p6_sensitivity.py RUN_FOLDER SSDP`` (a finished
 ``v2xplatoon train`` run of vehicle 4 without ``[others]``, e.g.
 ``results/probes/v4lin-p6-seeds0-4 P6``).
 
 The SSDP's exact optimum (``lqr-full``) drives vehicle 4 through 200 episodes of the
-training leader model (seed 2022). At every state of steps 10..89 of these trajectories
-each member's actor is differentiated with respect to its observation; the gradient,
-averaged over the episodes and multiplied by the column's standard deviation at that
-step, then averaged over the steps, is the change of the action [m/s^2] per standard
+training leader model (the validation seed 2022). At every state of steps 10..89 of these
+trajectories each member's actor is differentiated with respect to its observation; the
+gradient, averaged over the episodes and multiplied by the column's standard deviation at
+that step, then averaged over the steps, is the change of the action [m/s^2] per standard
 deviation of each input. Columns are named vehicle and quantity (``5e_p``: the spacing error of the
 follower behind, which P6 observes and the optimum ignores). The first row is the same
 for the optimum itself (linear: finite differences).
@@ -20,7 +20,9 @@ vehicles ahead, follower behind) the norm ratio and the cosine between the two.
 
 from __future__ import annotations
 
-import sys
+import argparse
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -30,14 +32,26 @@ from v2xplatoon.fhddpg.members import init_generator
 from v2xplatoon.fhddpg.networks import actor_forward, draw_mlp
 from v2xplatoon.runs.spec import load_policies
 from v2xplatoon.scenarios import make_task
+from v2xplatoon.seeds import VALIDATION_SEED
 from v2xplatoon.sim import rollout
 
 
-def main(run: str, ssdp: str) -> None:
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line: one finished run folder of vehicle 4 and its SSDP."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", help="a finished `v2xplatoon train` run folder of vehicle 4")
+    ap.add_argument("ssdp", help="the run's SSDP, e.g. P6")
+    return ap.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Print both tables for every member of the run (see the module doc)."""
+    args = parse_args(argv)
+    run, ssdp = args.run, args.ssdp
     task = make_task("platoon", ssdp=ssdp, vehicle=4)
     p = task.params
     names = [f"{v}{q}" for v, q in task.ssdp.columns(4, p.n_vehicles)]
-    leader = task.leader.sample(np.random.default_rng(2022), 200, p.horizon)
+    leader = task.leader.sample(np.random.default_rng(VALIDATION_SEED), 200, p.horizon)
     print("| actor | " + " | ".join(names) + " |")
     print("|---|" + "---:|" * len(names))
     optimum = make_task_controller("lqr-full", task, 1.0)
@@ -78,7 +92,7 @@ def main(run: str, ssdp: str) -> None:
             print(f"| {seed} | {k} | " + " | ".join(cells) + " |")
 
 
-def _states(task, controller, leader):  # type: ignore[no-untyped-def]
+def _states(task: Any, controller: Any, leader: Any) -> list[np.ndarray]:
     """Vehicle 4's observations ``(B, d)`` at steps ``0..K-2`` with ``controller`` driving it."""
     controllers = {**task.controllers, 4: controller}
     return [
@@ -89,4 +103,4 @@ def _states(task, controller, leader):  # type: ignore[no-untyped-def]
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2])
+    main()

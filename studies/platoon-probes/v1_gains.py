@@ -1,10 +1,10 @@
 """Vehicle 1 of the platoon on P4: a trained run's actions against clipped LQR(P4)'s.
 
-Usage: ``python docs/results/platoon-probes/v1_gains.py RUN_FOLDER`` (a finished
+Usage: ``python studies/platoon-probes/v1_gains.py RUN_FOLDER`` (a finished
 ``v2xplatoon train`` run of vehicle 1, e.g. ``results/probes/v1-preset``).
 
 Per member: the gap of its average to clipped LQR(P4) on the common test set
-(200 episodes, seed 2022), the RMS difference between its actions and LQR's along
+(200 episodes, the validation seed 2022), the RMS difference between its actions and LQR's along
 LQR's own trajectories (400 episodes of the training leader model, seed 2022), and
 the linear feedback that fits its actions best by least squares on those states,
 averaged over steps 10..49, beside LQR's (the column order of P4 for vehicle 1:
@@ -13,7 +13,8 @@ e_p, e_v, acc, leader acc, leader u).
 
 from __future__ import annotations
 
-import sys
+import argparse
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ import numpy as np
 from v2xplatoon.control.lqr import lqr_controller
 from v2xplatoon.runs.spec import load_policies
 from v2xplatoon.scenarios import make_task
+from v2xplatoon.seeds import VALIDATION_SEED
 from v2xplatoon.sim import rollout
 from v2xplatoon.sim.evaluation import evaluate_task
 
@@ -32,7 +34,7 @@ def lqr_trajectories() -> tuple[Any, Any, list[Any], list[Any]]:
     task = make_task("platoon", ssdp="P4", vehicle=1)
     p = task.params
     lqr = lqr_controller(p, 1, "P4")
-    leader = task.leader.sample(np.random.default_rng(2022), 400, p.horizon)
+    leader = task.leader.sample(np.random.default_rng(VALIDATION_SEED), 400, p.horizon)
     obs, act = [], []
     for k, state, u, _ in rollout.iterate(p, {**task.controllers, 1: lqr}, leader):
         if k < p.horizon:
@@ -41,16 +43,25 @@ def lqr_trajectories() -> tuple[Any, Any, list[Any], list[Any]]:
     return task, lqr, obs, act
 
 
-def main(run: str) -> None:
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line: one finished run folder of vehicle 1."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", help="a finished `v2xplatoon train` run folder of vehicle 1 on P4")
+    return ap.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Print the LQR reference and one line per member of the run (see the module doc)."""
+    run = parse_args(argv).run
     task, lqr, obs, act = lqr_trajectories()
-    ref = evaluate_task(task, lqr, 200, 2022).returns.mean()
+    ref = evaluate_task(task, lqr, 200, VALIDATION_SEED).returns.mean()
     steps = range(10, 50)
     print(
         f"clipped LQR(P4): {ref:.4f}; its feedback, steps 10-49:",
         np.round(-lqr.gains[10:50].mean(0), 2),
     )
     for (ssdp, seed), pol in sorted(load_policies(run).items()):
-        ret = evaluate_task(task, pol, 200, 2022).returns.mean()
+        ret = evaluate_task(task, pol, 200, VALIDATION_SEED).returns.mean()
         rms = np.mean([np.sqrt(np.mean((pol.act(obs[k], k) - act[k]) ** 2)) for k in steps])
         fits = [
             np.linalg.lstsq(np.c_[obs[k], np.ones(len(act[k]))], pol.act(obs[k], k), rcond=None)[0]
@@ -64,4 +75,4 @@ def main(run: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main()

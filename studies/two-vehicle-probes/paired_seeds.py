@@ -2,12 +2,12 @@
 
 Usage::
 
-    python docs/results/two-vehicle/paired_seeds.py NEW[,NEW...] OLD[,OLD...] [--reference R]
+    python studies/two-vehicle-probes/paired_seeds.py NEW[,NEW...] OLD[,OLD...] [--reference R]
 
 ``NEW`` and ``OLD`` are comma-separated lists of run folders, each holding the
 ``eval.json`` that ``v2xplatoon train`` writes (for ``reproduce two-vehicle`` the
 folder ``OUT/runs/P1-P2-P3_seeds0-1-2-3-4``). Members pair by SSDP and seed; every
-member's return is its average over the common test set (200 episodes, seed 2022), so
+member's return is its average over the common test set (200 episodes, the validation seed 2022), so
 the seeds' spread carries the training randomness. Per SSDP the script prints both
 averages, their gaps below the reference ``R`` (default: clipped LQR(P3), the
 ``LQR`` row of ``docs/results/two-vehicle/table3.csv``) and the paired difference
@@ -19,13 +19,15 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from v2xplatoon.analysis.stats import paired_difference
 
-TABLE = Path(__file__).with_name("table3.csv")
+TABLE = Path(__file__).resolve().parents[2] / "docs" / "results" / "two-vehicle" / "table3.csv"
+"""The published Table 3 (``v2xplatoon publish`` writes it)."""
 
 
 def members(folders: str) -> dict[tuple[str, int], float]:
@@ -43,12 +45,13 @@ def lqr_reference() -> float:
         return next(float(r["average"]) for r in csv.DictReader(f) if r["name"] == "LQR")
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
+    """Print the seed-by-seed comparison table (see the module doc)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("new", help="run folders of the new setting, comma-separated")
     ap.add_argument("old", help="run folders of the old setting, comma-separated")
     ap.add_argument("--reference", type=float, default=None, help="default: LQR (P3)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     ref = lqr_reference() if args.reference is None else args.reference
     new, old = members(args.new), members(args.old)
     common = sorted(set(new) & set(old))
