@@ -28,7 +28,9 @@ Usage::
     python benchmarks/profile_reproduction.py two-vehicle --preset quick
     python benchmarks/profile_reproduction.py platoon --preset smoke --set episodes_per_step=20
     python benchmarks/profile_reproduction.py platoon-ablation --rows preset --ssdps P4  # one run
-    python benchmarks/profile_reproduction.py train --config studies/channel-probes/profile-q0.7.toml
+    python benchmarks/profile_reproduction.py train --config CONFIG  # one `train` config
+
+with, e.g., ``CONFIG = studies/channel-probes/profile-q0.7.toml`` (a lossy channel's ensemble).
 
 The timers cost a few microseconds per call; the shares, not the absolute times,
 are what transfers to another machine.
