@@ -58,8 +58,8 @@ def test_each_study_says_its_question_command_answer_and_seed(folder):
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
 def test_every_studies_path_a_page_names_exists(page):
-    names = re.findall(r"studies/[\w.-]+(?:/[\w.-]+)?", page.read_text())
-    missing = sorted({n.rstrip(".") for n in names if not (ROOT / n.rstrip(".")).exists()})
+    names = {n.rstrip(".") for n in re.findall(r"studies/[\w.*-]+(?:/[\w.*-]+)?", page.read_text())}
+    missing = sorted(n for n in names if not any(ROOT.glob(n)))  # a name may be a glob
     assert missing == [], f"{page.name} names studies paths that do not exist: {missing}"
 
 
