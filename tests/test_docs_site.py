@@ -57,9 +57,10 @@ def test_every_docs_page_is_in_the_nav():
 
 
 @pytest.mark.skipif(
-    importlib.util.find_spec("mkdocs") is None
-    or importlib.util.find_spec("mkdocstrings_handlers") is None,
-    reason="mkdocs and mkdocstrings-python are not installed (pip install -e '.[docs]')",
+    any(
+        importlib.util.find_spec(m) is None for m in ("mkdocs", "mkdocstrings_handlers", "material")
+    ),
+    reason="mkdocs, mkdocstrings-python or mkdocs-material missing (pip install -e '.[docs]')",
 )
 def test_the_site_builds_strictly(tmp_path):
     site = tmp_path / "site"
