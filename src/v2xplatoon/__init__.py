@@ -3,8 +3,11 @@
 Reproduces and extends Lei, Liu, Zheng, Hanzo, "Deep Reinforcement Learning
 Aided Platoon Control Relying on V2X Information", IEEE TVT 2022.
 Importing the package registers the Gymnasium ids ``v2xplatoon/TwoVehicle-v0``
-and ``v2xplatoon/Platoon-v0``.
+and ``v2xplatoon/Platoon-v0``. ``v2xplatoon.train``, ``load_run`` and ``Run`` are the
+Python API of training runs (:mod:`v2xplatoon.api`, imported when first used).
 """
+
+from typing import Any
 
 from v2xplatoon.control.lqr import LinearController, lqr_controller
 from v2xplatoon.envs import PlatoonEnv, PlatoonVectorEnv, register_envs
@@ -19,6 +22,19 @@ __version__ = "0.1.0"
 
 register_envs()
 
+_API = ("Run", "load_run", "train")
+
+
+def __getattr__(name: str) -> Any:
+    """The names of :mod:`v2xplatoon.api`, imported on first use (the training stack is
+    not needed to build an env)."""
+    if name in _API:
+        from v2xplatoon import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'v2xplatoon' has no attribute {name!r}")
+
+
 __all__ = [
     "Controller",
     "Field",
@@ -29,14 +45,17 @@ __all__ = [
     "PlatoonState",
     "PlatoonVectorEnv",
     "ProfileLeader",
+    "Run",
     "SSDP",
     "SSDP_REGISTRY",
     "StartBox",
     "Trajectory",
     "VehicleTask",
     "get_ssdp",
+    "load_run",
     "lqr_controller",
     "paper_platoon",
     "register_ssdp",
+    "train",
     "two_vehicle",
 ]

@@ -198,13 +198,11 @@ def _add_ssdp(sub: Any) -> None:
 
 @command("ssdp")
 def _ssdp(args: argparse.Namespace) -> int:
-    from v2xplatoon.sim.ssdp import SSDP_REGISTRY
+    from v2xplatoon.sim.ssdp import SSDP_REGISTRY, fields_text
 
     print(f"{'name':<6} {'topology':<17} {'dim 2-veh':>9} {'dim platoon':>11}  fields")
     for name, s in SSDP_REGISTRY.items():
-        fields = "self[e_p,e_v,acc]" + "".join(
-            f" + {f.vehicles}[{','.join(f.quantities)}]" for f in s.fields
-        )
+        fields = fields_text(s)
         dims = []
         for i, n in ((1, 2), (args.vehicle, 6)):
             try:
@@ -265,14 +263,10 @@ def _add_train(sub: Any) -> None:
 
 @command("train")
 def _train(args: argparse.Namespace) -> int:
-    from v2xplatoon.experiments.common import run_all
-    from v2xplatoon.runs.spec import load_spec
-    from v2xplatoon.runs.train import train_job
+    from v2xplatoon.api import train
 
-    spec = load_spec(args.config)
-    job = train_job("train", spec, args.out)
-    (outcome,) = run_all([job], "FH-DDPG", args.backend, args.workers, args.quiet)
-    for name, s in outcome.summary.items():
+    run = train(args.config, args.out, backend=args.backend, workers=args.workers, quiet=args.quiet)
+    for name, s in run.summary().items():
         print(f"{name}: performance {s['mean']:.4f} (std {s['std']:.4f})")
     print(f"results in {args.out}")
     return 0
@@ -530,12 +524,25 @@ PARSER_BUILDERS: list[Callable[[Any], None]] = [
 """Functions adding sub-parsers; other modules may append their own."""
 
 
+def _add_import(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--import",
+        dest="imports",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="import a module (dotted name or FILE.py) before the command, e.g. one that "
+        "registers controllers or SSDPs (docs/python-api.md); repeatable",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every registered sub-command."""
     parser = argparse.ArgumentParser(
         prog="v2xplatoon",
         description="DRL platoon control with V2X information (Lei et al., IEEE TVT 2022).",
     )
+    _add_import(parser)
     sub = parser.add_subparsers(dest="command", required=True)
     for add in PARSER_BUILDERS:
         add(sub)
@@ -544,6 +551,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``v2xplatoon`` console script."""
+    # --import first, so the modules may add commands (PARSER_BUILDERS) and registry entries
+    pre = argparse.ArgumentParser(add_help=False)
+    _add_import(pre)
+    try:
+        for name in pre.parse_known_args(argv)[0].imports:
+            from v2xplatoon.api import import_module
+
+            import_module(name)
+    except ValueError as exc:
+        print(f"v2xplatoon --import: error: {exc}", file=sys.stderr)
+        return 2
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)

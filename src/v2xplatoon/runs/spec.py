@@ -22,10 +22,12 @@ from v2xplatoon.runs.folder import RunFolder
 from v2xplatoon.scenarios import SCENARIOS, make_task, scenario_params
 from v2xplatoon.sim.params import PlatoonParams, from_dict, reject_unknown_keys
 from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.ssdp import declare_ssdp, ssdp_from_dict, ssdp_to_dict
 
 __all__ = [
     "TrainSpec",
     "load_spec",
+    "spec_from_config",
     "spec_record",
     "read_spec",
     "load_policies",
@@ -41,24 +43,28 @@ SPEC_VERSION = 1
 class TrainSpec:
     """What one training run does (``v2xplatoon train --config FILE.toml``).
 
-    TOML layout: top-level keys below, plus tables ``[params]`` (PlatoonParams
-    overrides), ``[fhddpg]`` (FHDDPGConfig fields, e.g. ``episodes_per_step``)
-    ``[others]`` (``vehicle = "run folder"`` of trained other followers) and
-    ``[channel]`` (:class:`~v2xplatoon.sim.channel.ChannelConfig` fields, e.g.
-    ``loss = 0.3``, ``delay = 2``, ``age = true``: train under a V2X channel,
-    docs/channel.md §6).
+    TOML layout (every field: docs/config.md): top-level keys below, plus tables
+    ``[params]`` (PlatoonParams overrides), ``[fhddpg]`` (FHDDPGConfig fields over the
+    ``preset``, e.g. ``episodes_per_step``), ``[others]`` (``vehicle = "run folder"`` of
+    trained other followers), ``[channel]``
+    (:class:`~v2xplatoon.sim.channel.ChannelConfig` fields, e.g. ``loss = 0.3``,
+    ``delay = 2``, ``age = true``: train under a V2X channel, docs/channel.md §6) and
+    ``[ssdp.NAME]`` (an SSDP declared as data, docs/ssdps.md §5).
+
+    ``preset`` and ``ssdp`` are recorded in ``config.json`` only when set, so the records
+    of runs that use neither are the same as before these fields existed.
     """
 
     scenario: str = "two-vehicle"
     """``"two-vehicle"`` or ``"platoon"`` (the paper's 5-follower platoon)."""
     vehicle: int | None = None
-    """Controlled follower; default 1 (two-vehicle) or 4 (platoon)."""
+    """Controlled follower, in 1..N-1; default 1 (two-vehicle) or 4 (platoon)."""
     ssdps: tuple[str, ...] = ("P3",)
     """SSDPs to train (one ensemble member per SSDP and seed)."""
     seeds: tuple[int, ...] = (0,)
     """Training seeds (>= 0)."""
     leader_std: float = 1.0
-    """Std of the leader's Gaussian input [m/s^2]."""
+    """Std of the leader's Gaussian input before clipping [m/s^2]; >= 0."""
     params: dict[str, Any] = field(default_factory=dict)
     """Overrides of the scenario's PlatoonParams (e.g. ``horizon``)."""
     fhddpg: dict[str, Any] = field(default_factory=dict)
@@ -67,18 +73,31 @@ class TrainSpec:
     """Follower index -> run folder of its trained policies (matched by seed); followers not
     listed run clipped LQR on P4."""
     eval_episodes: int = 200
-    """Test episodes per member (paper: 200)."""
+    """Test episodes per member (paper: 200); >= 1."""
     eval_seed: int = 2022
     """Seed of the common test set: the same episodes for every SSDP, seed and reference."""
     convergence_episodes: int = 10
-    """Test episodes of each Fig 4 point (paper: 10)."""
+    """Test episodes of each Fig 4 point (paper: 10); >= 1."""
     threads: int = 0
-    """torch threads for this run (0: leave the process default)."""
+    """torch threads for this run (0: leave the process default); >= 0."""
     channel: dict[str, Any] | None = None
     """ChannelConfig fields of the V2X channel every vehicle's V2X fields go through, in
     training and in the run's evaluations; ``None``: no channel."""
+    preset: str | None = None
+    """FH-DDPG preset the ``[fhddpg]`` fields override: ``"smoke"`` (seconds, for tests),
+    ``"quick"`` (minutes) or ``"paper"`` (Table 2, E = 5000: hours per run); the presets are
+    :data:`~v2xplatoon.fhddpg.config.CONFIG_PRESETS` (docs/presets.md). Only the learner: the
+    other fields of the spec keep their own defaults. ``None``: the ``[fhddpg]`` fields over
+    Table 2 (a TOML config must then set some, :func:`load_spec`)."""
+    ssdp: dict[str, dict[str, Any]] | None = None
+    """SSDPs declared as data, name -> ``{fields, topology, description}`` (TOML
+    ``[ssdp.NAME]``, docs/ssdps.md §5); registered when the spec is built, so a run folder
+    that records them evaluates in a fresh process. ``None``: none declared."""
 
     def __post_init__(self) -> None:
+        if self.ssdp is not None:  # before the SSDP names below are looked up
+            for name, table in self.ssdp.items():
+                declare_ssdp(ssdp_from_dict(name, table))
         if self.scenario not in SCENARIOS:
             raise ValueError(f"scenario: must be one of {list(SCENARIOS)}, got {self.scenario!r}")
         if not self.ssdps:
@@ -109,13 +128,21 @@ class TrainSpec:
             conv["others"] = {str(k): str(v) for k, v in conv["others"].items()}
         if conv.get("channel") is not None:
             conv["channel"] = dict(conv["channel"])
+        if conv.get("ssdp") is not None:  # the canonical form, as config.json records it
+            if not isinstance(conv["ssdp"], Mapping):
+                raise ValueError("ssdp: needs tables [ssdp.NAME] (docs/ssdps.md §5)")
+            conv["ssdp"] = {
+                str(name): ssdp_to_dict(ssdp_from_dict(str(name), table))
+                for name, table in conv["ssdp"].items()
+            }
         return cls(**conv)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         out = dataclasses.asdict(self)
-        if out["channel"] is None:  # records of runs without a channel stay as they were
-            del out["channel"]
+        for key in ("channel", "preset", "ssdp"):  # records of runs without them stay as they were
+            if out[key] is None:
+                del out[key]
         out["ssdps"], out["seeds"] = list(self.ssdps), list(self.seeds)
         return out
 
@@ -142,10 +169,14 @@ class TrainSpec:
         )
 
     def fhddpg_config(self) -> Any:
-        """The validated FHDDPGConfig."""
-        from v2xplatoon.fhddpg.config import FHDDPGConfig
+        """The validated FHDDPGConfig: the ``fhddpg`` fields over ``preset`` (else Table 2)."""
+        from v2xplatoon.fhddpg.config import FHDDPGConfig, preset
 
-        return FHDDPGConfig.from_dict(self.fhddpg)
+        if self.preset is None:
+            return FHDDPGConfig.from_dict(self.fhddpg)
+        if not isinstance(self.fhddpg, Mapping):
+            raise ValueError(f"fhddpg: needs a table of FHDDPGConfig fields, got {self.fhddpg!r}")
+        return preset(self.preset, **self.fhddpg)
 
     @property
     def controlled(self) -> int:
@@ -182,7 +213,8 @@ class TrainSpec:
 
 
 def load_spec(path: str | Path) -> TrainSpec:
-    """Read a TOML (or JSON) train config; errors name the file and the field."""
+    """Read a TOML (or JSON) train config (:func:`spec_from_config`); errors name the file
+    and the field."""
     p = Path(path)
     if not p.exists():
         raise ValueError(f"config: {p} does not exist")
@@ -191,9 +223,28 @@ def load_spec(path: str | Path) -> TrainSpec:
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"config: {p} is not valid TOML/JSON ({exc})") from None
     try:
-        return TrainSpec.from_dict(data)
+        return spec_from_config(data)
     except (ValueError, TypeError) as exc:
         raise ValueError(f"config {p}: {exc}") from None
+
+
+def spec_from_config(data: Mapping[str, Any]) -> TrainSpec:
+    """The spec of a train config a user wrote (a TOML file's tables, or a dict).
+
+    As :meth:`TrainSpec.from_dict`, but a config that names no learner, neither ``preset``
+    nor ``[fhddpg]`` fields, is refused: it would silently train the paper's Table 2 learner,
+    hours per run. ``preset = "paper"`` says so explicitly. Records in ``config.json`` are
+    read with :meth:`TrainSpec.from_dict` (those of ``reproduce --preset paper`` runs name
+    no learner either).
+    """
+    spec = TrainSpec.from_dict(data)
+    if spec.preset is None and not spec.fhddpg:
+        raise ValueError(
+            'the config names no learner: set preset = "smoke" | "quick" | "paper" or '
+            "[fhddpg] fields (unset, FH-DDPG trains the paper's Table 2 learner, hours per "
+            'run: write preset = "paper" to mean it; docs/config.md)'
+        )
+    return spec
 
 
 def spec_record(spec: TrainSpec) -> dict[str, Any]:

@@ -18,13 +18,18 @@ A user adds a topology without editing the package::
 
     from v2xplatoon.sim.ssdp import SSDP, Field, register_ssdp
     register_ssdp(SSDP("PF3", "PF", (Field("pred", ("acc", "u", "e_p")),), "my variant"))
+
+or declares it as data (a train config's ``[ssdp.NAME]`` table, docs/ssdps.md §5):
+:func:`ssdp_from_dict` reads the declaration, :func:`declare_ssdp` registers it or accepts
+an identical SSDP already registered, :func:`ssdp_to_dict` writes it back.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from functools import cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +46,11 @@ __all__ = [
     "SELECTORS",
     "with_age",
     "DEFAULT_AGE_MAX",
+    "BUILTIN_SSDPS",
+    "ssdp_from_dict",
+    "ssdp_to_dict",
+    "declare_ssdp",
+    "fields_text",
 ]
 
 DEFAULT_AGE_MAX = 10
@@ -250,3 +260,100 @@ _builtin(
         ),
     ]
 )
+
+BUILTIN_SSDPS: frozenset[str] = frozenset(SSDP_REGISTRY)
+"""Names of the SSDPs the package declares (above); the rest of the registry is the user's."""
+
+_DECLARATION_KEYS = ("topology", "description", "fields")
+
+
+def ssdp_from_dict(name: str, data: Mapping[str, Any]) -> SSDP:
+    """The SSDP a ``[ssdp.NAME]`` table declares (docs/ssdps.md §5).
+
+    ``data = {"fields": [{"vehicles": "pred", "quantities": ["acc", "u"]}, ...],
+    "topology": "PLF", "description": "..."}``; ``fields`` is required (an empty list is P1's
+    information), ``topology`` defaults to ``"custom"``. Errors are one line naming the key,
+    e.g. ``ssdp.MYPLF.fields[1].vehicles: unknown selector 'prd'; allowed: [...]``.
+    """
+    where = f"ssdp.{name}"
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{where}: needs a table with keys {list(_DECLARATION_KEYS)}")
+    unknown = sorted(set(data) - set(_DECLARATION_KEYS))
+    if unknown:
+        raise ValueError(
+            f"{where}: unknown key(s) {unknown}; allowed keys are {list(_DECLARATION_KEYS)}"
+        )
+    for key in ("topology", "description"):
+        if not isinstance(data.get(key, ""), str):
+            raise ValueError(f"{where}.{key}: must be a string, got {data[key]!r}")
+    if "fields" not in data:
+        raise ValueError(
+            f'{where}.fields: missing; e.g. fields = [{{ vehicles = "pred", '
+            f'quantities = ["acc", "u"] }}] (an empty list observes the own state only)'
+        )
+    raw = data["fields"]
+    if not isinstance(raw, list | tuple):
+        raise ValueError(f"{where}.fields: must be a list of tables, got {raw!r}")
+    fields = tuple(_field_from_dict(f"{where}.fields[{n}]", f) for n, f in enumerate(raw))
+    return SSDP(name, data.get("topology", "custom"), fields, data.get("description", ""))
+
+
+def _field_from_dict(where: str, data: Any) -> Field:
+    keys = ("vehicles", "quantities")
+    if not isinstance(data, Mapping) or set(data) != set(keys):
+        got = sorted(data) if isinstance(data, Mapping) else repr(data)
+        raise ValueError(f"{where}: needs exactly the keys {list(keys)}, got {got}")
+    vehicles, quantities = data["vehicles"], data["quantities"]
+    if not isinstance(vehicles, str) or vehicles not in SELECTORS:
+        raise ValueError(
+            f"{where}.vehicles: unknown selector {vehicles!r}; allowed: {list(SELECTORS)}"
+        )
+    allowed = [*QUANTITIES, "state"]
+    if (
+        not isinstance(quantities, list | tuple)
+        or not quantities
+        or any(q not in allowed for q in quantities)
+    ):
+        raise ValueError(
+            f"{where}.quantities: needs a non-empty list of {allowed}, got {quantities!r}"
+        )
+    return Field(vehicles, tuple(quantities))
+
+
+def ssdp_to_dict(ssdp: SSDP) -> dict[str, Any]:
+    """The ``[ssdp.NAME]`` table of ``ssdp`` (JSON/TOML-ready); :func:`ssdp_from_dict` reads
+    it back."""
+    if ssdp.age_max:
+        raise ValueError(f"ssdp {ssdp.name}: an age variant is declared by its base SSDP")
+    return {
+        "topology": ssdp.topology,
+        "description": ssdp.description,
+        "fields": [{"vehicles": f.vehicles, "quantities": list(f.quantities)} for f in ssdp.fields],
+    }
+
+
+def declare_ssdp(ssdp: SSDP) -> SSDP:
+    """Register ``ssdp``, or accept it when the registry holds one of that name observing the
+    same fields (a run folder's declaration read again); returns the registered SSDP.
+
+    Two SSDPs with one name and other fields would make a policy file (which stores its
+    SSDP by name) ambiguous, so that is refused in one line naming both declarations.
+    """
+    known = SSDP_REGISTRY.get(ssdp.name)
+    if known is None:
+        return register_ssdp(ssdp)
+    if known.fields != ssdp.fields or known.age_max != ssdp.age_max:
+        kind = "built-in" if ssdp.name in BUILTIN_SSDPS else "registered"
+        raise ValueError(
+            f"ssdp.{ssdp.name}: clashes with the {kind} SSDP {ssdp.name!r}, which observes "
+            f"{fields_text(known)}, not {fields_text(ssdp)}; choose another name"
+        )
+    return known
+
+
+def fields_text(ssdp: SSDP) -> str:
+    """The observation in one line, e.g. ``self[e_p,e_v,acc] + pred[acc,u]``
+    (``v2xplatoon ssdp list``)."""
+    return "self[e_p,e_v,acc]" + "".join(
+        f" + {f.vehicles}[{','.join(f.quantities)}]" for f in ssdp.fields
+    )
