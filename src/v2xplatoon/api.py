@@ -91,9 +91,10 @@ class Run:
         """Every member on a test set: member name -> summary.
 
         The summary holds ``mean`` and ``std`` of the performance ``J`` over ``episodes``
-        (module docstring), ``min_gap`` [m], ``collisions`` (episodes with a gap <= 0),
-        ``episodes``, ``seed``, ``vehicle`` and, in a platoon, ``spacing_amplification``
-        (``|e_p,i| / |e_p,i-1|``, RMS over the episode, for i = 2..N-1). Defaults: the run's
+        (module docstring; ``std`` with ``ddof=1``), ``min_gap`` [m] (smallest gap, eq5),
+        ``collisions`` (episodes with a gap <= 0), ``episodes``, ``seed``, ``vehicle`` and, in
+        a platoon, ``spacing_amplification`` ``(N-2,)``: for i = 2..N-1 the mean over episodes
+        of ``||e_p,i||_2 / ||e_p,i-1||_2`` over the steps. Defaults: the run's
         own test set, ``eval_episodes`` episodes of ``eval_seed``. The same numbers as
         ``v2xplatoon evaluate RUN_DIR --episodes N --seed-run S [--channel ...]``.
         """
