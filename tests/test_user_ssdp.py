@@ -174,3 +174,5 @@ def test_declarations_round_trip_and_equal_the_python_form(registry):
     mine = SSDP("RT", "PF", (Field("pred", ("acc", "u", "e_p")),), "round trip")
     assert ssdp_from_dict("RT", ssdp_to_dict(mine)) == mine
     assert ssdp_from_dict("RT", {"fields": []}).topology == "custom"
+    with pytest.raises(ValueError, match=r"ssdp: needs tables \[ssdp.NAME\]"):
+        TrainSpec.from_dict({"ssdps": ["P3"], "ssdp": ["RT"]})

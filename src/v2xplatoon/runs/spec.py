@@ -96,6 +96,8 @@ class TrainSpec:
 
     def __post_init__(self) -> None:
         if self.ssdp is not None:  # before the SSDP names below are looked up
+            if not isinstance(self.ssdp, Mapping):
+                raise ValueError("ssdp: needs tables [ssdp.NAME] (docs/ssdps.md §5)")
             for name, table in self.ssdp.items():
                 declare_ssdp(ssdp_from_dict(name, table))
         if self.scenario not in SCENARIOS:
@@ -128,9 +130,7 @@ class TrainSpec:
             conv["others"] = {str(k): str(v) for k, v in conv["others"].items()}
         if conv.get("channel") is not None:
             conv["channel"] = dict(conv["channel"])
-        if conv.get("ssdp") is not None:  # the canonical form, as config.json records it
-            if not isinstance(conv["ssdp"], Mapping):
-                raise ValueError("ssdp: needs tables [ssdp.NAME] (docs/ssdps.md §5)")
+        if isinstance(conv.get("ssdp"), Mapping):  # the canonical form, as config.json records
             conv["ssdp"] = {
                 str(name): ssdp_to_dict(ssdp_from_dict(str(name), table))
                 for name, table in conv["ssdp"].items()
