@@ -5,13 +5,16 @@ A well-formed table is a header row, a delimiter row (cells ``---``, ``:--``,
 (GitHub does not render a table whose delimiter row has another count, and
 pads or cuts body rows silently). It needs a blank line (or the start of the
 file, or a heading) before it and a blank line (or the end of the file) after
-it: a text line right after the last row would render as one more row.
-Lines inside fenced code blocks are not Markdown and are skipped.
+it: a text line right after the last row would render as one more row. An
+HTML comment line (``<!-- ... -->``, e.g. the marker of a copied table) may stand
+right before a table: it is a block of its own. Lines inside fenced code blocks
+are not Markdown and are skipped.
 """
 
 import re
 
 _DELIMITER_CELL = re.compile(r"\s*:?-+:?\s*")
+_COMMENT_LINE = re.compile(r"\s*<!--.*-->\s*")
 
 
 def cells(row: str) -> list[str]:
@@ -29,10 +32,10 @@ def is_delimiter(row: str) -> bool:
     return all(_DELIMITER_CELL.fullmatch(c) for c in cells(row))
 
 
-def table_problems(text: str) -> list[str]:
-    """Every malformed table in ``text``, as ``"line N: what is wrong"``; empty if none."""
+def tables(text: str) -> list[tuple[int, list[str]]]:
+    """Every table block of ``text`` outside code fences: (0-based first line, its rows)."""
     lines = text.splitlines()
-    problems: list[str] = []
+    found: list[tuple[int, list[str]]] = []
     in_code = False
     i = 0
     while i < len(lines):
@@ -44,12 +47,22 @@ def table_problems(text: str) -> list[str]:
         start = i
         while i < len(lines) and lines[i].lstrip().startswith("|"):
             i += 1
-        block = lines[start:i]
+        found.append((start, lines[start:i]))
+    return found
+
+
+def table_problems(text: str) -> list[str]:
+    """Every malformed table in ``text``, as ``"line N: what is wrong"``; empty if none."""
+    lines = text.splitlines()
+    problems: list[str] = []
+    for start, block in tables(text):
+        end = start + len(block)
         at = f"line {start + 1}"
-        if start > 0 and lines[start - 1].strip() and not lines[start - 1].startswith("#"):
+        before = lines[start - 1] if start > 0 else ""
+        if before.strip() and not before.startswith("#") and not _COMMENT_LINE.fullmatch(before):
             problems.append(f"{at}: no blank line before the table")
-        if i < len(lines) and lines[i].strip():
-            problems.append(f"line {i + 1}: text right after the table (renders as a row)")
+        if end < len(lines) and lines[end].strip():
+            problems.append(f"line {end + 1}: text right after the table (renders as a row)")
         if len(block) < 2 or not is_delimiter(block[1]):
             problems.append(f"{at}: table header without a delimiter row below it")
             continue

@@ -9,7 +9,12 @@ import pytest
 from markdown_tables import table_problems
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+PAGES = [
+    ROOT / "README.md",
+    ROOT / "CHANGELOG.md",
+    *sorted((ROOT / "docs").glob("*.md")),
+    ROOT / "docs" / "results" / "README.md",
+]
 _LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 
 
@@ -24,10 +29,28 @@ def _tracked() -> set[str] | None:
     return set(out.splitlines())
 
 
-def _relative_links(page: Path) -> list[str]:
+def _relative_targets(page: Path) -> list[str]:
+    """Every relative link of ``page`` outside code, with its ``#fragment``."""
     text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)  # code is not Markdown
-    links = [m.group(1).split("#")[0] for m in _LINK.finditer(text)]
+    links = [m.group(1) for m in _LINK.finditer(text)]
     return [t for t in links if t and not re.match(r"^[a-z]+:", t)]
+
+
+def _relative_links(page: Path) -> list[str]:
+    return [t for t in (t.split("#")[0] for t in _relative_targets(page)) if t]
+
+
+def _anchors(page: Path) -> set[str]:
+    """The fragment ids GitHub gives the headings of ``page`` (duplicates get -1, -2, ...)."""
+    text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)
+    seen: dict[str, int] = {}
+    ids = set()
+    for m in re.finditer(r"^#{1,6}\s+(.+?)\s*#*\s*$", text, flags=re.M):
+        slug = re.sub(r"[^\w\- ]", "", m.group(1).lower()).replace(" ", "-")
+        n = seen.get(slug, 0)
+        seen[slug] = n + 1
+        ids.add(slug if n == 0 else f"{slug}-{n}")
+    return ids
 
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
@@ -45,6 +68,18 @@ def test_every_relative_link_is_a_committed_file(page):
         elif rel not in tracked and not any(f.startswith(rel.rstrip("/") + "/") for f in tracked):
             missing.append(target)
     assert not missing, f"{page.name}: links to files that are not committed: {missing}"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_every_heading_link_names_a_heading_of_its_page(page):
+    broken = []
+    for target in _relative_targets(page):
+        path, _, fragment = target.partition("#")
+        dest = (page.parent / path).resolve() if path else page
+        if fragment and dest.suffix == ".md" and dest.is_file():
+            if fragment not in _anchors(dest):
+                broken.append(target)
+    assert not broken, f"{page.name}: links to headings that do not exist: {broken}"
 
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
