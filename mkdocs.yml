@@ -52,6 +52,10 @@ plugins:
 
 nav:
   - Home: README.md
+  - Getting started:
+      - Quick start (Python): quickstart.md
+      - Python API: python-api.md
+      - Train-config reference: config.md
   - Model and methods:
       - The longitudinal model: model.md
       - State spaces (SSDPs): ssdps.md
@@ -62,7 +66,15 @@ nav:
   - Experiments:
       - Experiments: experiments.md
       - Presets: presets.md
+      - The platoon learner: platoon-learner.md
+      - The paper's learner: paper-learner.md
+      - Validation and test seeds: seeds.md
+      - Reproducibility: reproducibility.md
+      - Performance: performance.md
+      - Development: development.md
   - Published results:
+      - Index: results/README.md
+      - Findings: findings.md
       - Table 3 (two-vehicle): results/two-vehicle/table3.md
       - Table 6 (platoon): results/platoon/table6.md
       - Platoon followers: results/platoon/followers.md
