@@ -36,9 +36,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
-from torch import nn
 
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
+from v2xplatoon.fhddpg.reference import Actor, Critic
 from v2xplatoon.fhddpg.update import EnsembleUpdate, cpu_bf16_fast
 
 SIZES = {"paper": (400, 300, 100), "small": (64, 64)}
@@ -103,40 +103,14 @@ def ensemble_case(
     return update
 
 
-class _Actor(nn.Module):
-    def __init__(self, hidden: Sequence[int]) -> None:
-        super().__init__()
-        dims = [OBS_DIM, *hidden]
-        layers: list[nn.Module] = []
-        for i, o in zip(dims[:-1], dims[1:], strict=True):
-            layers += [nn.Linear(i, o), nn.ReLU()]
-        self.body = nn.Sequential(*layers, nn.Linear(dims[-1], 1), nn.Tanh())
-
-    def forward(self, s: torch.Tensor) -> torch.Tensor:
-        return self.body(s) * U_MAX
-
-
-class _Critic(nn.Module):
-    def __init__(self, hidden: Sequence[int]) -> None:
-        super().__init__()
-        self.first = nn.Linear(OBS_DIM, hidden[0])
-        dims = [hidden[0] + 1, *hidden[1:]]
-        layers: list[nn.Module] = []
-        for i, o in zip(dims[:-1], dims[1:], strict=True):
-            layers += [nn.Linear(i, o), nn.ReLU()]
-        self.rest = nn.Sequential(*layers, nn.Linear(dims[-1], 1))
-
-    def forward(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        return self.rest(torch.cat([torch.relu(self.first(s)), a], dim=-1))
-
-
 def plain_case(members: int, hidden: Sequence[int], bf16: bool) -> Callable[[], None]:
-    """The same maths, one network pair at a time with ``nn.Linear`` and default Adam."""
+    """The same maths, one network pair at a time: the reference learner's ``nn.Linear``
+    networks (:mod:`v2xplatoon.fhddpg.reference`) and default Adam."""
     torch.manual_seed(0)
     pairs = []
     for _ in range(members):
-        actor, critic = _Actor(hidden), _Critic(hidden)
-        t_actor, t_critic = _Actor(hidden), _Critic(hidden)
+        actor, critic = Actor(OBS_DIM, hidden, U_MAX), Critic(OBS_DIM, hidden)
+        t_actor, t_critic = Actor(OBS_DIM, hidden, U_MAX), Critic(OBS_DIM, hidden)
         t_actor.requires_grad_(False)
         t_critic.requires_grad_(False)
         pairs.append(
