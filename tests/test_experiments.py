@@ -327,7 +327,8 @@ def test_publish_copies_the_small_top_level_results(two_vehicle_smoke, tmp_path,
     assert "fig5_q_scatter.csv" in big  # 3000 rows, about 150 kB
     for name in big:
         assert f"skipped {name}" in printed
-    shared = set(top) - big
+    assert "provenance.json" in top  # timings of this session: never published
+    shared = set(top) - big - {"provenance.json"}
     assert {"table3.md", "table3.csv", "fig4_convergence.csv"} <= shared
     assert {p.name for p in dest.iterdir()} == shared  # no runs/, no report.html
     for name in shared:
@@ -412,42 +413,44 @@ def test_ablation_rows_keep_the_settings_they_were_measured_with():
     base = preset("platoon", "quick")["spec"]
     rows = {r.name: r for r in ABLATION_ROWS}
     for name in ("none", "widened", "b128", "e200", "quadratic", "hand-tuned"):
-        fh = _spec(base, rows[name], ["P4", "P5"]).to_dict()["fhddpg"]
-        # batches of 128 and pass 2 as pass 1: the defaults, unnamed as their runs recorded them
-        assert "batch_size" not in fh and "rollout_pass_episodes" not in fh, name
+        cfg = _spec(base, rows[name], ["P4", "P5"]).fhddpg_config()
+        # batches of 128 and pass 2 as pass 1, as their runs trained
+        assert (cfg.batch_size, cfg.rollout_pass_episodes) == (128, 0), name
     for row in ABLATION_ROWS:  # the last two presets' rows have uniform inputs before pass 1
-        fh = _spec(base, row, ["P4", "P5"]).to_dict()["fhddpg"]
-        assert ("rollout_prepass" in fh) == (row.name in ("b64-p2e400", "preset")), row.name
-        assert ("paired_actions" in fh) == (row.name == "preset"), row.name  # paired: only it
+        cfg = _spec(base, row, ["P4", "P5"]).fhddpg_config()
+        assert (cfg.rollout_prepass == "uniform") == (row.name in ("b64-p2e400", "preset"))
+        assert cfg.paired_actions == (row.name == "preset"), row.name  # paired: only it
     for name in ("b64-p2e400", "preset"):
-        fh = _spec(base, rows[name], ["P4", "P5"]).to_dict()["fhddpg"]
-        pinned = (fh["batch_size"], fh["episodes_per_step"], fh["rollout_pass_episodes"])
-        assert pinned == (64, 300, 400) and fh["rollout_prepass"] == "uniform", name
-    assert _spec(base, rows["preset"], ["P4"]).fhddpg_config().paired_actions
+        cfg = _spec(base, rows[name], ["P4", "P5"]).fhddpg_config()
+        pinned = (cfg.batch_size, cfg.episodes_per_step, cfg.rollout_pass_episodes)
+        assert pinned == (64, 300, 400), name
 
 
 def test_the_platoon_probe_configs_are_the_quick_preset_with_the_named_settings():
     from pathlib import Path
 
-    from v2xplatoon.experiments.presets import BATCH_128, BEFORE_PAIRED, BEFORE_PREPASS, preset
+    from v2xplatoon.experiments.presets import preset
 
+    unpaired = {"paired_actions": False}  # the presets' earlier settings, named explicitly
+    zero_prepass = {"rollout_prepass": "zero", **unpaired}
+    batch_128 = {"batch_size": 128, "rollout_pass_episodes": 0, **zero_prepass}
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "platoon-probes"
     files = sorted(folder.glob("*.toml"))
     assert len(files) == 81
     # the preset when these probes ran: batches of 128, pass 2 as pass 1
-    quick = preset("platoon", "quick", BATCH_128)["spec"]["fhddpg"]
+    quick = preset("platoon", "quick", batch_128)["spec"]["fhddpg"]
     # the two-vehicle preset then: unpaired, batches of 128, E = 500
     two_vehicle = preset(
-        "two-vehicle", "quick", {**BEFORE_PAIRED, "batch_size": None, "episodes_per_step": 500}
+        "two-vehicle", "quick", {**unpaired, "batch_size": 128, "episodes_per_step": 500}
     )
     two_vehicle = two_vehicle["spec"]["fhddpg"]
     pooled, c64 = {"rollout_centre": "pooled"}, {"critic_hidden": [64, 64]}
     before = {**pooled, **c64}  # the preset when the first vehicle-1 probes ran
     b64e400 = {"batch_size": 64, "episodes_per_step": 400}
     # the preset when the later probes ran: before the uniform pre-pass inputs
-    today = preset("platoon", "quick", BEFORE_PREPASS)["spec"]["fhddpg"]
+    today = preset("platoon", "quick", zero_prepass)["spec"]["fhddpg"]
     # the preset when the pre-pass probes ran: before paired actions
-    now = preset("platoon", "quick", BEFORE_PAIRED)["spec"]["fhddpg"]
+    now = preset("platoon", "quick", unpaired)["spec"]["fhddpg"]
     ou = {"exploration": "ou", "ou_theta": 1.0, "ou_sigma": 0.5}
     paired = {"paired_actions": True}
     vehicle1 = {  # vehicle 1 behind the leader: the file's base and its named settings

@@ -20,23 +20,27 @@ from typing import Any
 
 from v2xplatoon.experiments.common import collect_returns, run_all
 from v2xplatoon.experiments.optimum import optimum_gap_rows, optimum_returns, write_gap_table
-from v2xplatoon.experiments.presets import (
-    BATCH_128,
-    BEFORE_PAIRED,
-    BEFORE_PREPASS,
-    preset,
-    without_unset,
-)
+from v2xplatoon.experiments.presets import preset
 from v2xplatoon.runs.folder import RunFolder, run_dir
 from v2xplatoon.runs.spec import TrainSpec, read_spec
-from v2xplatoon.runs.train import train_job
+from v2xplatoon.runs.train import run_identity, train_job
 
 __all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation", "reusable"]
 
-_BEFORE = {**BATCH_128, "rollout_centre": "pooled", "critic_hidden": [64, 64]}
-"""The preset's settings before pass 2's box was centred per step and the critics widened
-(every row up to ``b128`` keeps them; every row but ``b64``, ``b64-e400``, ``b64-p2e400`` and
-``preset`` keeps ``BATCH_128``, so each row's settings are those it was measured with)."""
+# The platoon `quick` preset's earlier settings, named explicitly, so that each row trains
+# with the settings it was measured with (run identity compares resolved settings, so a
+# default named here equals the default unnamed in the specs of the runs of that time).
+_UNPAIRED = {"paired_actions": False}
+"""Before ``paired_actions``: unpaired minibatches (rows ``b64-p2e400`` and before)."""
+_ZERO_PREPASS = {"rollout_prepass": "zero", **_UNPAIRED}
+"""Before ``rollout_prepass = "uniform"``: the roll-outs before pass 1 at ``u = 0`` (rows
+``b64-e400`` and before)."""
+_BATCH_128 = {"batch_size": 128, "rollout_pass_episodes": 0, **_ZERO_PREPASS}
+"""Before batches of 64 with ``E = 400`` in pass 2: batches of 128 and pass 2 as pass 1
+(rows ``e200`` and before)."""
+_BEFORE = {**_BATCH_128, "rollout_centre": "pooled", "critic_hidden": [64, 64]}
+"""Before pass 2's box was centred per step and the critics widened (rows up to
+``widened``)."""
 _OFF = {
     **_BEFORE,
     "target_norm": "none",
@@ -81,23 +85,23 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
     AblationRow(
         "b128",
         "both + copied, widened 1.5x + pass-2 box per step, critic 128-128 (batches of 128)",
-        BATCH_128,
+        _BATCH_128,
     ),
-    AblationRow("e200", "the same with E = 200", {**BATCH_128, "episodes_per_step": 200}),
+    AblationRow("e200", "the same with E = 200", {**_BATCH_128, "episodes_per_step": 200}),
     AblationRow(
         "b64",
         "the same with batches of 64",
-        {"rollout_pass_episodes": None, **BEFORE_PREPASS},
+        {"rollout_pass_episodes": 0, **_ZERO_PREPASS},
     ),
     AblationRow(
         "b64-e400",
         "the same with batches of 64 at E = 400",
-        {"episodes_per_step": 400, "rollout_pass_episodes": None, **BEFORE_PREPASS},
+        {"episodes_per_step": 400, "rollout_pass_episodes": 0, **_ZERO_PREPASS},
     ),
     AblationRow(
         "b64-p2e400",
         "the same with batches of 64, pass 2 at E = 400",
-        BEFORE_PAIRED,
+        _UNPAIRED,
     ),
     AblationRow("preset", "the same with paired actions (the preset)", {}),
     AblationRow(
@@ -131,7 +135,7 @@ def _spec(base: Mapping[str, Any], row: AblationRow, ssdps: Sequence[str]) -> Tr
             "vehicle": 4,
             "ssdps": list(ssdps),
             "params": {**spec.get("params", {}), **row.params},
-            "fhddpg": without_unset({**spec.get("fhddpg", {}), **row.fhddpg}),
+            "fhddpg": {**spec.get("fhddpg", {}), **row.fhddpg},
             "others": {},
         }
     )
@@ -146,11 +150,9 @@ def reusable(spec: TrainSpec, folder: str | Path) -> bool:
         RunFolder(folder).read_eval_returns()
     except (OSError, ValueError):
         return False
-    mine, theirs = spec.to_dict(), other.to_dict()
-    # FH-DDPG fields as configured, defaults filled in: a run recorded before a field existed
-    # trained with its default
-    mine["fhddpg"] = spec.fhddpg_config().to_dict()
-    theirs["fhddpg"] = other.fhddpg_config().to_dict()
+    # resolved settings, defaults filled in: a run recorded before a field existed trained
+    # with its default
+    mine, theirs = run_identity(spec), run_identity(other)
     same = all(mine[k] == theirs.get(k) for k in mine if k != "ssdps")
     return same and set(mine["ssdps"]) <= set(theirs["ssdps"])
 

@@ -18,9 +18,6 @@ from v2xplatoon.fhddpg.config import CONFIG_PRESETS
 __all__ = [
     "PRESETS",
     "QUICK_DDPG",
-    "BATCH_128",
-    "BEFORE_PAIRED",
-    "BEFORE_PREPASS",
     "preset",
     "without_unset",
 ]
@@ -163,29 +160,6 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "paper": {"spec": {"seeds": SEEDS, "fhddpg": {}}},
     },
 }
-
-
-BEFORE_PAIRED: dict[str, Any] = {"paired_actions": None}
-"""The override that gives the platoon ``quick`` learner its minibatches as they were before
-``paired_actions``: unpaired (the default, unnamed as the specs of the runs measured then
-recorded it)."""
-
-BEFORE_PREPASS: dict[str, Any] = {"rollout_prepass": None, **BEFORE_PAIRED}
-"""The override that gives the platoon ``quick`` learner its roll-outs before pass 1 as they
-were before ``rollout_prepass = "uniform"`` (``u = 0``, the default, unnamed as the specs of
-the runs measured then recorded it), and unpaired minibatches, as then
-(:data:`BEFORE_PAIRED`)."""
-
-BATCH_128: dict[str, Any] = {
-    "batch_size": None,
-    "rollout_pass_episodes": None,
-    **BEFORE_PREPASS,
-}
-"""Overrides that give the platoon ``quick`` learner its settings before batches of 64 with
-``E = 400`` in pass 2: batches of 128 and pass 2 as pass 1, the defaults, which ``None``
-leaves unnamed as the specs of the runs measured then recorded them (the ablation rows of
-that time keep them, so their run folders still resume); the pre-pass at ``u = 0``, as
-then (:data:`BEFORE_PREPASS`)."""
 
 
 def preset(scenario: str, name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:

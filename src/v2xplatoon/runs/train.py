@@ -20,10 +20,13 @@ restart.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from v2xplatoon.io import read_json
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import RunFolder, member_name
 from v2xplatoon.runs.spec import SPEC_VERSION, TrainSpec, load_policies, read_spec, spec_record
@@ -31,6 +34,9 @@ from v2xplatoon.sim.evaluation import evaluate_task
 
 __all__ = [
     "train_run",
+    "run_identity",
+    "config_hash",
+    "CONFIG_HASH_KEY",
     "evaluate_run_dir",
     "train_ddpg_run",
     "train_job",
@@ -43,11 +49,26 @@ TRAIN_JOB = f"{__name__}:train_run"
 """Job function name of :func:`train_run` (for :class:`~v2xplatoon.runs.backends.Job`)."""
 DDPG_JOB = f"{__name__}:train_ddpg_run"
 """Job function name of :func:`train_ddpg_run`."""
+CONFIG_HASH_KEY = "config_hash"
+"""Checkpoint entry holding :func:`config_hash` of the run that wrote it (a string beside
+the weights; checkpoints written before it existed have none)."""
 
 
 def train_job(name: str, spec: TrainSpec, out_dir: str | Path) -> Job:
-    """The backend job that trains ``spec`` into ``out_dir``."""
-    return Job(name, TRAIN_JOB, spec.to_dict(), str(out_dir))
+    """The backend job that trains ``spec`` into ``out_dir``.
+
+    A folder that finished a job whose spec resolves to ``spec``'s settings
+    (:func:`run_identity`) keeps its recorded spec, so the job's key (its hash) still
+    matches the folder's ``job.json``, however literally either spec was written.
+    """
+    data = spec.to_dict()
+    try:
+        recorded = read_json(RunFolder(out_dir).job_marker).get("spec")
+        if run_identity(TrainSpec.from_dict(recorded)) == run_identity(spec):
+            data = recorded
+    except (OSError, ValueError, TypeError, AttributeError):
+        pass  # no finished job there (or not one of ours): the spec as written
+    return Job(name, TRAIN_JOB, data, str(out_dir))
 
 
 def ddpg_job(name: str, spec: TrainSpec, ddpg: Mapping[str, Any], out_dir: str | Path) -> Job:
@@ -55,19 +76,63 @@ def ddpg_job(name: str, spec: TrainSpec, ddpg: Mapping[str, Any], out_dir: str |
     return Job(name, DDPG_JOB, {"train": spec.to_dict(), "ddpg": dict(ddpg)}, str(out_dir))
 
 
+def run_identity(spec: TrainSpec) -> dict[str, Any]:
+    """What a run folder's results depend on, every setting resolved (a JSON-able dict).
+
+    The spec's fields with ``fhddpg``, ``params`` and ``channel`` replaced by the
+    FHDDPGConfig, PlatoonParams and ChannelConfig they resolve to, and ``vehicle`` by the
+    controlled follower: a field set explicitly to its default equals it unset, so two
+    specs that train alike have one identity, however literally they were written.
+    """
+    identity = spec.to_dict()
+    identity["vehicle"] = spec.controlled
+    identity["fhddpg"] = spec.fhddpg_config().to_dict()
+    identity["params"] = spec.platoon_params().to_dict()
+    channel = spec.channel_config()
+    identity["channel"] = None if channel is None else channel.to_dict()
+    return identity
+
+
+def config_hash(spec: TrainSpec) -> str:
+    """A short content hash of :func:`run_identity` (stored in every checkpoint)."""
+    blob = json.dumps(run_identity(spec), sort_keys=True).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _differences(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """The keys (``fhddpg.batch_size`` for nested ones) whose values differ."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            out += _differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}")
+    return out
+
+
+def _recorded_identity(record: Mapping[str, Any]) -> dict[str, Any] | None:
+    """:func:`run_identity` of a ``config.json`` record's spec under this code, or ``None``
+    when the record is of another version or its spec no longer parses. A record written
+    before a field existed resolves to that field's default, which is how it trained."""
+    if record.get("version") != SPEC_VERSION or not isinstance(record.get("spec"), Mapping):
+        return None
+    try:
+        return run_identity(TrainSpec.from_dict(record["spec"]))
+    except (ValueError, TypeError):
+        return None
+
+
 def _check_or_write_config(folder: RunFolder, spec: TrainSpec) -> None:
-    record = spec_record(spec)
+    """Write ``config.json``, or check that the folder's run resolves to ``spec``'s settings
+    (:func:`run_identity`); the record of an earlier matching run is kept as it is."""
     if not folder.config.exists():
-        folder.write_config(record)
+        folder.write_config(spec_record(spec))
         return
-    old = folder.read_config()
-    if old.get("spec") != record["spec"] or old.get("version") != SPEC_VERSION:
-        old_spec = old.get("spec", {})
-        diff = sorted(
-            k
-            for k in set(old_spec) | set(record["spec"])
-            if old_spec.get(k) != record["spec"].get(k)
-        )
+    record = folder.read_config()
+    old, new = _recorded_identity(record), run_identity(spec)
+    if old != new:
+        diff = ["version or spec"] if old is None else _differences(old, new)
         raise ValueError(
             f"{folder.root}: holds a run with different settings (differs in {diff}); "
             "use another --out folder or delete this one"
@@ -91,6 +156,7 @@ def train_run(
     folder = RunFolder(out_dir)
     folder.root.mkdir(parents=True, exist_ok=True)
     _check_or_write_config(folder, spec)
+    digest = config_hash(spec)
     _set_threads(spec)
     members = spec.members
     tasks = [spec.task(s, seed) for s, seed in members]
@@ -98,10 +164,10 @@ def train_run(
         [(t, seed) for t, (_, seed) in zip(tasks, members, strict=True)], spec.fhddpg_config()
     )
     two_pass = trainer.passes == 2
-    _load_checkpoints(trainer, folder, second_pass=False)
+    _load_checkpoints(trainer, folder, digest, second_pass=False)
     if two_pass and not trainer.pending_steps:
         trainer.begin_second_pass()
-        _load_checkpoints(trainer, folder, second_pass=True)
+        _load_checkpoints(trainer, folder, digest, second_pass=True)
     metrics = [m for m in folder.read_metrics() if _kept(m, trainer)]
     total = trainer.steps_total
     conv_rows: list[dict[str, Any]] = []
@@ -126,7 +192,8 @@ def train_run(
         for k in trainer.pending_steps:
             hook = convergence_hook if k == 0 and last_pass else None
             step = trainer.train_step(k, eval_hook=hook)
-            folder.save_checkpoint(k, trainer.get_step_state(k), trainer.second_pass)
+            state = {**trainer.get_step_state(k), CONFIG_HASH_KEY: digest}
+            folder.save_checkpoint(k, state, trainer.second_pass)
             for row in step.rows():
                 i = int(row["member"])
                 extra = {"pass": 2 if trainer.second_pass else 1} if two_pass else {}
@@ -154,12 +221,24 @@ def _set_threads(spec: TrainSpec) -> None:
         torch.set_num_threads(spec.threads)
 
 
-def _load_checkpoints(trainer: Any, folder: RunFolder, second_pass: bool) -> None:
-    """Install the consecutive checkpoints of one pass from ``K-2`` down."""
+def _load_checkpoints(trainer: Any, folder: RunFolder, digest: str, second_pass: bool) -> None:
+    """Install the consecutive checkpoints of one pass from ``K-2`` down.
+
+    A checkpoint that records another :func:`config_hash` than ``digest`` is refused; one
+    without (written before the hash existed) is trusted to ``config.json``'s check.
+    """
     for k in range(trainer.horizon - 2, -1, -1):
-        if not folder.checkpoint(k, second_pass).exists():
+        path = folder.checkpoint(k, second_pass)
+        if not path.exists():
             break  # backward induction: later checkpoints are useless without this one
-        trainer.set_step_state(k, folder.load_checkpoint(k, second_pass))
+        state = folder.load_checkpoint(k, second_pass)
+        written = state.pop(CONFIG_HASH_KEY, None)
+        if written is not None and written != digest:
+            raise ValueError(
+                f"checkpoint {path}: written by a run with other settings (config hash "
+                f"{written}, this run's {digest}); delete it to retrain that step"
+            )
+        trainer.set_step_state(k, state)
 
 
 def _kept(row: Mapping[str, Any], trainer: Any) -> bool:
