@@ -263,7 +263,21 @@ def _add_train(sub: Any) -> None:
     _add_backend_args(p)
 
 
+def _recorded(handler: Handler) -> Handler:
+    """``handler`` with its session recorded in ``--out``'s provenance.json."""
+
+    def run(args: argparse.Namespace) -> int:
+        from v2xplatoon.provenance import recording
+
+        with recording(args.out, args.backend, args.workers):
+            return handler(args)
+
+    run.__doc__ = handler.__doc__
+    return run
+
+
 @command("train")
+@_recorded
 def _train(args: argparse.Namespace) -> int:
     from v2xplatoon.experiments.common import run_all
     from v2xplatoon.runs.spec import load_spec
@@ -343,6 +357,7 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 
 @command("reproduce")
+@_recorded
 def _reproduce(args: argparse.Namespace) -> int:
     if args.experiment == "drive-cycles":
         return _reproduce_drive_cycles(args)

@@ -12,13 +12,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from v2xplatoon.io import atomic_write_bytes
+from v2xplatoon.provenance import PROVENANCE
 
-__all__ = ["publish", "Published", "SHAREABLE", "MAX_BYTES"]
+__all__ = ["publish", "Published", "SHAREABLE", "MAX_BYTES", "UNPUBLISHED"]
 
 SHAREABLE = (".md", ".csv", ".png", ".json")
 """Suffixes of the files that are copied."""
 MAX_BYTES = 1_000_000
 """Files larger than this are skipped (and reported)."""
+UNPUBLISHED = (PROVENANCE,)
+"""Files never copied: ``provenance.json`` holds this session's timings, commit and
+machine, which differ between reruns, so published folders stay byte-identical."""
 
 
 @dataclass(frozen=True)
@@ -32,7 +36,8 @@ class Published:
 
 
 def publish(results: str | Path, dest: str | Path, max_bytes: int = MAX_BYTES) -> Published:
-    """Copy the top-level shareable files of ``results`` (not sub-folders) into ``dest``.
+    """Copy the top-level shareable files of ``results`` (not sub-folders, not
+    :data:`UNPUBLISHED`) into ``dest``.
 
     Raises ``ValueError`` when ``results`` is not a folder, holds no such file, or
     is ``dest`` itself. Files already in ``dest`` are overwritten, others kept.
@@ -45,7 +50,10 @@ def publish(results: str | Path, dest: str | Path, max_bytes: int = MAX_BYTES) -
     files = sorted(
         p
         for p in src.iterdir()
-        if p.is_file() and p.suffix in SHAREABLE and not p.name.startswith(".")
+        if p.is_file()
+        and p.suffix in SHAREABLE
+        and not p.name.startswith(".")
+        and p.name not in UNPUBLISHED
     )
     if not files:
         kinds = ", ".join(f"*{s}" for s in SHAREABLE)

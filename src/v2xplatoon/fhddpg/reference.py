@@ -92,8 +92,9 @@ def init_table2(net: Actor | Critic, generator: torch.Generator) -> None:
     """Table 2's initialisation (from DDPG): hidden layers ``U(-1/sqrt(fan_in), +)``, the
     output layer ``U(-3e-3, 3e-3)``, weights and biases. Drawn layer by layer, the weight
     as ``(fan_in, fan_out)`` then the bias: the engine's order, so a seed gives its weights."""
-    for i, layer in enumerate(net.layers):
-        bound = 3e-3 if i == len(net.layers) - 1 else 1.0 / math.sqrt(layer.in_features)
+    layers = [layer for layer in net.layers if isinstance(layer, nn.Linear)]
+    for i, layer in enumerate(layers):
+        bound = 3e-3 if i == len(layers) - 1 else 1.0 / math.sqrt(layer.in_features)
         shape = (layer.in_features, layer.out_features)
         layer.weight.copy_(((torch.rand(shape, generator=generator) * 2 - 1) * bound).T)
         layer.bias.copy_((torch.rand(1, shape[1], generator=generator)[0] * 2 - 1) * bound)
