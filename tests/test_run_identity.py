@@ -8,6 +8,7 @@ import json
 import pytest
 import torch
 
+from test_experiments import _Stop, _stop_after
 from v2xplatoon.experiments.ablation import ABLATION_ROWS, _spec
 from v2xplatoon.experiments.presets import PRESETS, preset, without_unset
 from v2xplatoon.fhddpg.config import FHDDPGConfig
@@ -38,18 +39,6 @@ EXPLICIT = {  # the same run, some defaults named: another literal spec, the sam
     "fhddpg": {**TINY["fhddpg"], "paired_actions": False, "rollout_prepass": "zero"},
 }
 RESULTS = ("eval_returns.csv", "eval.json", "convergence.csv")
-
-
-class _Stop(Exception):
-    pass
-
-
-def _stop_after(n):
-    def progress(done, total):
-        if done >= n:
-            raise _Stop
-
-    return progress
 
 
 def _strip_hashes(folder):
@@ -169,3 +158,16 @@ def test_a_finished_job_is_found_under_a_spec_written_differently(tmp_path):
     assert train_job("t", other, out).spec == other.to_dict()
     with pytest.raises(ValueError, match="different settings"):
         run_jobs([train_job("t", other, out)], backend="serial")
+
+
+def test_config_hash_sees_settings_not_how_they_are_written(monkeypatch):
+    from v2xplatoon.runs.train import config_hash
+
+    tiny, explicit = TrainSpec.from_dict(TINY), TrainSpec.from_dict(EXPLICIT)
+    assert config_hash(tiny) == config_hash(explicit)
+    other = TrainSpec.from_dict({**TINY, "fhddpg": {**TINY["fhddpg"], "batch_size": 4}})
+    assert config_hash(other) != config_hash(tiny)
+    before = config_hash(tiny)
+    to_dict = FHDDPGConfig.to_dict  # a field added later, at the default runs trained with
+    monkeypatch.setattr(FHDDPGConfig, "to_dict", lambda self: {**to_dict(self), "new": 1})
+    assert config_hash(tiny) == before

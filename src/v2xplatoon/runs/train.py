@@ -94,9 +94,47 @@ def run_identity(spec: TrainSpec) -> dict[str, Any]:
 
 
 def config_hash(spec: TrainSpec) -> str:
-    """A short content hash of :func:`run_identity` (stored in every checkpoint)."""
-    blob = json.dumps(run_identity(spec), sort_keys=True).encode()
+    """A short content hash of :func:`run_identity` (stored in every checkpoint).
+
+    Only the settings that differ from their defaults enter it (the spec's fields from
+    ``TrainSpec()``'s, the FHDDPGConfig's from ``FHDDPGConfig()``'s, the PlatoonParams'
+    from the scenario's, the channel's from the perfect channel's): a field added later,
+    whose default is how runs trained before, leaves the hash of earlier runs as it was.
+    """
+    from v2xplatoon.fhddpg.config import FHDDPGConfig
+    from v2xplatoon.scenarios import scenario_params
+    from v2xplatoon.sim.channel import ChannelConfig
+
+    identity = run_identity(spec)
+    channel = identity.pop("channel")
+    defaults = {
+        **run_identity(TrainSpec()),
+        "fhddpg": FHDDPGConfig().to_dict(),
+        "params": scenario_params(spec.scenario).to_dict(),
+    }
+    changed = _changed(identity, defaults)
+    if channel is not None:  # {}: a perfect channel, still a channel
+        changed["channel"] = _changed(channel, ChannelConfig().to_dict())
+    blob = json.dumps(changed, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _changed(values: Mapping[str, Any], defaults: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` without the entries equal to ``defaults``' (nested dicts compared entry
+    by entry; a missing default counts as changed)."""
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        default = defaults.get(key, _MISSING)
+        if isinstance(value, Mapping) and isinstance(default, Mapping):
+            value = _changed(value, default)
+            if value:
+                out[key] = value
+        elif value != default:
+            out[key] = value
+    return out
+
+
+_MISSING = object()
 
 
 def _differences(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = "") -> list[str]:
