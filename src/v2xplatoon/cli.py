@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -43,10 +44,12 @@ def _add_evaluate(sub: Any) -> None:
     p.add_argument("run_dir", nargs="?", help="a run folder written by `v2xplatoon train`")
     p.add_argument(
         "--controller",
-        default="lqr",
+        default=None,
         help="reference controller (see `v2xplatoon controllers list`); default lqr",
     )
-    p.add_argument("--scenario", default="two-vehicle", choices=["two-vehicle", "platoon"])
+    p.add_argument(
+        "--scenario", default=None, choices=["two-vehicle", "platoon"], help="default two-vehicle"
+    )
     p.add_argument("--ssdp", default=None, help="state space (default P3 two-vehicle, P4 platoon)")
     p.add_argument(
         "--vehicle",
@@ -58,8 +61,8 @@ def _add_evaluate(sub: Any) -> None:
     p.add_argument(
         "--seed",
         type=int,
-        default=0,
-        help="test-set seed: the same episodes for every controller and SSDP",
+        default=None,
+        help="test-set seed: the same episodes for every controller and SSDP; default 0",
     )
     p.add_argument(
         "--seed-run",
@@ -68,7 +71,10 @@ def _add_evaluate(sub: Any) -> None:
         help="with RUN_DIR: test-set seed (default: the run's own eval_seed)",
     )
     p.add_argument(
-        "--leader-std", type=float, default=1.0, help="std of the leader's Gaussian input [m/s^2]"
+        "--leader-std",
+        type=float,
+        default=None,
+        help="std of the leader's Gaussian input [m/s^2]; default 1.0",
     )
     p.add_argument(
         "--leader-profile",
@@ -87,30 +93,44 @@ def _add_evaluate(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+RUN_DIR_FIXED = {
+    "controller": "--controller: not with RUN_DIR; the run's FH-DDPG members are evaluated",
+    "scenario": "--scenario: not with RUN_DIR; the run's own scenario ({scenario}) is used",
+    "vehicle": "--vehicle: not with RUN_DIR; the run trained vehicle {vehicle}",
+    "ssdp": "--ssdp: not with RUN_DIR; every member is evaluated (SSDPs {ssdps})",
+    "leader_std": "--leader-std: not with RUN_DIR; the run's own leader model "
+    "(leader_std {leader_std}) is used",
+    "seed": "--seed: not with RUN_DIR; its test-set seed is --seed-run "
+    "(default: the run's eval_seed {eval_seed})",
+    "leader_profile": "--leader-profile: not with RUN_DIR; trained policies drive profiles in "
+    "`v2xplatoon reproduce drive-cycles --platoon-dir DIR` (docs/driving.md)",
+}
+"""``evaluate RUN_DIR``: the flags it refuses, because the run fixes what they set. It
+applies ``--episodes``, ``--seed-run``, ``--channel`` (with the run's age setting) and
+``--json``."""
+
+
+def _check_seed(flag: str, seed: int | None) -> None:
+    if seed is not None and seed < 0:
+        raise ValueError(f"{flag}: must be an integer >= 0, got {seed}")
+
+
 @command("evaluate")
 def _evaluate(args: argparse.Namespace) -> int:
     from v2xplatoon.control.registry import make_task_controller
     from v2xplatoon.scenarios import make_task
     from v2xplatoon.sim.evaluation import evaluate_task
 
+    _check_seed("--seed", args.seed)
+    _check_seed("--seed-run", args.seed_run)
     if args.run_dir is not None:
-        from v2xplatoon.runs.train import evaluate_run_dir
-
-        if args.leader_profile is not None:
-            raise ValueError(
-                "--leader-profile: not with RUN_DIR; trained policies drive profiles in "
-                "`v2xplatoon reproduce drive-cycles --platoon-dir DIR` (docs/driving.md)"
-            )
-
-        result = evaluate_run_dir(
-            args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=args.channel
-        )
-        if args.json:
-            print(json.dumps(result))
-        else:
-            for name, s in result["members"].items():
-                _emit({**s, "controller": "FH-DDPG", "ssdp": name}, False)
-        return 0
+        return _evaluate_run_dir(args)
+    if args.seed_run is not None:
+        raise ValueError("--seed-run: only with RUN_DIR; the test-set seed here is --seed")
+    args.controller = args.controller or "lqr"
+    args.scenario = args.scenario or "two-vehicle"
+    args.seed = 0 if args.seed is None else args.seed
+    args.leader_std = 1.0 if args.leader_std is None else args.leader_std
     if args.leader_profile is not None:
         if args.channel is not None:
             raise ValueError("--channel: not available with --leader-profile (drive cycles)")
@@ -139,6 +159,42 @@ def _evaluate(args: argparse.Namespace) -> int:
     if task.channel is not None:
         out["channel"] = task.channel.spec()
     _emit(out, args.json)
+    return 0
+
+
+def _evaluate_run_dir(args: argparse.Namespace) -> int:
+    """``evaluate RUN_DIR``: every member of a trained run on its test set (or
+    ``--seed-run``'s), under its own channel or ``--channel``; flags the run fixes are
+    refused (:data:`RUN_DIR_FIXED`)."""
+    from v2xplatoon.runs.spec import read_spec
+    from v2xplatoon.runs.train import evaluate_run_dir
+    from v2xplatoon.sim.channel import parse_channel
+
+    spec = read_spec(args.run_dir)
+    given = [name for name in RUN_DIR_FIXED if getattr(args, name) is not None]
+    if given:
+        raise ValueError(
+            RUN_DIR_FIXED[given[0]].format(
+                scenario=spec.scenario,
+                vehicle=spec.controlled,
+                ssdps=",".join(spec.ssdps),
+                leader_std=spec.leader_std,
+                eval_seed=spec.eval_seed,
+            )
+        )
+    result = evaluate_run_dir(
+        args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=args.channel
+    )
+    channel = parse_channel(args.channel) or spec.channel_config()
+    result["scenario"] = spec.scenario
+    if channel is not None:
+        result["channel"] = channel.spec()
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    for name, s in result["members"].items():
+        row = {**s, "controller": "FH-DDPG", "ssdp": name, "scenario": spec.scenario}
+        _emit({**row, "channel": result.get("channel")}, False)
     return 0
 
 
@@ -266,12 +322,17 @@ def _add_train(sub: Any) -> None:
 @command("train")
 def _train(args: argparse.Namespace) -> int:
     from v2xplatoon.experiments.common import run_all
+    from v2xplatoon.memory import check_training_memory
+    from v2xplatoon.runs.folder import claim_folder
     from v2xplatoon.runs.spec import load_spec
     from v2xplatoon.runs.train import train_job
 
     spec = load_spec(args.config)
-    job = train_job("train", spec, args.out)
-    (outcome,) = run_all([job], "FH-DDPG", args.backend, args.workers, args.quiet)
+    check_training_memory(spec)
+    # the settings are checked against config.json by the run itself: compare the command only
+    with claim_folder(args.out, "train", {"config": spec.to_dict()}, compare=False):
+        job = train_job("train", spec, args.out)
+        (outcome,) = run_all([job], "FH-DDPG", args.backend, args.workers, args.quiet)
     for name, s in outcome.summary.items():
         print(f"{name}: performance {s['mean']:.4f} (std {s['std']:.4f})")
     print(f"results in {args.out}")
@@ -344,6 +405,18 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 @command("reproduce")
 def _reproduce(args: argparse.Namespace) -> int:
+    from v2xplatoon.runs.folder import claim_folder
+
+    settings: dict[str, Any] = {"preset": args.preset, "set": parse_overrides(args.set)}
+    if args.experiment == "drive-cycles" and args.platoon_dir is not None:
+        from pathlib import Path
+
+        settings["platoon_dir"] = str(Path(args.platoon_dir).resolve())
+    with claim_folder(args.out, f"reproduce {args.experiment}", settings):
+        return _reproduce_in(args)
+
+
+def _reproduce_in(args: argparse.Namespace) -> int:
     if args.experiment == "drive-cycles":
         return _reproduce_drive_cycles(args)
     overrides = parse_overrides(args.set)
@@ -542,6 +615,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _user_error(exc: JobsFailed) -> str | None:
+    """One line for jobs that failed on bad input or a resource fault (a ``ValueError`` such
+    as a full disk or a corrupt checkpoint; the rest not run because of them), else ``None``:
+    a crash keeps the full per-job listing."""
+    failed = [o for o in exc.outcomes if o.status == "failed"]
+    causes = [o for o in failed if not o.error.startswith("not run:")]
+    lines = [o.error.strip().splitlines()[-1] if o.error.strip() else "" for o in causes]
+    pattern = re.compile(r"^(?:ValueError|v2xplatoon(?:\.\w+)+Error): (.*)$")
+    found = [pattern.match(line) for line in lines]
+    if not causes or not all(found):
+        return None
+    first = f"{causes[0].job.name}: {found[0].group(1)}"  # type: ignore[union-attr]
+    more = len(failed) - 1
+    return first + (f" (and {more} more job(s) failed; rerun to retry them)" if more else "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``v2xplatoon`` console script."""
     args = build_parser().parse_args(argv)
@@ -551,6 +640,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"v2xplatoon {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except JobsFailed as exc:
+        user = _user_error(exc)
+        if user is not None:
+            print(f"v2xplatoon {args.command}: error: {user}", file=sys.stderr)
+            return 2
         print(f"v2xplatoon {args.command}: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

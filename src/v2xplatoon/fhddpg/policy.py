@@ -28,7 +28,7 @@ from v2xplatoon.fhddpg.networks import (
     check_activation,
     critic_forward,
 )
-from v2xplatoon.io import atomic_write
+from v2xplatoon.io import atomic_write, load_torch
 from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
@@ -226,12 +226,7 @@ class FHDDPGPolicy:
         its tensors disagree with its header, or it does not match the expected
         ``ssdp`` name, ``horizon`` or training ``config`` (when given).
         """
-        try:
-            blob = torch.load(path, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise
-        except Exception as exc:  # torch raises many types on truncated/garbled files
-            raise ValueError(f"policy file {path}: unreadable or corrupt ({exc})") from None
+        blob = load_torch(path, "policy file", "delete it and rerun the command that wrote it")
         if not isinstance(blob, dict) or blob.get("format") != POLICY_FORMAT[0]:
             raise ValueError(f"policy file {path}: not an FH-DDPG policy file")
         if blob.get("version") != POLICY_FORMAT[1]:

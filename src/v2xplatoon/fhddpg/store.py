@@ -174,8 +174,10 @@ class StepStore:
         """
         self.check_step(k)
         if set(state) != set(self._weights):
+            missing, extra = sorted(set(self._weights) - set(state)), sorted(set(state) - set(self._weights))
             raise ValueError(
-                f"step state: keys {sorted(state)} differ from the expected {sorted(self._weights)}"
+                f"step state: missing {missing}, unexpected {extra} (a checkpoint of another "
+                "run or configuration; delete it to retrain that step)"
             )
         if member is not None:
             self._check_member(member)
@@ -189,8 +191,9 @@ class StepStore:
             if not isinstance(got, Tensor) or tuple(got.shape) != tuple(dest.shape):
                 shape = tuple(got.shape) if isinstance(got, Tensor) else type(got).__name__
                 raise ValueError(
-                    f"step state: {name} has shape {shape}, expected "
-                    f"{tuple(dest.shape)} (members and config must match)"
+                    f"step state: {name} has shape {shape}, expected {tuple(dest.shape)} (a "
+                    "checkpoint of other members or another configuration; delete it to "
+                    "retrain that step)"
                 )
             targets[name] = dest
         for name, dest in targets.items():

@@ -15,6 +15,7 @@ The file names are those of :mod:`v2xplatoon.runs.folder`.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import json
@@ -113,9 +114,9 @@ def execute(job: Job) -> dict[str, Any]:
     Path(job.out_dir).mkdir(parents=True, exist_ok=True)
     summary = fn(job.spec, job.out_dir)
     record = {"name": job.name, "fn": job.fn, "key": job.key, "spec": job.spec, "summary": summary}
-    atomic_write_text(
-        RunFolder(job.out_dir).job_marker, json.dumps(record, indent=2, sort_keys=True)
-    )
+    folder = RunFolder(job.out_dir)
+    atomic_write_text(folder.job_marker, json.dumps(record, indent=2, sort_keys=True))
+    folder.job_error.unlink(missing_ok=True)  # an earlier attempt's error is stale now
     return summary
 
 
@@ -124,7 +125,8 @@ def _safe_execute(job: Job) -> tuple[str, dict[str, Any], str]:
         return "done", execute(job), ""
     except Exception:  # noqa: BLE001 - reported per job, never lost
         err = traceback.format_exc()
-        atomic_write_text(RunFolder(job.out_dir).job_error, err)
+        with contextlib.suppress(ValueError):  # e.g. the disk is full: the error is reported
+            atomic_write_text(RunFolder(job.out_dir).job_error, err)
         return "failed", {}, err
 
 

@@ -25,23 +25,44 @@ the run folders under ``runs/``::
     runs/vehicle4_linear           platoon: vehicle 4 under every SSDP, linear platoon
     runs/ablation-{row}            one row of the platoon ablation
 
+Every folder a command writes (``train --out``, ``reproduce ... --out``) also holds,
+managed by :func:`claim_folder`::
+
+    .folder.json              the command and settings that made the folder
+    .lock                     locked (``flock``) by the command writing it; holds its pid
+
 Nothing here knows what a spec means; :mod:`v2xplatoon.runs.spec` reads
 ``config.json`` into a :class:`~v2xplatoon.runs.spec.TrainSpec`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+import contextlib
+import errno
+import os
+import re
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.io import atomic_write, atomic_write_json, read_json, read_rows, write_csv
+from v2xplatoon.io import (
+    atomic_write,
+    atomic_write_json,
+    load_torch,
+    output_error,
+    read_json,
+    read_rows,
+    write_csv,
+)
 
 __all__ = [
     "RunFolder",
+    "claim_folder",
+    "FOLDER_MARKER",
+    "LOCK",
     "member_name",
     "ensemble_run_name",
     "vehicle_run_name",
@@ -71,6 +92,10 @@ REFERENCE_RETURNS = "returns.csv"
 
 RUNS = "runs"
 """Sub-folder of a results folder holding its run folders."""
+FOLDER_MARKER = ".folder.json"
+"""The command and settings that made a results or run folder (:func:`claim_folder`)."""
+LOCK = ".lock"
+"""Locked by the command writing the folder (:func:`claim_folder`)."""
 DDPG_RUN = "ddpg"
 
 METRIC_COLUMNS = (
@@ -172,17 +197,12 @@ class RunFolder:
 
     def load_checkpoint(self, k: int, second_pass: bool = False) -> dict[str, Any]:
         """Step ``k``'s weights; ``ValueError`` naming the file when it is corrupt."""
-        import torch
-
         path = self.checkpoint(k, second_pass)
-        try:
-            data = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001 - torch raises many types on corrupt files
-            raise ValueError(
-                f"checkpoint {path}: unreadable or corrupt ({exc}); delete it to retrain that step"
-            ) from None
+        data = load_torch(path, "checkpoint", "delete it to retrain that step")
         if not isinstance(data, dict):
-            raise ValueError(f"checkpoint {path}: not a step checkpoint")
+            raise ValueError(
+                f"checkpoint {path}: not a step checkpoint; delete it to retrain that step"
+            )
         return data
 
     # --- metrics, progress, convergence -------------------------------------------------
@@ -244,3 +264,131 @@ class RunFolder:
 
     def write_eval_summary(self, summary: Mapping[str, Any]) -> None:
         atomic_write_json(self.eval_summary, dict(summary))
+
+
+# --- which command owns a folder ------------------------------------------------------------
+_TABLES = {
+    "table3.md": "reproduce two-vehicle",
+    "table6.md": "reproduce platoon",
+    "table.md": "reproduce paper-learner",
+    "channel.md": "reproduce channel",
+    "ablation.md": "reproduce platoon-ablation",
+    "drive_cycles.md": "reproduce drive-cycles",
+}
+"""The top-level table of each reproduction (evidence of who wrote an unmarked folder)."""
+_RUN_NAMES = (
+    (re.compile(r"^ddpg$|_seeds\d"), "reproduce two-vehicle"),
+    (re.compile(r"^ablation-"), "reproduce platoon-ablation"),
+    (re.compile(r"^vehicle\d+_.*_s\d+(-\d+)?$"), "reproduce paper-learner"),
+    (re.compile(r"^vehicle\d+_"), "reproduce platoon"),
+    (re.compile(r"^q[\d.]+_d\d+_b[\d.]+$"), "reproduce channel"),
+)
+"""Run-folder names under ``runs/`` of each reproduction, most specific first."""
+
+
+def _made_by(root: Path) -> set[str]:
+    """Commands whose files an unmarked folder holds: ``train`` for a top-level
+    ``config.json``, a reproduction for its table or its run-folder names under ``runs/``."""
+    found = {cmd for name, cmd in _TABLES.items() if (root / name).exists()}
+    if (root / CONFIG).exists():
+        found.add("train")
+    if (root / RUNS).is_dir():
+        for run in (root / RUNS).iterdir():
+            found.update(next(([c] for rx, c in _RUN_NAMES if rx.search(run.name)), []))
+    if (root / "platoon" / RUNS).is_dir():  # drive-cycles trains its platoon in OUT/platoon
+        found.add("reproduce drive-cycles")
+    return found
+
+
+def _check_marker(root: Path, command: str, settings: Mapping[str, Any], compare: bool) -> None:
+    """Refuse a folder made by another command (or, with ``compare``, other settings); write
+    the marker into a new folder, or into an unmarked one whose files ``command`` writes."""
+    marker = root / FOLDER_MARKER
+    record = {"command": command, "settings": dict(settings)}
+    if marker.exists():
+        old = read_json(marker)
+        if not isinstance(old, dict) or "command" not in old:
+            raise ValueError(f"{marker}: not a folder marker; delete it to adopt the folder")
+        if old["command"] != command:
+            raise ValueError(
+                f"{root}: written by `v2xplatoon {old['command']}`, not `v2xplatoon {command}`; "
+                "use another --out folder"
+            )
+        before = old.get("settings", {})
+        diff = sorted(k for k in set(before) | set(settings) if before.get(k) != settings.get(k))
+        if compare and diff:
+            shown = ", ".join(f"{k} {before.get(k)!r} (now {settings.get(k)!r})" for k in diff)
+            raise ValueError(
+                f"{root}: written by `v2xplatoon {command}` with other settings: {shown}; "
+                "use another --out folder"
+            )
+        return
+    others = sorted(_made_by(root) - {command})
+    if others:
+        raise ValueError(
+            f"{root}: holds the files of `v2xplatoon {others[0]}`, not `v2xplatoon {command}`; "
+            "use another --out folder"
+        )
+    atomic_write_json(marker, record)
+
+
+def _lock(root: Path) -> Any:
+    """The open, exclusively locked ``LOCK`` file of ``root`` (it records our pid)."""
+    import fcntl
+
+    path = root / LOCK
+    try:
+        fh = open(path, "a+")  # noqa: SIM115 - held open for the command's lifetime
+    except OSError as exc:
+        raise output_error(path, exc) from None
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        fh.seek(0)
+        holder = fh.read().strip() or "unknown"
+        fh.close()
+        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise ValueError(
+                f"{root}: another v2xplatoon command is writing this folder (pid {holder}); "
+                "wait for it to finish or use another --out folder"
+            ) from None
+        raise output_error(path, exc) from None
+    try:
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+    except OSError as exc:
+        fh.close()
+        raise output_error(path, exc) from None
+    return fh
+
+
+@contextlib.contextmanager
+def claim_folder(
+    root: str | Path, command: str, settings: Mapping[str, Any], compare: bool = True
+) -> Iterator[Path]:
+    """Hold the output folder ``root`` of ``command`` for the ``with`` block.
+
+    Creates the folder, locks it against a second writer (``flock`` on ``.lock``: the
+    kernel releases it when this process ends, crashed or not) and checks
+    ``.folder.json``: a folder made by another command, or with ``compare`` by other
+    ``settings`` (JSON-able), is refused, so results never mix. A folder without the
+    marker (made before it existed) is adopted when its files are those ``command``
+    writes. Every refusal is a one-line ``ValueError`` naming the folder.
+    """
+    path = Path(root)
+    if not str(root).strip():
+        raise ValueError("--out: needs a folder name, got an empty string")
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"--out {path}: is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise output_error(path, exc) from None
+    fh = _lock(path)
+    try:
+        _check_marker(path, command, settings, compare)
+        yield path
+    finally:
+        fh.close()  # releases the lock

@@ -160,7 +160,7 @@ class TrainSpec:
         others: dict[int, Controller] = dict(default_controllers(p, None))
         if check_others:
             for key, folder in self.others.items():
-                others[int(key)] = policy_for_seed(folder, seed, int(key))
+                others[int(key)] = policy_for_seed(folder, seed, int(key), self)
         return make_task(
             self.scenario,
             ssdp=ssdp,
@@ -224,13 +224,32 @@ def load_policies(run_dir: str | Path) -> dict[tuple[str, int], Any]:
     return {(s, seed): folder.load_policy(s, seed, spec.member_ssdp(s)) for s, seed in spec.members}
 
 
-def policy_for_seed(run_dir: str | Path, seed: int, vehicle: int) -> Any:
+def policy_for_seed(
+    run_dir: str | Path, seed: int, vehicle: int, expect: TrainSpec | None = None
+) -> Any:
     """The policy of follower ``vehicle`` trained with ``seed`` in ``run_dir`` (its P4 member
-    if it has one, else its first SSDP's)."""
+    if it has one, else its first SSDP's).
+
+    With ``expect`` (the spec whose ``[others]`` names ``run_dir``) the run must also have
+    been trained in the same scenario and with the same horizon: a time-indexed policy of
+    another horizon or platoon would act on the wrong steps or vehicles.
+    """
     root = Path(run_dir)
     spec = read_spec(root)
     if spec.controlled != vehicle:
         raise ValueError(f"others: {root} trained vehicle {spec.controlled}, not {vehicle}")
+    if expect is not None:
+        if spec.scenario != expect.scenario:
+            raise ValueError(
+                f"others: {root} trained vehicle {vehicle} in scenario {spec.scenario!r}, "
+                f"this run is {expect.scenario!r}"
+            )
+        theirs, ours = spec.platoon_params().horizon, expect.platoon_params().horizon
+        if theirs != ours:
+            raise ValueError(
+                f"others: {root} trained vehicle {vehicle} with horizon {theirs}, "
+                f"this run has horizon {ours}"
+            )
     if seed not in spec.seeds:
         raise ValueError(f"others: {root} has no run with seed {seed} (seeds {list(spec.seeds)})")
     ssdp = "P4" if "P4" in spec.ssdps else spec.ssdps[0]

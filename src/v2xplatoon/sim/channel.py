@@ -32,6 +32,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from v2xplatoon.memory import channel_bytes, check_memory
 from v2xplatoon.sim.dynamics import PlatoonState
 
 __all__ = [
@@ -59,6 +60,8 @@ MESSAGE_FIELDS = ("e_p", "e_v", "acc", "u")
 NEVER = -(10**9)
 """Stamp of a held message before the first one arrived (its age is ``age_max``)."""
 _U = 3  # index of u in a message
+MAX_DELAY = int(np.iinfo(np.int8).max)
+"""Largest delay [steps]: :attr:`ChannelState.delays` stores delays as int8 (``-1``: lost)."""
 
 
 @dataclass(frozen=True)
@@ -118,6 +121,12 @@ class ChannelConfig:
             )
         if not isinstance(self.age_max, int) or self.age_max < 1:
             raise ValueError(f"channel.age_max: must be an integer >= 1, got {self.age_max!r}")
+        if self.max_delay > MAX_DELAY:
+            key = "delay_pmf" if self.delay_pmf is not None else "delay"
+            raise ValueError(
+                f"channel.{key}: the largest delay must be <= {MAX_DELAY} [steps] (delays are "
+                f"stored as int8), got {self.max_delay}"
+            )
 
     @property
     def max_delay(self) -> int:
@@ -510,6 +519,10 @@ def init_channel(
     lags = max(cfg.max_delay, 1)
     link = _link_array(links, n, batch)
     m = link.shape[1]
+    check_memory(  # before the (B, L, ...) arrays below
+        f"channel of {batch} episodes with delay {cfg.max_delay}",
+        channel_bytes(batch, n, m, cfg.max_delay),
+    )
     trans, cdf = _per_episode(cfg, batch, rng)
     key = np.asarray(key, dtype=np.uint64).reshape(batch)
     clk = np.full(batch, clock, dtype=np.int64)

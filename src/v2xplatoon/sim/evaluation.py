@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from v2xplatoon.memory import check_memory, evaluation_bytes
 from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.channel import ChannelConfig, channel_links, init_channel, test_keys
 from v2xplatoon.sim.leader import LeaderModel
@@ -63,6 +64,11 @@ def evaluate(
     Under a ``channel`` its draws come from the test seed's own child seed
     (:func:`~.channel.test_keys`): every controller sees the same losses and delays.
     """
+    if episodes >= 1:  # before allocating (test_leader_inputs rejects episodes < 1)
+        check_memory(
+            f"episodes = {episodes} (x {params.horizon} steps, {params.n_vehicles} vehicles)",
+            evaluation_bytes(episodes, params.horizon, params.n_vehicles),
+        )
     inputs = test_leader_inputs(leader, episodes, params.horizon, seed)
     initial = None
     if channel is not None:

@@ -50,7 +50,8 @@ class PlatoonParams:
     length: tuple[float, ...] = (4.0, 4.0)
     """Vehicle length L_i [m] (eq5); only used for absolute positions."""
     dt: float = 0.1
-    """Time step T [s] of the forward-Euler discretisation; > 0."""
+    """Time step T [s] of the forward-Euler discretisation; > 0 and <= every
+    ``driveline_tau`` (the discretised eq4 overshoots for T > tau)."""
     horizon: int = 100
     """Decisions per episode K (k = 0..K-1); >= 1."""
     u_min: float = -2.6
@@ -93,6 +94,16 @@ class PlatoonParams:
             if not (math.isfinite(h) and h >= 0):
                 raise ValueError(f"time_gap[{i}]: must be >= 0 [s], got {h}")
         _positive("dt", self.dt)
+        for i, tau in enumerate(self.driveline_tau):
+            # forward Euler of eq4: acc_{k+1} = (1 - T/tau) acc_k + (T/tau) u_k; with T > tau
+            # the factor 1 - T/tau < 0 makes acc overshoot u and alternate in sign each step
+            # (unstable for T > 2 tau). T = tau (acc = u after one step) stays allowed: the
+            # paper's platoon has tau_4 = 0.1 s = T (Table 5).
+            if self.dt > tau:
+                raise ValueError(
+                    f"dt: must be <= every driveline_tau (the Euler step of eq4 overshoots "
+                    f"for T > tau), got dt = {self.dt} s > driveline_tau[{i}] = {tau} s"
+                )
         _positive("reward_scale", self.reward_scale)
         if not isinstance(self.horizon, int | np.integer) or self.horizon < 1:
             raise ValueError(f"horizon: must be an integer >= 1, got {self.horizon!r}")

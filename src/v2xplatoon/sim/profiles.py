@@ -28,6 +28,7 @@ initial speed from the profile.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -69,6 +70,9 @@ DRIVE_CYCLES: dict[str, str] = {
 }
 """Vendored drive cycles: name -> description (``data/cycles/<name>.csv``, 1 Hz)."""
 
+PROFILE_COLUMNS = ("time_s", "speed_mps")
+"""The header a speed-trace CSV file starts with (docs/driving.md §1)."""
+
 
 @dataclass(frozen=True)
 class SpeedProfile:
@@ -109,21 +113,33 @@ class SpeedProfile:
 
 
 def load_speed_csv(path: str | Path, name: str | None = None) -> SpeedProfile:
-    """Read a speed trace from a CSV file with a header and two columns: time [s], speed [m/s].
+    """Read a speed trace from a CSV file with the header ``time_s,speed_mps`` and those two
+    columns: time [s], speed [m/s].
 
-    Extra columns are ignored; the header names are not interpreted (the first column is
-    time, the second speed). ``ValueError`` names the file and the offending line.
+    Extra columns after the two are ignored. ``ValueError`` names the file and the
+    offending line (a file that is not UTF-8 text, another header, a row that is not numbers).
     """
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"leader profile: {p} is not a file")
     times: list[float] = []
     speeds: list[float] = []
-    with p.open(newline="", encoding="utf-8-sig") as fh:
+    try:
+        text = p.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ValueError(
+            f"leader profile {p}: not a UTF-8 text CSV file (byte {exc.start}); needs a "
+            f"header line {','.join(PROFILE_COLUMNS)!r} and rows of numbers"
+        ) from None
+    with io.StringIO(text, newline="") as fh:
         rows = csv.reader(fh)
         header = next(rows, None)
-        if header is None or len(header) < 2:
-            raise ValueError(f"leader profile {p}: needs a header line 'time_s,speed_mps'")
+        if header is None or [c.strip() for c in header[:2]] != list(PROFILE_COLUMNS):
+            got = "nothing" if header is None else repr(",".join(header))
+            raise ValueError(
+                f"leader profile {p}: needs a header line {','.join(PROFILE_COLUMNS)!r} "
+                f"(time [s], speed [m/s]), got {got}"
+            )
         for line, row in enumerate(rows, start=2):
             if not row or all(not c.strip() for c in row):
                 continue

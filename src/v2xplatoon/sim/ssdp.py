@@ -181,7 +181,16 @@ SSDP_REGISTRY: dict[str, SSDP] = {}
 
 
 def register_ssdp(ssdp: SSDP, overwrite: bool = False) -> SSDP:
-    """Add ``ssdp`` to the registry; refuses to replace an existing name unless ``overwrite``."""
+    """Add ``ssdp`` to the registry; refuses to replace an existing name unless ``overwrite``.
+
+    Names must be Python identifiers (``PF3``, ``my_ssdp``): run folders, ``--ssdps`` lists
+    and ``+age`` variants join names with ``-``, ``,`` and ``+``.
+    """
+    if not (isinstance(ssdp.name, str) and ssdp.name.isidentifier()):
+        raise ValueError(
+            f"ssdp: a name must be an identifier (letters, digits, _; not starting with a "
+            f"digit), got {ssdp.name!r}"
+        )
     if ssdp.name in SSDP_REGISTRY and not overwrite:
         raise ValueError(f"ssdp: {ssdp.name!r} is already registered (pass overwrite=True)")
     SSDP_REGISTRY[ssdp.name] = ssdp
