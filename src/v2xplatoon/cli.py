@@ -170,8 +170,10 @@ def _evaluate_run_dir(args: argparse.Namespace) -> int:
     from v2xplatoon.runs.train import evaluate_run_dir
     from v2xplatoon.sim.channel import parse_channel
 
-    spec = read_spec(args.run_dir)
     given = [name for name in RUN_DIR_FIXED if getattr(args, name) is not None]
+    if "leader_profile" in given:  # needs nothing of the run
+        raise ValueError(RUN_DIR_FIXED["leader_profile"])
+    spec = read_spec(args.run_dir)
     if given:
         raise ValueError(
             RUN_DIR_FIXED[given[0]].format(
@@ -254,8 +256,15 @@ def _add_ssdp(sub: Any) -> None:
 
 @command("ssdp")
 def _ssdp(args: argparse.Namespace) -> int:
+    from v2xplatoon.sim.params import paper_platoon
     from v2xplatoon.sim.ssdp import SSDP_REGISTRY
 
+    followers = paper_platoon().n_vehicles - 1
+    if not 1 <= args.vehicle <= followers:
+        raise ValueError(
+            f"--vehicle: must be a follower of the paper's platoon, 1..{followers}, "
+            f"got {args.vehicle}"
+        )
     print(f"{'name':<6} {'topology':<17} {'dim 2-veh':>9} {'dim platoon':>11}  fields")
     for name, s in SSDP_REGISTRY.items():
         fields = "self[e_p,e_v,acc]" + "".join(
@@ -322,13 +331,11 @@ def _add_train(sub: Any) -> None:
 @command("train")
 def _train(args: argparse.Namespace) -> int:
     from v2xplatoon.experiments.common import run_all
-    from v2xplatoon.memory import check_training_memory
     from v2xplatoon.runs.folder import claim_folder
     from v2xplatoon.runs.spec import load_spec
     from v2xplatoon.runs.train import train_job
 
     spec = load_spec(args.config)
-    check_training_memory(spec)
     # the settings are checked against config.json by the run itself: compare the command only
     with claim_folder(args.out, "train", {"config": spec.to_dict()}, compare=False):
         job = train_job("train", spec, args.out)
@@ -646,6 +653,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         print(f"v2xplatoon {args.command}: {exc}", file=sys.stderr)
         return 1
+    except MemoryError as exc:  # sizes no estimate guards (evaluate checks its own first)
+        print(
+            f"v2xplatoon {args.command}: error: out of memory ({exc}); use fewer episodes or "
+            "a shorter horizon",
+            file=sys.stderr,
+        )
+        return 2
     except KeyboardInterrupt:
         print("interrupted; rerun the same command to resume", file=sys.stderr)
         return 130

@@ -52,9 +52,7 @@ def output_error(path: str | os.PathLike[str], exc: OSError) -> OutputError:
             f"{path}: disk full ({reason}); free some space and rerun the same command to resume"
         )
     if exc.errno in _READ_ONLY:
-        return OutputError(
-            f"{path}: cannot write there ({reason}); choose a writable --out folder"
-        )
+        return OutputError(f"{path}: cannot write there ({reason}); choose a writable --out folder")
     return OutputError(f"{path}: cannot write ({reason})")
 
 

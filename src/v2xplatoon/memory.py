@@ -99,7 +99,9 @@ def check_training_memory(spec: Any) -> None:
     from v2xplatoon.sim.ssdp import get_ssdp
 
     p, cfg = spec.platoon_params(), spec.fhddpg_config()
-    width = max(get_ssdp(spec.member_ssdp(s)).dim(spec.controlled, p.n_vehicles) for s in spec.ssdps)
+    width = max(
+        get_ssdp(spec.member_ssdp(s)).dim(spec.controlled, p.n_vehicles) for s in spec.ssdps
+    )
     hidden = (cfg.actor_hidden, cfg.critic_hidden)
     store = weights_bytes(len(spec.members), p.horizon, width, hidden)
     evaluation = evaluation_bytes(spec.eval_episodes, p.horizon, p.n_vehicles)

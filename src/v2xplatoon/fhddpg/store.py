@@ -174,7 +174,10 @@ class StepStore:
         """
         self.check_step(k)
         if set(state) != set(self._weights):
-            missing, extra = sorted(set(self._weights) - set(state)), sorted(set(state) - set(self._weights))
+            missing, extra = (
+                sorted(set(self._weights) - set(state)),
+                sorted(set(state) - set(self._weights)),
+            )
             raise ValueError(
                 f"step state: missing {missing}, unexpected {extra} (a checkpoint of another "
                 "run or configuration; delete it to retrain that step)"

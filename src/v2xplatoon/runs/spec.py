@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from v2xplatoon.control.lqr import default_controllers
+from v2xplatoon.memory import check_training_memory
 from v2xplatoon.runs.folder import RunFolder
 from v2xplatoon.scenarios import SCENARIOS, make_task, scenario_params
 from v2xplatoon.sim.params import PlatoonParams, from_dict, reject_unknown_keys
@@ -94,6 +95,7 @@ class TrainSpec:
             raise ValueError(f"threads: must be an integer >= 0, got {self.threads!r}")
         self.fhddpg_config()  # validates the table
         self.platoon_params()
+        check_training_memory(self)  # before the references below allocate (K, ...) gains
         for s in self.ssdps:  # validates vehicle and SSDPs
             self.task(s, self.seeds[0], check_others=False)
 

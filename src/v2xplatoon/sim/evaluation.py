@@ -30,6 +30,8 @@ def test_leader_inputs(
     """
     if episodes < 1:
         raise ValueError(f"episodes: must be >= 1, got {episodes}")
+    if seed < 0:
+        raise ValueError(f"seed: must be an integer >= 0, got {seed}")
     return leader.sample(np.random.default_rng(seed), episodes, horizon)
 
 
