@@ -41,7 +41,14 @@ def _add_evaluate(sub: Any) -> None:
         description="Evaluate a controller on common test episodes and print the controlled "
         "vehicle's performance (sum of the reward scaled by 5e-3, mean and std over episodes).",
     )
-    p.add_argument("run_dir", nargs="?", help="a run folder written by `v2xplatoon train`")
+    p.add_argument(
+        "run_dir",
+        nargs="?",
+        help="a run folder written by `v2xplatoon train`: every member is evaluated; "
+        "--episodes, --seed-run, --channel and --json apply, the flags the run fixes "
+        "(--controller, --scenario, --ssdp, --vehicle, --leader-std, --seed, "
+        "--leader-profile) are refused",
+    )
     p.add_argument(
         "--controller",
         default=None,
