@@ -322,7 +322,11 @@ def test_publish_copies_the_small_top_level_results(two_vehicle_smoke, tmp_path,
     assert main(["publish", str(two_vehicle_smoke), str(dest), "--max-mb", "0.14"]) == 0
     printed = capsys.readouterr().out
     kinds = ("md", "csv", "png", "json")  # report.html is not among them
-    top = {p.name: p for p in two_vehicle_smoke.iterdir() if p.name.rsplit(".", 1)[-1] in kinds}
+    top = {
+        p.name: p
+        for p in two_vehicle_smoke.iterdir()
+        if p.name.rsplit(".", 1)[-1] in kinds and not p.name.startswith(".")  # not .folder.json
+    }
     big = {n for n, p in top.items() if p.stat().st_size > 140_000}
     assert "fig5_q_scatter.csv" in big  # 3000 rows, about 150 kB
     for name in big:

@@ -1,7 +1,9 @@
 """Command-line interface: ``v2xplatoon <command> ...`` (see ``v2xplatoon --help``).
 
-Every command turns a ``ValueError`` (bad input) into a one-line message on
-stderr and exit status 2, without a traceback; jobs that failed
+Every command turns a ``ValueError`` (bad input, an output folder that cannot be
+written or is full, a corrupt file) or a ``MemoryError`` into a one-line message
+on stderr and exit status 2, without a traceback; so are jobs that failed on such
+an error. Jobs that crashed otherwise
 (:class:`~v2xplatoon.runs.backends.JobsFailed`) are listed with their errors,
 exit status 1.
 """
