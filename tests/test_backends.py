@@ -1,6 +1,7 @@
 """Backends: identical result files, failures kept apart, reruns redo only what is missing."""
 
 import importlib.util
+import os
 from pathlib import Path
 
 import pytest
@@ -137,3 +138,35 @@ def test_ray_honours_after(tmp_path):
     assert info.value.outcomes[4].error.strip() == "not run: job3 failed"
     marker = {n: (tmp_path / "ray" / n / "job.json").stat().st_mtime_ns for n in ("job0", "job2")}
     assert marker["job2"] <= marker["job0"]
+
+
+def test_workers_must_be_at_least_one(tmp_path, capsys):
+    with pytest.raises(ValueError, match="--workers: must be at least 1, got 0"):
+        run_jobs(_jobs(tmp_path), backend="process", workers=0)
+    assert not any(tmp_path.iterdir())
+    from v2xplatoon.cli import main
+
+    for command in (["train", "--config", "x.toml"], ["reproduce", "two-vehicle"]):
+        argv = [*command, "--out", str(tmp_path / "o"), "--workers", "-1"]
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err == f"v2xplatoon {command[0]}: error: --workers: must be at least 1, got -1\n"
+    assert not (tmp_path / "o").exists()
+
+
+def pid_job(spec, out_dir):
+    """A job reporting the process it ran in."""
+    return {"pid": os.getpid()}
+
+
+def test_the_rerun_of_an_interrupted_command_runs_its_last_job_on_a_worker(tmp_path):
+    """Torch's sums depend on the thread count: the job left runs as it would have."""
+    jobs = [
+        Job(f"j{i}", "test_backends:pid_job", {"i": i}, str(tmp_path / f"j{i}")) for i in (0, 1)
+    ]
+    run_jobs(jobs[:1], backend="serial")  # the command stopped after its first job
+    out = run_jobs(jobs, backend="process", workers=2)
+    assert out[0].status == "cached" and out[1].status == "done"
+    assert out[1].summary["pid"] != os.getpid()
+    (alone,) = run_jobs([Job("one", jobs[0].fn, {}, str(tmp_path / "one"))], workers=2)
+    assert alone.summary["pid"] == os.getpid()  # a command of one job: here, every thread

@@ -3,7 +3,8 @@
 Every command turns a ``ValueError`` (bad input) into a one-line message on
 stderr and exit status 2, without a traceback; jobs that failed
 (:class:`~v2xplatoon.runs.backends.JobsFailed`) are listed with their errors,
-exit status 1.
+exit status 1. SIGINT and SIGTERM end a command, and every worker it started,
+with a one-line message and exit status 130 or 143; rerunning resumes.
 """
 
 from __future__ import annotations
@@ -14,7 +15,13 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from v2xplatoon.runs.backends import JobsFailed
+from v2xplatoon.runs.backends import (
+    INTERRUPTED_MESSAGE,
+    JobsFailed,
+    check_workers,
+    exit_status,
+    interruptible,
+)
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
@@ -85,9 +92,23 @@ def _add_evaluate(sub: Any) -> None:
         "delay=2,loss=0.1,burst=3,age=on; default: none (a perfect channel gives the same numbers)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar on long roll-outs")
+
+
+def _rollout_bars(fn: Handler) -> Handler:
+    """Run ``fn`` with a bar on stderr per long roll-out (unless ``--quiet``)."""
+
+    def wrapped(args: argparse.Namespace) -> int:
+        from v2xplatoon.runs.progress import rollout_progress
+
+        with rollout_progress(f"{args.command} roll-out", args.quiet):
+            return fn(args)
+
+    return wrapped
 
 
 @command("evaluate")
+@_rollout_bars
 def _evaluate(args: argparse.Namespace) -> int:
     from v2xplatoon.control.registry import make_task_controller
     from v2xplatoon.scenarios import make_task
@@ -233,13 +254,14 @@ def _controllers(args: argparse.Namespace) -> int:
 def _add_report(sub: Any) -> None:
     p = sub.add_parser("report", help="build report.md and a self-contained report.html")
     p.add_argument("dir", help="a results folder (e.g. a reproduce --out folder)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 @command("report")
 def _report(args: argparse.Namespace) -> int:
     from v2xplatoon.experiments.report import build_report
 
-    md, page = build_report(args.dir)
+    md, page = build_report(args.dir, quiet=args.quiet)
     print(f"wrote {md} and {page}")
     return 0
 
@@ -252,7 +274,9 @@ def _add_backend_args(p: Any) -> None:
         help="where jobs run (default: a process pool, one worker per core; ray: "
         "RAY_ADDRESS or a local Ray)",
     )
-    p.add_argument("--workers", type=int, default=None, help="pool size (default: cores)")
+    p.add_argument(
+        "--workers", type=int, default=None, help="pool size, at least 1 (default: cores)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -546,16 +570,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``v2xplatoon`` console script."""
     args = build_parser().parse_args(argv)
     try:
-        return COMMANDS[args.command](args)
+        with interruptible():  # SIGTERM ends the command as Ctrl-C does
+            check_workers(getattr(args, "workers", None))
+            return COMMANDS[args.command](args)
     except ValueError as exc:
         print(f"v2xplatoon {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except JobsFailed as exc:
         print(f"v2xplatoon {args.command}: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM (Interrupted)
+        print(INTERRUPTED_MESSAGE, file=sys.stderr)
+        return exit_status(exc)
 
 
 if __name__ == "__main__":

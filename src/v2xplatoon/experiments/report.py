@@ -16,9 +16,11 @@ import re
 import sys
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 from v2xplatoon.io import atomic_write_text
 from v2xplatoon.runs.folder import CONFIG, EVAL_SUMMARY, JOB_MARKER
+from v2xplatoon.runs.progress import bar
 
 __all__ = ["build_report", "versions", "markdown_to_html"]
 
@@ -36,11 +38,10 @@ def versions() -> dict[str, str]:
     return out
 
 
-def _configs(root: Path) -> list[tuple[Path, str]]:
+def _configs(paths: list[Path], tick: Any) -> list[tuple[Path, str]]:
     found = []
-    for path in sorted(root.rglob("*.json")):
-        if path.name not in (CONFIG, JOB_MARKER):
-            continue
+    for path in paths:
+        tick()
         try:
             data = json.loads(path.read_text())
         except json.JSONDecodeError:
@@ -51,10 +52,11 @@ def _configs(root: Path) -> list[tuple[Path, str]]:
     return found
 
 
-def _safety_section(root: Path) -> list[str]:
+def _safety_section(root: Path, paths: list[Path], tick: Any) -> list[str]:
     """Minimum gap, collisions and spacing-error amplification of every evaluated member."""
     rows = []
-    for path in sorted(root.rglob(EVAL_SUMMARY)):
+    for path in paths:
+        tick()
         try:
             data = json.loads(path.read_text())
         except json.JSONDecodeError:
@@ -82,27 +84,51 @@ def _safety_section(root: Path) -> list[str]:
     ]
 
 
-def build_report(root: str | Path) -> tuple[Path, Path]:
+def build_report(root: str | Path, quiet: bool = True) -> tuple[Path, Path]:
     """Write ``report.md`` and ``report.html`` into ``root``; returns their paths.
 
-    Raises ``ValueError`` when ``root`` is not a folder or holds no results.
+    Unless ``quiet``, a bar on stderr counts the files read (tables, figures, run
+    configurations and evaluation summaries). Raises ``ValueError`` when
+    ``root`` is not a folder or holds no results.
     """
     base = Path(root)
     if not base.is_dir():
         raise ValueError(f"report: {base} is not a folder")
     tables = [p for p in sorted(base.rglob("*.md")) if p.name not in REPORT_NAMES]
     figures = sorted(base.rglob("*.png"))
-    configs = _configs(base)
     if not (tables or figures):
         raise ValueError(f"report: no tables (*.md) or figures (*.png) under {base}")
+    jsons = sorted(base.rglob("*.json"))
+    config_paths = [p for p in jsons if p.name in (CONFIG, JOB_MARKER)]
+    summaries = [p for p in jsons if p.name == EVAL_SUMMARY]
+    files = len(tables) + len(figures) + len(config_paths) + len(summaries)
+    with bar(files, f"report {base.name}", "file", quiet) as progress:
+        tick = progress.update
+        configs = _configs(config_paths, tick)
+        md, page = _build(base, tables, figures, configs, summaries, tick)
+    md_path = atomic_write_text(base / "report.md", md)
+    html_path = atomic_write_text(base / "report.html", page)
+    return md_path, html_path
+
+
+def _build(
+    base: Path,
+    tables: list[Path],
+    figures: list[Path],
+    configs: list[tuple[Path, str]],
+    summaries: list[Path],
+    tick: Any,
+) -> tuple[str, str]:
+    """The report's Markdown and HTML texts."""
     md = [f"# v2xplatoon report: {base.name}", ""]
     md += ["Tables carry the paper's figures beside ours; see each table's notes.", ""]
     for path in tables:
+        tick()
         md += [f"## {path.relative_to(base)}", "", path.read_text().strip(), ""]
     for path in figures:
         rel = path.relative_to(base)
         md += [f"## {rel}", "", f"![{path.stem}]({rel})", ""]
-    md += _safety_section(base)
+    md += _safety_section(base, summaries, tick)
     md += ["## Versions", "", "| package | version |", "|---|---|"]
     md += [f"| {k} | {v} |" for k, v in versions().items()]
     md += ["", "## Run configurations", ""]
@@ -117,12 +143,10 @@ def build_report(root: str | Path) -> tuple[Path, Path]:
             "</details>",
             "",
         ]
-    md_path = atomic_write_text(base / "report.md", "\n".join(md) + "\n")
-    html_path = atomic_write_text(base / "report.html", markdown_to_html("\n".join(md), base))
-    return md_path, html_path
+    return "\n".join(md) + "\n", markdown_to_html("\n".join(md), base, tick)
 
 
-def markdown_to_html(text: str, base: Path) -> str:
+def markdown_to_html(text: str, base: Path, tick: Any = None) -> str:
     """Convert the Markdown subset the report uses (headings, tables, images, code, details)."""
     out = [
         "<!doctype html><html><head><meta charset='utf-8'><title>v2xplatoon report</title>",
@@ -154,6 +178,8 @@ def markdown_to_html(text: str, base: Path) -> str:
             level = len(m.group(1))
             out.append(f"<h{level}>{html.escape(m.group(2))}</h{level}>")
         elif img:
+            if tick is not None:
+                tick()
             data = base64.b64encode((base / img.group(2)).read_bytes()).decode()
             out.append(
                 f"<img alt='{html.escape(img.group(1))}' src='data:image/png;base64,{data}'>"

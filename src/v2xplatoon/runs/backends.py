@@ -11,6 +11,13 @@ and summary) in its folder; rerunning skips it, so an interrupted or partly
 failed command redoes only what is missing. A failed job is reported with its
 error (and ``error.txt`` in its folder) without losing the others' results.
 The file names are those of :mod:`v2xplatoon.runs.folder`.
+
+SIGINT and SIGTERM end a command cleanly (docs/experiments.md §8): while jobs
+run, SIGTERM raises :class:`Interrupted` in the main process like SIGINT raises
+``KeyboardInterrupt``; the backend then ends every worker it started (pool
+processes terminated, Ray tasks cancelled and a local Ray shut down). Workers
+ignore SIGINT, so a Ctrl-C in a terminal reaches them only through the parent.
+A local Ray listens on the loopback address only.
 """
 
 from __future__ import annotations
@@ -19,9 +26,12 @@ import hashlib
 import importlib
 import json
 import os
+import signal
+import threading
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -35,8 +45,16 @@ __all__ = [
     "BACKENDS",
     "run_jobs",
     "JobsFailed",
+    "Interrupted",
+    "INTERRUPTED_MESSAGE",
+    "interruptible",
+    "exit_status",
+    "check_workers",
     "default_workers",
 ]
+
+INTERRUPTED_MESSAGE = "interrupted; rerun the same command to resume"
+"""What a command prints (one line, stderr) when SIGINT or SIGTERM ends it."""
 
 
 @dataclass(frozen=True)
@@ -86,6 +104,50 @@ class JobsFailed(RuntimeError):
         )
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM arrived: raised in the main thread so that cleanup runs as for Ctrl-C.
+
+    A ``KeyboardInterrupt`` (not an ``Exception``), so no ``except Exception`` of a
+    job swallows it.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_interrupted(signum: int, _frame: Any) -> None:
+    raise Interrupted(signum)
+
+
+@contextmanager
+def interruptible() -> Iterator[None]:
+    """Within the block, SIGTERM raises :class:`Interrupted` in the main thread.
+
+    Restores the previous handler on exit; does nothing outside the main thread
+    (Python runs signal handlers only there).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_interrupted)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def exit_status(exc: KeyboardInterrupt) -> int:
+    """Shell convention ``128 + signal``: 130 for SIGINT (Ctrl-C), 143 for SIGTERM."""
+    return 128 + getattr(exc, "signum", signal.SIGINT)
+
+
+def check_workers(workers: int | None) -> None:
+    """``ValueError`` unless ``workers`` is ``None`` (all cores) or at least 1."""
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers: must be at least 1, got {workers}")
+
+
 def cached_summary(job: Job) -> dict[str, Any] | None:
     """The summary of a job finished earlier with the same spec, else ``None``."""
     path = RunFolder(job.out_dir).job_marker
@@ -129,6 +191,7 @@ def _safe_execute(job: Job) -> tuple[str, dict[str, Any], str]:
 
 
 def _init_worker() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when workers end
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
@@ -205,8 +268,29 @@ def _process(
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")  # no fork: torch and thread pools do not survive it
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as ex:
-        return _scheduled(jobs, workers, report, ex)
+    others = {p.pid for p in mp.active_children()}
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker)
+    try:
+        outcomes = _scheduled(jobs, workers, report, ex)
+    except BaseException:  # Ctrl-C, SIGTERM or a bug: end the workers, do not wait for them
+        ex.shutdown(wait=False, cancel_futures=True)
+        _terminate([p for p in mp.active_children() if p.pid not in others])
+        raise
+    ex.shutdown(wait=True)
+    return outcomes
+
+
+def _terminate(processes: Sequence[Any], grace: float = 5.0) -> None:
+    """SIGTERM each of ``processes`` (``multiprocessing`` children), SIGKILL what outlives
+    ``grace`` seconds. A job killed mid-step leaves its folder resumable: every file
+    is written atomically (:mod:`v2xplatoon.io`)."""
+    for proc in processes:
+        proc.terminate()
+    for proc in processes:
+        proc.join(grace)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
 
 
 def _scheduled(
@@ -263,10 +347,41 @@ def _ray(
         raise ValueError(
             "backend: 'ray' needs Ray; install it with `pip install v2xplatoon[ray]`"
         ) from exc
-    if not ray.is_initialized():
-        address = os.environ.get("RAY_ADDRESS")
-        kwargs: dict[str, Any] = {} if address else {"num_cpus": workers}
-        ray.init(address=address or None, include_dashboard=False, log_to_driver=False, **kwargs)
+    started = not ray.is_initialized()
+    if started:
+        _ray_init(ray, workers)
+    try:
+        return _ray_run(ray, jobs, report)
+    except BaseException:
+        if started:
+            ray.shutdown()  # stops the local Ray's processes, or leaves a cluster's job
+        raise
+
+
+def _ray_init(ray: Any, workers: int) -> None:
+    """Connect to ``RAY_ADDRESS``, else start a local Ray of ``workers`` CPUs whose GCS,
+    raylet, object manager and workers listen on 127.0.0.1 only (docs/experiments.md §8)."""
+    address = os.environ.get("RAY_ADDRESS")
+    kwargs: dict[str, Any] = {}
+    if not address:
+        from ray._private import ray_constants
+
+        # ray.init replaces a 127.0.0.1 node address by the machine's own unless Ray's
+        # multi-node switch is off (as on macOS and Windows, where Ray keeps a single
+        # node on the loopback address; env RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 when
+        # set before `import ray`). tests/test_ray_bind.py checks every listening socket.
+        ray_constants.ENABLE_RAY_CLUSTER = False
+        kwargs = {"num_cpus": workers, "_node_ip_address": "127.0.0.1"}
+    handler = signal.getsignal(signal.SIGTERM)
+    ray.init(address=address or None, include_dashboard=False, log_to_driver=False, **kwargs)
+    if threading.current_thread() is threading.main_thread() and handler is not None:
+        signal.signal(signal.SIGTERM, handler)  # ray.init installs its own: keep ours
+
+
+def _ray_run(
+    ray: Any, jobs: Sequence[Job], report: Callable[[JobOutcome], None]
+) -> list[JobOutcome]:
+    """Submit ``jobs`` as Ray tasks (dependencies as object references); collect them."""
     remote = ray.remote(num_cpus=1)(_execute_after)
     by_name: dict[str, Any] = {}
     refs: dict[Any, int] = {}
@@ -278,15 +393,20 @@ def _ray(
         refs[ref] = i
     results: dict[int, JobOutcome] = {}
     pending = list(refs)
-    while pending:
-        ready, pending = ray.wait(pending, num_returns=1)
-        i = refs[ready[0]]
-        try:
-            status, summary, err = ray.get(ready[0])
-        except Exception:  # noqa: BLE001
-            status, summary, err = "failed", {}, traceback.format_exc()
-        results[i] = JobOutcome(jobs[i], status, summary, err)
-        report(results[i])
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            i = refs[ready[0]]
+            try:
+                status, summary, err = ray.get(ready[0])
+            except Exception:  # noqa: BLE001
+                status, summary, err = "failed", {}, traceback.format_exc()
+            results[i] = JobOutcome(jobs[i], status, summary, err)
+            report(results[i])
+    except BaseException:  # interrupted: end the tasks still running on the cluster
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
     return [results[i] for i in range(len(jobs))]
 
 
@@ -317,12 +437,17 @@ def run_jobs(
     jobs : the jobs; names and folders must be unique. A job's ``after`` names jobs of
         this list (finished before or not); the list order is the priority among jobs
         that are ready at the same time (put the long ones first).
-    backend : ``"serial"``, ``"process"`` (default; one single-threaded worker per core)
-        or ``"ray"`` (connects to ``RAY_ADDRESS`` when set, else starts a local Ray).
-    workers : pool size (default: the machine's cores).
+    backend : ``"serial"``, ``"process"`` (default; one single-threaded worker per core,
+        a list of one job in this process with every thread) or ``"ray"`` (connects to
+        ``RAY_ADDRESS`` when set, else starts a local Ray on 127.0.0.1).
+    workers : pool size, at least 1 (default: the machine's cores).
     on_outcome : called once per job as it finishes (progress bars).
     raise_on_failure : raise :class:`JobsFailed` after all jobs ran if any failed.
+
+    SIGTERM raises :class:`Interrupted` while the jobs run; it and ``KeyboardInterrupt``
+    end every worker this call started before they propagate.
     """
+    check_workers(workers)
     if backend not in BACKENDS:
         raise ValueError(f"backend: unknown backend {backend!r}; available: {sorted(BACKENDS)}")
     jobs = list(jobs)
@@ -341,14 +466,17 @@ def run_jobs(
             todo.append((i, job))
     if todo:
         n_workers = workers or default_workers()
+        # A command of one job runs it here with every thread. Decided on all the jobs,
+        # not those left: torch's sums depend on the thread count, so the rerun of an
+        # interrupted command must run its last job on a one-thread worker as before.
         runner = (
             _serial
-            if backend == "process" and (len(todo) == 1 or n_workers == 1)
+            if backend == "process" and (len(jobs) == 1 or n_workers == 1)
             else BACKENDS[backend]
         )
-        for (i, _), outcome in zip(
-            todo, runner([j for _, j in todo], n_workers, report), strict=True
-        ):
+        with interruptible():
+            done = runner([j for _, j in todo], n_workers, report)
+        for (i, _), outcome in zip(todo, done, strict=True):
             outcomes[i] = outcome
     ordered = [outcomes[i] for i in range(len(jobs))]
     if raise_on_failure and any(o.status == "failed" for o in ordered):

@@ -7,11 +7,16 @@ predecessors (paper Sec. IV-B); :func:`advance` then moves the whole
 :class:`~v2xplatoon.sim.state.SimState` one step. These four functions are the
 only step loop of the package: roll-outs, the Gymnasium envs, the trainers'
 transition sampling and evaluation all go through them.
+
+A command may watch long roll-outs (:func:`count_steps`, e.g. a progress bar on a
+drive cycle); counting never touches the numbers.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -34,6 +39,8 @@ __all__ = [
     "rollout",
     "Trajectory",
     "check_controllers",
+    "StepCounter",
+    "count_steps",
 ]
 
 Array = NDArray[np.float64]
@@ -51,6 +58,35 @@ class Controller(Protocol):
     def act(self, obs: Array, k: int) -> Array:
         """Control input ``(B,)`` [m/s^2] for observations ``(B, dim)`` at decision ``k``."""
         ...
+
+
+class StepCounter(Protocol):
+    """What :func:`count_steps` opens per roll-out (a ``tqdm`` bar is one)."""
+
+    def update(self, n: int = 1) -> Any:
+        """``n`` more steps done."""
+        ...
+
+    def close(self) -> Any:
+        """The roll-out has ended (or was abandoned)."""
+        ...
+
+
+_open_counter: ContextVar[Callable[[int], StepCounter | None] | None] = ContextVar(
+    "open_counter", default=None
+)
+
+
+@contextmanager
+def count_steps(open_counter: Callable[[int], StepCounter | None]) -> Iterator[None]:
+    """Within the block, every :func:`iterate` (and :func:`rollout`) of ``K`` steps calls
+    ``open_counter(K)`` and counts its steps on the counter returned (``None``: not this
+    one). For progress only: the roll-outs' numbers are the same with or without it."""
+    token = _open_counter.set(open_counter)
+    try:
+        yield
+    finally:
+        _open_counter.reset(token)
 
 
 def begin_step(leader_u: Array, params: PlatoonParams) -> Array:
@@ -190,13 +226,21 @@ def iterate(
     check_controllers(controllers, params)
     state = as_sim_state(dynamics.initial_state(params, batch) if initial is None else initial)
     followers = range(1, params.n_vehicles)
-    for k in range(horizon):
-        u = fill_inputs(
-            state, begin_step(leader_inputs[:, k], params), k, controllers, followers, params
-        )
-        nxt, r = advance(state, u, params)
-        yield k, state, u, r
-        state = nxt
+    opener = _open_counter.get()
+    counter = None if opener is None else opener(horizon)
+    try:
+        for k in range(horizon):
+            u = fill_inputs(
+                state, begin_step(leader_inputs[:, k], params), k, controllers, followers, params
+            )
+            nxt, r = advance(state, u, params)
+            if counter is not None:
+                counter.update(1)
+            yield k, state, u, r
+            state = nxt
+    finally:
+        if counter is not None:
+            counter.close()
     yield horizon, state, np.empty((batch, 0)), np.empty((batch, 0))
 
 
