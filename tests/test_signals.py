@@ -12,7 +12,12 @@ from pathlib import Path
 import pytest
 
 from v2xplatoon.cli import main
-from v2xplatoon.runs.backends import INTERRUPTED_MESSAGE
+from v2xplatoon.runs.backends import (
+    INTERRUPTED_MESSAGE,
+    Interrupted,
+    exit_status,
+    interruptible,
+)
 
 TRAIN_TOML = """scenario = "two-vehicle"
 ssdps = ["P3"]
@@ -31,6 +36,18 @@ eval_every = 6
 
 RUN_RESULTS = ("eval_returns.csv", "eval.json", "convergence.csv", "progress.json", "job.json")
 """A run folder's result files (metrics.csv holds wall times)."""
+
+
+@pytest.mark.parametrize(("sig", "status"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_interruptible_turns_a_signal_into_an_exception_and_its_exit_status(sig, status):
+    before = signal.getsignal(sig)
+    with pytest.raises(KeyboardInterrupt) as info, interruptible():
+        os.kill(os.getpid(), sig)
+        time.sleep(5)  # the handler raises at the next bytecode
+    assert isinstance(info.value, Interrupted) == (sig == signal.SIGTERM)
+    assert exit_status(info.value) == status
+    assert exit_status(KeyboardInterrupt()) == status  # as Ray re-raises it
+    assert signal.getsignal(sig) is before
 
 
 def _stat(pid: int) -> tuple[str, int, int] | None:

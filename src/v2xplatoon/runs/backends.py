@@ -116,30 +116,42 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
+_received: list[int] = []
+"""The signals :func:`interruptible` caught, in order (Ray re-raises an interrupt as a
+plain ``KeyboardInterrupt``, so the exception alone does not tell which came)."""
+
+
 def _raise_interrupted(signum: int, _frame: Any) -> None:
+    _received.append(signum)
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
     raise Interrupted(signum)
 
 
 @contextmanager
 def interruptible() -> Iterator[None]:
-    """Within the block, SIGTERM raises :class:`Interrupted` in the main thread.
+    """Within the block, SIGTERM raises :class:`Interrupted` and SIGINT
+    ``KeyboardInterrupt`` in the main thread, and :func:`exit_status` knows which came.
 
-    Restores the previous handler on exit; does nothing outside the main thread
+    Restores the previous handlers on exit; does nothing outside the main thread
     (Python runs signal handlers only there).
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGTERM, _raise_interrupted)
+    _received.clear()  # a signal before this point is already on its way up
+    previous = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def exit_status(exc: KeyboardInterrupt) -> int:
     """Shell convention ``128 + signal``: 130 for SIGINT (Ctrl-C), 143 for SIGTERM."""
-    return 128 + getattr(exc, "signum", signal.SIGINT)
+    signum = getattr(exc, "signum", None) or (_received[-1] if _received else signal.SIGINT)
+    return 128 + signum
 
 
 def check_workers(workers: int | None) -> None:
