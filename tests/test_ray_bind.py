@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from test_signals import _descendants
 from v2xplatoon.runs import backends
 
 needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray not installed")
@@ -26,24 +27,6 @@ SCRIPT = textwrap.dedent(
     sys.stdin.read()  # keep the local Ray up until the test has looked
     """
 )
-
-
-def _children(root: int) -> set[int]:
-    """``root`` and every process below it."""
-    parent = {}
-    for entry in Path("/proc").iterdir():
-        try:
-            text = (entry / "stat").read_text()
-        except (OSError, NotADirectoryError):
-            continue
-        parent[int(entry.name)] = int(text[text.rfind(")") + 2 :].split()[1])
-    found, frontier = {root}, [root]
-    while frontier:
-        pid = frontier.pop()
-        kids = {c for c, p in parent.items() if p == pid} - found
-        found |= kids
-        frontier += kids
-    return found
 
 
 def _address(hex_addr: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address:
@@ -109,7 +92,7 @@ def test_a_local_ray_listens_on_loopback_only(tmp_path):
     )
     try:
         assert proc.stdout.readline().strip() == "done"
-        sockets = _listening(_children(proc.pid))
+        sockets = _listening({proc.pid, *_descendants(proc.pid)})
     finally:
         proc.communicate("", timeout=120)
     owners = {pid for pid, _ in sockets}

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from test_experiments import TINY_TOML
 from v2xplatoon.cli import main
 from v2xplatoon.runs.backends import (
     INTERRUPTED_MESSAGE,
@@ -18,21 +19,6 @@ from v2xplatoon.runs.backends import (
     exit_status,
     interruptible,
 )
-
-TRAIN_TOML = """scenario = "two-vehicle"
-ssdps = ["P3"]
-seeds = [0]
-eval_episodes = 8
-convergence_episodes = 2
-[params]
-horizon = 10
-[fhddpg]
-episodes_per_step = 12
-actor_hidden = [8, 8]
-critic_hidden = [8, 8]
-batch_size = 8
-eval_every = 6
-"""
 
 RUN_RESULTS = ("eval_returns.csv", "eval.json", "convergence.csv", "progress.json", "job.json")
 """A run folder's result files (metrics.csv holds wall times)."""
@@ -148,7 +134,7 @@ def _check_interrupted_then_resumed(args, out, reference, run, sig, group, worke
 @pytest.fixture(scope="module")
 def train_reference(tmp_path_factory):
     root = tmp_path_factory.mktemp("train")
-    (root / "tiny.toml").write_text(TRAIN_TOML)
+    (root / "tiny.toml").write_text(TINY_TOML)
     argv = ["train", "--config", str(root / "tiny.toml"), "--out", str(root / "full")]
     assert main([*argv, "--backend", "serial", "--quiet"]) == 0
     return root / "tiny.toml", _results(root / "full", run=True)
