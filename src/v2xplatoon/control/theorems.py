@@ -27,7 +27,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from v2xplatoon.analysis.stats import Interval, mean_interval, paired_difference
 from v2xplatoon.control.linear_platoon import expected_returns
 from v2xplatoon.control.lqr import LinearController, lqr_controller
 from v2xplatoon.control.lqr_full import linear_others, lqr_full_controller
@@ -37,6 +36,7 @@ from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.params import PlatoonParams, paper_platoon, two_vehicle
 from v2xplatoon.sim.rollout import rollout
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
+from v2xplatoon.stats import Interval, mean_interval, paired_difference
 
 __all__ = [
     "PolicyScore",

@@ -25,7 +25,6 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.analysis.stats import mean_interval, paired_difference
 from v2xplatoon.experiments.common import run_all
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_rows, write_csv
@@ -35,6 +34,7 @@ from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.runs.train import train_job
 from v2xplatoon.sim.channel import ChannelConfig
 from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.stats import mean_interval, paired_difference
 
 __all__ = [
     "CHANNEL_PRESETS",

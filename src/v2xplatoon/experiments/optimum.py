@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.analysis.stats import mean_interval
 from v2xplatoon.experiments.tables import markdown_table
 from v2xplatoon.io import atomic_write_text, write_csv
 from v2xplatoon.runs.spec import TrainSpec
+from v2xplatoon.stats import mean_interval
 
 __all__ = [
     "VEHICLE4_SSDPS",

@@ -26,7 +26,6 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from v2xplatoon.analysis.stats import mean_interval
 from v2xplatoon.experiments.common import collect_returns, run_all
 from v2xplatoon.experiments.optimum import optimum_returns
 from v2xplatoon.experiments.paper import TABLE6
@@ -37,6 +36,7 @@ from v2xplatoon.runs.folder import run_dir, vehicle_run_name
 from v2xplatoon.runs.spec import TrainSpec, load_policies
 from v2xplatoon.runs.train import train_job
 from v2xplatoon.seeds import TEST_SEED
+from v2xplatoon.stats import mean_interval
 
 __all__ = [
     "PRESETS",

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from v2xplatoon.analysis.stats import Interval, mean_interval, paired_difference
 from v2xplatoon.experiments.paper import COLUMNS
+from v2xplatoon.stats import Interval, mean_interval, paired_difference
 
 __all__ = ["PerformanceTable", "build_table", "Comparison"]
 
