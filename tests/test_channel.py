@@ -84,7 +84,7 @@ def test_fixed_delay_holds_the_message_sent_d_steps_ago():
 
 def test_delay_zero_input_is_read_from_the_step():
     p = paper_platoon()
-    task = make_task("platoon", ssdp="P4", channel="perfect")
+    task = make_task("platoon", ssdp="P4", channel=parse_channel("perfect"))
     state = task.initial_state(4)
     u, obs = task.observe(state, np.full(4, 1.5), 0)
     ref = make_task("platoon", ssdp="P4")
@@ -126,7 +126,7 @@ def test_perfect_channel_returns_are_byte_identical():
     for ssdp in ("P1", "P4", "PLF", "TPF", "P5", "P6", "TPLF", "PF2"):
         for ctrl in ("lqr", "cacc"):
             t0 = make_task("platoon", ssdp=ssdp)
-            t1 = make_task("platoon", ssdp=ssdp, channel="perfect")
+            t1 = make_task("platoon", ssdp=ssdp, channel=parse_channel("perfect"))
             c = make_task_controller(ctrl, t0, 1.0)
             r0 = evaluate_task(t0, c, 20, 5)
             r1 = evaluate_task(t1, c, 20, 5)
@@ -136,7 +136,7 @@ def test_perfect_channel_returns_are_byte_identical():
 
 def test_two_vehicle_perfect_channel_byte_identical():
     t0 = make_task("two-vehicle", ssdp="P3")
-    t1 = make_task("two-vehicle", ssdp="P3", channel="delay=0,loss=0")
+    t1 = make_task("two-vehicle", ssdp="P3", channel=parse_channel("delay=0,loss=0"))
     c = make_task_controller("lqr", t0, 1.0)
     assert evaluate_task(t0, c, 30, 1).returns.tobytes() == (
         evaluate_task(t1, c, 30, 1).returns.tobytes()
@@ -145,7 +145,7 @@ def test_two_vehicle_perfect_channel_byte_identical():
 
 def test_common_random_numbers_across_controllers():
     """The channel's draws depend on the test seed only, not on what the vehicles do."""
-    cfg = "loss=0.4,burst=3,delay=1..2"
+    cfg = parse_channel("loss=0.4,burst=3,delay=1..2")
     t = make_task("platoon", ssdp="P4", channel=cfg)
     p = t.params
     lead = evaluation.test_leader_inputs(t.leader, 8, p.horizon, 2)
@@ -161,7 +161,7 @@ def test_common_random_numbers_across_controllers():
 
 
 def test_lossy_channel_degrades_and_is_deterministic():
-    t = make_task("platoon", ssdp="P4", channel="delay=3,loss=0.3,burst=5")
+    t = make_task("platoon", ssdp="P4", channel=parse_channel("delay=3,loss=0.3,burst=5"))
     c = make_task_controller("lqr", t, 1.0)
     a, b = evaluate_task(t, c, 20, 0), evaluate_task(t, c, 20, 0)
     assert a.returns.tobytes() == b.returns.tobytes()
@@ -170,7 +170,7 @@ def test_lossy_channel_degrades_and_is_deterministic():
 
 
 def test_own_state_is_not_delayed():
-    t = make_task("platoon", ssdp="P4", channel="delay=3")
+    t = make_task("platoon", ssdp="P4", channel=parse_channel("delay=3"))
     state = t.initial_state(2)
     _, obs = t.observe(state, np.zeros(2), 0)
     v = state.vehicles
@@ -181,7 +181,7 @@ def test_own_state_is_not_delayed():
 
 
 def test_age_feature_columns():
-    t = make_task("platoon", ssdp="TPF", channel="delay=2,age=on")
+    t = make_task("platoon", ssdp="TPF", channel=parse_channel("delay=2,age=on"))
     assert t.ssdp.name == "TPF+age" and t.obs_dim == get_ssdp("TPF").dim(4, 6) + 2
     state = t.initial_state(3)
     _, obs = t.observe(state, np.zeros(3), 0)
@@ -198,7 +198,7 @@ def test_age_feature_columns():
 
 
 def test_sample_start_draws_channel_state_consistently():
-    t = make_task("platoon", ssdp="P4", channel="delay=1,loss=0.5")
+    t = make_task("platoon", ssdp="P4", channel=parse_channel("delay=1,loss=0.5"))
     rng = np.random.default_rng(0)
     s = t.sample_start(rng, 4000, StartBox())
     ages = chan.ages(s.channel, 10**6)[:, s.channel.link_index(3, 4)]
@@ -210,12 +210,12 @@ def test_sample_start_draws_channel_state_consistently():
     part = map_arrays(lambda f: f[:10], s)
     assert part.channel.held.shape == (10, len(t.channel_links), 4)
     # a perfect channel draws nothing: the same stream as without a channel
-    a = make_task("platoon", channel="perfect").sample_start(
+    a = make_task("platoon", channel=parse_channel("perfect")).sample_start(
         np.random.default_rng(1), 5, StartBox()
     )
     b = make_task("platoon").sample_start(np.random.default_rng(1), 5, StartBox())
     assert a.vehicles.acc.tobytes() == b.vehicles.acc.tobytes()
-    u, oa = make_task("platoon", channel="perfect").observe(a, np.ones(5), 3)
+    u, oa = make_task("platoon", channel=parse_channel("perfect")).observe(a, np.ones(5), 3)
     _, ob = make_task("platoon").observe(b, np.ones(5), 3)
     assert oa.tobytes() == ob.tobytes()
 
@@ -234,7 +234,7 @@ def test_randomised_channel_per_episode():
 
 
 def test_task_refuses_a_state_without_channel():
-    t = make_task("platoon", channel="loss=0.1")
+    t = make_task("platoon", channel=parse_channel("loss=0.1"))
     bare = SimState(dynamics.initial_state(t.params, 1))
     with pytest.raises(ValueError, match="channel"):
         t.observe(bare, np.zeros(1), 0)
@@ -242,7 +242,7 @@ def test_task_refuses_a_state_without_channel():
 
 def test_simulated_links_do_not_change_the_results():
     """Only the links SSDPs read are simulated; simulating every link gives the same bytes."""
-    t = make_task("platoon", ssdp="TPF", channel="delay=1..2,loss=0.3,burst=3")
+    t = make_task("platoon", ssdp="TPF", channel=parse_channel("delay=1..2,loss=0.3,burst=3"))
     p = t.params
     ctrls = {**t.controllers, t.vehicle: make_task_controller("lqr", t, 1.0)}
     lead = evaluation.test_leader_inputs(t.leader, 10, p.horizon, 4)

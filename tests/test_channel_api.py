@@ -15,7 +15,9 @@ from v2xplatoon.control.registry import make_task_controller
 from v2xplatoon.envs import PlatoonEnv
 from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.scenarios import make_task
+from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp, parse_channel
 from v2xplatoon.sim.evaluation import evaluate_task
+from v2xplatoon.sim.ssdp import get_ssdp, without_age
 
 
 def _evaluate(capsys, *extra):
@@ -73,7 +75,7 @@ def test_env_with_channel_matches_the_batched_evaluation():
     env = gym.make("v2xplatoon/Platoon-v0", ssdp="P4", channel="delay=1,loss=0.3,age=on")
     check_env(env.unwrapped, skip_render_check=True)
     assert env.observation_space.shape == (6,)  # P4 + age of vehicle 3's message
-    task = make_task("platoon", ssdp="P4", channel="delay=1,loss=0.3,age=on")
+    task = make_task("platoon", ssdp="P4", channel=parse_channel("delay=1,loss=0.3,age=on"))
     ctrl = lqr.lqr_controller(task.params, 4, task.ssdp)
     obs, _ = env.reset(seed=7)
     total = 0.0
@@ -96,3 +98,53 @@ def test_vector_env_channel_episodes_differ_without_a_seed():
     assert not np.array_equal(keys, venv._state.channel.key)
     with pytest.raises(ValueError, match="channel.burst"):
         PlatoonEnv("platoon", channel="burst=0")
+
+
+def test_train_spec_keeps_the_channel_table_as_read():
+    table = {"delay": "1..2", "loss": 0, "age": True}
+    spec = TrainSpec.from_dict({"scenario": "platoon", "ssdps": ["P4"], "channel": table})
+    assert spec.channel == ChannelConfig(delay=2, delay_min=1, loss=0.0, age=True)
+    assert spec.to_dict()["channel"] == table  # the config.json record keeps its bytes
+    moved = spec.with_channel(ChannelConfig(loss=0.1))
+    assert moved.to_dict()["channel"] == ChannelConfig(loss=0.1).to_dict()
+    assert moved.member_ssdp("P4") == "P4" and spec.member_ssdp("P4") == "P4+age"
+    with pytest.raises(TypeError, match="channel: needs a ChannelConfig"):
+        TrainSpec(scenario="platoon", ssdps=("P4",), channel={"loss": 0.1})  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="channel_table"):
+        TrainSpec.from_dict({"scenario": "platoon", "ssdps": ["P4"], "channel_table": {}})
+
+
+def test_observed_ssdp_is_the_one_age_decision():
+    aged = ChannelConfig(age=True, age_max=5)
+    assert observed_ssdp("TPF", aged).name == "TPF+age5"
+    assert observed_ssdp("TPF", ChannelConfig(loss=0.3)).name == "TPF"
+    assert observed_ssdp("P4+age", aged).name == "P4+age"  # already has age columns
+    assert observed_ssdp("P4", None) == get_ssdp("P4")
+    assert make_task("platoon", ssdp="TPF", channel=aged).ssdp.name == "TPF+age5"
+    for s in ("P4+age", "TPF+age5", "P5"):
+        assert without_age(s) == get_ssdp(s.partition("+")[0])
+    with pytest.raises(TypeError, match="parse_channel"):
+        make_task("platoon", channel="loss=0.1")  # type: ignore[arg-type]
+
+
+def test_evaluate_run_dir_under_another_channel(tmp_path, capsys):
+    from v2xplatoon.runs.train import train_run
+
+    spec = {
+        "scenario": "two-vehicle",
+        "ssdps": ["P3"],
+        "eval_episodes": 4,
+        "convergence_episodes": 2,
+        "params": {"horizon": 6},
+        "fhddpg": {"episodes_per_step": 8, "actor_hidden": [8], "critic_hidden": [8]},
+        "channel": {"loss": 0.2, "age": True},
+    }
+    train_run(spec, tmp_path)
+    argv = ["evaluate", str(tmp_path), "--episodes", "4", "--json"]
+    assert main([*argv, "--channel", "delay=1,age=on"]) == 0
+    (member,) = json.loads(capsys.readouterr().out)["members"].values()
+    assert np.isfinite(member["mean"]) and member["episodes"] == 4
+    assert main([*argv, "--channel", "delay=1"]) == 2  # the policies observe ages
+    err = capsys.readouterr().err
+    assert "error: channel: the run's members would observe ['P3']" in err
+    assert "'P3+age'" in err

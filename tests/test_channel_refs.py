@@ -15,6 +15,7 @@ from v2xplatoon.control.channel_refs import (
 from v2xplatoon.control.linear_platoon import expected_returns
 from v2xplatoon.control.lqr import default_controllers, lqr_controller
 from v2xplatoon.scenarios import make_task
+from v2xplatoon.sim.channel import parse_channel
 from v2xplatoon.sim.evaluation import evaluate_task
 from v2xplatoon.sim.params import paper_platoon
 
@@ -33,7 +34,9 @@ def test_delayed_exact_return_equals_a_deterministic_simulation(delay):
     p = dataclasses.replace(paper_platoon(), initial_error=(0.3, -0.2, 0.1))
     ctrls = default_controllers(p)
     exact = delayed_expected_returns(p, ctrls, delay, leader_std=0.0)
-    task = make_task("platoon", params=p, ssdp="P4", channel=f"delay={delay}", leader_std=0.0)
+    task = make_task(
+        "platoon", params=p, ssdp="P4", channel=parse_channel(f"delay={delay}"), leader_std=0.0
+    )
     res = evaluate_task(task, ctrls[4], 1, 0)
     assert np.abs(res.trajectory.inputs).max() < p.u_max
     np.testing.assert_allclose(res.trajectory.rewards.sum(axis=0)[0], exact, rtol=1e-9)
@@ -44,7 +47,9 @@ def test_delayed_exact_return_within_monte_carlo_interval():
     p = dataclasses.replace(paper_platoon(), initial_error=(0.3, -0.2, 0.0))
     ctrls = default_controllers(p)
     exact = delayed_expected_returns(p, ctrls, 2, leader_std=0.3)[1:4]
-    task = make_task("platoon", params=p, ssdp="P4", channel="delay=2", leader_std=0.3)
+    task = make_task(
+        "platoon", params=p, ssdp="P4", channel=parse_channel("delay=2"), leader_std=0.3
+    )
     res = evaluate_task(task, ctrls[4], 400, 3)
     ret = res.trajectory.rewards.sum(axis=0)[:, 1:4]
     se = ret.std(axis=0, ddof=1) / np.sqrt(ret.shape[0])
@@ -64,11 +69,11 @@ def test_predictor_is_identity_on_fresh_messages_and_helps_under_delay():
     base = lqr_controller(p, 4, "P4")
     pred = predictor(base, p, 4)
     assert pred.ssdp.name == "P4+age"
-    perfect = make_task("platoon", ssdp="P4", channel="perfect")
+    perfect = make_task("platoon", ssdp="P4", channel=parse_channel("perfect"))
     a = evaluate_task(perfect, base, 30, 0).returns
     b = evaluate_task(perfect, pred, 30, 0).returns
     assert a.tobytes() == b.tobytes()
-    delayed = make_task("platoon", ssdp="P4", channel="delay=3")
+    delayed = make_task("platoon", ssdp="P4", channel=parse_channel("delay=3"))
     assert (
         evaluate_task(delayed, pred, 100, 0).returns.mean()
         > evaluate_task(delayed, base, 100, 0).returns.mean()
@@ -90,7 +95,9 @@ def test_cacc_string_stability_degrades_with_delay():
     # CACC under a fixed delay is a linear loop: its exact return is computable too
     q = dataclasses.replace(p, initial_error=(0.3, -0.2, 0.1))
     ctrls = {j: cacc_controller(q, j, "P4") for j in range(1, 6)}
-    task = make_task("platoon", params=q, ssdp="P4", channel="delay=2", leader_std=0.0)
+    task = make_task(
+        "platoon", params=q, ssdp="P4", channel=parse_channel("delay=2"), leader_std=0.0
+    )
     task = dataclasses.replace(task, controllers={j: c for j, c in ctrls.items() if j != 4})
     sim = evaluate_task(task, ctrls[4], 1, 0).trajectory.rewards.sum(axis=0)[0]
     np.testing.assert_allclose(

@@ -12,6 +12,7 @@ from v2xplatoon.fhddpg.config import preset
 from v2xplatoon.fhddpg.trainer import FHDDPGTrainer
 from v2xplatoon.scenarios import make_task
 from v2xplatoon.sim import params as params_mod
+from v2xplatoon.sim.channel import parse_channel
 from v2xplatoon.sim.evaluation import evaluate_task
 
 TINY = {
@@ -56,7 +57,9 @@ JOINT = {
 def test_perfect_channel_trains_the_same_weights_as_none(levers):
     p = _platoon()
     a = _train(make_task("platoon", ssdp="P4", params=p), **levers)
-    b = _train(make_task("platoon", ssdp="P4", params=p, channel="perfect"), **levers)
+    b = _train(
+        make_task("platoon", ssdp="P4", params=p, channel=parse_channel("perfect")), **levers
+    )
     assert all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(b), strict=True))
 
 
@@ -67,7 +70,9 @@ def test_joint_start_states_resume_the_channel_of_their_roll_out():
     from v2xplatoon.sim.task import StartBox
 
     p = params_mod.paper_platoon(horizon=6)
-    task = make_task("platoon", ssdp="PLF", vehicle=2, params=p, channel="delay=1..2,loss=0.4")
+    task = make_task(
+        "platoon", ssdp="PLF", vehicle=2, params=p, channel=parse_channel("delay=1..2,loss=0.4")
+    )
     box, k, n = StartBox(), 4, 300
     recorded, channels = starts.record_rollouts(
         task, starts.ZeroPolicy(task.ssdp), np.random.default_rng(0), 16
@@ -110,7 +115,7 @@ def test_joint_start_states_resume_the_channel_of_their_roll_out():
 )
 def test_fhddpg_trains_under_a_channel_deterministically(channel):
     p = _platoon()
-    task = make_task("platoon", ssdp="PLF", params=p, channel=channel)
+    task = make_task("platoon", ssdp="PLF", params=p, channel=parse_channel(channel))
     a, b = _train(task), _train(task)
     assert all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(b), strict=True))
     nominal = dataclasses.replace(task.channel, randomize=False)  # evaluation: no draws
@@ -120,7 +125,7 @@ def test_fhddpg_trains_under_a_channel_deterministically(channel):
 
 def test_age_variant_trains_without_input_scaling():
     p = _platoon()
-    task = make_task("platoon", ssdp="TPF", params=p, channel="loss=0.4,age=on")
+    task = make_task("platoon", ssdp="TPF", params=p, channel=parse_channel("loss=0.4,age=on"))
     policy = _train(task, normalize_inputs=False)
     assert policy.ssdp.name == "TPF+age"
     assert np.isfinite(evaluate_task(task, policy, 4, 0).returns).all()
@@ -128,7 +133,7 @@ def test_age_variant_trains_without_input_scaling():
 
 def test_ddpg_trains_under_a_channel():
     p = _platoon()
-    task = make_task("platoon", ssdp="P4", params=p, channel="delay=1,loss=0.2")
+    task = make_task("platoon", ssdp="P4", params=p, channel=parse_channel("delay=1,loss=0.2"))
     cfg = DDPGConfig(
         episodes=3, actor_hidden=(8, 8), critic_hidden=(8, 8), batch_size=4, learning_starts=4
     )
@@ -149,7 +154,9 @@ def test_pass_two_start_states_and_roll_outs_carry_the_channel(monkeypatch):
         return state
 
     monkeypatch.setattr(starts.RolloutBox, "sample", spy)
-    task = make_task("platoon", ssdp="P4", params=_platoon(), channel="delay=1,loss=0.3")
+    task = make_task(
+        "platoon", ssdp="P4", params=_platoon(), channel=parse_channel("delay=1,loss=0.3")
+    )
     levers = {"start_states": "rollout", "rollout_episodes": 8, "target_norm": "std"}
     policy = _train(task, **levers, target_norm_samples=16)
     assert seen and all(s.channel is not None for s in seen)

@@ -92,7 +92,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     from v2xplatoon.control.registry import make_task_controller
     from v2xplatoon.scenarios import make_task
     from v2xplatoon.sim.evaluation import evaluate_task
+    from v2xplatoon.sim.ssdp import without_age
 
+    channel = _channel_arg(args.channel)
     if args.run_dir is not None:
         from v2xplatoon.runs.train import evaluate_run_dir
 
@@ -103,7 +105,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             )
 
         result = evaluate_run_dir(
-            args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=args.channel
+            args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=channel
         )
         if args.json:
             print(json.dumps(result))
@@ -120,14 +122,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         ssdp=args.ssdp,
         vehicle=args.vehicle,
         leader_std=args.leader_std,
-        channel=args.channel,
+        channel=channel,
     )
     if task.ssdp.age_max:  # reference controllers ignore ages: build them on the base SSDP
         import dataclasses
 
-        from v2xplatoon.sim.ssdp import get_ssdp
-
-        task = dataclasses.replace(task, ssdp=get_ssdp(task.ssdp.name.partition("+age")[0]))
+        task = dataclasses.replace(task, ssdp=without_age(task.ssdp))
     ctrl = make_task_controller(args.controller, task, args.leader_std)
     res = evaluate_task(task, ctrl, args.episodes, args.seed)
     out = {
@@ -140,6 +140,16 @@ def _evaluate(args: argparse.Namespace) -> int:
         out["channel"] = task.channel.spec()
     _emit(out, args.json)
     return 0
+
+
+def _channel_arg(text: str | None) -> Any:
+    """``--channel`` text -> ChannelConfig or ``None``: parsed here, once."""
+    from v2xplatoon.sim.channel import parse_channel
+
+    try:
+        return parse_channel(text)
+    except ValueError as exc:
+        raise ValueError(f"--channel: {exc}") from None
 
 
 def _evaluate_profile(args: argparse.Namespace) -> int:

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from v2xplatoon.scenarios import make_task
 from v2xplatoon.sim import dynamics, rollout
+from v2xplatoon.sim.channel import parse_channel
 from v2xplatoon.sim.state import SimState
 
 __all__ = ["PlatoonEnv", "PlatoonVectorEnv", "register_envs"]
@@ -40,6 +41,8 @@ def _make_task(scenario: str, kwargs: dict[str, Any]) -> Any:
         rest = {k: v for k, v in kwargs.items() if k != "leader_profile"}
         return profile_task(scenario, kwargs["leader_profile"], **rest)[0]
     kwargs = {k: v for k, v in kwargs.items() if k != "leader_profile"}
+    if "channel" in kwargs:  # the env's keyword is an edge: text is parsed here, once
+        kwargs["channel"] = parse_channel(kwargs["channel"])
     return make_task(scenario, **kwargs)
 
 

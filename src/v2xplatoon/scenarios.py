@@ -14,11 +14,11 @@ from collections.abc import Mapping
 import numpy as np
 
 from v2xplatoon.control.lqr import default_controllers
-from v2xplatoon.sim.channel import ChannelConfig, parse_channel
+from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp
 from v2xplatoon.sim.leader import LeaderModel, make_leader
 from v2xplatoon.sim.params import PlatoonParams, paper_platoon, two_vehicle
 from v2xplatoon.sim.rollout import Controller
-from v2xplatoon.sim.ssdp import SSDP, get_ssdp, with_age
+from v2xplatoon.sim.ssdp import SSDP
 from v2xplatoon.sim.task import VehicleTask
 
 __all__ = ["SCENARIOS", "scenario_params", "make_task"]
@@ -41,16 +41,21 @@ def make_task(
     controllers: Mapping[int, Controller] | None = None,
     leader_std: float = 1.0,
     leader: LeaderModel | None = None,
-    channel: ChannelConfig | str | None = None,
+    channel: ChannelConfig | None = None,
 ) -> VehicleTask:
     """Build the :class:`VehicleTask` behind the envs.
 
     Defaults: two-vehicle -> vehicle 1 on P3; platoon -> vehicle 4 on P4, every
-    other follower on clipped LQR with P4 information. ``channel`` (a config or
-    ``--channel`` text, docs/channel.md) puts every vehicle's V2X fields through a
-    channel; with ``age=on`` the controlled vehicle observes the age variant of ``ssdp``.
+    other follower on clipped LQR with P4 information. ``channel`` (docs/channel.md;
+    text is read by :func:`~v2xplatoon.sim.channel.parse_channel`) puts every vehicle's
+    V2X fields through a channel; the controlled vehicle observes
+    :func:`~v2xplatoon.sim.channel.observed_ssdp` of ``ssdp`` (its age variant under
+    ``age=on``).
     """
-    cfg = parse_channel(channel)
+    if channel is not None and not isinstance(channel, ChannelConfig):
+        raise TypeError(
+            f"channel: needs a ChannelConfig (text: parse_channel), got {type(channel).__name__}"
+        )
     if params is None:
         params = scenario_params(scenario)
     elif scenario not in SCENARIOS:
@@ -65,6 +70,5 @@ def make_task(
         )
     others = dict(controllers) if controllers is not None else default_controllers(params, vehicle)
     lead = leader if leader is not None else make_leader(params, leader_std)
-    if cfg is not None and cfg.age and not get_ssdp(ssdp).age_max:
-        ssdp = with_age(ssdp, cfg.age_max)
-    return VehicleTask(params, int(vehicle), ssdp, others, lead, cfg)  # type: ignore[arg-type]
+    observed = observed_ssdp(ssdp, channel)
+    return VehicleTask(params, int(vehicle), observed, others, lead, channel)

@@ -227,7 +227,7 @@ def reference_returns(spec: TrainSpec) -> tuple[dict[str, np.ndarray], dict[str,
     from v2xplatoon.sim.evaluation import evaluate_task
 
     p = spec.platoon_params()
-    cfg = spec.channel_config()
+    cfg = spec.channel
     lqr4 = lqr_controller(p, 4, "P4")
     cands: dict[str, tuple[str, Controller]] = {
         "LQR (P1)": ("P1", lqr_controller(p, 4, "P1")),

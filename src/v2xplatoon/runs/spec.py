@@ -20,6 +20,7 @@ from typing import Any
 from v2xplatoon.control.lqr import default_controllers
 from v2xplatoon.runs.folder import RunFolder
 from v2xplatoon.scenarios import SCENARIOS, make_task, scenario_params
+from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp
 from v2xplatoon.sim.params import PlatoonParams, from_dict, reject_unknown_keys
 from v2xplatoon.sim.rollout import Controller
 
@@ -74,9 +75,14 @@ class TrainSpec:
     """Test episodes of each Fig 4 point (paper: 10)."""
     threads: int = 0
     """torch threads for this run (0: leave the process default)."""
-    channel: dict[str, Any] | None = None
-    """ChannelConfig fields of the V2X channel every vehicle's V2X fields go through, in
-    training and in the run's evaluations; ``None``: no channel."""
+    channel: ChannelConfig | None = None
+    """The V2X channel every vehicle's V2X fields go through, in training and in the run's
+    evaluations; ``None``: no channel. In TOML and ``config.json`` a ``[channel]`` table of
+    its fields, read once by :meth:`from_dict`."""
+    channel_table: dict[str, Any] | None = field(default=None, compare=False, repr=False)
+    """The ``[channel]`` table as :meth:`from_dict` read it, written back unchanged so that a
+    run folder's ``config.json`` record keeps its bytes; ``None``: ``channel.to_dict()``.
+    Use :meth:`with_channel` to change the channel."""
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -92,6 +98,13 @@ class TrainSpec:
                 raise ValueError(f"{name}: must be an integer >= 1, got {getattr(self, name)!r}")
         if not isinstance(self.threads, int) or self.threads < 0:
             raise ValueError(f"threads: must be an integer >= 0, got {self.threads!r}")
+        if self.channel is not None and not isinstance(self.channel, ChannelConfig):
+            raise TypeError(
+                f"channel: needs a ChannelConfig (a [channel] table: TrainSpec.from_dict), "
+                f"got {type(self.channel).__name__}"
+            )
+        if self.channel is None and self.channel_table is not None:
+            raise ValueError("channel_table: given without a channel")
         self.fhddpg_config()  # validates the table
         self.platoon_params()
         for s in self.ssdps:  # validates vehicle and SSDPs
@@ -99,8 +112,11 @@ class TrainSpec:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainSpec:
-        """Build from a dict (TOML); unknown keys rejected, lists become tuples."""
+        """Build from a dict (TOML); unknown keys rejected, lists become tuples, the
+        ``channel`` table a :class:`ChannelConfig`."""
         reject_unknown_keys(cls, data, "train config")
+        if "channel_table" in data:  # a field, but the record's "channel" fills it
+            raise ValueError("train config: unknown key(s) ['channel_table']; use [channel]")
         conv = dict(data)
         for key in ("ssdps", "seeds"):
             if key in conv:
@@ -108,14 +124,18 @@ class TrainSpec:
         if "others" in conv:
             conv["others"] = {str(k): str(v) for k, v in conv["others"].items()}
         if conv.get("channel") is not None:
-            conv["channel"] = dict(conv["channel"])
+            conv["channel_table"] = dict(conv["channel"])
+            conv["channel"] = ChannelConfig.from_dict(conv["channel_table"])
         return cls(**conv)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         out = dataclasses.asdict(self)
-        if out["channel"] is None:  # records of runs without a channel stay as they were
+        table = out.pop("channel_table")
+        if self.channel is None:  # records of runs without a channel stay as they were
             del out["channel"]
+        else:  # serialised here only: the table as read, else the config's fields
+            out["channel"] = table if table is not None else self.channel.to_dict()
         out["ssdps"], out["seeds"] = list(self.ssdps), list(self.seeds)
         return out
 
@@ -123,23 +143,14 @@ class TrainSpec:
         """The scenario preset with ``params`` overrides applied."""
         return from_dict({**scenario_params(self.scenario).to_dict(), **self.params})
 
-    def channel_config(self) -> Any:
-        """The validated :class:`~v2xplatoon.sim.channel.ChannelConfig`, or ``None``."""
-        from v2xplatoon.sim.channel import ChannelConfig
-
-        return None if self.channel is None else ChannelConfig.from_dict(self.channel)
+    def with_channel(self, channel: ChannelConfig | None) -> TrainSpec:
+        """This spec under another channel (its record then writes ``channel.to_dict()``)."""
+        return dataclasses.replace(self, channel=channel, channel_table=None)
 
     def member_ssdp(self, ssdp: str) -> str:
-        """The SSDP member ``ssdp``'s policy observes: its age variant under ``age = true``."""
-        from v2xplatoon.sim.ssdp import get_ssdp, with_age
-
-        cfg = self.channel_config()
-        s = get_ssdp(ssdp)
-        return (
-            with_age(s, cfg.age_max).name
-            if cfg is not None and cfg.age and not s.age_max
-            else s.name
-        )
+        """The SSDP member ``ssdp``'s policy observes under the run's channel
+        (:func:`~v2xplatoon.sim.channel.observed_ssdp`: its age variant under ``age = true``)."""
+        return observed_ssdp(ssdp, self.channel).name
 
     def fhddpg_config(self) -> Any:
         """The validated FHDDPGConfig."""
@@ -168,7 +179,7 @@ class TrainSpec:
             params=p,
             controllers={j: c for j, c in others.items() if j != self.controlled},
             leader_std=self.leader_std,
-            channel=self.channel_config(),
+            channel=self.channel,
         )
 
     @property

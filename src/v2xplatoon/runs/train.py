@@ -27,6 +27,7 @@ from typing import Any
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import RunFolder, member_name
 from v2xplatoon.runs.spec import SPEC_VERSION, TrainSpec, load_policies, read_spec, spec_record
+from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp
 from v2xplatoon.sim.evaluation import evaluate_task
 
 __all__ = [
@@ -194,30 +195,27 @@ def evaluate_run_dir(
     run_dir: str | Path,
     episodes: int = 200,
     seed: int | None = None,
-    channel: Any = None,
+    channel: ChannelConfig | None = None,
 ) -> dict[str, Any]:
     """Evaluate every member of a finished run on a test set (default: the run's own).
 
-    ``channel`` (a ChannelConfig or ``--channel`` text) replaces the run's own channel;
-    its age feature must match the one the run was trained with.
+    ``channel`` replaces the run's own channel; every member must observe under it the
+    SSDP it was trained on (:func:`~v2xplatoon.sim.channel.observed_ssdp`: the same age
+    feature).
     """
-    import dataclasses
-
-    from v2xplatoon.sim.channel import parse_channel
-
     spec = read_spec(run_dir)
     out: dict[str, Any] = {"run_dir": str(Path(run_dir)), "vehicle": spec.controlled, "members": {}}
     test_seed = spec.eval_seed if seed is None else seed
     policies = load_policies(run_dir)
-    cfg = parse_channel(channel)
-    if cfg is not None:
-        trained = spec.channel_config()
-        if cfg.age != bool(trained is not None and trained.age):
+    if channel is not None:
+        now = [observed_ssdp(s, channel).name for s in spec.ssdps]
+        trained = [spec.member_ssdp(s) for s in spec.ssdps]
+        if now != trained:
             raise ValueError(
-                f"--channel: age={'on' if cfg.age else 'off'} does not match the run, trained "
-                f"with age={'on' if trained is not None and trained.age else 'off'}"
+                f"channel: the run's members would observe {now}, trained on {trained}; "
+                "its age feature (age, age_max) must match the run's channel"
             )
-        spec = dataclasses.replace(spec, channel=cfg.to_dict())
+        spec = spec.with_channel(channel)
     for (ssdp, s), pol in policies.items():
         res = evaluate_task(spec.task(ssdp, s), pol, episodes, test_seed)
         out["members"][member_name(ssdp, s)] = res.summary()

@@ -33,11 +33,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from v2xplatoon.sim.dynamics import PlatoonState
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp, with_age
 
 __all__ = [
     "ChannelConfig",
     "ChannelState",
     "parse_channel",
+    "observed_ssdp",
     "channel_keys",
     "channel_links",
     "all_links",
@@ -63,7 +65,7 @@ _U = 3  # index of u in a message
 
 @dataclass(frozen=True)
 class ChannelConfig:
-    """Parameters of the channel (``--channel`` syntax: :func:`parse_channel`).
+    """Parameters of the channel (text syntax: :func:`parse_channel`).
 
     The defaults are the perfect channel: no loss, no delay, no age feature.
     """
@@ -168,7 +170,8 @@ class ChannelConfig:
         return 1.0 - self.loss
 
     def spec(self) -> str:
-        """The ``--channel`` text of this config (``"perfect"`` for the defaults)."""
+        """The text of this config (:func:`parse_channel` syntax; ``"perfect"`` for the
+        defaults)."""
         parts = []
         if self.delay_pmf is not None:
             parts.append("delay_pmf=" + "/".join(f"{p:g}" for p in self.delay_pmf))
@@ -231,7 +234,10 @@ _ON = {"on": True, "true": True, "1": True, "off": False, "false": False, "0": F
 
 
 def parse_channel(text: str | ChannelConfig | None) -> ChannelConfig | None:
-    """``--channel`` text -> :class:`ChannelConfig`; ``None`` / ``""`` / ``"none"`` -> ``None``.
+    """Channel text -> :class:`ChannelConfig`; ``None`` / ``""`` / ``"none"`` -> ``None``.
+
+    The edges (the CLI's ``--channel``, the envs' ``channel=``) call it once; the library
+    takes the :class:`ChannelConfig` (a config passes through unchanged).
 
     Syntax: comma-separated ``key=value`` with keys ``delay`` (``2`` or ``1..3``),
     ``delay_pmf`` (``0.6/0.3/0.1``), ``loss``, ``burst``, ``age`` (``on``/``off``),
@@ -249,9 +255,9 @@ def parse_channel(text: str | ChannelConfig | None) -> ChannelConfig | None:
     for item in text.split(","):
         key, sep, value = (s.strip() for s in item.partition("="))
         if not sep or not key or not value:
-            raise ValueError(f"--channel: needs key=value items, got {item!r} in {text!r}")
+            raise ValueError(f"channel: needs key=value items, got {item!r} in {text!r}")
         if key in data or (key == "delay" and "delay_min" in data):
-            raise ValueError(f"--channel: key {key!r} given twice")
+            raise ValueError(f"channel: key {key!r} given twice")
         try:
             if key == "delay":
                 data.update(_parse_delay(value))
@@ -272,6 +278,20 @@ def parse_channel(text: str | ChannelConfig | None) -> ChannelConfig | None:
                 raise
             raise ValueError(f"channel.{key}: cannot read {value!r}") from None
     return ChannelConfig.from_dict(data)
+
+
+def observed_ssdp(ssdp: str | SSDP, channel: ChannelConfig | None) -> SSDP:
+    """The SSDP a vehicle configured with ``ssdp`` observes under ``channel``.
+
+    With the channel's age feature on (``age=on``) that is the age variant of ``ssdp``
+    clipped at ``channel.age_max`` (:func:`~v2xplatoon.sim.ssdp.with_age`; docs/channel.md
+    §4), unless ``ssdp`` has age columns already; otherwise ``ssdp`` itself. The tasks,
+    the run folders' policies and the evaluations all decide the variant here.
+    """
+    s = get_ssdp(ssdp)
+    if channel is not None and channel.age and not s.age_max:
+        return with_age(s, channel.age_max)
+    return s
 
 
 class ChannelState(NamedTuple):

@@ -40,6 +40,7 @@ __all__ = [
     "QUANTITIES",
     "SELECTORS",
     "with_age",
+    "without_age",
     "DEFAULT_AGE_MAX",
 ]
 
@@ -211,8 +212,25 @@ def with_age(ssdp: str | SSDP, age_max: int = DEFAULT_AGE_MAX) -> SSDP:
         raise ValueError(f"age_max: must be an integer >= 1 [steps], got {age_max!r}")
     if s.age_max:
         raise ValueError(f"ssdp {s.name}: already has age columns")
-    suffix = "+age" if age_max == DEFAULT_AGE_MAX else f"+age{age_max}"
-    return SSDP(s.name + suffix, s.topology, s.fields, s.description + " + ages", age_max)
+    return SSDP(s.name + _age_suffix(age_max), s.topology, s.fields, s.description + _AGES, age_max)
+
+
+def without_age(ssdp: str | SSDP) -> SSDP:
+    """The SSDP without age columns that ``ssdp`` is the age variant of (:func:`with_age`'s
+    inverse); ``ssdp`` itself when it has none. Reference controllers act on it: they
+    ignore ages."""
+    s = get_ssdp(ssdp)
+    if not s.age_max:
+        return s
+    name = s.name.removesuffix(_age_suffix(s.age_max))
+    return SSDP(name, s.topology, s.fields, s.description.removesuffix(_AGES))
+
+
+_AGES = " + ages"  # description suffix of an age variant
+
+
+def _age_suffix(age_max: int) -> str:
+    return "+age" if age_max == DEFAULT_AGE_MAX else f"+age{age_max}"
 
 
 def _builtin(specs: Iterable[tuple[str, str, tuple[Field, ...], str]]) -> None:
