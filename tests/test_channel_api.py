@@ -146,5 +146,4 @@ def test_evaluate_run_dir_under_another_channel(tmp_path, capsys):
     assert np.isfinite(member["mean"]) and member["episodes"] == 4
     assert main([*argv, "--channel", "delay=1"]) == 2  # the policies observe ages
     err = capsys.readouterr().err
-    assert "error: channel: the run's members would observe ['P3']" in err
-    assert "'P3+age'" in err
+    assert "error: channel: policies trained on ['P3+age'] would observe ['P3']" in err

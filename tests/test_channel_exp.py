@@ -9,7 +9,8 @@ import pytest
 from markdown_tables import table_problems
 from v2xplatoon.cli import main
 from v2xplatoon.experiments import channel_exp
-from v2xplatoon.experiments.channel_exp import ChannelPoint, readings
+from v2xplatoon.experiments.channel_exp import ChannelPoint
+from v2xplatoon.experiments.channel_render import readings
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +128,7 @@ def test_reading_finds_where_information_stops_paying():
         row(0.5, 0, -0.01, -0.02),
         row(1.0, 3, -0.01, -0.02),
     ]
-    (text,) = readings(rows)
+    (text,) = readings(rows, ["P1", "P4"])
     assert "stops paying from delivery 0.7 on" in text and "stops paying from delay 3 on" in text
 
 
@@ -145,7 +146,7 @@ def test_bad_preset_is_an_error(tmp_path, capsys):
 
 def test_a_colliding_controller_is_marked():
     from markdown_tables import table_problems as problems
-    from v2xplatoon.experiments.channel_exp import channel_markdown
+    from v2xplatoon.experiments.channel_render import channel_markdown
 
     row = {
         "controller": "FH-DDPG (P4)",
@@ -167,13 +168,14 @@ def test_a_colliding_controller_is_marked():
         "collisions": 3,
         "exact": "",
     }
-    text = channel_markdown([row], "smoke")
+    text = channel_markdown([row], "smoke", ["P1", "P4"])
     assert "FH-DDPG (P4) **collides**" in text and "| 3 / 3 |" in text
     assert problems(text) == []
 
 
 def test_seed_differences_pair_each_run_with_p1_of_its_seed():
-    from v2xplatoon.experiments.channel_exp import seed_differences, seeds_markdown
+    from v2xplatoon.experiments.channel_exp import seed_differences
+    from v2xplatoon.experiments.channel_render import seeds_markdown
 
     returns = {
         ("P1", 0): np.array([-1.0, -3.0]),  # mean -2

@@ -36,7 +36,7 @@ BACK_ARROW_EXCEPTIONS: frozenset[tuple[str, str]] = frozenset()
 """``(importing module, imported module)`` pairs allowed to point up; none today."""
 
 PRIVATE_IMPORTS_TO_BE_REMOVED: frozenset[tuple[str, str]] = frozenset(
-    {("v2xplatoon.experiments.drive_cycles", "v2xplatoon.experiments.plots._save")}
+    {("v2xplatoon.experiments.drive_cycles_render", "v2xplatoon.experiments.plots._save")}
 )
 """Imports of another module's private name that a parallel change removes (``plots._save``
 becomes public); empty this set once that change is merged."""

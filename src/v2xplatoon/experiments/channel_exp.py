@@ -25,6 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from v2xplatoon.experiments.channel_render import (
+    CHANNEL_COLUMNS,
+    channel_markdown,
+    string_stability_markdown,
+)
 from v2xplatoon.experiments.common import run_all
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_rows, write_csv
@@ -32,8 +37,9 @@ from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import RunFolder, run_dir
 from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.runs.train import train_job
-from v2xplatoon.sim.channel import ChannelConfig
+from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp
 from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.ssdp import get_ssdp, without_age
 from v2xplatoon.stats import mean_interval, paired_difference
 
 __all__ = [
@@ -44,10 +50,11 @@ __all__ = [
     "channel_jobs",
     "reproduce_channel",
     "reference_returns",
+    "channel_rows",
     "write_channel_results",
+    "string_stability_rows",
     "string_stability_table",
     "seed_differences",
-    "seeds_markdown",
 ]
 
 CHANNEL_SSDPS = ("P1", "P4", "PLF", "TPF", "P5")
@@ -125,7 +132,8 @@ def _ssdps(point: ChannelPoint) -> list[str]:
     ages are constant)."""
     ssdps = list(CHANNEL_SSDPS)
     if point.delivery < 1.0:
-        ssdps += [f"{s}+age" for s in AGE_SSDPS]
+        aged = ChannelConfig(age=True)  # trained as explicit age variants, under age = false
+        ssdps += [observed_ssdp(s, aged).name for s in AGE_SSDPS]
     return ssdps
 
 
@@ -265,13 +273,16 @@ def _p1_of(reference: str) -> str:
 
 
 def _label(ssdp: str) -> tuple[str, str]:
-    base, sep, _ = ssdp.partition("+age")
-    return base, "on" if sep else "off"
+    """``(SSDP without ages, "on" / "off")`` of a member's SSDP name: its table cells."""
+    return without_age(ssdp).name, "on" if get_ssdp(ssdp).age_max else "off"
 
 
-def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name: str) -> Path:
-    """``channel.csv``, ``channel.md`` and the figure, from the run folders and the
-    references' files only."""
+def channel_rows(
+    out: Path, points: Sequence[ChannelPoint]
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """``(channel.csv rows, channel_seeds.csv rows)`` from the run folders and the references'
+    files of ``out`` only: per channel, every trained SSDP's seed-averaged mean and paired
+    difference to P1, then every reference's."""
     ref_rows = read_rows(out / "references.csv")
     rows: list[dict[str, Any]] = []
     seed_rows: list[dict[str, Any]] = []
@@ -311,33 +322,20 @@ def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name
             row = _row(point, name, base, "off", mean_interval(ret), diff, [summ[name]], 1)
             row["exact"] = summ[name].get("exact", "")
             rows.append(row)
-    columns = [
-        "channel",
-        "delivery",
-        "delay",
-        "burst",
-        "controller",
-        "ssdp",
-        "age",
-        "runs",
-        "mean",
-        "ci_low",
-        "ci_high",
-        "diff_p1",
-        "diff_low",
-        "diff_high",
-        "min_gap_vehicle",
-        "collisions_vehicle",
-        "min_gap",
-        "collisions",
-        "exact",
-    ]
-    write_csv(out / "channel.csv", rows, columns)
+    return rows, seed_rows
+
+
+def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name: str) -> Path:
+    """``channel.csv``, ``channel_seeds.csv``, ``channel.md`` and the figure, from the run
+    folders and the references' files only (:func:`channel_rows`)."""
+    rows, seed_rows = channel_rows(out, points)
+    write_csv(out / "channel.csv", rows, CHANNEL_COLUMNS)
     write_csv(out / "channel_seeds.csv", seed_rows, ["channel", "ssdp", "age", "seed", "diff_p1"])
     from v2xplatoon.experiments.plots import fig_channel_return
 
     fig_channel_return(out / "channel.csv", out / "fig_channel_return.png")
-    atomic_write_text(out / "channel.md", channel_markdown(rows, preset_name, seed_rows))
+    text = channel_markdown(rows, preset_name, CHANNEL_SSDPS, seed_rows)
+    atomic_write_text(out / "channel.md", text)
     return out / "channel.md"
 
 
@@ -356,31 +354,6 @@ def seed_differences(
                 {"seed": seed, "diff_p1": float(np.mean(ret)) - p1[seed]}
             )
     return out
-
-
-def seeds_markdown(seed_rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    """The per-seed differences as lines of Markdown: one row per channel, SSDP and age."""
-    if not seed_rows:
-        return []
-    groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
-    for r in seed_rows:
-        groups.setdefault((str(r["channel"]), str(r["ssdp"]), str(r["age"])), []).append(r)
-    diffs = [float(r["diff_p1"]) for r in seed_rows]
-    negative = sum(d < 0 for d in diffs)
-    lines = [
-        "## Per seed",
-        "",
-        "Pm − P1 of each seed's run against P1's run of the same seed (same test episodes): "
-        f"{len(diffs)} differences, {negative} of them negative.",
-        "",
-        "| channel | SSDP | age | Pm − P1 per seed | range |",
-        "|---|---|---|---|---:|",
-    ]
-    for (channel, ssdp, age), rs in groups.items():
-        vals = [float(r["diff_p1"]) for r in sorted(rs, key=lambda r: int(r["seed"]))]
-        per = ", ".join(f"{v:+.4f}" for v in vals)
-        lines.append(f"| {channel} | {ssdp} | {age} | {per} | {max(vals) - min(vals):.4f} |")
-    return [*lines, ""]
 
 
 def _row(
@@ -416,160 +389,35 @@ def _row(
     }
 
 
-def _quality(row: Mapping[str, Any]) -> str:
-    burst = f", bursts {float(row['burst']):g}" if float(row["burst"]) != 1.0 else ""
-    return f"delivery {float(row['delivery']):g}, delay {int(row['delay'])}{burst}"
-
-
-def readings(rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    """The answer in words: for each trained SSDP (with and without ages), from which channel
-    quality on its information stops paying over P1 (the paired 95 % interval of Pm - P1
-    no longer above 0), along delivery at delay 0 and along delay at full delivery."""
-    out = []
-    drl = [r for r in rows if str(r["controller"]).startswith("FH-DDPG") and r["ssdp"] != "P1"]
-    keys = sorted(
-        {(r["ssdp"], r["age"]) for r in drl}, key=lambda k: (CHANNEL_SSDPS.index(k[0]), k[1])
-    )
-    for ssdp, age in keys:
-        mine = [r for r in drl if (r["ssdp"], r["age"]) == (ssdp, age) and r["diff_low"] != ""]
-        label = f"{ssdp}{' with ages' if age == 'on' else ''}"
-        parts = []
-        for axis, sel, order in (
-            ("delivery", lambda r: int(r["delay"]) == 0 and float(r["burst"]) == 1.0, -1),
-            ("delay", lambda r: float(r["delivery"]) == 1.0, 1),
-        ):
-            line = sorted((r for r in mine if sel(r)), key=lambda r: order * float(r[axis]))
-            if len(line) < 2 and axis == "delay":
-                continue
-            pays = [float(r["diff_low"]) > 0 for r in line]
-            if not line:
-                continue
-            if all(pays):
-                parts.append(f"pays at every {axis} tried ({_span(line, axis)})")
-            elif not any(pays):
-                parts.append(f"does not pay at any {axis} tried ({_span(line, axis)})")
-            else:
-                first = line[pays.index(False)]
-                parts.append(
-                    f"stops paying from {axis} {float(first[axis]):g} on "
-                    f"(Pm - P1 = {float(first['diff_p1']):+.4f} "
-                    f"[{float(first['diff_low']):+.4f}, {float(first['diff_high']):+.4f}])"
-                )
-        bursty = [r for r in mine if float(r["burst"]) != 1.0]
-        for r in bursty:
-            verdict = "pays" if float(r["diff_low"]) > 0 else "does not pay"
-            parts.append(f"{verdict} under {_quality(r)}")
-        out.append(f"- **{label}**: " + "; ".join(parts) + ".")
-    return out
-
-
-def _span(line: Sequence[Mapping[str, Any]], axis: str) -> str:
-    vals = [float(r[axis]) for r in line]
-    return ", ".join(f"{v:g}" for v in vals)
-
-
-def channel_markdown(
-    rows: Sequence[Mapping[str, Any]],
-    preset_name: str,
-    seed_rows: Sequence[Mapping[str, Any]] = (),
-) -> str:
-    """The table of every row, the reading and the per-seed differences."""
-    head = (
-        "| delivery | delay | burst | controller | age | runs | mean return [95 % CI] "
-        "| Pm − P1 [95 % CI] | min gap v4 / all [m] | collisions v4 / all | exact |"
-    )
-    lines = [
-        f"# Value of V2X information under a channel (preset `{preset_name}`)",
-        "",
-        "Vehicle 4 of the paper's platoon; every vehicle's V2X fields go through the "
-        "channel, the other followers run clipped LQR(P4) on what they receive. Means over "
-        "the test episodes of the seed-averaged return; Pm − P1 is paired on the episodes "
-        "with P1 of the same kind (FH-DDPG with FH-DDPG P1, optimal-linear with "
-        "optimal-linear (P1), the other references with LQR (P1)); optimal-linear is the "
-        "exact optimum over linear feedback for the perfect channel, deployed unchanged. "
-        "min gap [m] and collided episodes of vehicle 4 / of any follower, over every run; "
-        "**collides** marks a row where vehicle 4 or a follower collided. exact: the "
-        "expected return of unclipped LQR(P4) under a fixed delay without loss "
-        "(docs/channel.md §7).",
-        "",
-        head,
-        "|---:|---:|---:|---|---|---:|---|---|---|---|---:|",
-    ]
-    for r in rows:
-        diff = (
-            ""
-            if r["diff_p1"] == ""
-            else f"{float(r['diff_p1']):+.4f} [{float(r['diff_low']):+.4f}, "
-            f"{float(r['diff_high']):+.4f}]"
-        )
-        coll = int(r["collisions"])
-        gap = f"{float(r['min_gap_vehicle']):.2f} / {float(r['min_gap']):.2f}"
-        colls = f"{int(r['collisions_vehicle'])} / {coll}"
-        name = f"{r['controller']}" + (" **collides**" if coll else "")
-        exact = "" if r.get("exact", "") == "" else f"{float(r['exact']):.4f}"
-        lines.append(
-            f"| {float(r['delivery']):g} | {int(r['delay'])} | {float(r['burst']):g} | {name} "
-            f"| {r['age']} | {r['runs']} | {float(r['mean']):.4f} [{float(r['ci_low']):.4f}, "
-            f"{float(r['ci_high']):.4f}] | {diff} | {gap} | {colls} | {exact} |"
-        )
-    lines += [
-        "",
-        "## Reading",
-        "",
-        "From which channel quality on does each SSDP's information stop paying over P1 "
-        "(FH-DDPG, paired 95 % interval of Pm − P1 no longer above 0)?",
-        "",
-        *readings(rows),
-        "",
-    ]
-    if not any(r["age"] == "on" for r in rows):
-        lines += ["No age variant in this grid.", ""]
-    lines += seeds_markdown(seed_rows)
-    return "\n".join(lines)
-
-
-def string_stability_table(
-    out: Path, params: Any, delays: Sequence[int], vehicles: Sequence[int] = (1, 2, 3, 4, 5)
-) -> Path:
-    """``string_stability.{csv,md}``: PF CACC's peak ``sup |U_i / U_{i-1}|`` at the platoon's
-    time headway and the smallest string-stable headway, per follower and delay."""
+def string_stability_rows(
+    params: Any, delays: Sequence[int], vehicles: Sequence[int] = (1, 2, 3, 4, 5)
+) -> list[dict[str, Any]]:
+    """PF CACC's peak ``sup |U_i / U_{i-1}|`` at the platoon's time headway and the smallest
+    string-stable headway [s], one row per delay [steps] and follower."""
     from v2xplatoon.control.channel_refs import (
         delayed_string_stability_peak,
         min_string_stable_headway,
     )
 
-    rows = []
-    for d in delays:
-        for i in vehicles:
-            rows.append(
-                {
-                    "delay": d,
-                    "delay_s": d * params.dt,
-                    "vehicle": i,
-                    "time_gap": params.time_gap[i],
-                    "peak": delayed_string_stability_peak(params, i, d),
-                    "min_time_gap": min_string_stable_headway(params, i, d),
-                }
-            )
-    write_csv(out / "string_stability.csv", rows, list(rows[0]))
-    head = "| delay [steps] | delay [s] | " + " | ".join(
-        f"vehicle {i}: peak / h_min [s]" for i in vehicles
-    )
-    lines = [
-        "# Classical PF CACC with a delayed feed-forward: string stability",
-        "",
-        "Peak of |U_i / U_{i-1}| (Ploeg et al. 2011 gains, continuous time, the feed-forward "
-        "u_{i-1} delayed) at the platoon's time headway, and the smallest time headway whose "
-        "peak is <= 1 (docs/channel.md §7).",
-        "",
-        head + " |",
-        "|---:|---:|" + "---|" * len(vehicles),
+    return [
+        {
+            "delay": d,
+            "delay_s": d * params.dt,
+            "vehicle": i,
+            "time_gap": params.time_gap[i],
+            "peak": delayed_string_stability_peak(params, i, d),
+            "min_time_gap": min_string_stable_headway(params, i, d),
+        }
+        for d in delays
+        for i in vehicles
     ]
-    for d in delays:
-        cells = []
-        for i in vehicles:
-            r = next(x for x in rows if x["delay"] == d and x["vehicle"] == i)
-            cells.append(f"{r['peak']:.4f} / {r['min_time_gap']:.3f}")
-        lines.append(f"| {d} | {d * params.dt:g} | " + " | ".join(cells) + " |")
-    lines.append("")
-    return atomic_write_text(out / "string_stability.md", "\n".join(lines))
+
+
+def string_stability_table(
+    out: Path, params: Any, delays: Sequence[int], vehicles: Sequence[int] = (1, 2, 3, 4, 5)
+) -> Path:
+    """``string_stability.{csv,md}`` of :func:`string_stability_rows`."""
+    rows = string_stability_rows(params, delays, vehicles)
+    write_csv(out / "string_stability.csv", rows, list(rows[0]))
+    text = string_stability_markdown(rows, params.dt, delays, vehicles)
+    return atomic_write_text(out / "string_stability.md", text)

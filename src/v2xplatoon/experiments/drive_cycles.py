@@ -17,6 +17,10 @@ Files: ``drive_cycles.csv`` (one row per profile, controller, seed and follower)
 ``drive_cycles.md`` (summary table and reading), ``drive_cycles_summary.csv``,
 ``leader_profiles.csv``, ``k_selection.csv``, ``series_<profile>.csv`` and
 ``fig_<profile>.png`` for WLTC and the braking manoeuvre, ``timings.json``.
+
+This module plans and computes (:func:`choose_k_star`, :func:`drive_profiles`,
+:func:`summarise` return rows) and writes the files; their text - the series rows, the
+tables, the reading - is :mod:`v2xplatoon.experiments.drive_cycles_render`'s.
 """
 
 from __future__ import annotations
@@ -31,9 +35,18 @@ import numpy as np
 
 from v2xplatoon.control.deploy import RecedingActor, platoon_controllers, select_k_star
 from v2xplatoon.experiments.common import run_all
+from v2xplatoon.experiments.drive_cycles_render import (
+    CONTROLLER_ORDER,
+    SERIES_COLUMNS,
+    SUMMARY_HEADER,
+    csv_float,
+    drive_cycles_markdown,
+    fig_drive_series,
+    series_rows,
+)
 from v2xplatoon.experiments.platoon import FOLLOWERS, plan
 from v2xplatoon.experiments.presets import QUICK_DDPG, preset
-from v2xplatoon.io import atomic_write_json, atomic_write_text, read_rows, write_csv
+from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_rows, write_csv
 from v2xplatoon.runs.folder import run_dir, vehicle_run_name
 from v2xplatoon.runs.spec import TrainSpec, policy_for_seed, read_spec
 from v2xplatoon.sim.leader import make_leader
@@ -46,18 +59,19 @@ from v2xplatoon.sim.profiles import (
     get_profile,
     profile_params,
 )
-from v2xplatoon.sim.rollout import Controller, Trajectory, rollout
+from v2xplatoon.sim.rollout import Controller, rollout
 
 __all__ = [
     "DRIVE_PRESETS",
     "CONTROLLER_ORDER",
     "FIGURE_PROFILES",
     "reproduce_drive_cycles",
+    "choose_k_star",
+    "drive_profiles",
     "summarise",
     "write_markdown",
 ]
 
-CONTROLLER_ORDER = ("FH-DDPG", "DDPG", "LQR", "MPC", "CACC")
 FIGURE_PROFILES = ("wltc3b", "brake")
 
 DRIVE_PRESETS: dict[str, dict[str, Any]] = {
@@ -83,7 +97,6 @@ platoon preset's): ``profile_seconds`` truncates every profile (``None``: whole)
 DDPG baseline's :class:`~v2xplatoon.fhddpg.ddpg.DDPGConfig` fields (``quick``: 495 episodes,
 as the published drive-cycle runs trained, not the two-vehicle baseline's 248)."""
 
-SERIES_COLUMNS = ("controller", "vehicle", "t", "speed", "gap", "spacing_error")
 ROW_COLUMNS = ("profile", "controller", "seed", "vehicle", *FOLLOWER_METRICS)
 
 
@@ -105,7 +118,7 @@ def _trained_policies(platoon_dir: Path) -> tuple[TrainSpec, dict[int, dict[int,
         if not folder.exists():
             raise ValueError(
                 f"platoon_dir: {platoon_dir} has no run {folder.name} (vehicle {j}); pass the "
-                "--out folder of `v2xplatoon reproduce platoon`"
+                "results folder of `v2xplatoon reproduce platoon`"
             )
     spec = read_spec(folders[1])
     seeds = [s for s in spec.seeds if all(s in read_spec(f).seeds for f in folders.values())]
@@ -195,27 +208,78 @@ def _truncate(profile: SpeedProfile, seconds: float | None) -> SpeedProfile:
     return SpeedProfile(profile.name, profile.time[keep], profile.speed[keep], profile.source)
 
 
-def _series(traj: Trajectory, params: PlatoonParams, controller: str, stride: int) -> list[dict]:
-    from v2xplatoon.sim.metrics import gap_series
+def choose_k_star(
+    base: PlatoonParams,
+    fh: Mapping[int, Mapping[int, Any]],
+    leader_std: float,
+    horizon: int,
+    settings: Mapping[str, Any],
+) -> tuple[int, dict[int, float], list[dict[str, Any]]]:
+    """The deployed actor index ``k*``: the candidate of ``settings`` whose platoon return on
+    long Gaussian-leader episodes, averaged over the FH-DDPG seeds of ``fh`` (seed ->
+    vehicle -> policy of ``horizon`` actors), is best. Returns ``(k*, mean return per 10 s
+    by k, the k_selection.csv rows)``."""
+    cands = settings["k_candidates"] or sorted({0, (horizon - 1) // 2, horizon - 2})
+    cands = [k for k in cands if 0 <= k <= horizon - 2]
+    leader = make_leader(base, leader_std)
+    sel_rows: list[dict[str, Any]] = []
+    for seed, pols in fh.items():
+        _, k_rows = select_k_star(
+            base, pols, leader, cands, settings["k_episodes"], settings["k_horizon"], seed=7
+        )
+        sel_rows += [{"seed": seed, **r} for r in k_rows]
+    mean_by_k = {
+        k: float(np.mean([r["platoon_return_per_10s"] for r in sel_rows if r["k"] == k]))
+        for k in cands
+    }
+    return max(cands, key=lambda k: mean_by_k[k]), mean_by_k, sel_rows
 
-    gap = gap_series(traj, params)[::stride, 0]
-    rows = []
-    steps = np.arange(traj.velocity.shape[0])[::stride]
-    for j in range(params.n_vehicles):
-        v = traj.velocity[::stride, 0, j]
-        e = traj.spacing_error[::stride, 0, j]
-        for i, k in enumerate(steps):
-            rows.append(
-                {
-                    "controller": controller,
-                    "vehicle": j,
-                    "t": round(float(k * params.dt), 6),
-                    "speed": f"{v[i]:.4f}",
-                    "gap": "" if j == 0 else f"{gap[i, j - 1]:.4f}",
-                    "spacing_error": "" if j == 0 else f"{e[i]:.4f}",
-                }
+
+def drive_profiles(
+    base: PlatoonParams,
+    fh: Mapping[int, Mapping[int, Any]],
+    ddpg: Mapping[int, Any],
+    k_star: int,
+    profiles: Sequence[str],
+    seconds: float | None,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, list[dict[str, Any]]]]:
+    """Drive every profile (cut to ``seconds``) with every controller, one episode each.
+
+    Returns ``(drive_cycles.csv rows (ROW_COLUMNS), leader_profiles.csv rows, profile ->
+    series_<profile>.csv rows)``; the series cover :data:`FIGURE_PROFILES` with the first
+    FH-DDPG seed and every reference.
+    """
+    rows: list[dict[str, Any]] = []
+    lead_rows: list[dict[str, Any]] = []
+    series_by: dict[str, list[dict[str, Any]]] = {}
+    for name in profiles:
+        prof = _truncate(get_profile(name), seconds)
+        drive = derive_leader_inputs(prof, base)
+        p = profile_params(base, drive)
+        lead_rows.append({"profile": prof.name, "steps": drive.horizon, **drive.tracking()})
+        inputs = drive.inputs[None, :]
+        runs: list[tuple[str, int | str, Mapping[int, Controller]]] = [
+            ("FH-DDPG", s, {j: RecedingActor(pol, k_star) for j, pol in pols.items()})
+            for s, pols in fh.items()
+        ]
+        runs += [
+            ("DDPG", 0, ddpg),
+            ("LQR", "-", platoon_controllers("lqr", p)),
+            ("MPC", "-", platoon_controllers("mpc", p, context={"mpc_horizon": 20})),
+            ("CACC", "-", platoon_controllers("cacc", p)),
+        ]
+        series: list[dict[str, Any]] = []
+        for ctrl_name, run_seed, ctrls in runs:
+            traj = rollout(p, ctrls, inputs)
+            rows += per_vehicle_rows(
+                driving_metrics(traj, p), profile=prof.name, controller=ctrl_name, seed=run_seed
             )
-    return rows
+            if name in FIGURE_PROFILES and (ctrl_name != "FH-DDPG" or run_seed == min(fh)):
+                stride = 1 if drive.horizon <= 2000 else 10
+                series += series_rows(traj, p, ctrl_name, stride)
+        if series:
+            series_by[prof.name] = series
+    return rows, lead_rows, series_by
 
 
 def reproduce_drive_cycles(
@@ -252,20 +316,7 @@ def reproduce_drive_cycles(
     # k*: long Gaussian-leader episodes from the paper's initial state (not the test profiles)
     t0 = time.perf_counter()
     horizon = next(iter(next(iter(fh.values())).values())).horizon
-    cands = settings["k_candidates"] or sorted({0, (horizon - 1) // 2, horizon - 2})
-    cands = [k for k in cands if 0 <= k <= horizon - 2]
-    leader = make_leader(base, spec.leader_std)
-    sel_rows: list[dict[str, Any]] = []
-    for seed, pols in fh.items():
-        _, k_rows = select_k_star(
-            base, pols, leader, cands, settings["k_episodes"], settings["k_horizon"], seed=7
-        )
-        sel_rows += [{"seed": seed, **r} for r in k_rows]
-    mean_by_k = {
-        k: float(np.mean([r["platoon_return_per_10s"] for r in sel_rows if r["k"] == k]))
-        for k in cands
-    }
-    k_star = max(cands, key=lambda k: mean_by_k[k])
+    k_star, mean_by_k, sel_rows = choose_k_star(base, fh, spec.leader_std, horizon, settings)
     write_csv(out / "k_selection.csv", sel_rows, ["seed", "k", "platoon_return_per_10s", "min_gap"])
     timings["select_k_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -273,35 +324,10 @@ def reproduce_drive_cycles(
     timings["gaussian_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    rows: list[dict[str, Any]] = []
-    lead_rows: list[dict[str, Any]] = []
-    for name in profiles:
-        prof = _truncate(get_profile(name), settings["profile_seconds"])
-        drive = derive_leader_inputs(prof, base)
-        p = profile_params(base, drive)
-        lead_rows.append({"profile": prof.name, "steps": drive.horizon, **drive.tracking()})
-        inputs = drive.inputs[None, :]
-        runs: list[tuple[str, int | str, Mapping[int, Controller]]] = [
-            ("FH-DDPG", s, {j: RecedingActor(pol, k_star) for j, pol in pols.items()})
-            for s, pols in fh.items()
-        ]
-        runs += [
-            ("DDPG", 0, ddpg),
-            ("LQR", "-", platoon_controllers("lqr", p)),
-            ("MPC", "-", platoon_controllers("mpc", p, context={"mpc_horizon": 20})),
-            ("CACC", "-", platoon_controllers("cacc", p)),
-        ]
-        series: list[dict[str, Any]] = []
-        for ctrl_name, run_seed, ctrls in runs:
-            traj = rollout(p, ctrls, inputs)
-            rows += per_vehicle_rows(
-                driving_metrics(traj, p), profile=prof.name, controller=ctrl_name, seed=run_seed
-            )
-            if name in FIGURE_PROFILES and (ctrl_name != "FH-DDPG" or run_seed == min(fh)):
-                stride = 1 if drive.horizon <= 2000 else 10
-                series += _series(traj, p, ctrl_name, stride)
-        if series:
-            write_csv(out / f"series_{prof.name}.csv", series, SERIES_COLUMNS)
+    driven = drive_profiles(base, fh, ddpg, k_star, profiles, settings["profile_seconds"])
+    rows, lead_rows, series = driven
+    for name, series_of in series.items():
+        write_csv(out / f"series_{name}.csv", series_of, SERIES_COLUMNS)
     timings["evaluate_s"] = time.perf_counter() - t0
     write_csv(out / "drive_cycles.csv", rows, ROW_COLUMNS)
     lead_cols = ["profile", "steps"] + [c for c in lead_rows[0] if c not in ("profile", "steps")]
@@ -343,10 +369,6 @@ def _relative(path: Path, root: Path) -> str:
         return str(path)
 
 
-def _f(x: str) -> float:
-    return float(x) if x not in ("", "nan") else math.nan
-
-
 def summarise(rows: Sequence[Mapping[str, str]]) -> list[dict[str, Any]]:
     """One row per (profile, controller) from the per-vehicle rows of ``drive_cycles.csv``.
 
@@ -360,8 +382,10 @@ def summarise(rows: Sequence[Mapping[str, str]]) -> list[dict[str, Any]]:
     out = []
     for (profile, ctrl), grp in groups.items():
         seeds = sorted({r["seed"] for r in grp})
-        per_seed = [sum(_f(r["return_per_10s"]) for r in grp if r["seed"] == s) for s in seeds]
-        col = {m: np.array([_f(r[m]) for r in grp]) for m in FOLLOWER_METRICS}
+        per_seed = [
+            sum(csv_float(r["return_per_10s"]) for r in grp if r["seed"] == s) for s in seeds
+        ]
+        col = {m: np.array([csv_float(r[m]) for r in grp]) for m in FOLLOWER_METRICS}
 
         def worst(m: str, fn: Any, col: dict[str, np.ndarray] = col) -> float:
             vals = col[m][~np.isnan(col[m])]
@@ -391,195 +415,9 @@ def summarise(rows: Sequence[Mapping[str, str]]) -> list[dict[str, Any]]:
     return sorted(out, key=lambda r: (profiles.index(r["profile"]), order.get(r["controller"], 99)))
 
 
-SUMMARY_HEADER = (
-    ("profile", "profile", "{}"),
-    ("controller", "controller", "{}"),
-    ("return_per_10s", "return per 10 s (5 followers)", "{:.4f}"),
-    ("spacing_offset", "max abs mean e_p [m]", "{:.3f}"),
-    ("spacing_rms", "RMS e_p [m]", "{:.3f}"),
-    ("spacing_max", "max abs e_p [m]", "{:.3f}"),
-    ("min_gap", "min gap [m]", "{:.2f}"),
-    ("min_time_gap", "min time gap [s]", "{:.2f}"),
-    ("collisions", "collided", "{}"),
-    ("jerk_max", "max jerk [m/s^3]", "{:.2f}"),
-    ("min_speed", "min speed [m/s]", "{:.2f}"),
-    ("error_amplification", "max e_p ratio", "{:.2f}"),
-    ("acc_amplification", "max acc ratio", "{:.2f}"),
-)
-
-
-def _fmt(fmt: str, value: Any) -> str:
-    if isinstance(value, float) and math.isnan(value):
-        return "–"
-    if isinstance(value, float) and math.isinf(value):
-        return "∞" if value > 0 else "−∞"
-    if isinstance(value, float) and abs(value) >= 1e4:
-        return f"{value:.3g}"
-    return fmt.format(value)
-
-
-def summary_markdown(summary: Sequence[Mapping[str, Any]]) -> str:
-    """The summary rows as a Markdown table."""
-    lines = [
-        "| " + " | ".join(h for _, h, _ in SUMMARY_HEADER) + " |",
-        "|" + "|".join("---" if i < 2 else "---:" for i in range(len(SUMMARY_HEADER))) + "|",
-    ]
-    for r in summary:
-        lines.append("| " + " | ".join(_fmt(f, r[k]) for k, _, f in SUMMARY_HEADER) + " |")
-    return "\n".join(lines)
-
-
-def _ratio_text(x: float) -> str:
-    return f"{x:.2f}" if abs(x) < 100 else f"{x:.2g}"
-
-
-def _gaussian_ratio(gauss: Sequence[Mapping[str, str]], name: str) -> float:
-    mine = [_f(r["return_per_10s"]) for r in gauss if r["controller"] == name]
-    ref = [_f(r["return_per_10s"]) for r in gauss if r["controller"] == "LQR"]
-    return float(np.mean(mine) / np.mean(ref)) if mine and ref and np.mean(ref) else math.nan
-
-
-def reading(
-    summary: Sequence[Mapping[str, Any]],
-    leader: Sequence[Mapping[str, str]],
-    gauss: Sequence[Mapping[str, str]] = (),
-    context: Mapping[str, Any] | None = None,
-) -> list[str]:
-    """Sentences answering: do the learned controllers transfer, and where do they fail?
-
-    ``gauss``: the rows of ``gaussian.csv`` (the training distribution), the baseline of
-    the transfer question.
-    """
-    by = {(r["profile"], r["controller"]): r for r in summary}
-    profiles = list(dict.fromkeys(r["profile"] for r in summary))
-    out = []
-    for learned in ("FH-DDPG", "DDPG"):
-        ratios, fails = {}, []
-        for prof in profiles:
-            lr, ref = by.get((prof, learned)), by.get((prof, "LQR"))
-            if lr is None or ref is None:
-                continue
-            ratio = (
-                lr["return_per_10s"] / ref["return_per_10s"] if ref["return_per_10s"] else math.nan
-            )
-            ratios[prof] = ratio
-            if not lr["collisions"].startswith("0/") or not math.isfinite(ratio) or ratio > 2.0:
-                fails.append(prof)
-        if not ratios:
-            continue
-        finite = {k: v for k, v in ratios.items() if math.isfinite(v)}
-        good = sorted(k for k, v in finite.items() if v <= 1.25)
-        g = _gaussian_ratio(gauss, learned)
-        text = f"**{learned}**: " + (
-            f"on its training distribution (Gaussian leader, 10-s episodes) the platoon costs "
-            f"{_ratio_text(g)} times clipped LQR(P4); "
-            if math.isfinite(g)
-            else ""
-        )
-        text += (
-            f"on the profiles {_ratio_text(min(finite.values()))}–"
-            f"{_ratio_text(max(finite.values()))} times clipped stationary LQR(P4)"
-            if finite
-            else "no finite cost on the profiles"
-        )
-        text += (
-            f"; within 25 % of LQR on {len(good)} of {len(ratios)} profiles"
-            + (f" ({', '.join(good)})" if good else "")
-            + "."
-        )
-        if len(fails) > 3:
-            worst_gap = min(by[(p, learned)]["min_gap"] for p in fails)
-            text += (
-                f" It fails (more than twice LQR's cost or a collision) on {len(fails)} of "
-                f"{len(ratios)} profiles ({', '.join(fails)}); collisions on "
-                + ", ".join(
-                    f"{p} {by[(p, learned)]['collisions']}"
-                    for p in fails
-                    if not by[(p, learned)]["collisions"].startswith("0/")
-                )
-                + f"; smallest gap {_fmt('{:.2f}', worst_gap)} m."
-            )
-        elif fails:
-            detail = [
-                f"{p} (cost x{_ratio_text(ratios[p])}, collided {by[(p, learned)]['collisions']}"
-                f" against LQR's {by[(p, 'LQR')]['collisions']}, min gap "
-                f"{_fmt('{:.2f}', by[(p, learned)]['min_gap'])} m)"
-                for p in fails
-            ]
-            text += (
-                " It fails (more than twice LQR's cost or a collision) on "
-                + "; ".join(detail)
-                + "."
-            )
-        else:
-            text += " It never collides and never costs more than twice LQR."
-        out.append(text)
-    offsets = {
-        c: max((r["spacing_offset"] for r in summary if r["controller"] == c), default=math.nan)
-        for c in ("FH-DDPG", "LQR", "MPC", "CACC")
-    }
-    if math.isfinite(offsets["FH-DDPG"]):
-        refs = ", ".join(f"{c} {v:.3f} m" for c, v in offsets.items() if c != "FH-DDPG")
-        eq = (context or {}).get("equilibrium_input_max")
-        out.append(
-            "Steady offsets: the largest mean spacing error of a follower over a whole profile "
-            f"is {offsets['FH-DDPG']:.3f} m under FH-DDPG ({refs})"
-            + (
-                f"; in formation (zero errors and accelerations) actor k* commands up to "
-                f"{eq:.2f} m/s², so each learned follower settles where its spacing error "
-                "balances that bias"
-                if eq is not None
-                else ""
-            )
-            + "."
-        )
-    for learned in ("FH-DDPG", "DDPG"):
-        amp = [
-            (p, by[(p, learned)]["acc_amplification"])
-            for p in profiles
-            if (p, learned) in by and by[(p, learned)]["acc_amplification"] > 1.0 + 1e-3
-        ]
-        ref_amp = [
-            p for p in profiles if (p, "LQR") in by and by[(p, "LQR")]["acc_amplification"] > 1.001
-        ]
-        if amp:
-            out.append(
-                f"String stability: under {learned} some follower amplifies its predecessor's "
-                f"acceleration (l2 ratio > 1) on {len(amp)} of {len(profiles)} profiles (largest "
-                f"{max(a for _, a in amp):.2f} on {max(amp, key=lambda x: x[1])[0]}); clipped "
-                f"LQR does on {len(ref_amp)}."
-            )
-    neg = sorted({r["profile"] for r in summary if r["min_speed"] < -1e-6})
-    if neg:
-        ctrls = list(dict.fromkeys(r["controller"] for r in summary))
-        lowest = []
-        for c in ctrls:
-            worst = min((r for r in summary if r["controller"] == c), key=lambda r: r["min_speed"])
-            if worst["min_speed"] < -1e-6:
-                lowest.append(f"{c} {_fmt('{:.2f}', worst['min_speed'])} m/s ({worst['profile']})")
-        out.append(
-            "Speeds below 0 m/s (the model of eq2-eq4 has no standstill constraint, so a "
-            f"follower that comes too close at a stop reverses) occur on {', '.join(neg)}; "
-            f"lowest speed per controller: {'; '.join(lowest)}. A real vehicle would hold at "
-            "0 m/s instead (docs/driving.md §3)."
-        )
-    clipped = [r for r in leader if _f(r["clipped_fraction"]) > 0]
-    if clipped:
-        parts = [
-            f"{r['profile']} {100 * _f(r['clipped_fraction']):.1f} % of steps "
-            f"(leader speed error max {_f(r['speed_error_max']):.2f} m/s)"
-            for r in clipped
-        ]
-        out.append("The leader's input hit the ±2.6 m/s² bound on " + ", ".join(parts) + ".")
-    return out
-
-
 def write_markdown(out: str | Path) -> list[dict[str, Any]]:
     """``drive_cycles.md`` and ``drive_cycles_summary.csv`` from the files of ``out``."""
-    from v2xplatoon.io import read_json
-
     out = Path(out)
-    ctx = read_json(out / "drive_cycles.json")
     summary = summarise(read_rows(out / "drive_cycles.csv"))
     write_csv(
         out / "drive_cycles_summary.csv",
@@ -588,113 +426,12 @@ def write_markdown(out: str | Path) -> list[dict[str, Any]]:
     )
     leader = read_rows(out / "leader_profiles.csv")
     gauss = read_rows(out / "gaussian.csv") if (out / "gaussian.csv").exists() else []
-    timings = read_json(out / "timings.json")
-    seconds = ctx["profile_seconds"]
-    lines = [
-        "# Drive cycles and manoeuvres: the whole platoon",
-        "",
-        f"Preset `{ctx['preset']}`; FH-DDPG policies of vehicles 1-5 (P4) from "
-        f"`{ctx['platoon_dir']}` (relative to this folder when inside it), seeds "
-        f"{ctx['seeds']}, deployed as actor k* = "
-        f"{ctx['k_star']} at every step (chosen on {ctx['k_episodes']} Gaussian-leader "
-        f"episodes of {ctx['k_horizon']} steps). One deterministic episode per profile"
-        + (f", each profile cut to its first {seconds:g} s" if seconds else "")
-        + "; the platoon starts in formation at the profile's first speed.",
-        "",
-        summary_markdown(summary),
-        "",
-        "return per 10 s = the five followers' scaled returns (eq13 x 5e-3) summed, per 100 "
-        "steps, averaged over the FH-DDPG seeds; the other columns are the worst follower "
-        "(and seed); mean e_p = a follower's spacing error averaged over the profile; "
-        "collided = followers whose gap reached 0 m / followers run; "
-        "e_p ratio = ||e_p,i|| / ||e_p,i-1||, acc ratio = ||acc_i|| / ||acc_i-1|| (l2 over "
-        "time, from the leader on); min time gap over speeds >= 1 m/s.",
-        "",
-        "## Reading",
-        "",
-        *[f"* {s}" for s in reading(summary, leader, gauss, ctx)],
-        "",
-        "## Leader inputs derived from the profiles",
-        "",
-        "| profile | steps | clipped steps [%] | clipped amount [m/s] | peak raw input [m/s^2] "
-        "| leader speed error RMS [m/s] | max [m/s] |",
-        "|---|---:|---:|---:|---:|---:|---:|",
-    ]
-    for r in leader:
-        lines.append(
-            f"| {r['profile']} | {r['steps']} | {100 * _f(r['clipped_fraction']):.1f} | "
-            f"{_f(r['clipped_amount']):.2f} | {_f(r['raw_input_peak']):.2f} | "
-            f"{_f(r['speed_error_rms']):.3f} | {_f(r['speed_error_max']):.3f} |"
-        )
-    if gauss:
-        lines += [
-            "",
-            "## On the training distribution",
-            "",
-            "The whole platoon on the training runs' own test set (Gaussian leader, "
-            "the preset's K, the paper's start state); FH-DDPG with its time-indexed actors, "
-            "LQR with finite-horizon gains.",
-            "",
-            "| controller | seed | return per 10 s (5 followers) | episodes with a collision "
-            "| min gap [m] |",
-            "|---|---|---:|---:|---:|",
-        ]
-        for r in gauss:
-            lines.append(
-                f"| {r['controller']} | {r['seed']} | {_fmt('{:.4f}', _f(r['return_per_10s']))} "
-                f"| {r['collided_episodes']} | {_fmt('{:.2f}', _f(r['min_gap']))} |"
-            )
-    lines += [
-        "",
-        "## Choice of k* (Gaussian-leader episodes, mean over seeds)",
-        "",
-        "| k | platoon return per 10 s |",
-        "|---:|---:|",
-    ]
-    for k, v in sorted(ctx["k_mean"].items(), key=lambda kv: int(kv[0])):
-        lines.append(f"| {k} | {_fmt('{:.4f}', float(v))} |")
-    lines += [
-        "",
-        "Wall times [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()) + ".",
-        "",
-    ]
-    atomic_write_text(out / "drive_cycles.md", "\n".join(lines))
-    return summary
-
-
-def fig_drive_series(csv_path: str | Path, out: str | Path, title: str) -> Path:
-    """Speed, gap and spacing error over time per vehicle (rows), one column per controller,
-    drawn from a ``series_<profile>.csv`` file."""
-    from collections import defaultdict
-
-    from v2xplatoon.experiments.plots import _save, plt
-
-    data: dict[str, dict[int, dict[str, list[float]]]] = defaultdict(
-        lambda: defaultdict(lambda: defaultdict(list))
+    text = drive_cycles_markdown(
+        summary,
+        leader,
+        gauss,
+        read_json(out / "drive_cycles.json"),
+        read_json(out / "timings.json"),
     )
-    for r in read_rows(csv_path):
-        d = data[r["controller"]][int(r["vehicle"])]
-        for key in ("t", "speed", "gap", "spacing_error"):
-            d[key].append(_f(r[key]))
-    ctrls = [c for c in CONTROLLER_ORDER if c in data] + [
-        c for c in data if c not in CONTROLLER_ORDER
-    ]
-    # y scales per panel: a diverging controller would flatten every other column
-    fig, axes = plt.subplots(3, len(ctrls), figsize=(3.2 * len(ctrls), 7.0), sharex=True)
-    axes = np.atleast_2d(axes).reshape(3, len(ctrls))
-    labels = ("speed [m/s]", "gap [m]", "spacing error e_p [m]")
-    for c, ctrl in enumerate(ctrls):
-        for j, d in sorted(data[ctrl].items()):
-            t = np.array(d["t"])
-            axes[0, c].plot(t, d["speed"], lw=0.8, label=f"vehicle {j}")
-            if j > 0:
-                axes[1, c].plot(t, d["gap"], lw=0.8, color=f"C{j}")
-                axes[2, c].plot(t, d["spacing_error"], lw=0.8, color=f"C{j}")
-        axes[0, c].set_title(ctrl)
-        axes[1, c].axhline(0.0, color="k", lw=0.5)  # gap 0 m: collision
-        axes[2, c].set_xlabel("t [s]")
-    for row, label in enumerate(labels):
-        axes[row, 0].set_ylabel(label)
-    axes[0, 0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"{title}: the whole platoon (vehicle 0 leads)")
-    return _save(fig, out)
+    atomic_write_text(out / "drive_cycles.md", text)
+    return summary

@@ -130,8 +130,8 @@ def trained_predecessors(
     if missing:
         raise ValueError(
             f"analyze: {root} lacks trained vehicles {missing} (expected "
-            f"{RUNS}/{vehicle_run_name('<j>')} from `v2xplatoon reproduce platoon --out {root}`), "
-            "or use --predecessors lqr"
+            f"{RUNS}/{vehicle_run_name('<j>')} of a `reproduce platoon` results folder), or "
+            "run them on clipped LQR(P4) instead (predecessors: lqr)"
         )
     specs = {j: read_spec(d) for j, d in dirs.items()}
     first = specs[1]

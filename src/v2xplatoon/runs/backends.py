@@ -98,7 +98,7 @@ def cached_summary(job: Job) -> dict[str, Any] | None:
     if data.get("key") != job.key:
         raise ValueError(
             f"{job.out_dir}: holds a finished job with different settings (key "
-            f"{data.get('key')} != {job.key}); use another --out folder or delete it"
+            f"{data.get('key')} != {job.key}); use another results folder or delete it"
         )
     summary = data.get("summary", {})
     return summary if isinstance(summary, dict) else {}

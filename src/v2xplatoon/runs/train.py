@@ -71,7 +71,7 @@ def _check_or_write_config(folder: RunFolder, spec: TrainSpec) -> None:
         )
         raise ValueError(
             f"{folder.root}: holds a run with different settings (differs in {diff}); "
-            "use another --out folder or delete this one"
+            "use another run folder or delete this one"
         )
 
 
@@ -208,12 +208,15 @@ def evaluate_run_dir(
     test_seed = spec.eval_seed if seed is None else seed
     policies = load_policies(run_dir)
     if channel is not None:
-        now = [observed_ssdp(s, channel).name for s in spec.ssdps]
-        trained = [spec.member_ssdp(s) for s in spec.ssdps]
-        if now != trained:
+        changed = {
+            spec.member_ssdp(s): observed_ssdp(s, channel).name
+            for s in spec.ssdps
+            if observed_ssdp(s, channel).name != spec.member_ssdp(s)
+        }
+        if changed:
             raise ValueError(
-                f"channel: the run's members would observe {now}, trained on {trained}; "
-                "its age feature (age, age_max) must match the run's channel"
+                f"channel: policies trained on {list(changed)} would observe "
+                f"{list(changed.values())}; its age feature (age, age_max) must match the run's"
             )
         spec = spec.with_channel(channel)
     for (ssdp, s), pol in policies.items():

@@ -1,0 +1,213 @@
+"""What ``reproduce channel`` writes, as text: the Markdown tables of ``channel.md`` and
+``string_stability.md`` and the reading's sentences.
+
+Pure functions of the experiment's rows; :mod:`v2xplatoon.experiments.channel_exp`
+computes them and writes the files.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+__all__ = [
+    "CHANNEL_COLUMNS",
+    "channel_markdown",
+    "readings",
+    "seeds_markdown",
+    "string_stability_markdown",
+]
+
+CHANNEL_COLUMNS = (
+    "channel",
+    "delivery",
+    "delay",
+    "burst",
+    "controller",
+    "ssdp",
+    "age",
+    "runs",
+    "mean",
+    "ci_low",
+    "ci_high",
+    "diff_p1",
+    "diff_low",
+    "diff_high",
+    "min_gap_vehicle",
+    "collisions_vehicle",
+    "min_gap",
+    "collisions",
+    "exact",
+)
+"""Columns of ``channel.csv``."""
+
+
+def seeds_markdown(seed_rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The per-seed differences as lines of Markdown: one row per channel, SSDP and age."""
+    if not seed_rows:
+        return []
+    groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
+    for r in seed_rows:
+        groups.setdefault((str(r["channel"]), str(r["ssdp"]), str(r["age"])), []).append(r)
+    diffs = [float(r["diff_p1"]) for r in seed_rows]
+    negative = sum(d < 0 for d in diffs)
+    lines = [
+        "## Per seed",
+        "",
+        "Pm − P1 of each seed's run against P1's run of the same seed (same test episodes): "
+        f"{len(diffs)} differences, {negative} of them negative.",
+        "",
+        "| channel | SSDP | age | Pm − P1 per seed | range |",
+        "|---|---|---|---|---:|",
+    ]
+    for (channel, ssdp, age), rs in groups.items():
+        vals = [float(r["diff_p1"]) for r in sorted(rs, key=lambda r: int(r["seed"]))]
+        per = ", ".join(f"{v:+.4f}" for v in vals)
+        lines.append(f"| {channel} | {ssdp} | {age} | {per} | {max(vals) - min(vals):.4f} |")
+    return [*lines, ""]
+
+
+def _quality(row: Mapping[str, Any]) -> str:
+    burst = f", bursts {float(row['burst']):g}" if float(row["burst"]) != 1.0 else ""
+    return f"delivery {float(row['delivery']):g}, delay {int(row['delay'])}{burst}"
+
+
+def readings(rows: Sequence[Mapping[str, Any]], ssdp_order: Sequence[str]) -> list[str]:
+    """The answer in words: for each trained SSDP (with and without ages), from which channel
+    quality on its information stops paying over P1 (the paired 95 % interval of Pm - P1
+    no longer above 0), along delivery at delay 0 and along delay at full delivery.
+
+    ``rows``: the ``channel.csv`` rows; ``ssdp_order``: the trained SSDPs (without age
+    suffix) in the order the sentences take them.
+    """
+    out = []
+    drl = [r for r in rows if str(r["controller"]).startswith("FH-DDPG") and r["ssdp"] != "P1"]
+    keys = sorted(
+        {(r["ssdp"], r["age"]) for r in drl}, key=lambda k: (list(ssdp_order).index(k[0]), k[1])
+    )
+    for ssdp, age in keys:
+        mine = [r for r in drl if (r["ssdp"], r["age"]) == (ssdp, age) and r["diff_low"] != ""]
+        label = f"{ssdp}{' with ages' if age == 'on' else ''}"
+        parts = []
+        for axis, sel, order in (
+            ("delivery", lambda r: int(r["delay"]) == 0 and float(r["burst"]) == 1.0, -1),
+            ("delay", lambda r: float(r["delivery"]) == 1.0, 1),
+        ):
+            line = sorted((r for r in mine if sel(r)), key=lambda r: order * float(r[axis]))
+            if len(line) < 2 and axis == "delay":
+                continue
+            pays = [float(r["diff_low"]) > 0 for r in line]
+            if not line:
+                continue
+            if all(pays):
+                parts.append(f"pays at every {axis} tried ({_span(line, axis)})")
+            elif not any(pays):
+                parts.append(f"does not pay at any {axis} tried ({_span(line, axis)})")
+            else:
+                first = line[pays.index(False)]
+                parts.append(
+                    f"stops paying from {axis} {float(first[axis]):g} on "
+                    f"(Pm - P1 = {float(first['diff_p1']):+.4f} "
+                    f"[{float(first['diff_low']):+.4f}, {float(first['diff_high']):+.4f}])"
+                )
+        bursty = [r for r in mine if float(r["burst"]) != 1.0]
+        for r in bursty:
+            verdict = "pays" if float(r["diff_low"]) > 0 else "does not pay"
+            parts.append(f"{verdict} under {_quality(r)}")
+        out.append(f"- **{label}**: " + "; ".join(parts) + ".")
+    return out
+
+
+def _span(line: Sequence[Mapping[str, Any]], axis: str) -> str:
+    vals = [float(r[axis]) for r in line]
+    return ", ".join(f"{v:g}" for v in vals)
+
+
+def channel_markdown(
+    rows: Sequence[Mapping[str, Any]],
+    preset_name: str,
+    ssdp_order: Sequence[str],
+    seed_rows: Sequence[Mapping[str, Any]] = (),
+) -> str:
+    """The text of ``channel.md``: the table of every row, the reading (:func:`readings`)
+    and the per-seed differences (:func:`seeds_markdown`)."""
+    head = (
+        "| delivery | delay | burst | controller | age | runs | mean return [95 % CI] "
+        "| Pm − P1 [95 % CI] | min gap v4 / all [m] | collisions v4 / all | exact |"
+    )
+    lines = [
+        f"# Value of V2X information under a channel (preset `{preset_name}`)",
+        "",
+        "Vehicle 4 of the paper's platoon; every vehicle's V2X fields go through the "
+        "channel, the other followers run clipped LQR(P4) on what they receive. Means over "
+        "the test episodes of the seed-averaged return; Pm − P1 is paired on the episodes "
+        "with P1 of the same kind (FH-DDPG with FH-DDPG P1, optimal-linear with "
+        "optimal-linear (P1), the other references with LQR (P1)); optimal-linear is the "
+        "exact optimum over linear feedback for the perfect channel, deployed unchanged. "
+        "min gap [m] and collided episodes of vehicle 4 / of any follower, over every run; "
+        "**collides** marks a row where vehicle 4 or a follower collided. exact: the "
+        "expected return of unclipped LQR(P4) under a fixed delay without loss "
+        "(docs/channel.md §7).",
+        "",
+        head,
+        "|---:|---:|---:|---|---|---:|---|---|---|---|---:|",
+    ]
+    for r in rows:
+        diff = (
+            ""
+            if r["diff_p1"] == ""
+            else f"{float(r['diff_p1']):+.4f} [{float(r['diff_low']):+.4f}, "
+            f"{float(r['diff_high']):+.4f}]"
+        )
+        coll = int(r["collisions"])
+        gap = f"{float(r['min_gap_vehicle']):.2f} / {float(r['min_gap']):.2f}"
+        colls = f"{int(r['collisions_vehicle'])} / {coll}"
+        name = f"{r['controller']}" + (" **collides**" if coll else "")
+        exact = "" if r.get("exact", "") == "" else f"{float(r['exact']):.4f}"
+        lines.append(
+            f"| {float(r['delivery']):g} | {int(r['delay'])} | {float(r['burst']):g} | {name} "
+            f"| {r['age']} | {r['runs']} | {float(r['mean']):.4f} [{float(r['ci_low']):.4f}, "
+            f"{float(r['ci_high']):.4f}] | {diff} | {gap} | {colls} | {exact} |"
+        )
+    lines += [
+        "",
+        "## Reading",
+        "",
+        "From which channel quality on does each SSDP's information stop paying over P1 "
+        "(FH-DDPG, paired 95 % interval of Pm − P1 no longer above 0)?",
+        "",
+        *readings(rows, ssdp_order),
+        "",
+    ]
+    if not any(r["age"] == "on" for r in rows):
+        lines += ["No age variant in this grid.", ""]
+    lines += seeds_markdown(seed_rows)
+    return "\n".join(lines)
+
+
+def string_stability_markdown(
+    rows: Sequence[Mapping[str, Any]], dt: float, delays: Sequence[int], vehicles: Sequence[int]
+) -> str:
+    """The text of ``string_stability.md``: one row per delay, one column per follower
+    (``rows``: ``string_stability.csv`` rows; ``dt``: the step [s])."""
+    head = "| delay [steps] | delay [s] | " + " | ".join(
+        f"vehicle {i}: peak / h_min [s]" for i in vehicles
+    )
+    lines = [
+        "# Classical PF CACC with a delayed feed-forward: string stability",
+        "",
+        "Peak of |U_i / U_{i-1}| (Ploeg et al. 2011 gains, continuous time, the feed-forward "
+        "u_{i-1} delayed) at the platoon's time headway, and the smallest time headway whose "
+        "peak is <= 1 (docs/channel.md §7).",
+        "",
+        head + " |",
+        "|---:|---:|" + "---|" * len(vehicles),
+    ]
+    for d in delays:
+        cells = []
+        for i in vehicles:
+            r = next(x for x in rows if x["delay"] == d and x["vehicle"] == i)
+            cells.append(f"{r['peak']:.4f} / {r['min_time_gap']:.3f}")
+        lines.append(f"| {d} | {d * dt:g} | " + " | ".join(cells) + " |")
+    lines.append("")
+    return "\n".join(lines)
