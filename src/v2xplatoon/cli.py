@@ -151,11 +151,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     from v2xplatoon.control.registry import make_task_controller
     from v2xplatoon.scenarios import make_task
     from v2xplatoon.sim.evaluation import evaluate_task
+    from v2xplatoon.sim.ssdp import without_age
 
+    channel = _channel_arg(args.channel)
     _check_seed("--seed", args.seed)
     _check_seed("--seed-run", args.seed_run)
     if args.run_dir is not None:
-        return _evaluate_run_dir(args)
+        return _evaluate_run_dir(args, channel)
     if args.seed_run is not None:
         raise ValueError("--seed-run: only with RUN_DIR; the test-set seed here is --seed")
     args.controller = args.controller or "lqr"
@@ -171,14 +173,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         ssdp=args.ssdp,
         vehicle=args.vehicle,
         leader_std=args.leader_std,
-        channel=args.channel,
+        channel=channel,
     )
     if task.ssdp.age_max:  # reference controllers ignore ages: build them on the base SSDP
         import dataclasses
 
-        from v2xplatoon.sim.ssdp import get_ssdp
-
-        task = dataclasses.replace(task, ssdp=get_ssdp(task.ssdp.name.partition("+age")[0]))
+        task = dataclasses.replace(task, ssdp=without_age(task.ssdp))
     ctrl = make_task_controller(args.controller, task, args.leader_std)
     res = evaluate_task(task, ctrl, args.episodes, args.seed)
     out = {
@@ -193,13 +193,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate_run_dir(args: argparse.Namespace) -> int:
+def _evaluate_run_dir(args: argparse.Namespace, channel: Any) -> int:
     """``evaluate RUN_DIR``: every member of a trained run on its test set (or
-    ``--seed-run``'s), under its own channel or ``--channel``; flags the run fixes are
-    refused (:data:`RUN_DIR_FIXED`)."""
+    ``--seed-run``'s), under its own channel or ``channel`` (``--channel``, parsed); flags
+    the run fixes are refused (:data:`RUN_DIR_FIXED`)."""
     from v2xplatoon.runs.spec import read_spec
     from v2xplatoon.runs.train import evaluate_run_dir
-    from v2xplatoon.sim.channel import parse_channel
 
     given = [name for name in RUN_DIR_FIXED if getattr(args, name) is not None]
     if "leader_profile" in given:  # needs nothing of the run
@@ -216,9 +215,9 @@ def _evaluate_run_dir(args: argparse.Namespace) -> int:
             )
         )
     result = evaluate_run_dir(
-        args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=args.channel
+        args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=channel
     )
-    channel = parse_channel(args.channel) or spec.channel_config()
+    channel = channel or spec.channel
     result["scenario"] = spec.scenario
     if channel is not None:
         result["channel"] = channel.spec()
@@ -229,6 +228,16 @@ def _evaluate_run_dir(args: argparse.Namespace) -> int:
         row = {**s, "controller": "FH-DDPG", "ssdp": name, "scenario": spec.scenario}
         _emit({**row, "channel": result.get("channel")}, False)
     return 0
+
+
+def _channel_arg(text: str | None) -> Any:
+    """``--channel`` text -> ChannelConfig or ``None``: parsed here, once."""
+    from v2xplatoon.sim.channel import parse_channel
+
+    try:
+        return parse_channel(text)
+    except ValueError as exc:
+        raise ValueError(f"--channel: {exc}") from None
 
 
 def _evaluate_profile(args: argparse.Namespace) -> int:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from v2xplatoon.analysis.stats import paired_difference
+from v2xplatoon.stats import paired_difference
 
 TABLE = Path(__file__).resolve().parents[2] / "docs" / "results" / "two-vehicle" / "table3.csv"
 """The published Table 3 (``v2xplatoon publish`` writes it)."""
