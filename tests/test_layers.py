@@ -18,16 +18,16 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "v2xplatoon"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("stats", "io", "seeds"),
-    ("sim",),
+    ("sim", "memory"),
     ("control",),
     ("fhddpg",),
     ("analysis",),
     ("scenarios",),
     ("driving",),
-    ("runs",),
+    ("runs", "provenance"),
     ("experiments",),
-    ("envs",),
-    ("cli", "__init__"),
+    ("envs", "api"),
+    ("cli", "docs_config", "__init__"),
 )
 """Top-level units of ``v2xplatoon`` bottom-up: a unit imports only units of its own or a
 lower layer. ``__init__`` is the package itself (it registers the Gymnasium envs)."""

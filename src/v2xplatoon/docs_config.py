@@ -128,7 +128,7 @@ def _table(
     head = ["key", "type", *(name for name, _ in columns), "unit", "allowed", "meaning"]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for f in dataclasses.fields(cls):
-        if f.name in skip:
+        if f.name in skip or not f.repr:  # repr=False: internal state, not a config key
             continue
         doc = docs.get(f.name, "")
         annotation = str(f.type)
@@ -146,7 +146,7 @@ def _table(
 
 def config_markdown() -> str:
     """The text of docs/config.md."""
-    from v2xplatoon.fhddpg.config import _CHOICES, CONFIG_PRESETS, FHDDPGConfig
+    from v2xplatoon.fhddpg.config import CHOICES, CONFIG_PRESETS, FHDDPGConfig
     from v2xplatoon.runs.spec import TrainSpec
     from v2xplatoon.scenarios import SCENARIOS, scenario_params
     from v2xplatoon.sim.channel import ChannelConfig
@@ -171,7 +171,7 @@ def config_markdown() -> str:
         (f"`{name}`" if name != "paper" else "default (`paper`)", _preset_value(name))
         for name in ("paper", "quick", "smoke")
     ]
-    fhddpg = _table(FHDDPGConfig, presets, dict(_CHOICES))
+    fhddpg = _table(FHDDPGConfig, presets, dict(CHOICES))
     box = _table(StartBox, default)
     channel = _table(ChannelConfig, default)
     declaration = {"topology": "custom", "description": "", "fields": _REQUIRED}

@@ -23,6 +23,7 @@ __all__ = [
     "FHDDPGConfig",
     "CONFIG_PRESETS",
     "COMPILE_MIN_MEMBERS",
+    "CHOICES",
     "preset",
     "box_from_dict",
     "box_to_dict",
@@ -37,7 +38,7 @@ ACTIVATIONS = ("relu", "elu", "tanh")
 the smooth ``elu`` (``z`` for ``z > 0``, ``exp(z) - 1`` else) and ``tanh``, whose ``Q`` has an
 action gradient continuous in the action (docs/fhddpg.md §14)."""
 
-_CHOICES: dict[str, tuple[str, ...]] = {
+CHOICES: dict[str, tuple[str, ...]] = {
     "sampling": ("replay", "fresh"),
     "exploration": ("ou", "uniform"),
     "lr_schedule": ("constant", "cosine"),
@@ -53,6 +54,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "critic_activation": ACTIVATIONS,
     "compile": ("off", "on", "auto"),
 }
+"""The allowed values of every FHDDPGConfig field that takes one of a few names."""
 
 
 @dataclass(frozen=True)
@@ -256,7 +258,7 @@ class FHDDPGConfig:
             raise ValueError(f"FHDDPGConfig.ou_theta: must be in [0, 1], got {self.ou_theta!r}")
         if not (_is_real(self.ou_sigma) and self.ou_sigma >= 0.0):
             raise ValueError(f"FHDDPGConfig.ou_sigma: must be >= 0, got {self.ou_sigma!r}")
-        for name, allowed in _CHOICES.items():
+        for name, allowed in CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(
                     f"FHDDPGConfig.{name}: must be one of {list(allowed)}, "
