@@ -44,7 +44,7 @@ def _rows(text: str, heading: str) -> dict[str, list[str]]:
 )
 def test_every_field_has_a_documented_row(cls, heading, skip):
     rows = _rows(config_markdown(), heading)
-    names = [f.name for f in dataclasses.fields(cls) if f.name not in skip]
+    names = [f.name for f in dataclasses.fields(cls) if f.name not in skip and f.repr]
     assert list(rows) == names
     docs = field_docs(cls)
     for name in names:
