@@ -173,9 +173,10 @@ def smoke_reference(tmp_path_factory):
     return _results(out, run=False)
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize(
-    ("sig", "group"), [(signal.SIGTERM, False), (signal.SIGINT, True)], ids=["SIGTERM", "Ctrl-C"]
+    ("sig", "group"),
+    [(signal.SIGTERM, False), pytest.param(signal.SIGINT, True, marks=pytest.mark.slow)],
+    ids=["SIGTERM", "Ctrl-C"],
 )
 def test_signal_ends_the_process_pool_and_the_rerun_resumes(tmp_path, smoke_reference, sig, group):
     out = tmp_path / "out"
@@ -184,7 +185,6 @@ def test_signal_ends_the_process_pool_and_the_rerun_resumes(tmp_path, smoke_refe
     )
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray not installed")
 def test_sigterm_ends_the_local_ray_and_the_rerun_resumes(tmp_path, smoke_reference, monkeypatch):
     monkeypatch.delenv("RAY_ADDRESS", raising=False)

@@ -63,7 +63,9 @@ class AblationRow:
 
 
 ABLATION_ROWS: tuple[AblationRow, ...] = (
-    AblationRow("none", "box start states, raw targets (the paper's protocol)", _OFF),
+    AblationRow(
+        "none", "quick learner, box start states, raw targets (not the paper's learner)", _OFF
+    ),
     AblationRow("target-norm", "targets normalised per step", {**_OFF, "target_norm": "std"}),
     AblationRow("rollout", "start states from own roll-outs", {**_OFF, "start_states": "rollout"}),
     AblationRow(
