@@ -9,25 +9,11 @@ import sys
 
 import pytest
 
+from test_faults import TINY_TOML  # the faults' tiny run: 4 steps of a 1-member ensemble
 from v2xplatoon import provenance
 from v2xplatoon.cli import main
 from v2xplatoon.experiments.publish import publish
 from v2xplatoon.fhddpg.trainer import FHDDPGTrainer
-
-TINY_TOML = """scenario = "two-vehicle"
-ssdps = ["P3"]
-seeds = [0]
-eval_episodes = 4
-convergence_episodes = 2
-[params]
-horizon = 5
-[fhddpg]
-episodes_per_step = 8
-actor_hidden = [8, 8]
-critic_hidden = [8, 8]
-batch_size = 8
-eval_every = 4
-"""
 
 
 def _read(out):
