@@ -81,7 +81,9 @@ def _results(out: Path, run: bool) -> dict[str, bytes]:
     if run:
         paths = [out / name for name in RUN_RESULTS]
     else:
-        paths = [p for p in sorted(out.iterdir()) if p.is_file()]
+        # the results, not the folder's lock, marker or timings (provenance.json)
+        skip = {".lock", ".folder.json", "provenance.json"}
+        paths = [p for p in sorted(out.iterdir()) if p.is_file() and p.name not in skip]
         paths += [p for name in RUN_RESULTS for p in sorted(out.glob(f"runs/*/{name}"))]
     return {str(p.relative_to(out)): p.read_bytes() for p in paths if p.exists()}
 
