@@ -215,3 +215,18 @@ def test_scripts_outside_the_package_use_only_its_public_names(script):
         if name.startswith("_") or (read and public is not None and name not in public):
             private.append(f"{module_name}.{name}")
     assert private == [], f"{script.name} uses names outside the package's __all__: {private}"
+
+
+def test_no_study_uses_the_test_seed():
+    """Studies make choices, so their scripts and configs evaluate on the validation seed only
+    (docs/seeds.md; their READMEs may name the rule)."""
+    from v2xplatoon.seeds import TEST_SEED
+
+    root = Path(__file__).resolve().parents[1] / "studies"
+    users = [
+        str(p.relative_to(root))
+        for p in sorted(root.rglob("*"))
+        if p.suffix in (".py", ".toml")
+        and ("TEST_SEED" in p.read_text() or str(TEST_SEED) in p.read_text())
+    ]
+    assert not users, f"studies that name the test seed: {users}"
