@@ -75,6 +75,9 @@ def test_train_returns_a_run_whose_evaluation_is_the_clis(trained, capsys):
     cli = json.loads(capsys.readouterr().out)["members"]
     assert cli == json.loads(json.dumps(other))
     assert other["P1_seed0"]["mean"] != own["P1_seed0"]["mean"]
+    # without flags the CLI, like run.evaluate(), uses the run's own test set (6 episodes)
+    assert main(["evaluate", str(run.path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["members"] == json.loads(json.dumps(own))
 
 
 def test_run_policies_and_a_reference_on_the_same_test_episodes(trained):

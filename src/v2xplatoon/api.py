@@ -100,7 +100,6 @@ class Run:
         """
         from v2xplatoon.runs.train import evaluate_run_dir
 
-        episodes = self.spec.eval_episodes if episodes is None else episodes
         result = evaluate_run_dir(self.path, episodes=episodes, seed=seed, channel=channel)
         members: dict[str, dict[str, Any]] = result["members"]
         return members

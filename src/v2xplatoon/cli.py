@@ -74,7 +74,12 @@ def _add_evaluate(sub: Any) -> None:
         default=None,
         help="controlled follower (default 1 two-vehicle, 4 platoon)",
     )
-    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="test episodes (default 200; with RUN_DIR the run's own eval_episodes)",
+    )
     p.add_argument(
         "--seed",
         type=int,
@@ -164,6 +169,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     args.scenario = args.scenario or "two-vehicle"
     args.seed = 0 if args.seed is None else args.seed
     args.leader_std = 1.0 if args.leader_std is None else args.leader_std
+    args.episodes = 200 if args.episodes is None else args.episodes
     if args.leader_profile is not None:
         if args.channel is not None:
             raise ValueError("--channel: not available with --leader-profile (drive cycles)")

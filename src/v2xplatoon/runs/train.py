@@ -309,11 +309,12 @@ def _evaluate_members(
 
 def evaluate_run_dir(
     run_dir: str | Path,
-    episodes: int = 200,
+    episodes: int | None = None,
     seed: int | None = None,
     channel: ChannelConfig | None = None,
 ) -> dict[str, Any]:
-    """Evaluate every member of a finished run on a test set (default: the run's own).
+    """Evaluate every member of a finished run on a test set (default: the run's own,
+    ``eval_episodes`` episodes of ``eval_seed``).
 
     ``channel`` replaces the run's own channel; every member must observe under it the
     SSDP it was trained on (:func:`~v2xplatoon.sim.channel.observed_ssdp`: the same age
@@ -322,6 +323,7 @@ def evaluate_run_dir(
     spec = read_spec(run_dir)
     out: dict[str, Any] = {"run_dir": str(Path(run_dir)), "vehicle": spec.controlled, "members": {}}
     test_seed = spec.eval_seed if seed is None else seed
+    episodes = spec.eval_episodes if episodes is None else episodes
     policies = load_policies(run_dir)
     if channel is not None:
         changed = {
