@@ -25,13 +25,21 @@ import resource
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from v2xplatoon.io import atomic_write_json, read_json
 
-__all__ = ["PROVENANCE", "PACKAGES", "recording", "machine", "checkout", "cpu_seconds"]
+__all__ = [
+    "PROVENANCE",
+    "PACKAGES",
+    "recording",
+    "machine",
+    "checkout",
+    "cpu_seconds",
+    "versions",
+]
 
 PROVENANCE = "provenance.json"
 """File name, at the top of the ``--out`` folder."""
@@ -64,9 +72,10 @@ def checkout(where: str | Path | None = None) -> dict[str, Any]:
     return {"commit": commit.strip(), "dirty": None if status is None else bool(status.strip())}
 
 
-def _versions() -> dict[str, str | None]:
+def versions(packages: Sequence[str] = PACKAGES) -> dict[str, str | None]:
+    """Python's version and each of ``packages``' installed version (``None``: not installed)."""
     out: dict[str, str | None] = {"python": platform.python_version()}
-    for name in PACKAGES:
+    for name in packages:
         try:
             out[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
@@ -148,7 +157,7 @@ def recording(
         "backend": backend,
         "workers": workers,
         **checkout(),
-        "versions": _versions(),
+        "versions": versions(),
     }
     wall0, cpu0 = time.perf_counter(), cpu_seconds()
     status = "interrupted"

@@ -18,27 +18,19 @@ model, the validation seed 2022), per member:
 
 from __future__ import annotations
 
-import argparse
 import copy
 from collections.abc import Sequence
 
 import numpy as np
 import torch
 
-from v1_gains import lqr_trajectories  # this folder's script (on the path when run)
+from v1_gains import lqr_trajectories, parse_args  # this folder's script (on the path when run)
 from v2xplatoon.runs.spec import load_policies
-
-
-def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    """The command line: one finished run folder of vehicle 1 with its step checkpoints."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", help="a finished `v2xplatoon train` run folder of vehicle 1 on P4")
-    return ap.parse_args(argv)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Print the action offsets and critic readings of every member (see the module doc)."""
-    run = parse_args(argv).run
+    run = parse_args(argv, __doc__.splitlines()[0]).run  # a run with its step checkpoints
     task, _, obs, act = lqr_trajectories()
     p = task.params
     grid = np.linspace(-2.6, 2.6, 261)

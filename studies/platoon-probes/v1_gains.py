@@ -43,9 +43,11 @@ def lqr_trajectories() -> tuple[Any, Any, list[Any], list[Any]]:
     return task, lqr, obs, act
 
 
-def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    """The command line: one finished run folder of vehicle 1."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def parse_args(
+    argv: Sequence[str] | None = None, description: str = __doc__.splitlines()[0]
+) -> argparse.Namespace:
+    """The command line of this folder's vehicle-1 scripts: one finished run folder."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("run", help="a finished `v2xplatoon train` run folder of vehicle 1 on P4")
     return ap.parse_args(argv)
 

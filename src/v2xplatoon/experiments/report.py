@@ -13,8 +13,6 @@ import html
 import json
 import platform
 import re
-import sys
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -29,13 +27,12 @@ REPORT_NAMES = ("report.md", "report.html")
 
 def versions() -> dict[str, str]:
     """Versions of Python, the platform and the packages a result depends on."""
-    out = {"python": sys.version.split()[0], "platform": platform.platform()}
-    for pkg in ("v2xplatoon", "numpy", "scipy", "torch", "gymnasium", "matplotlib", "ray"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
+    from v2xplatoon.provenance import versions as installed
+
+    found = installed(("v2xplatoon", "numpy", "scipy", "torch", "gymnasium", "matplotlib", "ray"))
+    python = found.pop("python") or ""
+    packages = {k: v or "not installed" for k, v in found.items()}
+    return {"python": python, "platform": platform.platform(), **packages}
 
 
 def _configs(paths: list[Path], tick: Any) -> list[tuple[Path, str]]:
