@@ -4,6 +4,7 @@ import csv
 import json
 import re
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -553,3 +554,17 @@ def test_platoon_runs_start_after_exactly_the_runs_they_drive_behind(tmp_path):
         assert all(jobs.index(by_name[n]) < i for n in job.after)  # priority order is valid
     assert by_name["vehicle4_P6"].after == tuple(f"vehicle{j}_P4" for j in (1, 2, 3, 5))
     assert by_name["vehicle4_linear"].after == ()
+
+
+def test_every_published_preset_is_scored_on_the_test_seed():
+    """Published tables come from the test seed, never the validation seed (docs/seeds.md)."""
+    from v2xplatoon.experiments.channel_exp import channel_jobs
+    from v2xplatoon.experiments.presets import PRESETS
+    from v2xplatoon.seeds import TEST_SEED
+
+    for scenario, presets in PRESETS.items():
+        for name, p in presets.items():
+            assert p["spec"]["eval_seed"] == TEST_SEED, (scenario, name)
+    jobs = channel_jobs(Path("/nonexistent"), "quick")
+    assert {TrainSpec.from_dict(j.spec).eval_seed for j in jobs} == {TEST_SEED}
+    assert all(len(TrainSpec.from_dict(j.spec).seeds) >= 5 for j in jobs)

@@ -98,7 +98,7 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
     },
     "quick": {
         "platoon": "quick",
-        "seeds": [0, 1, 2],
+        "seeds": [0, 1, 2, 3, 4],
         "channels": [ChannelPoint(q) for q in _Q]
         + [ChannelPoint(1.0, 1), ChannelPoint(1.0, 3), ChannelPoint(0.7, 0, 5.0)],
         "ss_delays": [0, 1, 2, 3, 4, 5],

@@ -98,6 +98,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "platoon": {
         "smoke": {
             "spec": {
+                "eval_seed": TEST_SEED,
                 "seeds": [0, 1],
                 "params": {"horizon": 10},
                 "eval_episodes": 10,
@@ -135,6 +136,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             # critic weights the pairs' differences (vehicle 1 behind the leader: 2.35 % ->
             # 1.58 % below clipped LQR(P4) over seeds 0-9, the same probes)
             "spec": {
+                "eval_seed": TEST_SEED,
                 "seeds": SEEDS,
                 "fhddpg": {
                     **_QUICK_FH,
@@ -159,7 +161,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                 },
             },
         },
-        "paper": {"spec": {"seeds": SEEDS, "fhddpg": {}}},
+        "paper": {"spec": {"eval_seed": TEST_SEED, "seeds": SEEDS, "fhddpg": {}}},
     },
 }
 
