@@ -568,3 +568,24 @@ def test_every_published_preset_is_scored_on_the_test_seed():
     jobs = channel_jobs(Path("/nonexistent"), "quick")
     assert {TrainSpec.from_dict(j.spec).eval_seed for j in jobs} == {TEST_SEED}
     assert all(len(TrainSpec.from_dict(j.spec).seeds) >= 5 for j in jobs)
+
+
+def test_best_linear_behind_the_trained_predecessors(platoon_smoke, capsys):
+    """analyze best-linear: one row per SSDP and seed, fitted on the validation seed,
+    scored on the run's test episodes; P6 (it sees vehicle 5) is left out."""
+    from v2xplatoon.seeds import VALIDATION_SEED
+
+    out = platoon_smoke
+    assert main(["analyze", "best-linear", str(out), "--fit-episodes", "40"]) == 0
+    with (out / "voi_trained.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["ssdp"] for r in rows} == {"P4", "PF2", "PLF", "TPF", "TPLF", "P5"}
+    assert {r["seed"] for r in rows} == {"0", "1"}
+    assert {int(r["fit_seed"]) for r in rows} == {VALIDATION_SEED}
+    assert {int(r["test_seed"]) for r in rows} != {VALIDATION_SEED}
+    table6 = {r["name"]: r for r in csv.DictReader((out / "table6.csv").open())}
+    p4 = [float(r["fhddpg"]) for r in rows if r["ssdp"] == "P4"]
+    assert np.mean(p4) == pytest.approx(float(table6["P4"]["average"]), abs=1e-9)
+    md = (out / "voi_trained.md").read_text()
+    assert "best linear - P4" in md and not table_problems(md)
+    assert main(["analyze", "best-linear", str(out), "--fit-episodes", "0"]) == 2

@@ -576,8 +576,12 @@ def _theorems(args: argparse.Namespace) -> int:
 
 
 def _add_analyze(sub: Any) -> None:
-    p = sub.add_parser("analyze", help="value of V2X information (eq38, Fig 7)")
-    p.add_argument("analysis", choices=["value-of-information"])
+    p = sub.add_parser(
+        "analyze",
+        help="value of V2X information: conditional KL (eq38, Fig 7), or each SSDP's best "
+        "linear feedback behind the trained predecessors (best-linear)",
+    )
+    p.add_argument("analysis", choices=["value-of-information", "best-linear"])
     p.add_argument("dir", help="platoon results folder (reproduce platoon --out); outputs go here")
     p.add_argument(
         "--predecessors",
@@ -591,11 +595,20 @@ def _add_analyze(sub: Any) -> None:
     p.add_argument("--leader-std", type=float, default=1.0, help="with --predecessors lqr")
     p.add_argument("--methods", default="gaussian,knn,histogram")
     p.add_argument("--shuffles", type=int, default=5)
+    p.add_argument(
+        "--fit-episodes",
+        type=int,
+        default=2000,
+        help="best-linear: episodes of the validation seed the feedback is fitted on",
+    )
 
 
 @command("analyze")
 def _analyze(args: argparse.Namespace) -> int:
     from v2xplatoon.experiments.voi_exp import run_value_of_information, trained_predecessors
+
+    if args.analysis == "best-linear":
+        return _best_linear(args)
 
     if args.predecessors == "trained":
         params, ctrls, leader, source = trained_predecessors(args.dir, args.seed_run)
@@ -624,6 +637,19 @@ def _analyze(args: argparse.Namespace) -> int:
 
     print(Path(args.dir, "fig7_readings.md").read_text())
     print(f"wrote fig7_kl.csv, fig7_kl.png, fig7_readings.md in {args.dir}")
+    return 0
+
+
+def _best_linear(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from v2xplatoon.experiments.voi_trained import run_best_linear
+
+    if args.fit_episodes < 1:
+        raise ValueError(f"--fit-episodes: must be >= 1, got {args.fit_episodes}")
+    run_best_linear(args.dir, args.fit_episodes, progress=lambda m: print(f"fitting {m}"))
+    print(Path(args.dir, "voi_trained.md").read_text())
+    print(f"wrote voi_trained.csv, voi_trained.md in {args.dir}")
     return 0
 
 

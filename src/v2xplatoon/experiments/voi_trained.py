@@ -1,0 +1,197 @@
+"""``v2xplatoon analyze best-linear DIR``: the value of information where Table 6 lives.
+
+Table 6 measures vehicle 4 behind *trained* predecessors, where the exact optima of the
+linear platoon (``linear.md``) do not apply. Here each SSDP gets its best time-varying
+linear feedback behind seed ``s``'s trained vehicles 1-3
+(:mod:`v2xplatoon.control.fitted_linear`): fitted on episodes of the validation seed
+(:data:`~v2xplatoon.seeds.VALIDATION_SEED`), scored on the run's own test episodes, paired
+with its FH-DDPG members and with clipped LQR(P4) behind the same predecessors. SSDPs that
+observe vehicle 5 (P6) are left out: vehicle 5 reacts to vehicle 4, so what P6 sees of it is
+not fixed by the recorded episodes.
+
+Files (in ``DIR``, published with the table): ``voi_trained.csv`` (one row per SSDP and
+seed) and ``voi_trained.md`` (means across seeds and the paired SSDP - P4 intervals).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from v2xplatoon.control.fitted_linear import ExogenousEpisodes, fit_linear_feedback
+from v2xplatoon.control.lqr import LinearController, lqr_controller
+from v2xplatoon.experiments.common import collect_returns
+from v2xplatoon.experiments.optimum import VEHICLE4_SSDPS
+from v2xplatoon.experiments.tables import markdown_table
+from v2xplatoon.io import atomic_write_text, write_csv
+from v2xplatoon.runs.folder import RUNS
+from v2xplatoon.runs.spec import TrainSpec, read_spec
+from v2xplatoon.seeds import VALIDATION_SEED
+from v2xplatoon.sim.evaluation import evaluate_task, test_leader_inputs
+from v2xplatoon.sim.rollout import rollout
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
+from v2xplatoon.stats import mean_interval
+
+__all__ = ["record_episodes", "best_linear_rows", "run_best_linear"]
+
+Array = np.ndarray
+
+
+class _Recorder:
+    """A controller that keeps every observation it is shown and applies 0 m/s^2."""
+
+    def __init__(self, ssdp: SSDP) -> None:
+        self.ssdp = ssdp
+        self.obs: list[Array] = []
+
+    def act(self, obs: Array, k: int) -> Array:
+        self.obs.append(obs.copy())
+        return np.zeros(obs.shape[0])
+
+
+def record_episodes(task: Any, episodes: int, seed: int) -> ExogenousEpisodes:
+    """What ``task.vehicle`` observes of the others on ``episodes`` episodes of ``seed``.
+
+    Its own input does not matter when its SSDP sees no follower; ``ValueError`` when it does.
+    """
+    if any(f.vehicles == "followers" for f in task.ssdp.fields):
+        raise ValueError(
+            f"ssdp: {task.ssdp.name} observes followers, which react to the fitted vehicle; "
+            "its episodes cannot be recorded once"
+        )
+    if task.channel is not None:
+        raise ValueError("channel: best-linear fits need a perfect channel (channel = none)")
+    p, i = task.params, task.vehicle
+    rec = _Recorder(task.ssdp)
+    inputs = test_leader_inputs(task.leader, episodes, p.horizon, seed)
+    traj = rollout(p, {**task.controllers, i: rec}, inputs)
+    obs = np.stack(rec.obs)  # (K, B, dim)
+    return ExogenousEpisodes(i, obs[0, :, :3].copy(), obs[:, :, 3:].copy(), traj.acc[:-1, :, i - 1])
+
+
+def _vehicle4_folders(root: Path) -> dict[str, Path]:
+    """SSDP -> the run folder that trained vehicle 4 on it behind trained predecessors."""
+    out: dict[str, Path] = {}
+    for d in sorted((root / RUNS).glob("vehicle4_*")):
+        if not (d / "config.json").exists():
+            continue
+        spec = read_spec(d)
+        if spec.others:  # the linear-platoon run has none
+            for s in spec.ssdps:
+                out.setdefault(s, d)
+    return out
+
+
+def best_linear_rows(
+    root: str | Path,
+    fit_episodes: int = 2000,
+    ssdps: Sequence[str] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """One row per SSDP and training seed: FH-DDPG, the fitted linear feedback and clipped
+    LQR(P4), each the mean over the run's test episodes, behind that seed's predecessors."""
+    folders = _vehicle4_folders(Path(root))
+    if "P4" not in folders:
+        raise ValueError(
+            f"analyze: {root} has no finished vehicle-4 P4 run behind trained predecessors "
+            f"({RUNS}/vehicle4_P4 of a `reproduce platoon` results folder)"
+        )
+    wanted = [
+        s
+        for s in (ssdps or VEHICLE4_SSDPS)
+        if s in folders and not any(f.vehicles == "followers" for f in get_ssdp(s).fields)
+    ]
+    rows: list[dict[str, Any]] = []
+    for ssdp in wanted:
+        spec: TrainSpec = read_spec(folders[ssdp])
+        drl = collect_returns([folders[ssdp]])[ssdp]  # (seeds, episodes), by seed
+        for n, seed in enumerate(sorted(spec.seeds)):
+            if progress is not None:
+                progress(f"{ssdp} seed {seed}")
+            task = spec.task(ssdp, seed)
+            p = task.params
+            fit = fit_linear_feedback(
+                record_episodes(task, fit_episodes, VALIDATION_SEED),
+                p,
+                lqr_controller(p, task.vehicle, ssdp).gains,
+            )
+            ctrl = LinearController(task.ssdp, task.vehicle, fit.gains, p.u_min, p.u_max)
+            fitted = evaluate_task(task, ctrl, spec.eval_episodes, spec.eval_seed).returns
+            lqr = evaluate_task(
+                task, lqr_controller(p, task.vehicle, "P4"), spec.eval_episodes, spec.eval_seed
+            ).returns
+            rows.append(
+                {
+                    "ssdp": ssdp,
+                    "seed": seed,
+                    "fhddpg": float(drl[n].mean()),
+                    "best_linear": float(fitted.mean()),
+                    "lqr_p4": float(lqr.mean()),
+                    "best_linear_fit": fit.fit_return,
+                    "fit_iterations": fit.iterations,
+                    "fit_episodes": fit_episodes,
+                    "fit_seed": VALIDATION_SEED,
+                    "test_episodes": spec.eval_episodes,
+                    "test_seed": spec.eval_seed,
+                }
+            )
+    return rows
+
+
+def _markdown(rows: list[dict[str, Any]]) -> str:
+    by = {}
+    for r in rows:
+        by.setdefault(r["ssdp"], {})[r["seed"]] = r
+    base = by["P4"]
+    head = [
+        "SSDP",
+        "seeds",
+        "FH-DDPG",
+        "best linear",
+        "LQR (P4)",
+        "FH-DDPG - P4",
+        "best linear - P4",
+    ]
+    cells = []
+    for s, per in by.items():
+        seeds = sorted(set(per) & set(base))
+        cell = [s, str(len(seeds))]
+        for key in ("fhddpg", "best_linear", "lqr_p4"):
+            cell.append(f"{np.mean([per[x][key] for x in seeds]):.4f}")
+        for key in ("fhddpg", "best_linear"):
+            if s == "P4":
+                cell.append("")
+                continue
+            diff = [per[x][key] - base[x][key] for x in seeds]
+            cell.append(str(mean_interval(diff)) if len(seeds) > 1 else f"{diff[0]:+.4f}")
+        cells.append(cell)
+    r0 = rows[0]
+    lines = [
+        "# The value of information behind the trained predecessors",
+        "",
+        f"Vehicle 4 behind each training seed's trained vehicles 1-3 (Table 6's setting). "
+        f"best linear = the SSDP's best time-varying linear feedback, fitted on "
+        f"{r0['fit_episodes']} episodes of the validation seed ({r0['fit_seed']}) and scored "
+        f"on the {r0['test_episodes']} test episodes (seed {r0['test_seed']}) that score "
+        "FH-DDPG; LQR (P4) = clipped LQR(P4) behind the same predecessors. Means across "
+        "seeds; differences paired by seed (95 % t-interval across seeds). P6 is left out: "
+        "vehicle 5 reacts to vehicle 4.",
+        "",
+        *markdown_table(head, cells),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def run_best_linear(
+    root: str | Path, fit_episodes: int = 2000, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """Write ``voi_trained.csv`` and ``voi_trained.md`` into the platoon results folder."""
+    out = Path(root)
+    rows = best_linear_rows(out, fit_episodes, progress=progress)
+    write_csv(out / "voi_trained.csv", rows, list(rows[0]))
+    atomic_write_text(out / "voi_trained.md", _markdown(rows))
+    return {"rows": rows}
