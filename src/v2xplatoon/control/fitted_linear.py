@@ -1,7 +1,7 @@
 """The best time-varying linear feedback of one follower behind vehicles it cannot move.
 
 Behind *trained* predecessors no closed form gives an SSDP's optimum: they are neural
-networks, not linear gains (docs/references.md §8). But when follower ``i``'s SSDP
+networks, not linear gains (docs/references.md §11). But when follower ``i``'s SSDP
 observes no vehicle behind it, nothing ``i`` does reaches what it observes of the
 others: vehicles ``0..i-1`` drive ahead of it, whatever it does. Recorded episodes of
 the platoon then fix, per episode, everything ``i`` sees of the others
