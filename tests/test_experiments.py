@@ -15,6 +15,7 @@ from v2xplatoon.cli import main
 from v2xplatoon.experiments.common import steps_total
 from v2xplatoon.fhddpg.config import FHDDPGConfig
 from v2xplatoon.fhddpg.trainer import FHDDPGTrainer
+from v2xplatoon.io import read_rows
 from v2xplatoon.runs import backends
 from v2xplatoon.runs.folder import RunFolder
 from v2xplatoon.runs.progress import StepProgress
@@ -231,7 +232,7 @@ def test_two_vehicle_smoke_writes_table_and_figures(two_vehicle_smoke):
 def test_figure_data_comes_from_the_finished_runs_on_the_common_test_set(two_vehicle_smoke):
     out = two_vehicle_smoke
     (run,) = (p for p in (out / "runs").iterdir() if p.name != "ddpg")
-    assert {p.name for p in run.iterdir()} == RUN_FILES | {"job.json"}
+    assert {p.name for p in run.iterdir()} == RUN_FILES | {"job.json", "step_curves.csv"}
     returns = RunFolder(run).read_eval_returns()
     assert len(returns) == 15  # P1-P3 x 5 seeds; horizon 20, 20 test episodes
     with (out / "fig5_q_scatter.csv").open() as fh:
@@ -589,3 +590,62 @@ def test_best_linear_behind_the_trained_predecessors(platoon_smoke, capsys):
     md = (out / "voi_trained.md").read_text()
     assert "best linear - P4" in md and not table_problems(md)
     assert main(["analyze", "best-linear", str(out), "--fit-episodes", "0"]) == 2
+
+
+def test_step_curves_follow_the_steps_the_preset_names(two_vehicle_smoke):
+    """fig4_step_curves.csv: one row per member and evaluation of step 5 (smoke preset), the
+    last point equal to the member's finished policy from the same states."""
+    rows = list(csv.DictReader((two_vehicle_smoke / "fig4_step_curves.csv").open()))
+    assert {r["step"] for r in rows} == {"5"}
+    assert {(r["ssdp"], r["seed"]) for r in rows} == {
+        (s, str(seed)) for s in ("P1", "P2", "P3") for seed in range(5)
+    }
+    assert len({r["lqr"] for r in rows}) == 1  # the same LQR states for every member
+    assert (two_vehicle_smoke / "fig4_step_curves.png").stat().st_size > 0
+
+
+def test_return_to_go_is_the_tail_of_the_whole_episode():
+    from v2xplatoon.control.lqr import default_controllers
+    from v2xplatoon.sim.evaluation import return_to_go, test_leader_inputs
+    from v2xplatoon.sim.leader import GaussianLeader
+    from v2xplatoon.sim.params import paper_platoon
+    from v2xplatoon.sim.rollout import rollout
+
+    p = paper_platoon()
+    ctrls = default_controllers(p)
+    inputs = test_leader_inputs(GaussianLeader(), 8, p.horizon, 3)
+    traj = rollout(p, ctrls, inputs)
+    for k in (0, 37, p.horizon - 1):
+        tail = traj.rewards[k:, :, 4].sum(axis=0)
+        got = return_to_go(p, ctrls, 4, inputs, k, traj.state_at(k))
+        np.testing.assert_allclose(got, tail, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError, match="start"):
+        return_to_go(p, ctrls, 4, inputs, p.horizon, traj.state_at(0))
+
+
+def test_curve_steps_are_checked():
+    with pytest.raises(ValueError, match="curve_steps: needs decision steps in 0..98"):
+        TrainSpec.from_dict({"curve_steps": [99]})
+    with pytest.raises(ValueError, match="unique"):
+        TrainSpec.from_dict({"curve_steps": [3, 3]})
+    assert "curve_steps" not in TrainSpec().to_dict()  # old records keep their bytes
+    assert TrainSpec.from_dict({"curve_steps": [4]}).to_dict()["curve_steps"] == [4]
+
+
+def test_interrupted_run_keeps_the_learning_curves_of_finished_steps(tmp_path):
+    """curve_steps: a run stopped after step 5 and resumed writes the same step_curves.csv as
+    one that ran through; training is the same as without curves."""
+    spec = {**TINY, "curve_steps": [5, 1]}
+    full, cut, plain = tmp_path / "full", tmp_path / "cut", tmp_path / "plain"
+    train_run(spec, full)
+    with pytest.raises(_Stop):
+        train_run(spec, cut, progress=_stop_after(2))  # steps 6 and 5 done
+    assert {r["step"] for r in read_rows(RunFolder(cut).step_curves)} == {"5"}
+    train_run(spec, cut)
+    assert RunFolder(cut).step_curves.read_bytes() == RunFolder(full).step_curves.read_bytes()
+    rows = read_rows(RunFolder(full).step_curves)
+    assert {(r["step"], r["episode"]) for r in rows} == {
+        (k, e) for k in ("5", "1") for e in ("6", "12")
+    }
+    train_run(TINY, plain)
+    assert (plain / "eval_returns.csv").read_bytes() == (full / "eval_returns.csv").read_bytes()

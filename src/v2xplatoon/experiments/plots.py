@@ -1,6 +1,7 @@
 """Figures drawn from result files only (CSV in, PNG out), so any backend gives the same plot.
 
 * Fig 4 - convergence: ``ssdp, run, episode, performance``
+* Fig 4 per step - learning curves: ``ssdp, run, seed, step, episode, performance, lqr``
 * Fig 5 - Q-value scatter: ``ssdp, run, k, q, return_to_go``
 * Fig 6 - trajectory: ``ssdp, k, e_p, e_v, acc, u``
 * Fig 7 - value of information: ``method, pm, pn, k, value, shuffled``
@@ -23,6 +24,7 @@ from v2xplatoon.io import read_rows  # noqa: E402
 
 __all__ = [
     "fig4_convergence",
+    "fig4_step_curves",
     "fig5_q_scatter",
     "fig6_trajectory",
     "fig7_kl",
@@ -62,6 +64,34 @@ def fig4_convergence(csv_path: str | Path, out: str | Path) -> Path:
     ax.set_ylabel("performance (10 test episodes)")
     ax.set_title("Fig 4: convergence")
     ax.legend()
+    return save_figure(fig, out)
+
+
+def fig4_step_curves(csv_path: str | Path, out: str | Path) -> Path:
+    """One panel per step ``k``: the gap of the return-to-go below clipped LQR's from the same
+    states [%] against the step's training episodes, mean across runs per SSDP, ± one std."""
+    data: dict[int, dict[str, dict[int, list[float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(list))
+    )
+    for r in read_rows(csv_path):
+        lqr = float(r["lqr"])
+        gap = 100.0 * (lqr - float(r["performance"])) / abs(lqr)
+        data[int(r["step"])][r["ssdp"]][int(r["episode"])].append(gap)
+    steps = sorted(data)
+    fig, axes = plt.subplots(1, len(steps), figsize=(3.6 * len(steps), 3.6), squeeze=False)
+    for ax, k in zip(axes[0], steps, strict=True):
+        for ssdp, by_ep in data[k].items():
+            eps = np.array(sorted(by_ep))
+            vals = [np.array(by_ep[e]) for e in eps]
+            mean = np.array([v.mean() for v in vals])
+            std = np.array([v.std(ddof=1) if v.size > 1 else 0.0 for v in vals])
+            ax.plot(eps, mean, label=ssdp)
+            ax.fill_between(eps, mean - std, mean + std, alpha=0.2)
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_title(f"step k = {k}")
+        ax.set_xlabel("training episodes of step k")
+    axes[0][0].set_ylabel("gap below clipped LQR, return-to-go [%]")
+    axes[0][-1].legend()
     return save_figure(fig, out)
 
 

@@ -67,6 +67,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                 "params": {"horizon": 20},
                 "eval_episodes": 20,
                 "convergence_episodes": 5,
+                "curve_steps": [5],
                 "fhddpg": _SMOKE_FH,
             },
             "groups": [{"ssdps": ["P1", "P2", "P3"], "seeds": SEEDS}],
@@ -83,7 +84,14 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             },
         },
         "quick": {
-            "spec": {"scenario": "two-vehicle", "eval_seed": TEST_SEED, "fhddpg": _QUICK_FH_2V},
+            # learning curves of three steps whose actions are not saturated, unlike step 0's
+            # (docs/fhddpg.md §11)
+            "spec": {
+                "scenario": "two-vehicle",
+                "eval_seed": TEST_SEED,
+                "curve_steps": [10, 50, 90],
+                "fhddpg": _QUICK_FH_2V,
+            },
             "groups": [{"ssdps": ["P1", "P2", "P3"], "seeds": SEEDS}],
             # the same number of updates as FH-DDPG's 99 steps x E = 250
             "ddpg": {"ssdps": ["P3"], "seeds": SEEDS, "config": {**QUICK_DDPG, "episodes": 248}},

@@ -4,7 +4,8 @@ P1, P2, P3 x 5 seeds are trained as FH-DDPG ensembles (one job per group of
 the preset), evaluated on one common test set, and compared with the
 clipped-LQR references on the same episodes (docs/experiments.md §1). Files
 written into ``--out``: ``table3.md``, ``table3.csv``, ``fig4_convergence.*``
-(the runs' convergence data), ``fig5_q_scatter.*`` and ``fig6_trajectory.*``
+(the runs' convergence data), ``fig4_step_curves.*`` (the learning curves of the preset's
+``curve_steps``), ``fig5_q_scatter.*`` and ``fig6_trajectory.*``
 (extracted here from the finished runs' policies) and, per job, a resumable
 run folder under ``runs/``.
 """
@@ -21,6 +22,7 @@ from v2xplatoon.experiments.common import collect_returns, concat_csv, run_all
 from v2xplatoon.experiments.paper import TABLE3
 from v2xplatoon.experiments.plots import (
     fig4_convergence,
+    fig4_step_curves,
     fig5_q_scatter,
     fig6_trajectory,
 )
@@ -208,6 +210,11 @@ def write_two_vehicle_results(
         concat_csv([RunFolder(d).convergence for d in run_dirs], out / "fig4_convergence.csv"),
         out / "fig4_convergence.png",
     )
+    curves = [RunFolder(d).step_curves for d in run_dirs if RunFolder(d).step_curves.exists()]
+    if curves:
+        fig4_step_curves(
+            concat_csv(curves, out / "fig4_step_curves.csv"), out / "fig4_step_curves.png"
+        )
     q_rows, traj_rows = _figure_rows(run_dirs)
     fig5_q_scatter(
         write_csv(out / "fig5_q_scatter.csv", q_rows, FIG5_COLUMNS), out / "fig5_q_scatter.png"

@@ -63,8 +63,9 @@ __all__ = ["StepMetrics", "FHDDPGTrainer", "ProgressFn", "EvalHook"]
 ProgressFn = Callable[[int, int], None]
 """``progress(k, episode)`` after every episode (1-based) of step ``k``; keep it cheap."""
 EvalHook = Callable[[int, Sequence[FHDDPGPolicy]], None]
-"""``hook(episode, policies)`` every ``eval_every`` episodes of step 0, one policy per member
-(current step-0 actor, trained later steps; the policies share the trainer's memory)."""
+"""``hook(episode, policies)`` every ``eval_every`` episodes of the step it is given to, one
+policy per member (that step's current actor, the trained later steps; the policies share the
+trainer's memory)."""
 
 
 @dataclass(frozen=True)
@@ -262,11 +263,12 @@ class FHDDPGTrainer:
         eval_hook: EvalHook | None = None,
         on_step: Callable[[StepMetrics], None] | None = None,
     ) -> list[StepMetrics]:
-        """Train every pending step in backward order; ``on_step`` after each (checkpoint there)."""
+        """Train every pending step in backward order; ``on_step`` after each (checkpoint there);
+        ``eval_hook`` while step 0 trains (Fig 4)."""
         out = []
         while True:
             for k in self.pending_steps:
-                metrics = self.train_step(k, progress, eval_hook)
+                metrics = self.train_step(k, progress, eval_hook if k == 0 else None)
                 if on_step is not None:
                     on_step(metrics)
                 out.append(metrics)
@@ -302,7 +304,7 @@ class FHDDPGTrainer:
         if cfg.sampling == "replay":
             widths = {"obs": self.ensemble.width, "action": 1, "target": 1}
             buffer = ReplayBuffer(r, min(cfg.buffer_size, e_total), widths, self.device)
-        hook = eval_hook if k == 0 else None
+        hook = eval_hook
         hook_policies = []
         if hook is not None:
             hook_policies = [self.policy(i, copy=False, critics=False) for i in range(r)]
@@ -327,7 +329,7 @@ class FHDDPGTrainer:
             if progress is not None:
                 progress(k, e + 1)
             if hook is not None and (e + 1) % cfg.eval_every == 0:
-                self._store.save(0)  # the hook's policies view the store: show the current actor
+                self._store.save(k)  # the hook's policies view the store: show the current actor
                 hook(e + 1, hook_policies)
         self._store.save(k)
         self._store.mark_trained(k)

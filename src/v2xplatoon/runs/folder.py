@@ -9,6 +9,7 @@ folder (docs/experiments.md §6)::
     metrics.csv               per step and member: critic loss, actor objective, mean Q
     progress.json             steps done / total (read by progress bars)
     convergence.csv           Fig 4 data, measured while step 0 trains
+    step_curves.csv           learning curves of the steps in ``curve_steps`` (if any)
     policies/SSDP_seedS.pt    each member's trained time-indexed actors and critics
     eval_returns.csv          per-episode returns of every member on the common test set
     eval.json                 per-member summary (mean, std, safety, string stability)
@@ -82,6 +83,7 @@ CHECKPOINTS = "checkpoints"
 METRICS = "metrics.csv"
 PROGRESS = "progress.json"
 CONVERGENCE = "convergence.csv"
+STEP_CURVES = "step_curves.csv"
 POLICIES = "policies"
 EVAL_RETURNS = "eval_returns.csv"
 EVAL_SUMMARY = "eval.json"
@@ -112,6 +114,9 @@ METRIC_COLUMNS = (
 PASS_COLUMN = "pass"
 """Extra ``metrics.csv`` column (1 or 2) of two-pass runs (``start_states="rollout"``)."""
 CONVERGENCE_COLUMNS = ("ssdp", "run", "seed", "episode", "performance")
+STEP_CURVE_COLUMNS = ("ssdp", "run", "seed", "step", "episode", "performance", "lqr")
+"""``step_curves.csv``: return-to-go from step ``step``'s evaluation states, of the member
+and of clipped LQR from the same states (``TrainSpec.curve_steps``)."""
 EVAL_RETURN_COLUMNS = ("ssdp", "seed", "run", "episode", "return")
 
 
@@ -147,7 +152,7 @@ def finished_runs(results: str | Path) -> list[Path]:
 class RunFolder:
     """The files of the run folder ``root``: their paths and readers/writers of their formats.
 
-    Attributes ``config``, ``metrics``, ``progress``, ``convergence``,
+    Attributes ``config``, ``metrics``, ``progress``, ``convergence``, ``step_curves``,
     ``eval_returns``, ``eval_summary``, ``job_marker`` and ``job_error`` are the
     paths of the files of the same names in the module docstring.
     """
@@ -158,6 +163,7 @@ class RunFolder:
         self.metrics = self.root / METRICS
         self.progress = self.root / PROGRESS
         self.convergence = self.root / CONVERGENCE
+        self.step_curves = self.root / STEP_CURVES
         self.eval_returns = self.root / EVAL_RETURNS
         self.eval_summary = self.root / EVAL_SUMMARY
         self.job_marker = self.root / JOB_MARKER
@@ -228,6 +234,9 @@ class RunFolder:
 
     def write_convergence(self, rows: Iterable[Mapping[str, Any]]) -> None:
         write_csv(self.convergence, rows, CONVERGENCE_COLUMNS)
+
+    def write_step_curves(self, rows: Iterable[Mapping[str, Any]]) -> None:
+        write_csv(self.step_curves, rows, STEP_CURVE_COLUMNS)
 
     # --- policies -----------------------------------------------------------------------
     def load_policy(self, ssdp: str, seed: int, observes: str | None = None) -> Any:

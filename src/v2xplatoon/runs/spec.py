@@ -80,6 +80,12 @@ class TrainSpec:
     """Seed of the common test set: the same episodes for every SSDP, seed and reference."""
     convergence_episodes: int = 10
     """Test episodes of each Fig 4 point (paper: 10); >= 1."""
+    curve_steps: tuple[int, ...] = ()
+    """Decision steps ``k`` (in ``0..K-2``) whose training is followed by a learning curve
+    (``step_curves.csv``): every ``eval_every`` episodes of step ``k``'s last pass, each
+    member's return-to-go from the states clipped LQR reaches at step ``k`` of
+    ``convergence_episodes`` episodes, beside LQR's own (docs/fhddpg.md §11). Evaluation
+    only: training is the same with or without it. Not under a channel."""
     threads: int = 0
     """torch threads for this run (0: leave the process default); >= 0."""
     channel: ChannelConfig | None = None
@@ -128,10 +134,23 @@ class TrainSpec:
         if self.channel is None and self.channel_table is not None:
             raise ValueError("channel_table: given without a channel")
         self.fhddpg_config()  # validates the table
+        self._check_curve_steps()
         self.platoon_params()
         check_training_memory(self)  # before the references below allocate (K, ...) gains
         for s in self.ssdps:  # validates vehicle and SSDPs
             self.task(s, self.seeds[0], check_others=False)
+
+    def _check_curve_steps(self) -> None:
+        steps = self.curve_steps
+        if not steps:
+            return
+        last = self.platoon_params().horizon - 2
+        if any(not isinstance(k, int) or not 0 <= k <= last for k in steps):
+            raise ValueError(f"curve_steps: needs decision steps in 0..{last}, got {list(steps)}")
+        if len(set(steps)) != len(steps):
+            raise ValueError(f"curve_steps: entries must be unique, got {list(steps)}")
+        if self.channel is not None:
+            raise ValueError("curve_steps: learning curves are not measured under a channel")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainSpec:
@@ -141,7 +160,7 @@ class TrainSpec:
         if "channel_table" in data:  # a field, but the record's "channel" fills it
             raise ValueError("train config: unknown key(s) ['channel_table']; use [channel]")
         conv = dict(data)
-        for key in ("ssdps", "seeds"):
+        for key in ("ssdps", "seeds", "curve_steps"):
             if key in conv:
                 conv[key] = tuple(conv[key])
         if "others" in conv:
@@ -168,6 +187,10 @@ class TrainSpec:
             if out[key] is None:
                 del out[key]
         out["ssdps"], out["seeds"] = list(self.ssdps), list(self.seeds)
+        if self.curve_steps:
+            out["curve_steps"] = list(self.curve_steps)
+        else:  # records of runs without learning curves stay as they were
+            del out["curve_steps"]
         return out
 
     def platoon_params(self) -> PlatoonParams:

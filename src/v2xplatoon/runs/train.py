@@ -177,6 +177,86 @@ def _check_or_write_config(folder: RunFolder, spec: TrainSpec) -> None:
         )
 
 
+def _both(hooks: list[Callable[[int, Any], None]]) -> Callable[[int, Any], None] | None:
+    """One evaluation hook calling ``hooks`` in order (``None`` when there are none)."""
+    if not hooks:
+        return None
+
+    def hook(episode: int, policies: Any) -> None:
+        for h in hooks:
+            h(episode, policies)
+
+    return hook
+
+
+class _StepCurves:
+    """Learning curves of ``spec.curve_steps`` (``step_curves.csv``, docs/fhddpg.md §11).
+
+    The evaluation states of step ``k``: where clipped LQR (P3 information in the
+    two-vehicle case, P4 in a platoon) drives each member's vehicle on the
+    ``convergence_episodes`` episodes of seed ``eval_seed + 1`` (Fig 4's), behind the
+    member's own other vehicles. LQR only picks the states and gives the scale: the
+    learner never sees it.
+    """
+
+    def __init__(self, spec: TrainSpec, members: Any, tasks: Any, folder: RunFolder) -> None:
+        self.spec, self.members, self.tasks = spec, members, tasks
+        self.rows: list[dict[str, Any]] = []
+        if spec.curve_steps and folder.step_curves.exists():  # a resumed run keeps its curves
+            from v2xplatoon.io import read_rows
+
+            self.rows = read_rows(folder.step_curves)
+        self._starts: dict[tuple[int, int], tuple[Any, Any, float]] = {}
+
+    def keep_finished(self, trained: Any) -> None:
+        """Drop the rows of steps that will train (again) in this pass."""
+        done = set(trained)
+        self.rows = [r for r in self.rows if int(r["step"]) in done]
+
+    def _start(self, i: int, k: int) -> tuple[Any, Any, float]:
+        """``(leader inputs, platoon state at step k, LQR's mean return-to-go)`` of member i."""
+        if (i, k) not in self._starts:
+            from v2xplatoon.control.lqr import lqr_controller
+            from v2xplatoon.sim.evaluation import return_to_go, test_leader_inputs
+            from v2xplatoon.sim.rollout import rollout
+
+            task, spec = self.tasks[i], self.spec
+            p = task.params
+            ref = "P3" if p.n_vehicles == 2 else "P4"
+            ctrls = {**task.controllers, task.vehicle: lqr_controller(p, task.vehicle, ref)}
+            inputs = test_leader_inputs(
+                task.leader, spec.convergence_episodes, p.horizon, spec.eval_seed + 1
+            )
+            state = rollout(p, ctrls, inputs).state_at(k)
+            lqr = float(return_to_go(p, ctrls, task.vehicle, inputs, k, state).mean())
+            self._starts[i, k] = (inputs, state, lqr)
+        return self._starts[i, k]
+
+    def hook(self, k: int) -> Callable[[int, Any], None]:
+        """The evaluation hook of step ``k``."""
+        from v2xplatoon.sim.evaluation import return_to_go
+
+        def hook(episode: int, policies: Any) -> None:
+            for i, ((ssdp, seed), pol) in enumerate(zip(self.members, policies, strict=True)):
+                inputs, state, lqr = self._start(i, k)
+                task = self.tasks[i]
+                ctrls = {**task.controllers, task.vehicle: pol}
+                perf = return_to_go(task.params, ctrls, task.vehicle, inputs, k, state)
+                self.rows.append(
+                    {
+                        "ssdp": ssdp,
+                        "run": self.spec.run_index(seed),
+                        "seed": seed,
+                        "step": k,
+                        "episode": episode,
+                        "performance": float(perf.mean()),
+                        "lqr": lqr,
+                    }
+                )
+
+        return hook
+
+
 def train_run(
     spec_data: Mapping[str, Any] | TrainSpec,
     out_dir: str | Path,
@@ -224,11 +304,18 @@ def train_run(
                 }
             )
 
+    curves = _StepCurves(spec, members, tasks, folder)
+
     folder.write_progress(trainer.steps_done, total)
     while True:
         last_pass = trainer.second_pass or not two_pass  # Fig 4 follows the exported policies
+        if last_pass:
+            curves.keep_finished(trainer.trained_steps)
         for k in trainer.pending_steps:
-            hook = convergence_hook if k == 0 and last_pass else None
+            hooks = [convergence_hook] if k == 0 and last_pass else []
+            if last_pass and k in spec.curve_steps:
+                hooks.append(curves.hook(k))
+            hook = _both(hooks)
             step = trainer.train_step(k, eval_hook=hook)
             state = {**trainer.get_step_state(k), CONFIG_HASH_KEY: digest}
             folder.save_checkpoint(k, state, trainer.second_pass)
@@ -237,8 +324,10 @@ def train_run(
                 extra = {"pass": 2 if trainer.second_pass else 1} if two_pass else {}
                 metrics.append({**row, "ssdp": members[i][0], "seed": members[i][1], **extra})
             folder.write_metrics(metrics, two_pass)
-            if hook is not None:
+            if k == 0 and last_pass:
                 folder.write_convergence(conv_rows)
+            if last_pass and k in spec.curve_steps:
+                folder.write_step_curves(curves.rows)
             folder.write_progress(trainer.steps_done, total)
             if progress is not None:
                 progress(trainer.steps_done, total)

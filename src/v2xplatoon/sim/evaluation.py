@@ -17,7 +17,7 @@ from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.rollout import Controller, Trajectory, rollout
 from v2xplatoon.sim.state import SimState
 
-__all__ = ["EvalResult", "test_leader_inputs", "evaluate", "evaluate_task"]
+__all__ = ["EvalResult", "test_leader_inputs", "evaluate", "evaluate_task", "return_to_go"]
 
 
 def test_leader_inputs(
@@ -90,3 +90,38 @@ def evaluate_task(
     ctrls = {**task.controllers, task.vehicle: controller}
     channel = getattr(task, "channel", None)
     return evaluate(task.params, ctrls, task.vehicle, task.leader, episodes, seed, channel)
+
+
+@dataclass(frozen=True)
+class _FromStep:
+    """``inner`` asked at decision ``k + start`` when a roll-out starting at step ``start``
+    asks at ``k``."""
+
+    inner: Controller
+    start: int
+
+    @property
+    def ssdp(self) -> Any:
+        return self.inner.ssdp
+
+    def act(self, obs: NDArray[np.float64], k: int) -> NDArray[np.float64]:
+        return self.inner.act(obs, k + self.start)
+
+
+def return_to_go(
+    params: PlatoonParams,
+    controllers: Mapping[int, Controller],
+    vehicle: int,
+    leader_inputs: NDArray[np.float64],
+    start: int,
+    state: dynamics.PlatoonState,
+) -> NDArray[np.float64]:
+    """``(B,)`` scaled return of ``vehicle`` over steps ``start..K-1`` from ``state`` (fields
+    ``(B, N)``, the platoon at step ``start``), the leader driving ``leader_inputs[:, start:]``
+    of its ``(B, K)`` inputs; every controller is asked at the true decision index."""
+    if not 0 <= start < params.horizon:
+        raise ValueError(f"start: must be a decision step in 0..{params.horizon - 1}, got {start}")
+    shifted = {j: _FromStep(c, start) for j, c in controllers.items()}
+    rest = np.asarray(leader_inputs, dtype=np.float64)[:, start:]
+    traj = rollout(params, shifted, rest, SimState(state))
+    return traj.returns(vehicle)
