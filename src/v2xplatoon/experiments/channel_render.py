@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from v2xplatoon.stats import mean_interval
+
 __all__ = [
     "CHANNEL_COLUMNS",
     "channel_markdown",
@@ -54,16 +56,20 @@ def seeds_markdown(seed_rows: Sequence[Mapping[str, Any]]) -> list[str]:
     lines = [
         "## Per seed",
         "",
-        "Pm − P1 of each seed's run against P1's run of the same seed (same test episodes): "
+        "Pm − P1 of each seed's run against P1's run of the same seed (same test episodes), "
+        "with the 95 % t-interval across runs: "
         f"{len(diffs)} differences, {negative} of them negative.",
         "",
-        "| channel | SSDP | age | Pm − P1 per seed | range |",
-        "|---|---|---|---|---:|",
+        "| channel | SSDP | age | Pm − P1 per seed | range | across runs [95 % CI] |",
+        "|---|---|---|---|---:|---|",
     ]
     for (channel, ssdp, age), rs in groups.items():
         vals = [float(r["diff_p1"]) for r in sorted(rs, key=lambda r: int(r["seed"]))]
         per = ", ".join(f"{v:+.4f}" for v in vals)
-        lines.append(f"| {channel} | {ssdp} | {age} | {per} | {max(vals) - min(vals):.4f} |")
+        runs = str(mean_interval(vals)) if len(vals) > 1 else ""
+        lines.append(
+            f"| {channel} | {ssdp} | {age} | {per} | {max(vals) - min(vals):.4f} | {runs} |"
+        )
     return [*lines, ""]
 
 
