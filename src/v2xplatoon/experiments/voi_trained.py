@@ -31,45 +31,60 @@ from v2xplatoon.runs.folder import RUNS
 from v2xplatoon.runs.spec import TrainSpec, read_spec
 from v2xplatoon.seeds import VALIDATION_SEED
 from v2xplatoon.sim.evaluation import evaluate_task, test_leader_inputs
-from v2xplatoon.sim.rollout import rollout
+from v2xplatoon.sim.rollout import Trajectory, rollout
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 from v2xplatoon.stats import mean_interval
 
-__all__ = ["record_episodes", "best_linear_rows", "run_best_linear"]
+__all__ = [
+    "record_trajectory",
+    "exogenous",
+    "record_episodes",
+    "best_linear_rows",
+    "run_best_linear",
+]
 
 Array = np.ndarray
 
 
-class _Recorder:
-    """A controller that keeps every observation it is shown and applies 0 m/s^2."""
+class _Zero:
+    """Applies 0 m/s^2 whatever it observes (the fitted vehicle while the others are recorded)."""
 
     def __init__(self, ssdp: SSDP) -> None:
         self.ssdp = ssdp
-        self.obs: list[Array] = []
 
     def act(self, obs: Array, k: int) -> Array:
-        self.obs.append(obs.copy())
         return np.zeros(obs.shape[0])
 
 
-def record_episodes(task: Any, episodes: int, seed: int) -> ExogenousEpisodes:
-    """What ``task.vehicle`` observes of the others on ``episodes`` episodes of ``seed``.
-
-    Its own input does not matter when its SSDP sees no follower; ``ValueError`` when it does.
-    """
-    if any(f.vehicles == "followers" for f in task.ssdp.fields):
-        raise ValueError(
-            f"ssdp: {task.ssdp.name} observes followers, which react to the fitted vehicle; "
-            "its episodes cannot be recorded once"
-        )
+def record_trajectory(task: Any, episodes: int, seed: int) -> Trajectory:
+    """The platoon of ``task`` on ``episodes`` episodes of ``seed``, its vehicle applying 0."""
     if task.channel is not None:
         raise ValueError("channel: best-linear fits need a perfect channel (channel = none)")
-    p, i = task.params, task.vehicle
-    rec = _Recorder(task.ssdp)
+    p = task.params
     inputs = test_leader_inputs(task.leader, episodes, p.horizon, seed)
-    traj = rollout(p, {**task.controllers, i: rec}, inputs)
-    obs = np.stack(rec.obs)  # (K, B, dim)
-    return ExogenousEpisodes(i, obs[0, :, :3].copy(), obs[:, :, 3:].copy(), traj.acc[:-1, :, i - 1])
+    return rollout(p, {**task.controllers, task.vehicle: _Zero(task.ssdp)}, inputs)
+
+
+def exogenous(traj: Trajectory, ssdp: SSDP, vehicle: int) -> ExogenousEpisodes:
+    """What ``vehicle`` observes on ``ssdp`` of the others in a recorded ``traj``: fixed by the
+    episodes when ``ssdp`` sees no follower (``ValueError`` when it does)."""
+    if any(f.vehicles == "followers" for f in ssdp.fields):
+        raise ValueError(
+            f"ssdp: {ssdp.name} observes followers, which react to the fitted vehicle; "
+            "its episodes cannot be recorded once"
+        )
+    horizon = traj.inputs.shape[0]
+    obs = np.stack(
+        [ssdp.observe(traj.state_at(k), traj.inputs[k], vehicle) for k in range(horizon)]
+    )
+    return ExogenousEpisodes(
+        vehicle, obs[0, :, :3].copy(), obs[:, :, 3:].copy(), traj.acc[:-1, :, vehicle - 1]
+    )
+
+
+def record_episodes(task: Any, episodes: int, seed: int) -> ExogenousEpisodes:
+    """What ``task.vehicle`` observes of the others on ``episodes`` episodes of ``seed``."""
+    return exogenous(record_trajectory(task, episodes, seed), task.ssdp, task.vehicle)
 
 
 def _vehicle4_folders(root: Path) -> dict[str, Path]:
@@ -105,6 +120,7 @@ def best_linear_rows(
         if s in folders and not any(f.vehicles == "followers" for f in get_ssdp(s).fields)
     ]
     rows: list[dict[str, Any]] = []
+    recorded: dict[tuple[str, int], Trajectory] = {}  # one roll-out per set of predecessors
     for ssdp in wanted:
         spec: TrainSpec = read_spec(folders[ssdp])
         drl = collect_returns([folders[ssdp]])[ssdp]  # (seeds, episodes), by seed
@@ -113,8 +129,11 @@ def best_linear_rows(
                 progress(f"{ssdp} seed {seed}")
             task = spec.task(ssdp, seed)
             p = task.params
+            key = (repr(sorted(spec.others.items())), seed)
+            if key not in recorded:
+                recorded[key] = record_trajectory(task, fit_episodes, VALIDATION_SEED)
             fit = fit_linear_feedback(
-                record_episodes(task, fit_episodes, VALIDATION_SEED),
+                exogenous(recorded[key], task.ssdp, task.vehicle),
                 p,
                 lqr_controller(p, task.vehicle, ssdp).gains,
             )
@@ -190,8 +209,15 @@ def run_best_linear(
     root: str | Path, fit_episodes: int = 2000, progress: Callable[[str], None] | None = None
 ) -> dict[str, Any]:
     """Write ``voi_trained.csv`` and ``voi_trained.md`` into the platoon results folder."""
+    import torch
+
     out = Path(root)
-    rows = best_linear_rows(out, fit_episodes, progress=progress)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small batched forwards: one thread is faster, and far faster
+    try:  # on a busy machine (measured: 2000 recorded episodes 86 s -> 7 s under load)
+        rows = best_linear_rows(out, fit_episodes, progress=progress)
+    finally:
+        torch.set_num_threads(threads)
     write_csv(out / "voi_trained.csv", rows, list(rows[0]))
     atomic_write_text(out / "voi_trained.md", _markdown(rows))
     return {"rows": rows}
