@@ -219,3 +219,35 @@ def test_quick_grid_trains_the_platoon_quick_learner(tmp_path):
     over = channel_exp.channel_jobs(tmp_path, "quick", {"batch_size": None, "lr_critic": 5e-4})
     fh = over[0].spec["fhddpg"]
     assert "batch_size" not in fh and fh["lr_critic"] == 5e-4
+
+
+def test_fallback_only_on_burst_channels_and_rows_pair_with_hold(channel_smoke):
+    from v2xplatoon.control.fallback import FallbackConfig
+    from v2xplatoon.experiments.channel_render import fallback_markdown
+    from v2xplatoon.runs.folder import run_dir
+    from v2xplatoon.runs.spec import read_spec
+
+    assert not (channel_smoke / "fallback.csv").exists()  # no bursts in this grid
+    assert "Fallback" not in (channel_smoke / "channel.md").read_text()
+    grid = [ChannelPoint(1.0), ChannelPoint(0.7), ChannelPoint(0.7, 0, 5.0)]
+    assert channel_exp.fallback_points(grid) == [ChannelPoint(0.7, 0, 5.0)]
+    point = ChannelPoint(0.6, 1)
+    folder = run_dir(channel_smoke, point.slug)
+    cfg = FallbackConfig(age=1, back=2)  # a delay of 1 step: stale at the first loss
+    rows = channel_exp.fallback_rows(read_spec(folder), folder, point, cfg)
+    names = [(r["controller"], r["age"], r["onboard"]) for r in rows]
+    assert names[:3] == [
+        ("LQR (P4)", "off", "ACC"),
+        ("LQR (P4)", "off", "LQR (P1)"),
+        ("CACC (P4)", "off", "ACC"),
+    ]
+    trained = {(c, a) for c, a, o in names[3:] if o == "FH-DDPG (P1)"}
+    assert trained == {
+        (f"FH-DDPG ({s})", a) for s in ("P4", "PLF", "TPF", "P5") for a in ("on", "off")
+    }
+    for r in rows:
+        assert math.isclose(r["diff_hold"], r["mean"] - r["hold_mean"], abs_tol=1e-12)
+        assert r["diff_low"] <= r["diff_hold"] <= r["diff_high"]
+        assert 0 < r["onboard_fraction"] < 1 and r["runs"] == 1
+    text = fallback_markdown(rows, cfg)
+    assert table_problems(text) == [] and text.count("\n| q0.6_d1_b1 |") == len(rows)

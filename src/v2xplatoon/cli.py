@@ -112,6 +112,14 @@ def _add_evaluate(sub: Any) -> None:
         help="V2X channel every vehicle's V2X fields go through (docs/channel.md), e.g. "
         "delay=2,loss=0.1,burst=3,age=on; default: none (a perfect channel gives the same numbers)",
     )
+    p.add_argument(
+        "--fallback",
+        default=None,
+        metavar="age=N[,back=M][,onboard=auto|acc|p1]",
+        help="under a channel, the controlled follower switches to on-board control (ACC, or "
+        "a P1 policy of the run) while a V2X message it reads is older than N steps, and back "
+        "after M fresh steps (docs/channel.md section 10)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar on long roll-outs")
 
@@ -159,10 +167,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     from v2xplatoon.sim.ssdp import without_age
 
     channel = _channel_arg(args.channel)
+    fallback = _fallback_arg(args.fallback)
     _check_seed("--seed", args.seed)
     _check_seed("--seed-run", args.seed_run)
     if args.run_dir is not None:
-        return _evaluate_run_dir(args, channel)
+        return _evaluate_run_dir(args, channel, fallback)
     if args.seed_run is not None:
         raise ValueError("--seed-run: only with RUN_DIR; the test-set seed here is --seed")
     args.controller = args.controller or "lqr"
@@ -173,7 +182,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.leader_profile is not None:
         if args.channel is not None:
             raise ValueError("--channel: not available with --leader-profile (drive cycles)")
+        if fallback is not None:
+            raise ValueError("--fallback: not available with --leader-profile (no channel)")
         return _evaluate_profile(args)
+    if fallback is not None and channel is None:
+        raise ValueError(_FALLBACK_NEEDS_CHANNEL)
     task = make_task(
         args.scenario,
         ssdp=args.ssdp,
@@ -186,6 +199,12 @@ def _evaluate(args: argparse.Namespace) -> int:
 
         task = dataclasses.replace(task, ssdp=without_age(task.ssdp))
     ctrl = make_task_controller(args.controller, task, args.leader_std)
+    if fallback is not None:
+        from v2xplatoon.control.fallback import onboard_reference, with_fallback
+
+        onboard = onboard_reference(args.controller, task, fallback, args.leader_std)
+        wrapped = with_fallback(ctrl, onboard, fallback, task)
+        ctrl = wrapped
     res = evaluate_task(task, ctrl, args.episodes, args.seed)
     out = {
         "controller": args.controller,
@@ -193,13 +212,39 @@ def _evaluate(args: argparse.Namespace) -> int:
         "ssdp": task.ssdp.name,
         **res.summary(),
     }
+    if task.channel is None or task.channel.is_perfect:  # the norm of the channel-free loop
+        from v2xplatoon.control.string_stability import linear_hinf, stationary_step
+
+        step = stationary_step(args.controller, task.params.horizon)
+        hinf = linear_hinf(task.params, {**task.controllers, task.vehicle: ctrl}, step)
+        if hinf is not None:
+            out["string_stability_hinf"] = hinf
     if task.channel is not None:
         out["channel"] = task.channel.spec()
+    if fallback is not None:
+        law = getattr(onboard, "name", type(onboard).__name__)
+        out["fallback"] = {**fallback.to_dict(), "onboard_law": law, **wrapped.stats()}
     _emit(out, args.json)
     return 0
 
 
-def _evaluate_run_dir(args: argparse.Namespace, channel: Any) -> int:
+_FALLBACK_NEEDS_CHANNEL = (
+    "--fallback: needs a channel (--channel, or a run trained under one); without one every "
+    "V2X message is fresh"
+)
+
+
+def _fallback_arg(text: str | None) -> Any:
+    """``--fallback`` text -> FallbackConfig or ``None``."""
+    from v2xplatoon.control.fallback import parse_fallback
+
+    try:
+        return parse_fallback(text)
+    except ValueError as exc:
+        raise ValueError(f"--fallback: {exc}") from None
+
+
+def _evaluate_run_dir(args: argparse.Namespace, channel: Any, fallback: Any = None) -> int:
     """``evaluate RUN_DIR``: every member of a trained run on its test set (or
     ``--seed-run``'s), under its own channel or ``channel`` (``--channel``, parsed); flags
     the run fixes are refused (:data:`RUN_DIR_FIXED`)."""
@@ -220,8 +265,10 @@ def _evaluate_run_dir(args: argparse.Namespace, channel: Any) -> int:
                 eval_seed=spec.eval_seed,
             )
         )
+    if fallback is not None and (channel or spec.channel) is None:
+        raise ValueError(_FALLBACK_NEEDS_CHANNEL)
     result = evaluate_run_dir(
-        args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=channel
+        args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=channel, fallback=fallback
     )
     channel = channel or spec.channel
     result["scenario"] = spec.scenario
@@ -292,6 +339,16 @@ def _emit(out: dict[str, Any], as_json: bool) -> None:
     if out.get("spacing_amplification"):
         amp = ", ".join(f"{a:.3f}" for a in out["spacing_amplification"])
         print(f"  spacing-error amplification |e_p,i|/|e_p,i-1| for i = 2..N-1: {amp}")
+    if out.get("string_stability_hinf"):
+        hinf = ", ".join(f"{a:.3f}" for a in out["string_stability_hinf"])
+        print(f"  H-infinity norm of E_p,i / E_p,i-1 (linear loop, unclipped): {hinf}")
+    if out.get("fallback"):
+        fb = out["fallback"]
+        print(
+            f"  fallback age={fb['age']},back={fb['back']} to {fb['onboard_law']}: "
+            f"{100 * fb['onboard_fraction']:.1f} % of decisions on board, "
+            f"{fb['switches']:.2f} switches per episode"
+        )
 
 
 def _add_ssdp(sub: Any) -> None:
@@ -576,9 +633,17 @@ def _theorems(args: argparse.Namespace) -> int:
 
 
 def _add_analyze(sub: Any) -> None:
-    p = sub.add_parser("analyze", help="value of V2X information (eq38, Fig 7)")
-    p.add_argument("analysis", choices=["value-of-information"])
-    p.add_argument("dir", help="platoon results folder (reproduce platoon --out); outputs go here")
+    p = sub.add_parser(
+        "analyze",
+        help="value of V2X information (eq38, Fig 7), or string stability of linear controllers",
+    )
+    p.add_argument("analysis", choices=["value-of-information", "string-stability"])
+    p.add_argument(
+        "dir",
+        nargs="?",
+        help="value-of-information: platoon results folder (reproduce platoon --out); outputs "
+        "go here. string-stability: optional output folder (CSV, JSON, Markdown, figure)",
+    )
     p.add_argument(
         "--predecessors",
         default="trained",
@@ -591,10 +656,41 @@ def _add_analyze(sub: Any) -> None:
     p.add_argument("--leader-std", type=float, default=1.0, help="with --predecessors lqr")
     p.add_argument("--methods", default="gaussian,knn,histogram")
     p.add_argument("--shuffles", type=int, default=5)
+    g = p.add_argument_group("string-stability (docs/references.md section 11)")
+    g.add_argument("--controller", default="lqr", help="a linear reference controller")
+    g.add_argument("--scenario", default="platoon", choices=["two-vehicle", "platoon"])
+    g.add_argument("--ssdp", default=None, help="default P3 two-vehicle, P4 platoon")
+    g.add_argument(
+        "--vehicle",
+        type=int,
+        default=None,
+        help="only this follower runs --controller, the others clipped LQR(P4) (as in "
+        "evaluate); default: every follower runs it",
+    )
+    g.add_argument(
+        "--quantity",
+        default="e_p",
+        choices=["e_p", "acc", "u"],
+        help="ratio of spacing errors (default), accelerations or inputs",
+    )
+    g.add_argument(
+        "--step",
+        type=int,
+        default=None,
+        help="step whose gains are used (default 0; K/2 for optimal-linear)",
+    )
+    g.add_argument("--out", default=None, help="output folder (the same as DIR)")
+    g.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 @command("analyze")
 def _analyze(args: argparse.Namespace) -> int:
+    if args.analysis == "string-stability":
+        return _analyze_string_stability(args)
+    if args.dir is None:
+        raise ValueError("dir: value-of-information needs a platoon results folder")
+    if args.out is not None:
+        raise ValueError("--out: value-of-information writes into DIR")
     from v2xplatoon.experiments.voi_exp import run_value_of_information, trained_predecessors
 
     if args.predecessors == "trained":
@@ -624,6 +720,36 @@ def _analyze(args: argparse.Namespace) -> int:
 
     print(Path(args.dir, "fig7_readings.md").read_text())
     print(f"wrote fig7_kl.csv, fig7_kl.png, fig7_readings.md in {args.dir}")
+    return 0
+
+
+def _analyze_string_stability(args: argparse.Namespace) -> int:
+    from v2xplatoon.experiments.string_stability_exp import (
+        FILES,
+        analyze_string_stability,
+        write_string_stability,
+    )
+
+    result, setting = analyze_string_stability(
+        args.controller,
+        args.scenario,
+        args.ssdp,
+        args.vehicle,
+        args.quantity,
+        args.step,
+        args.leader_std,
+    )
+    if args.dir is not None and args.out is not None and args.dir != args.out:
+        raise ValueError(f"--out: given twice, as DIR {args.dir!r} and --out {args.out!r}")
+    out = args.out or args.dir
+    if out is not None:
+        write_string_stability(result, setting, out)
+    if args.json:
+        print(json.dumps({**setting, **result.to_dict()}))
+        return 0
+    print(result.to_markdown(f"## String stability: {setting['platoon']}"))
+    if out is not None:
+        print(f"wrote {', '.join(FILES)} in {out}")
     return 0
 
 

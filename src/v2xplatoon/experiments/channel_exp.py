@@ -13,7 +13,11 @@ LQR(P4) with the age-based predictor, CACC on P4, and - for a fixed delay withou
 ``channel.md`` (table, paired differences Pm - P1 with 95 % intervals, the reading in
 words), ``references.csv`` (per-episode returns of the references),
 ``fig_channel_return.png`` and ``string_stability.{csv,md}`` (CACC's peak and smallest
-string-stable headway against the delay).
+string-stable headway against the delay). On channels with loss bursts, ``fallback.csv``
+and a section of ``channel.md`` compare hold-last-value with the fallback to on-board
+control (:data:`CHANNEL_FALLBACK`; docs/channel.md §10), evaluation only: FH-DDPG members
+fall back to the P1 run of their seed, LQR (P4) and CACC (P4) to ACC (and LQR (P4) to
+LQR (P1)).
 """
 
 from __future__ import annotations
@@ -25,9 +29,12 @@ from typing import Any
 
 import numpy as np
 
+from v2xplatoon.control.fallback import FallbackConfig
 from v2xplatoon.experiments.channel_render import (
     CHANNEL_COLUMNS,
+    FALLBACK_COLUMNS,
     channel_markdown,
+    fallback_markdown,
     string_stability_markdown,
 )
 from v2xplatoon.experiments.common import run_all
@@ -55,6 +62,9 @@ __all__ = [
     "string_stability_rows",
     "string_stability_table",
     "seed_differences",
+    "CHANNEL_FALLBACK",
+    "fallback_points",
+    "fallback_rows",
 ]
 
 CHANNEL_SSDPS = ("P1", "P4", "PLF", "TPF", "P5")
@@ -118,6 +128,12 @@ CHANNEL_PRESETS: dict[str, dict[str, Any]] = {
 }
 """Channel grids; ``platoon`` names the platoon preset whose FH-DDPG settings are used
 (``--set`` overrides replace them)."""
+
+
+CHANNEL_FALLBACK = FallbackConfig(age=10, back=1)
+"""The fallback compared with hold-last-value on burst channels: on board while a needed
+message is older than 10 steps, back at the first fresh step; chosen on the validation
+seed (docs/channel.md §10)."""
 
 
 def channel_grid(name: str) -> dict[str, Any]:
@@ -196,7 +212,126 @@ def reproduce_channel(
         atomic_write_json(summary_path, summary)
     write_csv(out / "references.csv", rows, ["channel", "controller", "episode", "return"])
     string_stability_table(out, specs[0].platoon_params(), grid["ss_delays"])
+    bursts = fallback_points(points)
+    if bursts:
+        fb_rows = [
+            row
+            for point, spec in zip(points, specs, strict=True)
+            if point in bursts
+            for row in fallback_rows(spec, run_dir(out, point.slug), point)
+        ]
+        write_csv(out / "fallback.csv", fb_rows, FALLBACK_COLUMNS)
     return write_channel_results(out, points, preset_name)
+
+
+def fallback_points(points: Sequence[ChannelPoint]) -> list[ChannelPoint]:
+    """The grid's channels with loss bursts (``burst > 1``), where the fallback is compared."""
+    return [p for p in points if p.burst > 1.0 and p.delivery < 1.0]
+
+
+def fallback_rows(
+    spec: TrainSpec,
+    folder: Path,
+    point: ChannelPoint,
+    config: FallbackConfig = CHANNEL_FALLBACK,
+) -> list[dict[str, Any]]:
+    """``fallback.csv`` rows of one channel: hold-last-value against the fallback on the
+    spec's test set and channel, paired per episode.
+
+    References (other followers on clipped LQR(P4)): LQR (P4) to ACC and to LQR (P1),
+    CACC (P4) to ACC. FH-DDPG: every member reading V2X fields to the P1 member of its
+    seed (members without one are left out), seed-averaged per SSDP.
+    """
+    from v2xplatoon.control.cacc import cacc_controller
+    from v2xplatoon.control.fallback import acc_controller, reads_v2x, with_fallback
+    from v2xplatoon.control.lqr import lqr_controller
+    from v2xplatoon.runs.spec import load_policies
+    from v2xplatoon.scenarios import make_task
+    from v2xplatoon.sim.evaluation import evaluate_task
+
+    p = spec.platoon_params()
+    episodes, seed = spec.eval_episodes, spec.eval_seed
+    task = make_task("platoon", ssdp="P4", vehicle=4, params=p, channel=spec.channel)
+    acc = acc_controller(p, 4)
+    refs: dict[str, tuple[Controller, dict[str, Controller]]] = {
+        "LQR (P4)": (
+            lqr_controller(p, 4, "P4"),
+            {"ACC": acc, "LQR (P1)": lqr_controller(p, 4, "P1")},
+        ),
+        "CACC (P4)": (cacc_controller(p, 4, "P4"), {"ACC": acc}),
+    }
+    rows = []
+    for name, (ctrl, laws) in refs.items():
+        hold = evaluate_task(task, ctrl, episodes, seed)
+        for law, onboard in laws.items():
+            wrapped = with_fallback(ctrl, onboard, config, task)
+            res = evaluate_task(task, wrapped, episodes, seed)
+            rows.append(
+                _fallback_row(point, name, "P4", "off", law, [hold], [res], [wrapped.stats()])
+            )
+    policies = load_policies(folder)
+    found: dict[str, tuple[list[Any], list[Any], list[dict[str, float]]]] = {}
+    for (ssdp, s), pol in policies.items():
+        p1 = policies.get(("P1", s))
+        member = spec.task(ssdp, s)
+        if p1 is None or not reads_v2x(member.ssdp, member.vehicle, p.n_vehicles):
+            continue
+        wrapped = with_fallback(pol, p1, config, member)
+        res = evaluate_task(member, wrapped, episodes, seed)
+        holds, fbs, stats = found.setdefault(ssdp, ([], [], []))
+        holds.append(evaluate_task(member, pol, episodes, seed))
+        fbs.append(res)
+        stats.append(wrapped.stats())
+    order = sorted(found, key=lambda x: (CHANNEL_SSDPS.index(_label(x)[0]), x))
+    for ssdp in order:
+        base, age = _label(ssdp)
+        rows.append(
+            _fallback_row(point, f"FH-DDPG ({base})", base, age, "FH-DDPG (P1)", *found[ssdp])
+        )
+    return rows
+
+
+def _fallback_row(
+    point: ChannelPoint,
+    controller: str,
+    ssdp: str,
+    age: str,
+    onboard: str,
+    holds: Sequence[Any],
+    fallbacks: Sequence[Any],
+    stats: Sequence[Mapping[str, float]],
+) -> dict[str, Any]:
+    """One ``fallback.csv`` row from the paired evaluations of ``len(holds)`` runs."""
+    hold = np.mean([r.returns for r in holds], axis=0)  # seed-averaged per episode
+    fb = np.mean([r.returns for r in fallbacks], axis=0)
+    ci, diff = mean_interval(fb), paired_difference(fb, hold)
+    hold_safety = [safety(r.trajectory) for r in holds]
+    fb_safety = [safety(r.trajectory) for r in fallbacks]
+    return {
+        "channel": point.slug,
+        "delivery": point.delivery,
+        "delay": point.delay,
+        "burst": point.burst,
+        "controller": controller,
+        "ssdp": ssdp,
+        "age": age,
+        "onboard": onboard,
+        "runs": len(holds),
+        "hold_mean": float(hold.mean()),
+        "mean": ci.mean,
+        "ci_low": ci.low,
+        "ci_high": ci.high,
+        "diff_hold": diff.mean,
+        "diff_low": diff.low,
+        "diff_high": diff.high,
+        "onboard_fraction": float(np.mean([st["onboard_fraction"] for st in stats])),
+        "switches": float(np.mean([st["switches"] for st in stats])),
+        "min_gap_vehicle_hold": min(x["min_gap_vehicle"] for x in hold_safety),
+        "collisions_vehicle_hold": sum(x["collisions_vehicle"] for x in hold_safety),
+        "min_gap_vehicle": min(x["min_gap_vehicle"] for x in fb_safety),
+        "collisions_vehicle": sum(x["collisions_vehicle"] for x in fb_safety),
+        "collisions": sum(x["collisions"] for x in fb_safety),
+    }
 
 
 def safety(trajectory: Any, vehicle: int = 4) -> dict[str, Any]:
@@ -335,6 +470,8 @@ def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name
 
     fig_channel_return(out / "channel.csv", out / "fig_channel_return.png")
     text = channel_markdown(rows, preset_name, CHANNEL_SSDPS, seed_rows)
+    if fallback_points(points) and (out / "fallback.csv").exists():
+        text += "\n" + fallback_markdown(read_rows(out / "fallback.csv"), CHANNEL_FALLBACK)
     atomic_write_text(out / "channel.md", text)
     return out / "channel.md"
 

@@ -12,7 +12,9 @@ from typing import Any
 
 __all__ = [
     "CHANNEL_COLUMNS",
+    "FALLBACK_COLUMNS",
     "channel_markdown",
+    "fallback_markdown",
     "readings",
     "seeds_markdown",
     "string_stability_markdown",
@@ -40,6 +42,34 @@ CHANNEL_COLUMNS = (
     "exact",
 )
 """Columns of ``channel.csv``."""
+
+FALLBACK_COLUMNS = (
+    "channel",
+    "delivery",
+    "delay",
+    "burst",
+    "controller",
+    "ssdp",
+    "age",
+    "onboard",
+    "runs",
+    "hold_mean",
+    "mean",
+    "ci_low",
+    "ci_high",
+    "diff_hold",
+    "diff_low",
+    "diff_high",
+    "onboard_fraction",
+    "switches",
+    "min_gap_vehicle_hold",
+    "collisions_vehicle_hold",
+    "min_gap_vehicle",
+    "collisions_vehicle",
+    "collisions",
+)
+"""Columns of ``fallback.csv``: ``mean`` (with ``ci_*``) is the fallback's, ``diff_hold``
+the paired difference fallback - hold-last-value; safety of vehicle 4 for both."""
 
 
 def seeds_markdown(seed_rows: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -211,3 +241,34 @@ def string_stability_markdown(
         lines.append(f"| {d} | {d * dt:g} | " + " | ".join(cells) + " |")
     lines.append("")
     return "\n".join(lines)
+
+
+def fallback_markdown(rows: Sequence[Mapping[str, Any]], config: Any) -> str:
+    """The fallback section of ``channel.md``: one row per channel, controller and on-board
+    law (``rows``: ``fallback.csv`` rows; ``config``: the FallbackConfig compared)."""
+    lines = [
+        "## Fallback to on-board control under loss bursts",
+        "",
+        f"Vehicle 4 switches to an on-board law while a V2X message it reads is older than "
+        f"{config.age} steps and back after {config.back} fresh step(s) (docs/channel.md "
+        "§10), against hold-last-value on the same test episodes (evaluation only: the runs "
+        "above, FH-DDPG falling back to the P1 run of its seed). Fallback − hold with a 95 % "
+        "interval; on board: share of decisions; min gap and collided episodes of vehicle 4.",
+        "",
+        "| channel | controller | age | on board | hold | fallback | fallback − hold "
+        "| on board [%] | switches | min gap hold [m] | min gap fallback [m] | collisions "
+        "hold / fallback |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        mark = " **collides**" if int(r["collisions_vehicle"]) else ""
+        lines.append(
+            f"| {r['channel']} | {r['controller']} | {r['age']} | {r['onboard']} | "
+            f"{float(r['hold_mean']):.4f} | {float(r['mean']):.4f} | "
+            f"{float(r['diff_hold']):+.4f} [{float(r['diff_low']):+.4f}, "
+            f"{float(r['diff_high']):+.4f}] | {100 * float(r['onboard_fraction']):.1f} | "
+            f"{float(r['switches']):.2f} | {float(r['min_gap_vehicle_hold']):.2f} | "
+            f"{float(r['min_gap_vehicle']):.2f} | {r['collisions_vehicle_hold']} / "
+            f"{r['collisions_vehicle']}{mark} |"
+        )
+    return "\n".join(lines) + "\n"

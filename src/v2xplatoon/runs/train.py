@@ -312,13 +312,17 @@ def evaluate_run_dir(
     episodes: int | None = None,
     seed: int | None = None,
     channel: ChannelConfig | None = None,
+    fallback: Any = None,
 ) -> dict[str, Any]:
     """Evaluate every member of a finished run on a test set (default: the run's own,
     ``eval_episodes`` episodes of ``eval_seed``).
 
     ``channel`` replaces the run's own channel; every member must observe under it the
     SSDP it was trained on (:func:`~v2xplatoon.sim.channel.observed_ssdp`: the same age
-    feature).
+    feature). ``fallback`` (a :class:`~v2xplatoon.control.fallback.FallbackConfig`) wraps
+    every member reading V2X fields: on board it acts with the run's P1 member of its seed
+    when there is one (``onboard`` ``auto`` or ``p1``), else with ACC; its summary gets a
+    ``fallback`` entry.
     """
     spec = read_spec(run_dir)
     out: dict[str, Any] = {"run_dir": str(Path(run_dir)), "vehicle": spec.controlled, "members": {}}
@@ -337,10 +341,43 @@ def evaluate_run_dir(
                 f"{list(changed.values())}; its age feature (age, age_max) must match the run's"
             )
         spec = spec.with_channel(channel)
+    from v2xplatoon.control.fallback import reads_v2x
+
     for (ssdp, s), pol in policies.items():
-        res = evaluate_task(spec.task(ssdp, s), pol, episodes, test_seed)
+        task = spec.task(ssdp, s)
+        ctrl, onboard = pol, None
+        if fallback is not None and reads_v2x(task.ssdp, task.vehicle, task.params.n_vehicles):
+            ctrl, onboard = member_fallback(policies, (ssdp, s), task, fallback)
+        res = evaluate_task(task, ctrl, episodes, test_seed)
         out["members"][member_name(ssdp, s)] = res.summary()
+        if onboard is not None:
+            out["members"][member_name(ssdp, s)]["fallback"] = {
+                **fallback.to_dict(),
+                "onboard_law": onboard,
+                **ctrl.stats(),
+            }
     return out
+
+
+def member_fallback(
+    policies: Mapping[tuple[str, int], Any], member: tuple[str, int], task: Any, config: Any
+) -> tuple[Any, str]:
+    """``(member's policy wrapped in a FallbackController, name of its on-board law)``: the
+    P1 member of its seed (``onboard`` ``auto`` or ``p1``; ``p1`` without one is an error),
+    else ACC."""
+    from v2xplatoon.control.fallback import acc_controller, with_fallback
+
+    p1 = policies.get(("P1", member[1]))
+    if config.onboard == "p1" and p1 is None:
+        raise ValueError(
+            f"fallback.onboard: p1 needs a P1 member of seed {member[1]} in the run; "
+            "use onboard=acc"
+        )
+    if p1 is not None and config.onboard != "acc":
+        return with_fallback(policies[member], p1, config, task), f"FH-DDPG (P1) seed {member[1]}"
+    return with_fallback(
+        policies[member], acc_controller(task.params, task.vehicle), config, task
+    ), "acc"
 
 
 def train_ddpg_run(spec_data: Mapping[str, Any], out_dir: str | Path) -> dict[str, Any]:
