@@ -193,6 +193,14 @@ def test_evaluate_run_dir_falls_back_to_the_runs_p1_member(tmp_path, capsys):
     assert "fallback" not in members["P1_seed0"]
     fb = members["P3_seed0"]["fallback"]
     assert fb["onboard_law"] == "FH-DDPG (P1) seed 0" and 0 < fb["onboard_fraction"] < 1
+    from v2xplatoon.api import load_run
+
+    run = load_run(tmp_path)
+    assert run.evaluate(fallback="age=1")["P3_seed0"] == members["P3_seed0"]  # the same numbers
     assert main([*argv, "age=1,onboard=acc"]) == 0
     members = json.loads(capsys.readouterr().out)["members"]
     assert members["P3_seed0"]["fallback"]["onboard_law"] == "acc"
+    ref = run.reference("lqr", fallback=FallbackConfig(1, onboard="p1"))
+    assert ref["fallback"]["onboard_law"] == "lqr[P1]" and ref["fallback"]["onboard_fraction"] > 0
+    with pytest.raises(ValueError, match="fallback.age"):
+        run.evaluate(fallback="age=0")

@@ -86,7 +86,11 @@ class Run:
         return data
 
     def evaluate(
-        self, episodes: int | None = None, seed: int | None = None, channel: Any = None
+        self,
+        episodes: int | None = None,
+        seed: int | None = None,
+        channel: Any = None,
+        fallback: Any = None,
     ) -> dict[str, dict[str, Any]]:
         """Every member on a test set: member name -> summary.
 
@@ -97,10 +101,21 @@ class Run:
         of ``||e_p,i||_2 / ||e_p,i-1||_2`` over the steps. Defaults: the run's
         own test set, ``eval_episodes`` episodes of ``eval_seed``. The same numbers as
         ``v2xplatoon evaluate RUN_DIR --episodes N --seed-run S [--channel ...]``.
+
+        ``fallback`` (a :class:`~v2xplatoon.control.fallback.FallbackConfig`, or its text
+        ``"age=N[,back=M]"``) makes every member that reads V2X fields fall back to on-board
+        control while its messages are stale (docs/channel.md §10; needs a channel, the
+        run's or ``channel``): to the run's P1 member of its seed, else ACC. Its summary
+        then has a ``fallback`` entry (``onboard_law``, ``onboard_fraction``, ``switches``).
         """
         from v2xplatoon.runs.train import evaluate_run_dir
 
-        result = evaluate_run_dir(self.path, episodes=episodes, seed=seed, channel=channel)
+        fallback = _fallback_config(fallback)
+        if fallback is not None and channel is None and self.spec.channel is None:
+            raise ValueError("fallback: needs a channel (the run's or channel=)")
+        result = evaluate_run_dir(
+            self.path, episodes=episodes, seed=seed, channel=channel, fallback=fallback
+        )
         members: dict[str, dict[str, Any]] = result["members"]
         return members
 
@@ -111,6 +126,7 @@ class Run:
         episodes: int | None = None,
         seed: int | None = None,
         train_seed: int | None = None,
+        fallback: Any = None,
     ) -> dict[str, Any]:
         """A reference controller (``v2xplatoon controllers list``) on the run's task and
         test set, paired with :meth:`evaluate`'s numbers: the same summary keys.
@@ -118,6 +134,9 @@ class Run:
         ``ssdp`` defaults to the scenario's (P3 two-vehicle, P4 platoon); ``train_seed``
         picks which seed's trained other followers drive (default the run's first seed).
         Reference controllers ignore age columns: under ``age = true`` they act on the base SSDP.
+        ``fallback`` (a FallbackConfig or its text; the run needs a channel) wraps the
+        reference: ACC on board, or the same controller on P1 with ``onboard=p1``
+        (docs/channel.md §10).
         """
         from v2xplatoon.control.registry import make_task_controller
         from v2xplatoon.sim.evaluation import evaluate_task
@@ -129,9 +148,33 @@ class Run:
         if task.ssdp.age_max:
             task = dataclasses.replace(task, ssdp=get_ssdp(name.partition("+age")[0]))
         ctrl = make_task_controller(controller, task, spec.leader_std)
+        config = _fallback_config(fallback)
+        wrapped = None
+        if config is not None:
+            from v2xplatoon.control.fallback import onboard_reference, with_fallback
+
+            if task.channel is None:
+                raise ValueError("fallback: needs a channel; this run trained without one")
+            onboard = onboard_reference(controller, task, config, spec.leader_std)
+            ctrl = wrapped = with_fallback(ctrl, onboard, config, task)
         episodes = spec.eval_episodes if episodes is None else episodes
         res = evaluate_task(task, ctrl, episodes, spec.eval_seed if seed is None else seed)
-        return {"controller": controller, "ssdp": task.ssdp.name, **res.summary()}
+        out = {"controller": controller, "ssdp": task.ssdp.name, **res.summary()}
+        if wrapped is not None and config is not None:
+            law = getattr(wrapped.onboard, "name", type(wrapped.onboard).__name__)
+            out["fallback"] = {**config.to_dict(), "onboard_law": law, **wrapped.stats()}
+        return out
+
+
+def _fallback_config(fallback: Any) -> Any:
+    """A FallbackConfig from a config, its text or ``None``."""
+    from v2xplatoon.control.fallback import FallbackConfig, parse_fallback
+
+    if fallback is None or isinstance(fallback, FallbackConfig):
+        return fallback
+    if isinstance(fallback, str):
+        return parse_fallback(fallback)
+    raise TypeError(f"fallback: needs a FallbackConfig or its text, got {type(fallback).__name__}")
 
 
 def as_spec(config: Config) -> TrainSpec:
