@@ -134,6 +134,8 @@ class Run:
         ``ssdp`` defaults to the scenario's (P3 two-vehicle, P4 platoon); ``train_seed``
         picks which seed's trained other followers drive (default the run's first seed).
         Reference controllers ignore age columns: under ``age = true`` they act on the base SSDP.
+        Where every follower is linear and the channel absent or perfect the summary also
+        has ``string_stability_hinf`` (docs/references.md §11).
         ``fallback`` (a FallbackConfig or its text; the run needs a channel) wraps the
         reference: ACC on board, or the same controller on P1 with ``onboard=p1``
         (docs/channel.md §10).
@@ -160,6 +162,13 @@ class Run:
         episodes = spec.eval_episodes if episodes is None else episodes
         res = evaluate_task(task, ctrl, episodes, spec.eval_seed if seed is None else seed)
         out = {"controller": controller, "ssdp": task.ssdp.name, **res.summary()}
+        if task.channel is None or task.channel.is_perfect:  # as `v2xplatoon evaluate` prints
+            from v2xplatoon.control.string_stability import linear_hinf, stationary_step
+
+            step = stationary_step(controller, task.params.horizon)
+            hinf = linear_hinf(task.params, {**task.controllers, task.vehicle: ctrl}, step)
+            if hinf is not None:
+                out["string_stability_hinf"] = hinf
         if wrapped is not None and config is not None:
             law = getattr(wrapped.onboard, "name", type(wrapped.onboard).__name__)
             out["fallback"] = {**config.to_dict(), "onboard_law": law, **wrapped.stats()}

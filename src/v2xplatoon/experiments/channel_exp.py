@@ -308,10 +308,7 @@ def _fallback_row(
     hold_safety = [safety(r.trajectory) for r in holds]
     fb_safety = [safety(r.trajectory) for r in fallbacks]
     return {
-        "channel": point.slug,
-        "delivery": point.delivery,
-        "delay": point.delay,
-        "burst": point.burst,
+        **_point_cells(point),
         "controller": controller,
         "ssdp": ssdp,
         "age": age,
@@ -504,10 +501,7 @@ def _row(
     runs: int,
 ) -> dict[str, Any]:
     return {
-        "channel": point.slug,
-        "delivery": point.delivery,
-        "delay": point.delay,
-        "burst": point.burst,
+        **_point_cells(point),
         "controller": controller,
         "ssdp": ssdp,
         "age": age,
@@ -523,6 +517,16 @@ def _row(
         "min_gap": min(float(m["min_gap"]) for m in members),
         "collisions": sum(int(m["collisions"]) for m in members),
         "exact": "",
+    }
+
+
+def _point_cells(point: ChannelPoint) -> dict[str, Any]:
+    """The cells naming a channel in ``channel.csv`` and ``fallback.csv``."""
+    return {
+        "channel": point.slug,
+        "delivery": point.delivery,
+        "delay": point.delay,
+        "burst": point.burst,
     }
 
 
