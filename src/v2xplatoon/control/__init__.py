@@ -10,6 +10,10 @@ Modules (import them directly; this package imports nothing on its own):
   for partial-information SSDPs;
 * :mod:`~v2xplatoon.control.mpc`: certainty-equivalent constrained MPC;
 * :mod:`~v2xplatoon.control.cacc`: classical CACC and its string stability;
+* :mod:`~v2xplatoon.control.string_stability`: H-infinity string stability of a platoon
+  of linear controllers;
+* :mod:`~v2xplatoon.control.fallback`: fallback to on-board control (ACC, P1) under
+  stale V2X messages;
 * :mod:`~v2xplatoon.control.linear_platoon`: exact moments and expected returns of a
   platoon of linear controllers;
 * :mod:`~v2xplatoon.control.theorems`: numerical checks of Lemmas 1-3;
