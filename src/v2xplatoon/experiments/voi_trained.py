@@ -15,7 +15,7 @@ seed) and ``voi_trained.md`` (means across seeds and the paired SSDP - P4 interv
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,7 @@ __all__ = [
     "exogenous",
     "record_episodes",
     "best_linear_rows",
+    "best_linear_markdown",
     "run_best_linear",
 ]
 
@@ -160,8 +161,11 @@ def best_linear_rows(
     return rows
 
 
-def _markdown(rows: list[dict[str, Any]]) -> str:
-    by = {}
+def best_linear_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    """``voi_trained.md`` from the rows of :func:`best_linear_rows` (or of ``voi_trained.csv``)."""
+    floats = ("fhddpg", "best_linear", "lqr_p4")
+    rows = [{**r, **{k: float(r[k]) for k in floats}} for r in rows]
+    by: dict[str, dict[Any, Mapping[str, Any]]] = {}
     for r in rows:
         by.setdefault(r["ssdp"], {})[r["seed"]] = r
     base = by["P4"]
@@ -184,8 +188,10 @@ def _markdown(rows: list[dict[str, Any]]) -> str:
             if s == "P4":
                 cell.append("")
                 continue
-            diff = [per[x][key] - base[x][key] for x in seeds]
-            cell.append(str(mean_interval(diff)) if len(seeds) > 1 else f"{diff[0]:+.4f}")
+            iv = mean_interval([per[x][key] - base[x][key] for x in seeds])
+            # the references differ by ~1e-5: four decimals would print them as 0
+            fmt = "+.4f" if key == "fhddpg" else "+.1e"
+            cell.append(f"{iv.mean:{fmt}} [{iv.low:{fmt}}, {iv.high:{fmt}}]")
         cells.append(cell)
     r0 = rows[0]
     lines = [
@@ -219,5 +225,5 @@ def run_best_linear(
     finally:
         torch.set_num_threads(threads)
     write_csv(out / "voi_trained.csv", rows, list(rows[0]))
-    atomic_write_text(out / "voi_trained.md", _markdown(rows))
+    atomic_write_text(out / "voi_trained.md", best_linear_markdown(rows))
     return {"rows": rows}
