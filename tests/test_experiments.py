@@ -649,3 +649,11 @@ def test_interrupted_run_keeps_the_learning_curves_of_finished_steps(tmp_path):
     }
     train_run(TINY, plain)
     assert (plain / "eval_returns.csv").read_bytes() == (full / "eval_returns.csv").read_bytes()
+
+
+def test_the_ablation_chooses_on_the_validation_seed():
+    from v2xplatoon.experiments.ablation import ablation_base
+    from v2xplatoon.seeds import VALIDATION_SEED
+
+    for name in ("smoke", "quick"):
+        assert ablation_base(name)["eval_seed"] == VALIDATION_SEED

@@ -24,8 +24,9 @@ from v2xplatoon.experiments.presets import preset
 from v2xplatoon.runs.folder import RunFolder, run_dir
 from v2xplatoon.runs.spec import TrainSpec, read_spec
 from v2xplatoon.runs.train import run_identity, train_job
+from v2xplatoon.seeds import VALIDATION_SEED
 
-__all__ = ["AblationRow", "ABLATION_ROWS", "reproduce_ablation", "reusable"]
+__all__ = ["AblationRow", "ABLATION_ROWS", "ablation_base", "reproduce_ablation", "reusable"]
 
 # The platoon `quick` preset's earlier settings, named explicitly, so that each row trains
 # with the settings it was measured with (run identity compares resolved settings, so a
@@ -128,6 +129,12 @@ ABLATION_ROWS: tuple[AblationRow, ...] = (
 """The rows of the README's ablation table, first to last."""
 
 
+def ablation_base(preset_name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The platoon preset's spec, evaluated on the validation seed: the ablation is where the
+    preset's options are chosen, so it never looks at the test episodes (docs/seeds.md)."""
+    return {**preset("platoon", preset_name, overrides)["spec"], "eval_seed": VALIDATION_SEED}
+
+
 def _spec(base: Mapping[str, Any], row: AblationRow, ssdps: Sequence[str]) -> TrainSpec:
     spec = dict(base)
     return TrainSpec.from_dict(
@@ -184,7 +191,7 @@ def reproduce_ablation(
         raise ValueError(f"rows: unknown {unknown}; available: {list(known)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    base = preset("platoon", preset_name, overrides)["spec"]
+    base = ablation_base(preset_name, overrides)
     base_scale = _spec(base, AblationRow("", ""), ssdps).platoon_params().reward_scale
     specs = {name: _spec(base, known[name], ssdps) for name in chosen}
     own = {name: run_dir(out, f"ablation-{name}") for name in chosen}
@@ -205,9 +212,10 @@ def reproduce_ablation(
         )
     seeds = len(base.get("seeds", [0]))
     note = (
-        f"Preset `{preset_name}`; {seeds} seeds per row, one common test set "
-        f"({base.get('eval_episodes', 200)} episodes). gap = distance of a seed's average below "
-        "the SSDP's optimum (optimal-linear for P4..TPLF, lqr-full for P5/P6), mean over seeds "
+        f"Preset `{preset_name}`; {seeds} seeds per row, one common set of validation episodes "
+        f"({base.get('eval_episodes', 200)} episodes, seed {base['eval_seed']}). gap = distance "
+        "of a seed's average below the SSDP's optimum (optimal-linear for P4..TPLF, lqr-full "
+        "for P5/P6), mean over seeds "
         "(range in brackets); worst run / ref: the largest ratio of a run's average to its "
         "reference (1 = optimal); P5 - P4: the paired difference of the seeds' averages, on the "
         "preset's reward scale in every row."
