@@ -97,3 +97,71 @@ def test_ddpg_members_that_simulate_alike_share_one_batch() -> None:
     alone = train_ddpg([(b, 1)], cfg)
     for x, y in zip(_weights(together[1]), _weights(alone[0]), strict=True):
         assert float((x - y).abs().max()) < 1e-5
+
+
+def test_batched_members_equal_each_alone_and_repeat() -> None:
+    """Every member of a mixed ensemble trains as it does alone (float rounding of the
+    stacked matmuls at most), and the batched run repeats bit for bit."""
+    p = params_mod.two_vehicle(horizon=6)
+    cfg = DDPGConfig.from_dict({**SMALL.to_dict(), "episodes": 25, "buffer_size": 100})
+    members = [
+        (VehicleTask(p, 1, "P3"), 0),
+        (VehicleTask(p, 1, "P1"), 1),
+        (VehicleTask(p, 1, "P3"), 2),
+    ]
+    together = train_ddpg(members, cfg)
+    again = train_ddpg(members, cfg)
+    for i, member in enumerate(members):
+        (alone,) = train_ddpg([member], cfg)
+        for x, y, z in zip(_weights(together[i]), _weights(alone), _weights(again[i]), strict=True):
+            assert torch.equal(x, z)
+            assert float((x - y).abs().max()) < 1e-5
+    # the seeds matter: two members of one task train apart
+    assert not torch.equal(_weights(together[0])[0], _weights(together[2])[0])
+
+
+def test_whole_row_writes_and_precomputed_rows_match_the_field_api() -> None:
+    """``add_row`` stores what ``add`` stores, and ``flat_rows`` + ``gather`` give the
+    minibatches ``sample`` gives at each fill level, past the ring's capacity too."""
+    from v2xplatoon.fhddpg.buffer import ReplayBuffer
+
+    widths = {"obs": 3, "action": 1, "reward": 1}
+    by_field, by_row = ReplayBuffer(2, 5, widths), ReplayBuffer(2, 5, widths)
+    rng = np.random.default_rng(0)
+    steps, batch = 9, 4
+    uniforms = rng.random((2, steps, batch))
+    rows = by_row.flat_rows(uniforms, 1 + np.arange(steps))  # (steps, R, B)
+    assert rows.shape == (steps, 2, batch)
+    for t in range(steps):
+        obs, action, reward = rng.normal(size=(2, 3)), rng.normal(size=(2, 1)), rng.random((2, 1))
+        by_field.add(obs=obs, action=action, reward=reward)
+        by_row.add_row(np.concatenate([obs, action, reward], axis=1))
+        assert torch.equal(by_field.storage, by_row.storage)
+        want, got = by_field.sample(uniforms[:, t]), by_row.gather(rows[t])
+        assert all(torch.equal(want[name], got[name]) for name in widths)
+
+
+def test_drive_cycle_agents_are_cached_and_stale_ones_refused(tmp_path, monkeypatch) -> None:
+    """The drive cycles train their DDPG agents once into ``out/ddpg/``, load them the next
+    time without training, and refuse a cache written with other settings."""
+    from v2xplatoon.experiments import drive_cycles
+    from v2xplatoon.fhddpg import ddpg
+
+    p = params_mod.paper_platoon(horizon=5)
+    tiny = {"episodes": 2, "actor_hidden": [8], "critic_hidden": [8], "batch_size": 4}
+    tiny["learning_starts"] = 4
+    calls = []
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return train_ddpg(*args, **kwargs)
+
+    monkeypatch.setattr(ddpg, "train_ddpg", counted)
+    first = drive_cycles._ddpg_policies(tmp_path, p, 1.0, tiny)
+    again = drive_cycles._ddpg_policies(tmp_path, p, 1.0, tiny)
+    assert len(calls) == 1 and sorted(first) == [1, 2, 3, 4, 5]
+    for j in first:
+        pairs = zip(_weights(first[j]), _weights(again[j]), strict=True)
+        assert all(torch.equal(a, b) for a, b in pairs)
+    with pytest.raises(ValueError, match="other DDPG settings"):
+        drive_cycles._ddpg_policies(tmp_path, p, 1.0, {**tiny, "episodes": 3})

@@ -62,13 +62,35 @@ class ReplayBuffer:
             row[:, cols] = torch.as_tensor(fields[name], dtype=torch.float32, device=row.device)
         self.stored += 1
 
+    def add_row(self, row: Array) -> None:
+        """Append one transition per member given as its whole row ``(R, W)``: the fields'
+        columns side by side in :attr:`columns`' order (one copy instead of one per field,
+        the same float32 values)."""
+        self.storage[:, self.stored % self.capacity] = torch.as_tensor(
+            row, dtype=torch.float32, device=self.storage.device
+        )
+        self.stored += 1
+
     def sample(self, uniforms: Array) -> dict[str, Tensor]:
         """Minibatch ``name -> (R, B, width)`` at rows ``floor(uniforms (R, B) * filled)``."""
         filled = min(self.stored, self.capacity)
         idx = torch.as_tensor(
             np.floor(uniforms * filled).astype(np.int64), device=self._offsets.device
         )
-        rows = (self._offsets + idx).view(-1)
-        batch = self.storage.view(-1, self.storage.shape[-1]).index_select(0, rows)
-        batch = batch.view(*idx.shape, -1)
+        return self.gather(self._offsets + idx)
+
+    def flat_rows(self, uniforms: Array, stored: Array) -> Tensor:
+        """The rows :meth:`sample` would gather, for several draws at once: ``uniforms
+        (R, n, B)`` drawn for the times the buffer holds ``stored (n,)`` transitions.
+        Returns ``(n, R, B)`` indices into the flat ``(R * capacity, W)`` storage, for
+        :meth:`gather`."""
+        filled = np.minimum(np.asarray(stored), self.capacity)
+        idx = np.floor(uniforms * filled[None, :, None]).astype(np.int64)
+        rows = torch.as_tensor(idx, device=self._offsets.device) + self._offsets.unsqueeze(1)
+        return rows.transpose(0, 1)
+
+    def gather(self, rows: Tensor) -> dict[str, Tensor]:
+        """Minibatch ``name -> (R, B, width)`` at flat storage rows ``rows (R, B)``."""
+        batch = self.storage.view(-1, self.storage.shape[-1]).index_select(0, rows.reshape(-1))
+        batch = batch.view(*rows.shape, -1)
         return {name: batch[..., cols] for name, cols in self.columns.items()}

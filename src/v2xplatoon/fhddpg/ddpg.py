@@ -168,10 +168,15 @@ def train_ddpg(
     draw_initial(actor, critic, ens.init_generators())
     engine = EnsembleUpdate(actor, critic, cfg.lr_actor, cfg.lr_critic)
     rngs = [ddpg_rng(int(m.seed)) for m in ens.members]
+    # a transition is one row of these columns, written in one copy (ReplayBuffer.add_row)
     widths = {"obs": ens.width, "next": ens.width, "action": 1, "reward": 1, "cont": 1}
     buffer = ReplayBuffer(r, cfg.buffer_size, widths, dev)
     ou = OUNoise(cfg.ou_theta, cfg.ou_sigma, (r,))
     groups = _sim_groups(ens)
+    group_rows = [np.asarray(g.members) for g in groups]
+    cont = np.ones((horizon, r, 1))
+    if cfg.terminal_at_horizon:
+        cont[-1] = 0.0
     for episode in range(cfg.episodes):
         lead = np.stack(
             [
@@ -183,6 +188,8 @@ def train_ddpg(
         draws = np.stack([g.random((horizon, cfg.batch_size)) for g in rngs])  # (R, K, B)
         ou.reset()
         noise = ou.path(eps.T)  # (K, R)
+        stored = buffer.stored + 1 + np.arange(horizon)  # transitions held at each update
+        minibatch_rows = buffer.flat_rows(draws, stored)  # (K, R, B)
         states = [g.task.initial_state(len(g.members), rngs[g.members[0]]) for g in groups]
         inputs, obs = _observe(ens, groups, states, lead[:, 0], 0)
         for k in range(horizon):
@@ -190,24 +197,18 @@ def train_ddpg(
             mu = engine.act(x)[:, 0, 0].cpu().double().numpy()
             action = np.clip(mu + noise[k], lo, hi)
             reward = np.empty(r)
-            for j, g in enumerate(groups):
-                rows = list(g.members)
+            for j, (g, rows) in enumerate(zip(groups, group_rows, strict=True)):
                 states[j], reward[rows], _ = g.task.advance(states[j], inputs[j], action[rows], k)
             inputs, obs_next = _observe(
                 ens, groups, states, lead[:, k + 1], min(k + 1, horizon - 1)
             )
-            done = cfg.terminal_at_horizon and k == horizon - 1
-            buffer.add(
-                obs=obs,
-                next=obs_next,
-                action=action[:, None],
-                reward=reward[:, None],
-                cont=np.full((r, 1), 0.0 if done else 1.0),
+            buffer.add_row(
+                np.concatenate([obs, obs_next, action[:, None], reward[:, None], cont[k]], axis=1)
             )
             obs = obs_next
-            if buffer.stored < cfg.learning_starts:
+            if stored[k] < cfg.learning_starts:
                 continue
-            b = buffer.sample(draws[:, k])
+            b = buffer.gather(minibatch_rows[k])
             target = b["reward"] + cfg.gamma * b["cont"] * engine.target_value(b["next"])
             engine.update(b["obs"], b["action"], target)
             engine.soft_update(cfg.tau)
