@@ -79,12 +79,12 @@ class ReplayBuffer:
         )
         return self.gather(self._offsets + idx)
 
-    def flat_rows(self, uniforms: Array, stored: Array) -> Tensor:
+    def flat_rows(self, uniforms: Array, stored: NDArray[np.int64]) -> Tensor:
         """The rows :meth:`sample` would gather, for several draws at once: ``uniforms
         (R, n, B)`` drawn for the times the buffer holds ``stored (n,)`` transitions.
         Returns ``(n, R, B)`` indices into the flat ``(R * capacity, W)`` storage, for
         :meth:`gather`."""
-        filled = np.minimum(np.asarray(stored), self.capacity)
+        filled = np.minimum(stored, self.capacity)
         idx = np.floor(uniforms * filled[None, :, None]).astype(np.int64)
         rows = torch.as_tensor(idx, device=self._offsets.device) + self._offsets.unsqueeze(1)
         return rows.transpose(0, 1)

@@ -188,7 +188,7 @@ def train_ddpg(
         draws = np.stack([g.random((horizon, cfg.batch_size)) for g in rngs])  # (R, K, B)
         ou.reset()
         noise = ou.path(eps.T)  # (K, R)
-        stored = buffer.stored + 1 + np.arange(horizon)  # transitions held at each update
+        stored = buffer.stored + 1 + np.arange(horizon, dtype=np.int64)  # held at each update
         minibatch_rows = buffer.flat_rows(draws, stored)  # (K, R, B)
         states = [g.task.initial_state(len(g.members), rngs[g.members[0]]) for g in groups]
         inputs, obs = _observe(ens, groups, states, lead[:, 0], 0)
