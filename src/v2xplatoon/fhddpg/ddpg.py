@@ -8,7 +8,8 @@ instead of swept start states. The end of an episode is a time limit, so by defa
 bootstraps there (``terminal_at_horizon=False``).
 
 Several members ``(task, seed)`` train at once as an ensemble (one episode
-each, stacked networks), each exactly as it would alone.
+each, stacked networks), each on its own random stream as it would alone, up to
+the float rounding of the stacked matmuls (docs/performance.md §11).
 """
 
 from __future__ import annotations
