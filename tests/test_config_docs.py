@@ -10,6 +10,7 @@ from v2xplatoon.docs_config import config_markdown, field_docs
 from v2xplatoon.fhddpg.config import FHDDPGConfig
 from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.sim.channel import ChannelConfig
+from v2xplatoon.sim.leader import LeaderConfig
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.task import StartBox
 
@@ -35,11 +36,12 @@ def _rows(text: str, heading: str) -> dict[str, list[str]]:
 @pytest.mark.parametrize(
     ("cls", "heading", "skip"),
     [
-        (TrainSpec, "## Top-level keys", {"params", "fhddpg", "channel", "ssdp"}),
+        (TrainSpec, "## Top-level keys", {"params", "fhddpg", "channel", "ssdp", "leader"}),
         (PlatoonParams, "## `[params]`", {"name"}),
         (FHDDPGConfig, "## `[fhddpg]`", set()),
         (StartBox, "## `[fhddpg.box]`", set()),
         (ChannelConfig, "## `[channel]`", set()),
+        (LeaderConfig, "## `[leader]`", set()),
     ],
 )
 def test_every_field_has_a_documented_row(cls, heading, skip):

@@ -56,7 +56,7 @@ def _add_evaluate(sub: Any) -> None:
         nargs="?",
         help="a run folder written by `v2xplatoon train`: every member is evaluated; "
         "--episodes, --seed-run, --channel and --json apply, the flags the run fixes "
-        "(--controller, --scenario, --ssdp, --vehicle, --leader-std, --seed, "
+        "(--controller, --scenario, --ssdp, --vehicle, --leader-std, --leader, --seed, "
         "--leader-profile) are refused",
     )
     p.add_argument(
@@ -99,6 +99,15 @@ def _add_evaluate(sub: Any) -> None:
         help="std of the leader's Gaussian input [m/s^2]; default 1.0",
     )
     p.add_argument(
+        "--leader",
+        default=None,
+        metavar="MODEL",
+        help="leader input model (docs/leaders.md): iid:std=S (the default, std 1), "
+        "gauss-markov:rho=R,std=S, segments:cycles=udds+hwfet[,steps=K], each optionally "
+        "followed by /preview:H (the leader broadcasts its next H inputs; SSDP NAME+planH "
+        "observes them); lqr-full and optimal-linear are exact under iid and gauss-markov",
+    )
+    p.add_argument(
         "--leader-profile",
         default=None,
         metavar="NAME|FILE.csv",
@@ -135,6 +144,7 @@ RUN_DIR_FIXED = {
     "ssdp": "--ssdp: not with RUN_DIR; every member is evaluated (SSDPs {ssdps})",
     "leader_std": "--leader-std: not with RUN_DIR; the run's own leader model "
     "(leader_std {leader_std}) is used",
+    "leader": "--leader: not with RUN_DIR; the run's own leader model is used",
     "seed": "--seed: not with RUN_DIR; its test-set seed is --seed-run "
     "(default: the run's eval_seed {eval_seed})",
     "leader_profile": "--leader-profile: not with RUN_DIR; trained policies drive profiles in "
@@ -156,6 +166,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from v2xplatoon.control.registry import make_task_controller
     from v2xplatoon.scenarios import make_task
     from v2xplatoon.sim.evaluation import evaluate_task
+    from v2xplatoon.sim.leader import leader_spec
     from v2xplatoon.sim.ssdp import without_age
 
     channel = _channel_arg(args.channel)
@@ -168,6 +179,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     args.controller = args.controller or "lqr"
     args.scenario = args.scenario or "two-vehicle"
     args.seed = 0 if args.seed is None else args.seed
+    if args.leader is not None and args.leader_std is not None:
+        raise ValueError("--leader-std: not with --leader; give the std in the model (iid:std=S)")
+    if args.leader is not None and args.leader_profile is not None:
+        raise ValueError("--leader: not with --leader-profile (one deterministic drive cycle)")
     args.leader_std = 1.0 if args.leader_std is None else args.leader_std
     args.episodes = 200 if args.episodes is None else args.episodes
     if args.leader_profile is not None:
@@ -179,6 +194,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         ssdp=args.ssdp,
         vehicle=args.vehicle,
         leader_std=args.leader_std,
+        leader=_leader_arg(args.leader, args.scenario),
         channel=channel,
     )
     if task.ssdp.age_max:  # reference controllers ignore ages: build them on the base SSDP
@@ -195,8 +211,23 @@ def _evaluate(args: argparse.Namespace) -> int:
     }
     if task.channel is not None:
         out["channel"] = task.channel.spec()
+    if args.leader is not None:
+        out["leader"] = leader_spec(task.leader)
     _emit(out, args.json)
     return 0
+
+
+def _leader_arg(text: str | None, scenario: str) -> Any:
+    """``--leader`` text -> LeaderModel on the scenario's parameters, or ``None``."""
+    from v2xplatoon.scenarios import scenario_params
+    from v2xplatoon.sim.leader import parse_leader
+
+    if text is None:
+        return None
+    try:
+        return parse_leader(text, scenario_params(scenario))
+    except ValueError as exc:
+        raise ValueError(f"--leader: {exc}") from None
 
 
 def _evaluate_run_dir(args: argparse.Namespace, channel: Any) -> int:
@@ -283,6 +314,8 @@ def _emit(out: dict[str, Any], as_json: bool) -> None:
     label = f"{out.get('controller', 'run')} on {out.get('ssdp', '?')}"
     if out.get("channel"):
         label += f" [channel {out['channel']}]"
+    if out.get("leader"):
+        label += f" [leader {out['leader']}]"
     print(
         f"{label} ({out.get('scenario', '')}, vehicle {out['vehicle']}): "
         f"performance {out['mean']:.4f}, std {out['std']:.4f} over {out['episodes']} episodes "

@@ -150,6 +150,7 @@ def config_markdown() -> str:
     from v2xplatoon.runs.spec import TrainSpec
     from v2xplatoon.scenarios import SCENARIOS, scenario_params
     from v2xplatoon.sim.channel import ChannelConfig
+    from v2xplatoon.sim.leader import LEADER_KINDS, LeaderConfig
     from v2xplatoon.sim.params import PlatoonParams
     from v2xplatoon.sim.ssdp import QUANTITIES, SELECTORS, SSDP, Field
     from v2xplatoon.sim.task import StartBox
@@ -159,7 +160,7 @@ def config_markdown() -> str:
         TrainSpec,
         default,
         {"scenario": SCENARIOS, "preset": list(CONFIG_PRESETS)},
-        skip=("params", "fhddpg", "channel", "ssdp"),
+        skip=("params", "fhddpg", "channel", "ssdp", "leader"),
     )
     scenario = [
         (f"{name}", lambda f, n=name: getattr(scenario_params(n), f.name)) for name in SCENARIOS
@@ -174,6 +175,7 @@ def config_markdown() -> str:
     fhddpg = _table(FHDDPGConfig, presets, dict(CHOICES))
     box = _table(StartBox, default)
     channel = _table(ChannelConfig, default)
+    leader = _table(LeaderConfig, default, {"model": list(LEADER_KINDS)})
     declaration = {"topology": "custom", "description": "", "fields": _REQUIRED}
     declared = _table(
         SSDP,
@@ -192,6 +194,7 @@ def config_markdown() -> str:
         fhddpg=fhddpg,
         box=box,
         channel=channel,
+        leader=leader,
         ssdp=declared,
         field=field,
         presets=" | ".join(f'"{p}"' for p in CONFIG_PRESETS),
@@ -273,6 +276,14 @@ Unset: no channel. A table (even empty, the perfect channel) puts every
 vehicle's V2X fields through the channel in training and in the run's evaluations.
 
 {channel}
+
+## `[leader]`: the leader model (LeaderConfig, docs/leaders.md)
+
+Unset: the i.i.d. Gaussian leader of `leader_std`. Only the fields of the
+chosen `model` may be set (`preview` goes with any); `leader_std` must then
+stay 1.
+
+{leader}
 
 ## `[ssdp.NAME]`: an SSDP declared as data (docs/ssdps.md §5)
 

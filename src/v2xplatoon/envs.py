@@ -120,6 +120,7 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         self._leader_u = self.task.leader.sample(self.np_random, 1, p.horizon)
         self._state = self.task.initial_state(1, self.np_random, seed)
         self.k = 0
+        self._state = rollout.with_plan(self._state, self._leader_u, 0, self.task.preview)
         self._u, obs = self.task.observe(self._state, self._leader_u[:, 0], 0)
         return obs[0], {"k": 0}
 
@@ -135,6 +136,7 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
             name: float(v[0, i]) for name, v in dynamics.reward_terms(state.vehicles, u, p).items()
         }
         self.k += 1
+        nxt = rollout.with_plan(nxt, self._leader_u, self.k, self.task.preview)
         self._state = nxt
         truncated = self.k >= p.horizon
         if truncated:
@@ -191,6 +193,7 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
         self._state = self.task.initial_state(self.num_envs, self._rng, seed)
         self.k = 0
         self._needs_reset = False
+        self._state = rollout.with_plan(self._state, self._leader_u, 0, self.task.preview)
         self._u, obs = self.task.observe(self._state, self._leader_u[:, 0], 0)
         return obs, {"k": np.zeros(self.num_envs, dtype=np.int64)}
 
@@ -206,6 +209,7 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
         a = _check_action(actions, n)
         nxt, r, u = self.task.advance(self._state, self._u, a, self.k)
         self.k += 1
+        nxt = rollout.with_plan(nxt, self._leader_u, self.k, self.task.preview)
         self._state = nxt
         truncated = self.k >= p.horizon
         if truncated:

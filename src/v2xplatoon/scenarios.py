@@ -15,7 +15,7 @@ import numpy as np
 
 from v2xplatoon.control.lqr import default_controllers
 from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp
-from v2xplatoon.sim.leader import LeaderModel, make_leader
+from v2xplatoon.sim.leader import LeaderModel, make_leader, parse_leader
 from v2xplatoon.sim.params import PlatoonParams, paper_platoon, two_vehicle
 from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import SSDP
@@ -40,7 +40,7 @@ def make_task(
     params: PlatoonParams | None = None,
     controllers: Mapping[int, Controller] | None = None,
     leader_std: float = 1.0,
-    leader: LeaderModel | None = None,
+    leader: LeaderModel | str | None = None,
     channel: ChannelConfig | None = None,
 ) -> VehicleTask:
     """Build the :class:`VehicleTask` behind the envs.
@@ -50,7 +50,9 @@ def make_task(
     text is read by :func:`~v2xplatoon.sim.channel.parse_channel`) puts every vehicle's
     V2X fields through a channel; the controlled vehicle observes
     :func:`~v2xplatoon.sim.channel.observed_ssdp` of ``ssdp`` (its age variant under
-    ``age=on``).
+    ``age=on``). ``leader`` is a LeaderModel or a spec read by
+    :func:`~v2xplatoon.sim.leader.parse_leader` (``"gauss-markov:rho=0.9,std=1"``,
+    docs/leaders.md); default the i.i.d. Gaussian of std ``leader_std``.
     """
     if channel is not None and not isinstance(channel, ChannelConfig):
         raise TypeError(
@@ -69,6 +71,8 @@ def make_task(
             f"vehicle: must be a follower index in 1..{params.n_vehicles - 1}, got {vehicle!r}"
         )
     others = dict(controllers) if controllers is not None else default_controllers(params, vehicle)
+    if isinstance(leader, str):
+        leader = parse_leader(leader, params)
     lead = leader if leader is not None else make_leader(params, leader_std)
     observed = observed_ssdp(ssdp, channel)
     return VehicleTask(params, int(vehicle), observed, others, lead, channel)

@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp, is_plan
 
 __all__ = [
     "LinearPolicy",
@@ -146,12 +146,16 @@ def as_linear_policy(controller: Any, horizon: int) -> LinearPolicy:
     return LinearPolicy(get_ssdp(ssdp), g[:horizon])
 
 
-def observation_matrix(ssdp: SSDP, vehicle: int, n_vehicles: int, input_rows: Array) -> Array:
+def observation_matrix(
+    ssdp: SSDP, vehicle: int, n_vehicles: int, input_rows: Array, plan_at: int | None = None
+) -> Array:
     """Observation of ``vehicle`` as a linear map of the coordinates: ``(dim, n_coords)``.
 
     The coordinates are ``[s, extra...]`` with ``s`` in :func:`state_layout`
     order; ``input_rows (N, n_coords)`` expresses each vehicle's step-``k``
-    input in them (only rows of observed inputs are read).
+    input in them (only rows of observed inputs are read). ``plan_at``: the coordinate
+    of the leader's plan one step ahead (``plan<h>`` is ``plan_at + h - 1``); ``None``
+    when the coordinates hold no plan (``ValueError`` if the SSDP observes one).
     """
     idx = state_index(n_vehicles)
     cols = ssdp.columns(vehicle, n_vehicles)
@@ -159,6 +163,13 @@ def observation_matrix(ssdp: SSDP, vehicle: int, n_vehicles: int, input_rows: Ar
     for c, (j, q) in enumerate(cols):
         if q == "u":
             out[c] = input_rows[j]
+        elif is_plan(q):
+            if plan_at is None:
+                raise ValueError(
+                    f"ssdp {ssdp.name}: observes the leader's plan; its exact analysis needs "
+                    "the leader's model (v2xplatoon.control.leader_refs)"
+                )
+            out[c, plan_at + int(q[4:]) - 1] = 1.0
         else:
             out[c, idx[j, q]] = 1.0
     return out
@@ -169,6 +180,7 @@ def input_map(
     policies: Mapping[int, LinearPolicy],
     k: int,
     free: Sequence[int] = (),
+    leader_dim: int = 1,
 ) -> Array:
     """Every vehicle's step-``k`` input as a linear map of ``[s_k, u_0,k, u_free...]``.
 
@@ -179,28 +191,32 @@ def input_map(
     k : decision step.
     free : followers whose inputs are coordinates (not computed from a policy),
         e.g. the vehicle being designed.
+    leader_dim : ``1 + H`` when the coordinates hold the leader's state
+        ``[u_0,k, u_0,k+1 .. u_0,k+H]`` (a leader broadcasting ``H`` planned inputs,
+        :mod:`~v2xplatoon.control.leader_refs`) in place of ``u_0,k``.
 
     Returns
     -------
-    (N, n_s + 1 + len(free)) array ``U`` with ``u_k = U @ [s_k, u_0,k, u_free,k]``,
+    (N, n_s + leader_dim + len(free)) array ``U`` with ``u_k = U @ [s_k, u_0,k, u_free,k]``,
     built in the coordinated order 0, 1, ..., N-1 (each follower's observed
     predecessor inputs are substituted by their own rows).
     """
     n = params.n_vehicles
     ns = 3 * n - 2
-    rows = np.zeros((n, ns + 1 + len(free)))
+    rows = np.zeros((n, ns + leader_dim + len(free)))
     rows[0, ns] = 1.0
+    plan_at = ns + 1 if leader_dim > 1 else None
     for c, j in enumerate(free):
         if not 1 <= j < n:
             raise ValueError(f"free: {j} is not a follower of an N = {n} platoon")
-        rows[j, ns + 1 + c] = 1.0
+        rows[j, ns + leader_dim + c] = 1.0
     for j in range(1, n):
         if j in free:
             continue
         if j not in policies:
             raise ValueError(f"controllers: follower {j} has no (linear) controller")
         pol = policies[j]
-        rows[j] = -pol.gains[k] @ observation_matrix(pol.ssdp, j, n, rows)
+        rows[j] = -pol.gains[k] @ observation_matrix(pol.ssdp, j, n, rows, plan_at)
     return rows
 
 

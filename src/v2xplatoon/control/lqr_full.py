@@ -24,6 +24,12 @@ and ``u_{j,k+1}`` (``j < i``) are the predecessors' policies applied to
 (:func:`~v2xplatoon.control.lqr.riccati`) gives the optimal ``u_i,k = -G_k Z_k`` for any SSDP that
 observes every ``Z`` coordinate with a non-zero gain.
 
+Under a leader with memory (docs/leaders.md §5) the fresh leader input is not
+independent of the past: the leader's state ``l_k`` (its input, and the plan it
+broadcasts) replaces the inputs in the augmented state, ``Z_k = [s_k, l_k]``, the
+predecessors' step-``k`` inputs being linear in it, and the innovation ``w_k`` is the noise:
+``Z_{k+1} = Phi_k Z_k + psi_k u_i,k + n w_k``.
+
 Lemma 3 (P6 = P5) is visible in the structure: followers' states neither drive
 ``i``'s own state nor the predecessors' (unless a predecessor observes them)
 nor enter ``i``'s reward, so the Riccati cost-to-go has exactly zero blocks on
@@ -39,6 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from v2xplatoon.control.leader_process import LeaderProcess
 from v2xplatoon.control.linear_platoon import (
     as_linear_policy,
     input_map,
@@ -53,6 +60,7 @@ from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 __all__ = [
     "FullInformationModel",
     "full_information_model",
+    "memory_information_model",
     "lqr_full_gains",
     "lqr_full_controller",
     "linear_others",
@@ -136,21 +144,63 @@ def linear_others(
     return out
 
 
+def memory_information_model(
+    params: PlatoonParams, vehicle: int, others: Mapping[int, Any], process: LeaderProcess
+) -> FullInformationModel:
+    """The augmented model ``Z = [s, l]`` under a leader with memory (module doc).
+
+    ``noise (K, n_z)`` is the effect of the standard normal innovation ``w_k``.
+    """
+    if np.abs(process.offset).max() > _ZERO_TOL * max(1.0, float(np.abs(process.noise).max())):
+        raise ValueError(
+            f"leader {process.spec}: the full-information LQR needs a zero-mean leader input"
+        )
+    n, i, horizon = params.n_vehicles, vehicle, params.horizon
+    if not 1 <= i < n:
+        raise ValueError(f"vehicle: must be in 1..{n - 1}, got {i}")
+    pol = {j: as_linear_policy(c, horizon) for j, c in others.items() if j != i}
+    a_s, b_s = platoon_matrices(params)
+    ns, nl = a_s.shape[0], process.dim
+    nz = ns + nl
+    a = np.zeros((horizon, nz, nz))
+    b = np.zeros((horizon, nz, 1))
+    sel = np.hstack([a_s, np.zeros((ns, nl))])
+    for k in range(horizon):
+        w = input_map(params, pol, k, free=(i,), leader_dim=nl)  # over [s, l, u_i]
+        a[k, :ns] = sel + b_s @ w[:, :nz]
+        a[k, ns:, ns:] = process.transition
+        b[k, :ns, 0] = b_s @ w[:, nz]
+    noise = np.broadcast_to(np.concatenate([np.zeros(ns), process.noise]), (horizon, nz))
+    idx = state_index(n)
+    q = np.zeros((nz, nz))
+    q[idx[i, "e_p"], idx[i, "e_p"]] = 1.0
+    q[idx[i, "e_v"], idx[i, "e_v"]] = params.alpha
+    plan = tuple((0, f"plan{h}") for h in range(1, nl))
+    layout = state_layout(n) + ((0, "u"), *plan)
+    return FullInformationModel(i, layout, a, b, noise.copy(), q, np.array([[params.beta]]))
+
+
 def lqr_full_gains(
     params: PlatoonParams,
     vehicle: int,
     ssdp: str | SSDP = "P5",
     others: Mapping[int, Any] | None = None,
+    process: LeaderProcess | None = None,
 ) -> Array:
     """``(K, dim)`` optimal (unclipped) gains of ``vehicle`` in ``ssdp``'s observation layout.
 
     ``others`` default: clipped LQR(P4) for every other follower (paper Sec. VI-C).
+    ``process``: a leader with memory (:func:`memory_information_model`); default i.i.d.
     ``ValueError`` when ``ssdp`` misses a coordinate the optimal policy needs
     (it is not full-information: use the optimal linear feedback instead).
     """
     s = get_ssdp(ssdp)
     n = params.n_vehicles
-    model = full_information_model(params, vehicle, linear_others(params, vehicle, others))
+    full = linear_others(params, vehicle, others)
+    if process is None:
+        model = full_information_model(params, vehicle, full)
+    else:
+        model = memory_information_model(params, vehicle, full, process)
     g, _ = riccati(model.a, model.b, model.q, model.r)
     g = g[:, 0, :]
     cols = s.columns(vehicle, n)
@@ -176,10 +226,12 @@ def lqr_full_controller(
     vehicle: int,
     ssdp: str | SSDP = "P5",
     others: Mapping[int, Any] | None = None,
+    process: LeaderProcess | None = None,
 ) -> LinearController:
-    """Clipped exact LQR of ``vehicle`` on a full-information ``ssdp`` (P5, P6, P3, ...)."""
+    """Clipped exact LQR of ``vehicle`` on a full-information ``ssdp`` (P5, P6, P3, ...);
+    ``process``: a leader with memory (docs/leaders.md §5)."""
     s = get_ssdp(ssdp)
-    gains = lqr_full_gains(params, vehicle, s, others)
+    gains = lqr_full_gains(params, vehicle, s, others, process)
     return LinearController(
         s, vehicle, gains, params.u_min, params.u_max, name=f"lqr-full[{s.name}]"
     )

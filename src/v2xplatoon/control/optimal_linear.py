@@ -18,6 +18,11 @@ block-coordinate sweeps (the cost is quadratic in each ``g_k`` given the
 others, so each is minimised in closed form; monotone), optionally polished by
 L-BFGS on the exact gradient. Results are cached in memory per
 (params, vehicle, SSDP, leader moments, other followers' gains).
+
+Under a leader with memory (:class:`~v2xplatoon.control.leader_process.LeaderProcess`,
+docs/leaders.md §5) the leader's state ``l_k`` is part of the coordinates,
+``X^_k = [1, s_k, l_k]``, and the fresh randomness is the process innovation:
+``X^_{k+1} = F^_k X^_k + n w_k``; the same sweeps and adjoint apply.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize
 
+from v2xplatoon.control.leader_process import LeaderProcess
 from v2xplatoon.control.linear_platoon import (
     as_linear_policy,
     initial_moments,
@@ -81,6 +87,10 @@ class LinearDesignProblem:
     """``(n - 1, n - 1)``: ``E[x^_0 x^_0']``."""
     leader_mean: float
     leader_var: float
+    noise: Array | None = None
+    """``(n,)`` the innovation's effect on ``X^_{k+1}`` under a leader with memory, whose
+    state is then in ``X^ = x^ = [1, s, l]`` (``drift (K, n, n)``, ``second0 (n, n)``);
+    ``None``: the i.i.d. leader input is appended to ``x^`` at every step."""
 
 
 def design_problem(
@@ -92,6 +102,7 @@ def design_problem(
     leader_mean: float = 0.0,
     clipped_leader: bool = True,
     initial: tuple[Array, Array] | None = None,
+    process: LeaderProcess | None = None,
 ) -> LinearDesignProblem:
     """Build the :class:`LinearDesignProblem` of ``vehicle`` on ``ssdp``.
 
@@ -99,7 +110,8 @@ def design_problem(
     LQR(P4), completed by :func:`~v2xplatoon.control.lqr_full.linear_others`).
     The leader input moments are those of the clipped Gaussian when ``clipped_leader``.
     ``initial``: mean ``(n_s,)`` and covariance ``(n_s, n_s)`` of ``s_0``; default the
-    paper's fixed start.
+    paper's fixed start. ``process``: a leader with memory (the leader arguments are then
+    unused; module doc).
     """
     s = get_ssdp(ssdp)
     n = params.n_vehicles
@@ -107,6 +119,8 @@ def design_problem(
     s.columns(i, n)  # validates
     horizon = params.horizon
     pol = {j: as_linear_policy(c, horizon) for j, c in linear_others(params, i, others).items()}
+    if process is not None:
+        return _memory_problem(params, i, s, pol, process, initial)
     a_s, b_s = platoon_matrices(params)
     ns = a_s.shape[0]
     nx = ns + 1
@@ -132,6 +146,46 @@ def design_problem(
     second0[1:, 1:] += cov0
     m, v = leader_moments(params, leader_std, leader_mean, clipped_leader)
     return LinearDesignProblem(params, i, s, obs, drift, effect, q, second0, m, v)
+
+
+def _memory_problem(
+    params: PlatoonParams,
+    vehicle: int,
+    ssdp: SSDP,
+    pol: Mapping[int, Any],
+    process: LeaderProcess,
+    initial: tuple[Array, Array] | None,
+) -> LinearDesignProblem:
+    """:func:`design_problem` under a leader with memory: ``X^ = [1, s, l]``."""
+    i, n, horizon = vehicle, params.n_vehicles, params.horizon
+    a_s, b_s = platoon_matrices(params)
+    ns, nl = a_s.shape[0], process.dim
+    nx = 1 + ns + nl
+    obs = np.zeros((horizon, ssdp.dim(i, n), nx))
+    drift = np.zeros((horizon, nx, nx))
+    effect = np.zeros((horizon, nx))
+    sel = np.hstack([a_s, np.zeros((ns, nl))])
+    plan_at = ns + 1 if nl > 1 else None
+    for k in range(horizon):
+        w = input_map(params, pol, k, free=(i,), leader_dim=nl)  # over [s, l, u_i]
+        obs[k, :, 1:] = observation_matrix(ssdp, i, n, w, plan_at)[:, : ns + nl]
+        drift[k, 0, 0] = 1.0
+        drift[k, 1 : 1 + ns, 1:] = sel + b_s @ w[:, : ns + nl]
+        drift[k, 1 + ns :, 0] = process.offset
+        drift[k, 1 + ns :, 1 + ns :] = process.transition
+        effect[k, 1 : 1 + ns] = b_s @ w[:, ns + nl]
+    idx = state_index(n)
+    q = np.zeros((nx, nx))
+    q[1 + idx[i, "e_p"], 1 + idx[i, "e_p"]] = 1.0
+    q[1 + idx[i, "e_v"], 1 + idx[i, "e_v"]] = params.alpha
+    mean0, cov0 = initial_moments(params) if initial is None else initial
+    x0 = np.concatenate([[1.0], mean0, process.mean])
+    second0 = np.outer(x0, x0)
+    second0[1 : 1 + ns, 1 : 1 + ns] += cov0
+    second0[1 + ns :, 1 + ns :] += process.cov
+    noise = np.concatenate([np.zeros(1 + ns), process.noise])
+    m, v = float(process.mean[0]), float(process.cov[0, 0])
+    return LinearDesignProblem(params, i, ssdp, obs, drift, effect, q, second0, m, v, noise)
 
 
 def _augment(second: Array, m: float, v: float) -> Array:
@@ -164,6 +218,8 @@ def _cost_to_go(prob: LinearDesignProblem, k: int, gain: Array, p_next: Array) -
     """Adjoint step: ``P_k`` on ``x^_k`` from ``P_{k+1}`` when step ``k`` uses ``gain (dim,)``."""
     r, f = _closed_loop(prob, k, gain)
     h = prob.q + prob.params.beta * np.outer(r, r) + f.T @ p_next @ f
+    if prob.noise is not None:  # the innovation's cost n' P n does not depend on the gains
+        return 0.5 * (h + h.T)
     return _marginalise(0.5 * (h + h.T), prob.leader_mean, prob.leader_var)
 
 
@@ -174,12 +230,15 @@ def _forward(prob: LinearDesignProblem, gains: Array) -> tuple[Array, float]:
     second = prob.second0
     zs = np.empty((horizon,) + prob.q.shape)
     total = 0.0
+    noise = None if prob.noise is None else np.outer(prob.noise, prob.noise)
     for k in range(horizon):
-        z = _augment(second, prob.leader_mean, prob.leader_var)
+        z = second if noise is not None else _augment(second, prob.leader_mean, prob.leader_var)
         zs[k] = z
         r, f = _closed_loop(prob, k, gains[k])
         total += float(np.sum(prob.q * z) + beta * r @ z @ r)
         second = f @ z @ f.T
+        if noise is not None:
+            second = second + noise
         second = 0.5 * (second + second.T)
     return zs, total
 
@@ -285,6 +344,7 @@ def optimal_linear_gains(
     max_iter: int = 500,
     init: Array | None = None,
     use_cache: bool = True,
+    process: LeaderProcess | None = None,
 ) -> OptimalLinearResult:
     """Gains ``(K, dim)`` maximising ``vehicle``'s exact expected return on ``ssdp``.
 
@@ -314,13 +374,14 @@ def optimal_linear_gains(
     polish, max_iter : L-BFGS-B after the sweeps and its iteration limit.
     init : ``(K, dim)`` start ``g0``; default the LQR gains on ``ssdp``'s columns.
     use_cache : reuse a result computed with the same inputs in this process.
+    process : a leader with memory (docs/leaders.md §5); the leader arguments are then unused.
     """
     if not ridge >= 0:
         raise ValueError(f"ridge: must be >= 0, got {ridge}")
     s = get_ssdp(ssdp)
     init_key = None if init is None else _digest(init)
     start_key = None if initial is None else tuple(_digest(a) for a in initial)
-    key = (
+    key: tuple[Any, ...] = (
         params,
         vehicle,
         s,
@@ -336,10 +397,12 @@ def optimal_linear_gains(
         _others_key(params, vehicle, others),
         init_key,
     )
+    if process is not None:  # keys of the i.i.d. leader stay as they were
+        key = (*key, process.spec, _digest(process.cov), _digest(process.noise))
     if use_cache and key in _CACHE:
         return _CACHE[key]
     prob = design_problem(
-        params, vehicle, s, others, leader_std, leader_mean, clipped_leader, initial
+        params, vehicle, s, others, leader_std, leader_mean, clipped_leader, initial, process
     )
     g0 = lqr_controller(params, vehicle, s).gains if init is None else np.array(init, float)
     shape = g0.shape

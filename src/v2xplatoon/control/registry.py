@@ -9,6 +9,10 @@ below, and nothing registers itself when a module is imported. A factory takes
 * ``"others"``: ``dict[int, Controller]``, the other followers' controllers
   (lqr-full, optimal-linear; default clipped LQR(P4));
 * ``"leader_std"``: ``float``, std of the leader's input [m/s^2] (optimal-linear; default 1);
+* ``"leader"``: the task's :class:`~v2xplatoon.sim.leader.LeaderModel` (lqr-full,
+  optimal-linear): under a leader with memory lqr-full is the exact LQR of the state
+  augmented with the leader's and optimal-linear the linear feedback fitted on the clipped
+  problem (docs/leaders.md §5); under an i.i.d. Gaussian one (or none) both are today's;
 * ``"mpc_horizon"``: ``int``, prediction horizon (mpc; default 20);
 * ``"cacc_gains"``: :class:`~v2xplatoon.control.cacc.CACCGains` (cacc, cacc-plf).
 
@@ -24,6 +28,8 @@ from typing import Any
 import numpy as np
 
 from v2xplatoon.control.cacc import PLF_DEFAULT, PLOEG_2011, cacc_controller
+from v2xplatoon.control.clipped_fit import fitted_linear_controller
+from v2xplatoon.control.leader_process import LeaderProcess, is_memoryless, leader_process
 from v2xplatoon.control.lqr import LinearController, lqr_controller
 from v2xplatoon.control.lqr_full import lqr_full_controller
 from v2xplatoon.control.mpc import mpc_controller
@@ -47,15 +53,25 @@ def _lqr(params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, 
     return lqr_controller(params, vehicle, ssdp)
 
 
+def _process(params: PlatoonParams, context: Mapping[str, Any]) -> LeaderProcess | None:
+    """The context leader's process, or ``None`` where today's i.i.d. references apply."""
+    leader = context.get("leader")
+    return None if leader is None or is_memoryless(leader) else leader_process(leader, params)
+
+
 def _lqr_full(
     params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
 ) -> Controller:
-    return lqr_full_controller(params, vehicle, ssdp, context.get("others"))
+    process = _process(params, context)
+    return lqr_full_controller(params, vehicle, ssdp, context.get("others"), process)
 
 
 def _optimal_linear(
     params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]
 ) -> Controller:
+    leader = context.get("leader")
+    if leader is not None and not is_memoryless(leader):
+        return fitted_linear_controller(params, vehicle, ssdp, leader, context.get("others"))
     leader_std = float(context.get("leader_std", 1.0))
     return optimal_linear_controller(params, vehicle, ssdp, context.get("others"), leader_std)
 
@@ -157,6 +173,6 @@ def make_controller(
 
 def make_task_controller(name: str, task: Any, leader_std: float) -> Controller:
     """Controller ``name`` for the controlled follower of a VehicleTask; its context holds
-    the task's other followers and ``leader_std``."""
-    context = {"others": dict(task.controllers), "leader_std": leader_std}
+    the task's other followers, its leader model and ``leader_std``."""
+    context = {"others": dict(task.controllers), "leader_std": leader_std, "leader": task.leader}
     return make_controller(name, task.params, task.vehicle, task.ssdp, context)

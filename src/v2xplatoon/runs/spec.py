@@ -22,6 +22,7 @@ from v2xplatoon.memory import check_training_memory
 from v2xplatoon.runs.folder import RunFolder
 from v2xplatoon.scenarios import SCENARIOS, make_task, scenario_params
 from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp
+from v2xplatoon.sim.leader import LeaderConfig
 from v2xplatoon.sim.params import PlatoonParams, from_dict, reject_unknown_keys
 from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import declare_ssdp, ssdp_from_dict, ssdp_to_dict
@@ -51,7 +52,9 @@ class TrainSpec:
     trained other followers), ``[channel]``
     (:class:`~v2xplatoon.sim.channel.ChannelConfig` fields, e.g. ``loss = 0.3``,
     ``delay = 2``, ``age = true``: train under a V2X channel, docs/channel.md §6) and
-    ``[ssdp.NAME]`` (an SSDP declared as data, docs/ssdps.md §5).
+    ``[ssdp.NAME]`` (an SSDP declared as data, docs/ssdps.md §5) and ``[leader]``
+    (:class:`~v2xplatoon.sim.leader.LeaderConfig` fields, e.g. ``model = "gauss-markov"``,
+    ``rho = 0.9``: a leader with memory, docs/leaders.md).
 
     ``preset`` and ``ssdp`` are recorded in ``config.json`` only when set, so the records
     of runs that use neither are the same as before these fields existed.
@@ -100,6 +103,9 @@ class TrainSpec:
     """SSDPs declared as data, name -> ``{fields, topology, description}`` (TOML
     ``[ssdp.NAME]``, docs/ssdps.md §5); registered when the spec is built, so a run folder
     that records them evaluates in a fresh process. ``None``: none declared."""
+    leader: LeaderConfig | None = None
+    """The leader model (TOML ``[leader]``, docs/leaders.md); ``None``: the i.i.d. Gaussian of
+    ``leader_std`` (and the run's record has no ``leader``, as before the field existed)."""
 
     def __post_init__(self) -> None:
         if self.ssdp is not None:  # before the SSDP names below are looked up
@@ -127,6 +133,11 @@ class TrainSpec:
             )
         if self.channel is None and self.channel_table is not None:
             raise ValueError("channel_table: given without a channel")
+        if self.leader is not None:
+            if not isinstance(self.leader, LeaderConfig):
+                raise TypeError("leader: needs a LeaderConfig (a [leader] table: from_dict)")
+            if self.leader_std != 1.0:
+                raise ValueError("leader_std: not with [leader]; set the std in [leader]")
         self.fhddpg_config()  # validates the table
         self.platoon_params()
         check_training_memory(self)  # before the references below allocate (K, ...) gains
@@ -149,6 +160,8 @@ class TrainSpec:
         if conv.get("channel") is not None:
             conv["channel_table"] = dict(conv["channel"])
             conv["channel"] = ChannelConfig.from_dict(conv["channel_table"])
+        if conv.get("leader") is not None:
+            conv["leader"] = LeaderConfig.from_dict(conv["leader"])
         if isinstance(conv.get("ssdp"), Mapping):  # the canonical form, as config.json records
             conv["ssdp"] = {
                 str(name): ssdp_to_dict(ssdp_from_dict(str(name), table))
@@ -164,9 +177,11 @@ class TrainSpec:
             del out["channel"]
         else:  # serialised here only: the table as read, else the config's fields
             out["channel"] = table if table is not None else self.channel.to_dict()
-        for key in ("preset", "ssdp"):  # records of runs without them stay as they were
+        for key in ("preset", "ssdp", "leader"):  # records of runs without them stay as they were
             if out[key] is None:
                 del out[key]
+        if self.leader is not None:
+            out["leader"] = self.leader.to_dict()
         out["ssdps"], out["seeds"] = list(self.ssdps), list(self.seeds)
         return out
 
@@ -214,6 +229,7 @@ class TrainSpec:
             params=p,
             controllers={j: c for j, c in others.items() if j != self.controlled},
             leader_std=self.leader_std,
+            leader=None if self.leader is None else self.leader.build(p),
             channel=self.channel,
         )
 

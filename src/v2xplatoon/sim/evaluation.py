@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from v2xplatoon.memory import check_memory, evaluation_bytes
 from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.channel import ChannelConfig, channel_links, init_channel, test_keys
-from v2xplatoon.sim.leader import LeaderModel
+from v2xplatoon.sim.leader import LeaderModel, leader_preview
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.rollout import Controller, Trajectory, rollout
 from v2xplatoon.sim.state import SimState
@@ -23,7 +23,8 @@ __all__ = ["EvalResult", "test_leader_inputs", "evaluate", "evaluate_task"]
 def test_leader_inputs(
     leader: LeaderModel, episodes: int, horizon: int, seed: int
 ) -> NDArray[np.float64]:
-    """The ``(episodes, horizon)`` leader inputs of the test set ``seed``.
+    """The ``(episodes, horizon + H)`` leader inputs of the test set ``seed`` (``H`` the
+    leader's preview, :func:`~.leader.leader_preview`; usually 0).
 
     Every controller and SSDP evaluated with the same ``seed`` sees the same
     inputs (common random numbers), so their returns are paired.
@@ -78,7 +79,7 @@ def evaluate(
         links = channel_links(params.n_vehicles, controllers)
         keys = test_keys(seed, episodes)
         initial = SimState(vehicles, init_channel(channel, vehicles, keys, links=links))
-    traj = rollout(params, controllers, inputs, initial)
+    traj = rollout(params, controllers, inputs, initial, leader_preview(leader))
     return EvalResult(vehicle, traj.returns(vehicle), traj, seed)
 
 

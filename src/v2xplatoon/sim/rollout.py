@@ -32,6 +32,7 @@ from v2xplatoon.sim.state import SimState, as_sim_state
 __all__ = [
     "Controller",
     "begin_step",
+    "with_plan",
     "fill_inputs",
     "observe",
     "advance",
@@ -98,16 +99,35 @@ def begin_step(leader_u: Array, params: PlatoonParams) -> Array:
     return u
 
 
+def with_plan(state: SimState, leader_inputs: Array, k: int, preview: int) -> SimState:
+    """``state`` carrying the leader's plan of step ``k``: ``leader_inputs[:, k+1 : k+1+H]``
+    (``leader_inputs (B, K + H)``, clipped by the leader model, ``H = preview``); ``state``
+    itself when ``preview`` is 0. Past the inputs drawn (the observation after the last
+    decision, ``k = K``) the plan reads 0, as the predecessors' inputs there do."""
+    if not preview:
+        return state
+    plan = np.zeros((leader_inputs.shape[0], preview))
+    ahead = leader_inputs[:, k + 1 : k + 1 + preview]
+    plan[:, : ahead.shape[1]] = ahead
+    return state._replace(leader_plan=plan)
+
+
 def observe(state: SimState, u: Array, ssdp: SSDP, vehicle: int) -> Array:
     """Observation ``(B, dim)`` of ``vehicle`` on ``ssdp`` given the inputs decided so far.
 
     With a channel (``state.channel``) the other vehicles' fields are the messages
-    ``vehicle`` holds and ``age`` columns their ages (docs/channel.md §4).
+    ``vehicle`` holds and ``age`` columns their ages (docs/channel.md §4). ``plan<h>``
+    columns read ``state.leader_plan`` (:func:`with_plan`).
     """
-    obs = ssdp.observe(state.vehicles, u, vehicle)
+    obs = ssdp.observe(state.vehicles, u, vehicle, state.leader_plan)
     if state.channel is None:
         return obs
     cols = ssdp.columns(vehicle, state.vehicles.acc.shape[1])
+    if any(q.startswith("plan") for _, q in cols):
+        raise ValueError(
+            f"ssdp {ssdp.name}: the leader's plan is not carried by the V2X channel model; "
+            "observe it without a channel"
+        )
     return channel.observe(state.channel, obs, cols, u, vehicle, ssdp.age_max)
 
 
@@ -217,12 +237,18 @@ def iterate(
     controllers: Mapping[int, Controller],
     leader_inputs: Array,
     initial: SimState | PlatoonState | None = None,
+    preview: int = 0,
 ) -> Iterator[tuple[int, SimState, Array, Array]]:
     """Yield ``(k, state_k, u_k (B, N), scaled reward_k (B, N))`` for k = 0..K-1, then
     ``(K, state_K, empty, empty)``; the closed loop without recording (for long batches).
+
+    ``leader_inputs`` is ``(B, K + preview)``: with a preview ``H`` its last ``H`` columns
+    are the leader's plan beyond the episode, and every state carries the plan of its step.
     """
     leader_inputs = np.asarray(leader_inputs, dtype=np.float64)
-    batch, horizon = leader_inputs.shape
+    batch, horizon = leader_inputs.shape[0], leader_inputs.shape[1] - preview
+    if preview < 0 or horizon < 0:
+        raise ValueError(f"preview: needs 0 <= H <= the inputs' {leader_inputs.shape[1]} steps")
     check_controllers(controllers, params)
     state = as_sim_state(dynamics.initial_state(params, batch) if initial is None else initial)
     followers = range(1, params.n_vehicles)
@@ -230,6 +256,7 @@ def iterate(
     counter = None if opener is None else opener(horizon)
     try:
         for k in range(horizon):
+            state = with_plan(state, leader_inputs, k, preview)
             u = fill_inputs(
                 state, begin_step(leader_inputs[:, k], params), k, controllers, followers, params
             )
@@ -249,22 +276,25 @@ def rollout(
     controllers: Mapping[int, Controller],
     leader_inputs: Array,
     initial: SimState | PlatoonState | None = None,
+    preview: int = 0,
 ) -> Trajectory:
-    """Simulate and record ``B`` episodes of ``K = leader_inputs.shape[1]`` steps.
+    """Simulate and record ``B`` episodes of ``K = leader_inputs.shape[1] - preview`` steps.
 
     Parameters
     ----------
     params : PlatoonParams
     controllers : mapping follower index -> Controller, for every follower 1..N-1.
-    leader_inputs : (B, K) array [m/s^2], the leader's inputs (clipped on use).
+    leader_inputs : (B, K + preview) array [m/s^2], the leader's inputs (clipped on use).
     initial : optional start state (fields ``(B, N)``); default the paper's.
+    preview : how many planned inputs the leader broadcasts (:func:`iterate`).
     """
     batch, horizon = np.shape(leader_inputs)
+    horizon -= preview
     n = params.n_vehicles
     rec = {name: np.empty((horizon + 1, batch, n)) for name in PlatoonState._fields}
     inputs, rewards = np.empty((horizon, batch, n)), np.empty((horizon, batch, n))
     min_gap = np.full((batch, n - 1), np.inf)
-    for k, state, u, r in iterate(params, controllers, leader_inputs, initial):
+    for k, state, u, r in iterate(params, controllers, leader_inputs, initial, preview):
         for name, arr in zip(PlatoonState._fields, state.vehicles, strict=True):
             rec[name][k] = arr
         min_gap = np.minimum(min_gap, dynamics.gaps(state.vehicles, params))

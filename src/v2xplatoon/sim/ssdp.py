@@ -12,7 +12,10 @@ fields in declaration order; an age variant (:func:`with_age`, name ``"P4+age"``
 appends one ``age`` column per other vehicle it observes, in order of first
 appearance: the age [steps] of that vehicle's newest message under a V2X channel
 (docs/channel.md §4), 0 without a channel. Control inputs ``u_j,k`` are only observable for
-predecessors ``j < i`` (coordinated decision order, paper Sec. IV-B).
+predecessors ``j < i`` (coordinated decision order, paper Sec. IV-B). A leader that
+broadcasts its plan (``--leader MODEL/preview:H``, docs/leaders.md §4) adds the quantities
+``plan1 .. planH`` of the ``leader``: its planned input ``u_0,k+h``; :func:`with_preview`
+(name ``"P3+plan3"``) appends them to an SSDP.
 
 A user adds a topology without editing the package::
 
@@ -46,6 +49,8 @@ __all__ = [
     "SELECTORS",
     "with_age",
     "without_age",
+    "with_preview",
+    "is_plan",
     "DEFAULT_AGE_MAX",
     "BUILTIN_SSDPS",
     "ssdp_from_dict",
@@ -63,6 +68,16 @@ SELECTORS = ("self", "pred", "pred2", "leader", "predecessors", "followers")
 """Vehicle selectors relative to the observing vehicle ``i``."""
 
 
+def is_plan(quantity: str) -> bool:
+    """Whether ``quantity`` is ``plan<h>`` (``h >= 1``): the leader's input ``h`` steps ahead."""
+    h = quantity.removeprefix("plan")
+    return h != quantity and h.isdigit() and int(h) >= 1 and not h.startswith("0")
+
+
+def _allowed_quantity(q: str) -> bool:
+    return q in QUANTITIES + ("state",) or is_plan(q)
+
+
 @dataclass(frozen=True)
 class Field:
     """One block of an observation: ``quantities`` of the vehicles chosen by ``vehicles``."""
@@ -78,10 +93,10 @@ class Field:
                 f"Field.vehicles: unknown selector {self.vehicles!r}; allowed: {list(SELECTORS)}"
             )
         for q in self.quantities:
-            if q not in QUANTITIES + ("state",):
+            if not _allowed_quantity(q):
                 raise ValueError(
                     f"Field.quantities: unknown quantity {q!r}; "
-                    f"allowed: {list(QUANTITIES + ('state',))}"
+                    f"allowed: {list(QUANTITIES + ('state',))} or plan1, plan2, ..."
                 )
 
     def resolve(self, vehicle: int, n_vehicles: int) -> list[int]:
@@ -135,20 +150,42 @@ class SSDP:
         return [f"{q}[{j}]" for j, q in _columns(self, vehicle, n_vehicles)]
 
     def observe(
-        self, state: PlatoonState, u: NDArray[np.float64], vehicle: int
+        self,
+        state: PlatoonState,
+        u: NDArray[np.float64],
+        vehicle: int,
+        plan: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Observation of ``vehicle``: ``(B, dim)``.
 
         ``state`` fields are ``(B, N)``; ``u`` is ``(B, N)`` and must hold the
         step-``k`` inputs of every predecessor ``j < vehicle`` (other columns
-        are ignored).
+        are ignored). ``plan (B, H)`` is the leader's broadcast plan, read by ``plan<h>``
+        columns (``ValueError`` when they need more than the leader broadcasts).
         """
         cols = _columns(self, vehicle, state.acc.shape[1])
         source = {"e_p": state.spacing_error, "e_v": state.speed_error, "acc": state.acc, "u": u}
         out = np.empty((state.acc.shape[0], len(cols)))
         for c, (j, q) in enumerate(cols):  # <= 20 column copies; no (B, 4, N) temporary
-            out[:, c] = 0.0 if q == "age" else source[q][:, j]
+            if q == "age":
+                out[:, c] = 0.0
+            elif q in source:
+                out[:, c] = source[q][:, j]
+            else:
+                out[:, c] = _plan_column(self, plan, int(q[4:]))
         return out
+
+
+def _plan_column(ssdp: SSDP, plan: NDArray[np.float64] | None, h: int) -> NDArray[np.float64]:
+    """Column ``h - 1`` of the leader's plan; ``ValueError`` when it is not broadcast."""
+    have = 0 if plan is None else plan.shape[1]
+    if h > have:
+        raise ValueError(
+            f"ssdp {ssdp.name}: observes the leader's plan {h} steps ahead, but the leader "
+            f"broadcasts {have}; use a leader with a preview, e.g. --leader iid:std=1/preview:{h}"
+        )
+    assert plan is not None
+    return plan[:, h - 1]
 
 
 @cache
@@ -167,6 +204,11 @@ def _columns(ssdp: SSDP, vehicle: int, n_vehicles: int) -> tuple[tuple[int, str]
                     f"exist for vehicle = {i} (this SSDP needs vehicle >= {i - j})"
                 )
             for q in f.quantities:
+                if is_plan(q) and j != 0:
+                    raise ValueError(
+                        f"ssdp {ssdp.name}: {q} is the leader's plan; only the 'leader' "
+                        f"selector observes it (field {f.vehicles!r} selects vehicle {j})"
+                    )
                 if q == "state":
                     cols.extend([(j, "acc")] if j == 0 else [(j, "e_p"), (j, "e_v"), (j, "acc")])
                     continue
@@ -212,15 +254,41 @@ def get_ssdp(name: str | SSDP) -> SSDP:
     """Look up an SSDP by name (an :class:`SSDP` passes through)."""
     if isinstance(name, SSDP):
         return name
+    if name in SSDP_REGISTRY:
+        return SSDP_REGISTRY[name]
     base, sep, age = name.partition("+age")
-    if sep and base in SSDP_REGISTRY and (age == "" or age.isdigit()):
-        return with_age(SSDP_REGISTRY[base], int(age) if age else DEFAULT_AGE_MAX)
+    if sep and (age == "" or age.isdigit()) and _known(base):
+        return with_age(get_ssdp(base), int(age) if age else DEFAULT_AGE_MAX)
+    base, sep, ahead = name.rpartition("+plan")
+    if sep and is_plan("plan" + ahead) and _known(base):
+        return with_preview(get_ssdp(base), int(ahead))
     try:
         return SSDP_REGISTRY[name]
     except KeyError:
         raise ValueError(
             f"ssdp: unknown SSDP {name!r}; registered: {sorted(SSDP_REGISTRY)}"
         ) from None
+
+
+def _known(name: str) -> bool:
+    try:
+        get_ssdp(name)
+    except ValueError:
+        return False
+    return True
+
+
+def with_preview(ssdp: str | SSDP, preview: int) -> SSDP:
+    """``ssdp`` observing also the leader's next ``preview`` planned inputs, named
+    ``"<name>+plan<H>"``: a field ``leader[plan1..planH]`` after its own fields."""
+    s = get_ssdp(ssdp)
+    if not (isinstance(preview, int) and preview >= 1):
+        raise ValueError(f"preview: H must be an integer >= 1, got {preview!r}")
+    if s.age_max:
+        raise ValueError(f"ssdp {s.name}: add the plan before the ages ('P3+plan2+age')")
+    plan = Field("leader", tuple(f"plan{h}" for h in range(1, preview + 1)))
+    text = f" + the leader's next {preview} planned inputs"
+    return SSDP(f"{s.name}+plan{preview}", s.topology, (*s.fields, plan), s.description + text)
 
 
 def with_age(ssdp: str | SSDP, age_max: int = DEFAULT_AGE_MAX) -> SSDP:
@@ -339,10 +407,11 @@ def _field_from_dict(where: str, data: Any) -> Field:
     if (
         not isinstance(quantities, list | tuple)
         or not quantities
-        or any(q not in allowed for q in quantities)
+        or any(not (isinstance(q, str) and _allowed_quantity(q)) for q in quantities)
     ):
         raise ValueError(
-            f"{where}.quantities: needs a non-empty list of {allowed}, got {quantities!r}"
+            f"{where}.quantities: needs a non-empty list of {allowed} or plan1, plan2, ..., "
+            f"got {quantities!r}"
         )
     return Field(vehicles, tuple(quantities))
 

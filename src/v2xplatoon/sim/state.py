@@ -31,6 +31,9 @@ class SimState(NamedTuple):
     channel: ChannelState | None = None
     """Messages held and in flight on the V2X channel (docs/channel.md); ``None``: every
     vehicle observes the others' current values directly (no channel)."""
+    leader_plan: Array | None = None
+    """``(B, H)`` the leader's next ``H`` planned inputs ``u_0,k+1..k+H`` [m/s^2], which it
+    broadcasts (``plan<h>`` SSDP columns, docs/leaders.md §4); ``None``: no preview."""
 
     @property
     def batch(self) -> int:

@@ -29,10 +29,18 @@ from numpy.typing import NDArray
 from v2xplatoon.sim import channel as chan
 from v2xplatoon.sim import dynamics, rollout
 from v2xplatoon.sim.channel import ChannelConfig
-from v2xplatoon.sim.leader import GaussianLeader, LeaderModel
+from v2xplatoon.sim.leader import (
+    GaussianLeader,
+    GaussMarkovLeader,
+    LeaderModel,
+    PreviewLeader,
+    SegmentsLeader,
+    leader_preview,
+    leader_spec,
+)
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.rollout import Controller, check_controllers, fill_inputs
-from v2xplatoon.sim.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp, is_plan
 from v2xplatoon.sim.state import SimState
 
 __all__ = ["StartBox", "VehicleTask"]
@@ -86,6 +94,20 @@ class VehicleTask:
         object.__setattr__(self, "ssdp", get_ssdp(self.ssdp))
         self.ssdp.columns(self.vehicle, self.params.n_vehicles)  # validates vehicle and SSDP
         check_controllers(self.controllers, self.params, skip=(self.vehicle,))
+        n, have = self.params.n_vehicles, self.preview
+        observers = [(self.vehicle, self.ssdp), *((j, c.ssdp) for j, c in self.controllers.items())]
+        for j, s in observers:
+            ahead = max((int(q[4:]) for _, q in s.columns(j, n) if is_plan(q)), default=0)
+            if ahead > have:
+                raise ValueError(
+                    f"ssdp {s.name}: vehicle {j} observes the leader's plan {ahead} steps "
+                    f"ahead, but the leader broadcasts {have} (leader '.../preview:{ahead}')"
+                )
+
+    @property
+    def preview(self) -> int:
+        """How many planned inputs the leader broadcasts (:func:`~.leader.leader_preview`)."""
+        return leader_preview(self.leader)
 
     @property
     def channel_links(self) -> tuple[int, ...]:
@@ -183,5 +205,14 @@ class VehicleTask:
         return self.with_channel(state, rng, box)
 
     def sample_leader(self, rng: np.random.Generator, batch: int) -> Array:
-        """``(batch,)`` leader inputs for one step from the leader model."""
+        """``(batch,)`` leader inputs for one step from the leader model.
+
+        Refused for a leader with memory or a preview: its next input depends on its state,
+        which a swept start state does not carry yet (docs/leaders.md §6).
+        """
+        if isinstance(self.leader, GaussMarkovLeader | SegmentsLeader | PreviewLeader):
+            raise ValueError(
+                f"leader {leader_spec(self.leader)}: has memory or a preview; FH-DDPG's swept "
+                "start states do not carry the leader's state yet (docs/leaders.md §6)"
+            )
         return self.leader.sample(rng, batch, 1)[:, 0]

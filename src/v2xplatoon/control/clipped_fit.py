@@ -1,0 +1,285 @@
+r"""The best linear time-varying feedback on the *clipped* problem, fitted on episodes.
+
+See docs/leaders.md §5. Where input clipping binds (a predictable leader makes the
+followers' feedforward large) the exact optimum of the unclipped problem
+(:mod:`~v2xplatoon.control.optimal_linear`) is no longer the best linear feedback of the
+system that is simulated. This module fits the gains ``g (K, dim)`` of follower ``i`` on
+``M`` simulated episodes of the clipped system (sample-average approximation, common
+random numbers), by L-BFGS on the exact gradient of the sample mean (an adjoint through
+the clipped roll-out).
+
+Only vehicle ``i``'s own state depends on its gains: its predecessors do not react to it
+and its followers do not enter its reward. So the predecessors are simulated once by the
+simulator itself (any controllers, trained ones included), and the fit iterates on
+``i``'s own rows of the platoon model (:func:`~.linear_platoon.platoon_matrices`):
+
+.. math::
+
+    x_{k+1} = A x_k + c\, acc_{i-1,k} + b\, \mathrm{clip}(-g_k \cdot o_k), \qquad
+    J = \frac1M \sum_{m,k} e_{p}^2 + \alpha e_v^2 + \beta u^2,
+
+``x = [e_p, e_v, acc]`` of vehicle ``i`` and ``o_k`` its observation (own columns from
+``x_k``, the others' from the simulated episodes). The fitting episodes come from their
+own stream (:data:`FIT_SEED`), never from a test set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import optimize
+
+from v2xplatoon.control.linear_platoon import platoon_matrices, state_index
+from v2xplatoon.control.lqr import LinearController
+from v2xplatoon.control.lqr_full import linear_others
+from v2xplatoon.seeds import VALIDATION_SEED
+from v2xplatoon.sim import dynamics
+from v2xplatoon.sim.leader import LeaderModel, leader_preview
+from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Trajectory, rollout
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp, is_plan
+
+__all__ = [
+    "FIT_SEED",
+    "ClippedProblem",
+    "clipped_problem",
+    "clipped_cost",
+    "ClippedFit",
+    "fit_clipped_gains",
+    "fitted_linear_controller",
+]
+
+Array = NDArray[np.float64]
+
+FIT_SEED = (VALIDATION_SEED, 1)
+"""Seed of the fitting episodes, ``numpy.random.default_rng(FIT_SEED)``: a stream of its own,
+apart from every test set (``default_rng(seed)`` of one integer)."""
+
+_OWN = ("e_p", "e_v", "acc")
+
+
+@dataclass(frozen=True)
+class ClippedProblem:
+    """Follower ``vehicle``'s clipped problem on ``M`` fixed episodes (module doc)."""
+
+    params: PlatoonParams
+    vehicle: int
+    ssdp: SSDP
+    exogenous: Array
+    """``(K, M, dim)`` the observation's columns of other vehicles (own columns 0)."""
+    own: tuple[int, int, int]
+    """Observation columns of ``e_p, e_v, acc`` of ``vehicle``."""
+    pred_acc: Array
+    """``(K, M)`` the predecessor's acceleration [m/s^2]."""
+    a: Array
+    """``(3, 3)`` own rows of the platoon model."""
+    c: Array
+    """``(3,)`` effect of the predecessor's acceleration."""
+    b: Array
+    """``(3,)`` effect of the own input."""
+    x0: Array
+    """``(M, 3)`` start state of ``vehicle``."""
+
+
+def _column(traj: Trajectory, inputs: Array, j: int, q: str, k: int) -> Array:
+    if is_plan(q):
+        return inputs[:, k + int(q[4:])]
+    if q == "u":
+        return traj.inputs[k, :, j]
+    field = {"e_p": traj.spacing_error, "e_v": traj.speed_error, "acc": traj.acc}[q]
+    return field[k, :, j]
+
+
+def clipped_problem(
+    params: PlatoonParams,
+    vehicle: int,
+    ssdp: str | SSDP,
+    leader: LeaderModel,
+    others: Mapping[int, Any] | None = None,
+    episodes: int = 2000,
+    seed: Any = FIT_SEED,
+) -> ClippedProblem:
+    """Simulate the predecessors on ``episodes`` episodes of ``leader`` and build the problem.
+
+    ``others``: controllers of the other followers (any, default clipped LQR(P4)). The SSDP
+    may observe the predecessors and the leader's plan, not the followers or ages.
+    """
+    s = get_ssdp(ssdp)
+    n, i, horizon = params.n_vehicles, vehicle, params.horizon
+    cols = s.columns(i, n)
+    bad = [f"{q}[{j}]" for j, q in cols if j > i or q == "age"]
+    if bad:
+        raise ValueError(
+            f"ssdp {s.name}: the clipped fit observes predecessors and the leader only, not {bad}"
+        )
+    if not (isinstance(episodes, int) and episodes >= 2):
+        raise ValueError(f"episodes: must be an integer >= 2, got {episodes!r}")
+    ctrls = dict(linear_others(params, i, others))
+    ctrls[i] = LinearController(s, i, np.zeros((1, len(cols))), params.u_min, params.u_max)
+    preview = leader_preview(leader)
+    inputs = leader.sample(np.random.default_rng(seed), episodes, horizon)
+    traj = rollout(params, ctrls, inputs, preview=preview)
+    own = tuple(cols.index((i, q)) for q in _OWN)
+    exo = np.zeros((horizon, episodes, len(cols)))
+    for c, (j, q) in enumerate(cols):
+        if j != i:
+            for k in range(horizon):
+                exo[k, :, c] = _column(traj, inputs, j, q, k)
+    a_s, b_s = platoon_matrices(params)
+    idx = state_index(n)
+    rows = [idx[i, q] for q in _OWN]
+    start = dynamics.initial_state(params, episodes)
+    x0 = np.stack([start.spacing_error[:, i], start.speed_error[:, i], start.acc[:, i]], axis=1)
+    return ClippedProblem(
+        params,
+        i,
+        s,
+        exo,
+        (own[0], own[1], own[2]),
+        traj.acc[:horizon, :, i - 1],
+        a_s[np.ix_(rows, rows)],
+        a_s[rows, idx[i - 1, "acc"]],
+        b_s[rows, i],
+        x0,
+    )
+
+
+def _cost_and_gradient(prob: ClippedProblem, gains: Array) -> tuple[float, Array]:
+    """Mean unscaled cost over the episodes and its gradient ``(K, dim)`` (adjoint)."""
+    p = prob.params
+    horizon, episodes, _ = prob.exogenous.shape
+    own = list(prob.own)
+    weights = np.array([1.0, p.alpha, 0.0])
+    xs = np.empty((horizon + 1, episodes, 3))
+    inside = np.empty((horizon, episodes), dtype=bool)
+    acc_free = np.empty((horizon, episodes), dtype=bool)
+    us = np.empty((horizon, episodes))
+    obs = np.empty_like(prob.exogenous)
+    xs[0] = prob.x0
+    total = 0.0
+    for k in range(horizon):
+        o = prob.exogenous[k].copy()
+        o[:, own] = xs[k]
+        obs[k] = o
+        v = -(o @ gains[k])
+        u = np.clip(v, p.u_min, p.u_max)  # eq44
+        inside[k] = (v > p.u_min) & (v < p.u_max)
+        us[k] = u
+        total += float(np.sum(xs[k] ** 2 * weights) + p.beta * np.sum(u * u))
+        nxt = xs[k] @ prob.a.T + np.outer(prob.pred_acc[k], prob.c) + np.outer(u, prob.b)
+        acc = np.clip(nxt[:, 2], p.acc_min, p.acc_max)  # eq43
+        acc_free[k] = acc == nxt[:, 2]
+        nxt[:, 2] = acc
+        xs[k + 1] = nxt
+    grad = np.zeros_like(gains)
+    lam = np.zeros((episodes, 3))  # dJ/dx_{k+1}
+    for k in range(horizon - 1, -1, -1):
+        mu = lam.copy()
+        mu[:, 2] *= acc_free[k]
+        dv = (2.0 * p.beta * us[k] + mu @ prob.b) * inside[k]
+        grad[k] = -(dv @ obs[k])
+        lam = 2.0 * xs[k] * weights + mu @ prob.a
+        lam -= np.outer(dv, gains[k][own])
+    return total / episodes, grad / episodes
+
+
+def clipped_cost(prob: ClippedProblem, gains: Array) -> float:
+    """Mean unscaled cost of ``vehicle`` over the problem's episodes under ``gains``
+    (clipped, as simulated: :func:`~v2xplatoon.sim.rollout.rollout` gives the same)."""
+    return _cost_and_gradient(prob, np.asarray(gains, dtype=np.float64))[0]
+
+
+@dataclass(frozen=True)
+class ClippedFit:
+    """Outcome of :func:`fit_clipped_gains`; returns are scaled means over the episodes."""
+
+    gains: Array
+    """``(K, dim)`` fitted gains, ``u = clip(-gains[k] @ obs)``."""
+    fit_return: float
+    """Mean return of ``vehicle`` on the fitting episodes under ``gains``."""
+    start_return: float
+    """The same under the start gains."""
+    iterations: int
+    """L-BFGS-B iterations."""
+    episodes: int
+
+
+def fit_clipped_gains(
+    params: PlatoonParams,
+    vehicle: int,
+    ssdp: str | SSDP,
+    leader: LeaderModel,
+    others: Mapping[int, Any] | None = None,
+    *,
+    init: Array | None = None,
+    episodes: int = 2000,
+    seed: Any = FIT_SEED,
+    ridge: float = 1e-3,
+    max_iter: int = 300,
+) -> ClippedFit:
+    """Gains ``(K, dim)`` minimising ``J(g) + ridge ||g - g0||^2`` on the clipped problem.
+
+    ``init`` (``g0``): default the exact optimum of the unclipped problem where the leader
+    has a linear-Gaussian law (:func:`~.optimal_linear.optimal_linear_gains` with its
+    process), else the LQR gains on ``ssdp``'s columns. ``ridge`` as in the exact
+    reference (it keeps gains on near-deterministic columns from growing); the result is
+    never worse than ``g0`` on the fitting episodes.
+    """
+    if not ridge >= 0:
+        raise ValueError(f"ridge: must be >= 0, got {ridge}")
+    s = get_ssdp(ssdp)
+    prob = clipped_problem(params, vehicle, s, leader, others, episodes, seed)
+    g0 = _start_gains(params, vehicle, s, leader, others) if init is None else np.array(init)
+    g0 = np.asarray(g0, dtype=np.float64)
+    shape = g0.shape
+
+    def fun(x: Array) -> tuple[float, Array]:
+        c, gr = _cost_and_gradient(prob, x.reshape(shape))
+        d = x - g0.ravel()
+        return c + ridge * float(d @ d), gr.ravel() + 2.0 * ridge * d
+
+    j0 = clipped_cost(prob, g0)
+    res = optimize.minimize(
+        fun, g0.ravel(), jac=True, method="L-BFGS-B", options={"maxiter": max_iter}
+    )
+    g = res.x.reshape(shape) if float(res.fun) < j0 else g0
+    scale = params.reward_scale
+    return ClippedFit(g, -scale * clipped_cost(prob, g), -scale * j0, int(res.nit), episodes)
+
+
+def _start_gains(
+    params: PlatoonParams,
+    vehicle: int,
+    ssdp: SSDP,
+    leader: LeaderModel,
+    others: Mapping[int, Any] | None,
+) -> Array:
+    from v2xplatoon.control.leader_process import leader_process
+    from v2xplatoon.control.lqr import lqr_controller
+    from v2xplatoon.control.optimal_linear import optimal_linear_gains
+
+    try:
+        process = leader_process(leader, params)
+    except ValueError:  # no linear-Gaussian law (drive-cycle segments): start from LQR
+        return lqr_controller(params, vehicle, ssdp).gains
+    return optimal_linear_gains(params, vehicle, ssdp, others, process=process).gains
+
+
+def fitted_linear_controller(
+    params: PlatoonParams,
+    vehicle: int,
+    ssdp: str | SSDP,
+    leader: LeaderModel,
+    others: Mapping[int, Any] | None = None,
+    **options: Any,
+) -> LinearController:
+    """Clipped linear feedback of ``vehicle`` on ``ssdp`` fitted on the clipped problem."""
+    s = get_ssdp(ssdp)
+    fit = fit_clipped_gains(params, vehicle, s, leader, others, **options)
+    return LinearController(
+        s, vehicle, fit.gains, params.u_min, params.u_max, name=f"optimal-linear[{s.name}]"
+    )
