@@ -348,3 +348,48 @@ def test_cli_references_accept_a_leader_with_memory(capsys):
     assert out["leader"] == "gauss-markov:rho=0.9,std=1" and out["ssdp"] == "P3"
     assert main([*argv, "--controller", "lqr-full", "--ssdp", "P1"]) == 2
     assert "not full-information" in capsys.readouterr().err
+
+
+# --- FH-DDPG under these leaders -------------------------------------------------------
+
+
+def test_swept_steps_draw_the_next_leader_input_from_the_current_one():
+    iid = make_task("two-vehicle")
+    now, after = iid.sample_leader_pair(np.random.default_rng(9), 5)
+    rng = np.random.default_rng(9)  # an i.i.d. leader draws as it always has
+    np.testing.assert_array_equal(now, iid.sample_leader(rng, 5))
+    np.testing.assert_array_equal(after, iid.sample_leader(rng, 5))
+    task = make_task("two-vehicle", leader="gauss-markov:rho=0.8,std=1")
+    now, after = task.sample_leader_pair(np.random.default_rng(2022), 20000)
+    assert np.corrcoef(now, after)[0, 1] == pytest.approx(0.8, abs=0.01)
+    assert now.std() == pytest.approx(1.0, rel=0.03)
+    with pytest.raises(ValueError, match="plan"):
+        make_task("two-vehicle", leader="preview:2").sample_leader_pair(
+            np.random.default_rng(0), 3
+        )
+
+
+def test_fhddpg_trains_and_evaluates_under_a_leader_with_memory(tmp_path):
+    from v2xplatoon import api
+
+    config = {
+        "scenario": "two-vehicle",
+        "ssdps": ["P3"],
+        "seeds": [0],
+        "eval_episodes": 4,
+        "convergence_episodes": 2,
+        "params": {"horizon": 4},
+        "preset": "smoke",
+        "fhddpg": {"episodes_per_step": 4, "actor_hidden": [8], "critic_hidden": [8]},
+        "leader": {"model": "gauss-markov", "rho": 0.9},
+    }
+    run = api.train(config, tmp_path / "run")
+    assert run.spec.leader is not None and run.spec.leader.rho == 0.9
+    task = run.spec.task("P3", 0)
+    assert isinstance(task.leader, GaussMarkovLeader)
+    (name, first), *_ = run.summary().items()
+    again = run.evaluate()[name]
+    assert np.isfinite(first["mean"]) and again["mean"] == first["mean"]
+    # its test set is the Gauss-Markov leader's: a run under the i.i.d. leader scores otherwise
+    iid = api.train({k: v for k, v in config.items() if k != "leader"}, tmp_path / "iid")
+    assert next(iter(iid.summary().values()))["mean"] != first["mean"]

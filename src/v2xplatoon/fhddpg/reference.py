@@ -196,7 +196,7 @@ def train_step(
     for first in range(0, cfg.episodes_per_step, CHUNK):
         n = min(CHUNK, cfg.episodes_per_step - first)
         starts = task.sample_start(rng, n, cfg.box)  # swept start states (§4)
-        leader, leader_next = task.sample_leader(rng, n), task.sample_leader(rng, n)
+        leader, leader_next = task.sample_leader_pair(rng, n)
         eps = rng.standard_normal(n)
         minibatches = rng.random((n, cfg.batch_size))
         for e in range(n):

@@ -202,8 +202,8 @@ class Sampler:
                 starts.append(task.sample_start(rng, n * per_ep, cfg.box))
             else:
                 starts.append(self.start_boxes[i].sample(task, rng, n * per_ep, cfg.box, k))
-            lead[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
-            lead_next[:, i] = task.sample_leader(rng, n * per_ep).reshape(n, per_ep)
+            now, after = task.sample_leader_pair(rng, n * per_ep)
+            lead[:, i], lead_next[:, i] = now.reshape(n, per_ep), after.reshape(n, per_ep)
             if cfg.paired_actions:  # drawn as unpaired, then each pair's second row copied
                 starts[-1] = map_arrays(lambda a: _paired(a, n), starts[-1])
                 for drawn in (lead, lead_next):

@@ -421,7 +421,8 @@ def record_rollouts(
     inputs = np.empty((p.horizon, episodes, p.n_vehicles))
     channels: list[ChannelState] = []
     initial = task.initial_state(episodes, rng)  # under a channel, its draws from ``rng``
-    for k, state, u, _ in rollout.iterate(p, controllers, leader_inputs, initial):
+    steps = rollout.iterate(p, controllers, leader_inputs, initial, task.preview)
+    for k, state, u, _ in steps:
         if k < p.horizon:  # the final state K is never a decision state
             v = state.vehicles
             out[:, k], inputs[k] = (v.spacing_error, v.speed_error, v.acc), u

@@ -212,7 +212,26 @@ class VehicleTask:
         """
         if isinstance(self.leader, GaussMarkovLeader | SegmentsLeader | PreviewLeader):
             raise ValueError(
-                f"leader {leader_spec(self.leader)}: has memory or a preview; FH-DDPG's swept "
-                "start states do not carry the leader's state yet (docs/leaders.md §6)"
+                f"leader {leader_spec(self.leader)}: has memory or a preview; draw a step's "
+                "input with the next one (sample_leader_pair, docs/leaders.md §6)"
             )
         return self.leader.sample(rng, batch, 1)[:, 0]
+
+    def sample_leader_pair(self, rng: np.random.Generator, batch: int) -> tuple[Array, Array]:
+        """``(u_0,k, u_0,k+1)``, each ``(batch,)``: a swept step's leader input and the next.
+
+        A leader with memory draws them as one two-step window of its stationary law (every
+        model's episode starts in it), so the next input follows the current one as in an
+        episode; an i.i.d. leader draws them apart, as it always has (the same bytes). A
+        leader broadcasting a plan is refused: swept start states do not carry the plan
+        yet (docs/leaders.md §6).
+        """
+        if isinstance(self.leader, PreviewLeader):
+            raise ValueError(
+                f"leader {leader_spec(self.leader)}: FH-DDPG's swept start states do not carry "
+                "the broadcast plan yet (docs/leaders.md §6)"
+            )
+        if isinstance(self.leader, GaussMarkovLeader | SegmentsLeader):
+            window = self.leader.sample(rng, batch, 2)
+            return window[:, 0], window[:, 1]
+        return self.sample_leader(rng, batch), self.sample_leader(rng, batch)
