@@ -364,9 +364,7 @@ def test_swept_steps_draw_the_next_leader_input_from_the_current_one():
     assert np.corrcoef(now, after)[0, 1] == pytest.approx(0.8, abs=0.01)
     assert now.std() == pytest.approx(1.0, rel=0.03)
     with pytest.raises(ValueError, match="plan"):
-        make_task("two-vehicle", leader="preview:2").sample_leader_pair(
-            np.random.default_rng(0), 3
-        )
+        make_task("two-vehicle", leader="preview:2").sample_leader_pair(np.random.default_rng(0), 3)
 
 
 def test_fhddpg_trains_and_evaluates_under_a_leader_with_memory(tmp_path):
