@@ -57,6 +57,7 @@ from v2xplatoon.experiments.two_vehicle import two_vehicle_jobs
 from v2xplatoon.fhddpg.ddpg import DDPGConfig
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
 from v2xplatoon.fhddpg.update import EnsembleUpdate
+from v2xplatoon.io import read_rows
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.runs.train import DDPG_JOB
@@ -83,12 +84,16 @@ class Shape:
 
 @dataclass(frozen=True)
 class Work:
-    """A job's matmul work: its shape, and how many updates and target rows it runs."""
+    """A job's matmul work: its shape, and how many updates and target rows it runs (in
+    whole-ensemble units: with an adaptive budget a member's update counts ``1 / R``)."""
 
     name: str
     shape: Shape
-    updates: int
-    target_rows: int
+    updates: float
+    target_rows: float
+    check_rows: float = 0.0
+    """Rows of the adaptive budget's checks (one actor and one critic forward each, the
+    matmuls of a target row)."""
 
 
 def reproduction_jobs(
@@ -127,6 +132,8 @@ def job_work(job: Job) -> Work:
         bool(cfg.critic_distinct_states),
     )
     rows = 1 if cfg.sampling == "replay" else cfg.batch_size
+    if cfg.budget == "adaptive":
+        return _adaptive_work(job, shape, cfg, horizon, rows)
     updates = target_rows = 0
     for p in range(cfg.passes):
         e = cfg.rollout_pass_episodes if p == 1 and cfg.rollout_pass_episodes > 0 else None
@@ -220,6 +227,44 @@ class Bounds:
     measured: float | None
 
 
+def _adaptive_work(job: Job, shape: Shape, cfg: Any, horizon: int, rows: int) -> Work:
+    """:class:`Work` of a run with ``budget="adaptive"`` from the updates each member used
+    at each step (its folder's ``metrics.csv``); before the run has trained, every member
+    at every step's ``E`` (an upper bound)."""
+    folder = Path(job.out_dir)
+    if (folder / "metrics.csv").exists():
+        used = [
+            (int(r["k"]), int(r["episodes"]), int(r["updates"]))
+            for r in read_rows(folder / "metrics.csv")
+        ]
+    else:
+        used = []
+        for p in range(cfg.passes):
+            e = (cfg.rollout_pass_episodes if p == 1 else 0) or cfg.episodes_per_step
+            last = cfg.last_step_episodes or e
+            used += [
+                (k, last if k == horizon - 2 else e, 0) for k in range(horizon - 1)
+            ] * shape.members
+        used = [(k, e, e) for k, e, _ in used]
+    updates = target_rows = check_rows = 0
+    every, probe = cfg.budget_check_every, cfg.budget_probe_size
+    for k, e, u in used:
+        updates += u
+        checks = u // every + 1 if u < e else (e - 1) // every + 1
+        check_rows += checks * probe
+        if k == horizon - 2:  # myopic: no target pass
+            continue
+        chunk = max(1, min(e, CHUNK // rows))
+        if cfg.exploration == "ou":  # targets per episode, of the members still training
+            simulated = u
+        else:  # a chunk's targets at once, for the members training when it is drawn
+            simulated = min(-(-u // chunk) * chunk, e)
+        norm = cfg.target_norm_samples if cfg.target_norm == "std" else 0
+        target_rows += simulated * rows + norm + probe
+    r = shape.members
+    return Work(job.name, shape, updates / r, target_rows / r, check_rows / r)
+
+
 def report(
     label: str,
     jobs: Sequence[Job],
@@ -245,13 +290,14 @@ def report(
     measured: dict[str, float] = {}
     for job, w in zip(jobs, works, strict=True):
         rt = rates[w.shape]
-        flops = w.updates * rt.update_flops + w.target_rows * rt.row_flops
-        seconds = w.updates * rt.update_s + w.target_rows * rt.row_s
+        rows = w.target_rows + w.check_rows
+        flops = w.updates * rt.update_flops + rows * rt.row_flops
+        seconds = w.updates * rt.update_s + rows * rt.row_s
         total += flops
         at_rate[job.name] = seconds
         s = w.shape
         line = (
-            f"| {job.name} | {s.members} | {s.width} | {w.updates:,} | {w.target_rows:,} "
+            f"| {job.name} | {s.members} | {s.width} | {w.updates:,.0f} | {rows:,.0f} "
             f"| {flops / 1e12:.2f} | {flops / peak1:.0f} | {flops / seconds / 1e9:.1f} "
             f"| {seconds:.0f} |"
         )

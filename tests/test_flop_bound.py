@@ -102,3 +102,40 @@ def test_flops_are_counted_and_timed(tmp_path):
     critic, actor = 112 + 120 + 64, 40 + 112 + 8 + 48
     assert rates.update_flops == 2 * 2 * 4 * (critic + actor)
     assert rates.update_s > 0 and rates.row_s > 0
+
+
+def test_adaptive_counts_match_a_real_run(tmp_path, monkeypatch):
+    """With ``budget="adaptive"`` the work is each member's own updates and target rows (in
+    whole-ensemble units), read from the run's ``metrics.csv``."""
+    seen = {"updates": 0, "rows": 0}
+    update, target_value = EnsembleUpdate.update, EnsembleUpdate.target_value
+
+    def count_update(self, obs, action, target):
+        seen["updates"] += obs.shape[0]  # member-updates
+        return update(self, obs, action, target)
+
+    def count_rows(self, next_obs):
+        seen["rows"] += next_obs.shape[0] * next_obs.shape[1]  # member-rows
+        return target_value(self, next_obs)
+
+    monkeypatch.setattr(EnsembleUpdate, "update", count_update)
+    monkeypatch.setattr(EnsembleUpdate, "target_value", count_rows)
+    adaptive = {
+        "sampling": "fresh",
+        "exploration": "uniform",
+        "episodes_per_step": 30,
+        "budget": "adaptive",
+        "budget_min_updates": 5,
+        "budget_check_every": 5,
+        "budget_probe_size": 8,
+        "budget_td_tol": 0.5,
+        "budget_action_tol": 0.05,
+    }
+    job = train_job("run", _spec(**adaptive), tmp_path / "run")
+    bound_before = bound.job_work(job)  # not trained yet: every member at E (an upper bound)
+    assert bound_before.updates == 30 * 5
+    train_run(job.spec, job.out_dir)
+    work = bound.job_work(job)
+    assert seen["updates"] == round(work.updates * 2) < 2 * 30 * 5
+    assert seen["rows"] == round(work.target_rows * 2)
+    assert work.check_rows > 0

@@ -29,14 +29,20 @@ def _load(path: Path, monkeypatch: pytest.MonkeyPatch) -> ModuleType:
     return module
 
 
-def test_the_studies_are_the_three_probe_folders():
-    assert [p.name for p in FOLDERS] == ["channel-probes", "platoon-probes", "two-vehicle-probes"]
+def test_the_studies_are_the_probe_folders_and_the_adaptive_budget():
+    assert [p.name for p in FOLDERS] == [
+        "adaptive-budget",
+        "channel-probes",
+        "platoon-probes",
+        "two-vehicle-probes",
+    ]
     assert len(list((STUDIES / "platoon-probes").glob("*.toml"))) == 81
     assert {p.name for p in SCRIPTS} == {
         "v1_gains.py",
         "v1_bias.py",
         "p6_sensitivity.py",
         "paired_seeds.py",
+        "compare.py",
     }
 
 
@@ -106,6 +112,31 @@ def test_paired_seeds_reads_the_published_table3(monkeypatch):
     module = _load(STUDIES / "two-vehicle-probes" / "paired_seeds.py", monkeypatch)
     assert module.TABLE == ROOT / "docs" / "results" / "two-vehicle" / "table3.csv"
     assert -3.0 < module.lqr_reference() < -1.0
+
+
+def test_adaptive_compare_pairs_members_and_sums_updates(tmp_path, monkeypatch, capsys):
+    module = _load(STUDIES / "adaptive-budget" / "compare.py", monkeypatch)
+    fixed = {("P1", s): -2.0 - 0.01 * s for s in range(3)}
+    adaptive = {k: v + 0.02 for k, v in fixed.items()}
+    folders = {}
+    for name, rets, used in (("a", adaptive, 30), ("f", fixed, None)):
+        folder = Path(_eval_folder(tmp_path / name, rets))
+        head = "k,member,ssdp,seed,episodes,seconds" + (",updates" if used else "")
+        rows = [
+            f"{k},{s},P1,{s},50,{1.0 + k}" + (f",{used + k}" if used else "")
+            for k in range(2)
+            for s in range(3)
+        ]
+        (folder / "metrics.csv").write_text("\n".join([head, *rows]) + "\n")
+        folders[name] = str(folder)
+    module.main([folders["a"], folders["f"], "--reference", "-1.9"])
+    lines = capsys.readouterr().out.splitlines()
+    row = next(line for line in lines if line.startswith("| P1 |"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[1] == "0,1,2" and cells[2] == "61" and cells[3] == "100"  # 30 + 31, 2 x 50
+    assert cells[8].startswith("+0.0200")
+    assert lines[-1].startswith("updates: 183 adaptive, 300 fixed (0.61x)")
+    assert "training seconds: 3 adaptive, 3 fixed" in lines[-1]
 
 
 TINY_RUN = """scenario = "platoon"

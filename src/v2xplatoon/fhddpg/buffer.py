@@ -10,7 +10,7 @@ i.e. uniform with replacement, the newest transition included.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import torch
@@ -56,19 +56,35 @@ class ReplayBuffer:
 
     def add(self, **fields: Tensor | Array) -> None:
         """Append one transition per member; ``fields[name]`` is ``(R, width)``."""
+        self.add_rows(None, **fields)
+
+    def add_rows(self, members: Sequence[int] | None, **fields: Tensor | Array) -> None:
+        """Append one transition for each of ``members`` (ascending; ``None``: all), whose
+        ``fields[name]`` is ``(len(members), width)``; the other members' rings stay as they
+        are (members that stopped training, docs/fhddpg.md §16)."""
         pos = self.stored % self.capacity
         row = self.storage[:, pos]
         for name, cols in self.columns.items():
-            row[:, cols] = torch.as_tensor(fields[name], dtype=torch.float32, device=row.device)
+            value = torch.as_tensor(fields[name], dtype=torch.float32, device=row.device)
+            if members is None:
+                row[:, cols] = value
+            else:
+                row[list(members), cols] = value
         self.stored += 1
 
     def sample(self, uniforms: Array) -> dict[str, Tensor]:
         """Minibatch ``name -> (R, B, width)`` at rows ``floor(uniforms (R, B) * filled)``."""
+        return self.sample_rows(uniforms, None)
+
+    def sample_rows(self, uniforms: Array, members: Sequence[int] | None) -> dict[str, Tensor]:
+        """:meth:`sample` from the rings of ``members`` only (``None``: all), ``uniforms``
+        ``(len(members), B)``."""
         filled = min(self.stored, self.capacity)
         idx = torch.as_tensor(
             np.floor(uniforms * filled).astype(np.int64), device=self._offsets.device
         )
-        rows = (self._offsets + idx).view(-1)
+        offsets = self._offsets if members is None else self._offsets[list(members)]
+        rows = (offsets + idx).view(-1)
         batch = self.storage.view(-1, self.storage.shape[-1]).index_select(0, rows)
         batch = batch.view(*idx.shape, -1)
         return {name: batch[..., cols] for name, cols in self.columns.items()}

@@ -53,6 +53,8 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "critic_form": ("mlp", "quadratic"),
     "critic_activation": ACTIVATIONS,
     "compile": ("off", "on", "auto"),
+    "budget": ("fixed", "adaptive"),
+    "budget_criterion": ("td", "actions", "both"),
 }
 """The allowed values of every FHDDPGConfig field that takes one of a few names."""
 
@@ -217,6 +219,36 @@ class FHDDPGConfig:
     ``B/2`` rows, forward and backward; the same loss and gradients up to float rounding,
     for about half the critic step's matmuls (docs/fhddpg.md §14)."""
 
+    budget: str = "fixed"
+    """Updates per step: ``"fixed"``, every step runs its ``E`` episodes (the paper);
+    ``"adaptive"``, each member stops training a step once ``budget_criterion`` says,
+    from the step's own data, that it has converged, after at least
+    ``budget_min_updates`` and at most ``E`` updates; a stopped member leaves the batched
+    update and the simulation (beyond the paper, docs/fhddpg.md §16)."""
+    budget_min_updates: int = 50
+    """Updates every member trains at each step before it may stop (``budget="adaptive"``;
+    capped by the step's ``E``). >= 1."""
+    budget_check_every: int = 25
+    """Updates between two checks of the stopping criterion (``budget="adaptive"``). >= 1."""
+    budget_probe_size: int = 256
+    """Transitions of the step's held-out batch (own random stream, drawn like the step's
+    training transitions): its start states are the actions' probe set, its targets the
+    held-out TD error's (``budget="adaptive"``). >= 2, even with ``paired_actions``."""
+    budget_criterion: str = "both"
+    """When a member has converged (``budget="adaptive"``): ``"td"``, its critic's TD error on
+    the held-out batch has not fallen by ``budget_td_tol`` below its best for
+    ``budget_patience`` checks in a row; ``"actions"``, its actor's actions on the probe
+    states moved by less than ``budget_action_tol`` (RMS) at ``budget_patience`` checks in a
+    row; ``"both"``, both hold."""
+    budget_td_tol: float = 0.02
+    """Relative fall of the held-out TD error below its best that counts as still falling
+    (``budget="adaptive"``). In [0, 1)."""
+    budget_action_tol: float = 0.02
+    """RMS change of the probe actions between two checks [m/s^2] below which the actor
+    counts as steady (``budget="adaptive"``). >= 0."""
+    budget_patience: int = 2
+    """Consecutive checks a criterion must hold (``budget="adaptive"``). >= 1."""
+
     def __post_init__(self) -> None:
         _int_at_least("episodes_per_step", self.episodes_per_step, 1)
         _int_at_least("batch_size", self.batch_size, 1)
@@ -226,6 +258,18 @@ class FHDDPGConfig:
         _int_at_least("rollout_episodes", self.rollout_episodes, 2)
         _int_at_least("rollout_pass_episodes", self.rollout_pass_episodes, 0)
         _int_at_least("last_step_episodes", self.last_step_episodes, 0)
+        _int_at_least("budget_min_updates", self.budget_min_updates, 1)
+        _int_at_least("budget_check_every", self.budget_check_every, 1)
+        _int_at_least("budget_probe_size", self.budget_probe_size, 2)
+        _int_at_least("budget_patience", self.budget_patience, 1)
+        if not (_is_real(self.budget_td_tol) and 0.0 <= self.budget_td_tol < 1.0):
+            raise ValueError(
+                f"FHDDPGConfig.budget_td_tol: must be in [0, 1), got {self.budget_td_tol!r}"
+            )
+        if not (_is_real(self.budget_action_tol) and self.budget_action_tol >= 0.0):
+            raise ValueError(
+                f"FHDDPGConfig.budget_action_tol: must be >= 0, got {self.budget_action_tol!r}"
+            )
         if not (_is_real(self.rollout_widen) and self.rollout_widen >= 0.0):
             raise ValueError(
                 f"FHDDPGConfig.rollout_widen: must be >= 0, got {self.rollout_widen!r}"
@@ -290,7 +334,7 @@ class FHDDPGConfig:
                     'FHDDPGConfig.paired_actions: needs sampling = "fresh" (a replay '
                     "minibatch draws its rows one by one)"
                 )
-            for name in ("batch_size", "target_norm_samples"):
+            for name in ("batch_size", "target_norm_samples", "budget_probe_size"):
                 if getattr(self, name) % 2:
                     raise ValueError(
                         f"FHDDPGConfig.{name}: must be even with paired_actions (rows come "

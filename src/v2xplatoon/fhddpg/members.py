@@ -19,6 +19,8 @@ the same alone or in any ensemble, and a resumed run equals an uninterrupted one
                    (``target_norm``, docs/fhddpg.md §14)
 ``(4, k)``         step ``k`` of pass 2 (``start_states="rollout"``)
 ``(5,)``           the roll-outs recorded between the passes
+``(8, k, p)``      step ``k``'s held-out batch in pass ``p``
+                   (``budget="adaptive"``, docs/fhddpg.md §16)
 =================  ==============================================
 """
 
@@ -46,11 +48,12 @@ __all__ = [
     "rollout_rng",
     "prepass_rng",
     "prepass_action_rng",
+    "budget_rng",
 ]
 
 Array = NDArray[np.float64]
 # spawn_key tags, one per stream
-_INIT, _STEP, _DDPG, _NORM, _PASS2, _ROLLOUT, _PREPASS, _PREPASS_ACTIONS = range(8)
+_INIT, _STEP, _DDPG, _NORM, _PASS2, _ROLLOUT, _PREPASS, _PREPASS_ACTIONS, _BUDGET = range(9)
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,17 @@ class Ensemble:
         """The members' tasks, in member order."""
         return [m.task for m in self.members]
 
+    def subset(self, rows: Sequence[int]) -> Ensemble:
+        """The members ``rows`` (ascending indices) as an ensemble of their own that keeps this
+        one's padded ``width``, so their observations keep their layout (an adaptive budget's
+        members still training, docs/fhddpg.md §16)."""
+        mem = tuple(self.members[i] for i in rows)
+        if not mem:
+            raise ValueError("rows: needs at least one member")
+        groups = tuple(group_members([m.task for m in mem]))
+        dims = tuple(self.obs_dims[i] for i in rows)
+        return Ensemble(mem, self.horizon, dims, self.width, self.bounds[list(rows)], groups)
+
     def init_generators(self) -> list[torch.Generator]:
         """One :func:`init_generator` per member."""
         return [init_generator(int(m.seed)) for m in self.members]
@@ -178,6 +192,13 @@ def prepass_action_rng(seed: int) -> np.random.Generator:
     """The generator of the controlled vehicle's uniform inputs in the roll-outs recorded
     before pass 1 (``rollout_prepass="uniform"``, ``spawn_key=(7,)``)."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_PREPASS_ACTIONS,)))
+
+
+def budget_rng(seed: int, k: int, second_pass: bool = False) -> np.random.Generator:
+    """The generator of step ``k``'s held-out batch (``budget="adaptive"``,
+    ``spawn_key=(8, k, pass)``)."""
+    key = (_BUDGET, k, int(second_pass))
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
 
 
 def ddpg_rng(seed: int) -> np.random.Generator:

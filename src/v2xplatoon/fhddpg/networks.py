@@ -17,6 +17,7 @@ ensemble it is part of.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
@@ -262,6 +263,23 @@ class _EnsembleMLP(nn.Module):
             else:
                 weight[member] = w.to(weight)
             bias[member] = b.to(bias)
+
+    def select(self, rows: Sequence[int]) -> _EnsembleMLP:
+        """A copy holding only members ``rows`` (ascending), their weights and input factors
+        copied, the padded width kept (docs/fhddpg.md §16)."""
+        sub = copy.deepcopy(self)
+        device = self.stacked()[0][0].device
+        idx = torch.as_tensor(list(rows), dtype=torch.long, device=device)
+        for lin in sub.layers:
+            assert isinstance(lin, EnsembleLinear)
+            lin.weight = nn.Parameter(lin.weight.detach().index_select(0, idx))
+            lin.bias = nn.Parameter(lin.bias.detach().index_select(0, idx))
+        sub.obs_dims = tuple(self.obs_dims[i] for i in rows)
+        for name in ("input_scale", "action_input_scale", "action_scale"):
+            factor = getattr(self, name, None)
+            if factor is not None:
+                setattr(sub, name, factor.index_select(0, idx.to(factor.device)))
+        return sub
 
     def member_layers(self, member: int) -> Layers:
         """Detached CPU copies of one member's unpadded layers ``[(W (in, out), b (1, out))]``."""

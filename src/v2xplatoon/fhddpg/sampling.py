@@ -92,6 +92,7 @@ class Sampler:
         """Transitions T per member and episode."""
         self._start_boxes: Sequence[RolloutBox] | None = None
         self._bounds: dict[int, tuple[Tensor, Tensor]] = {}  # step -> next_bounds(step)
+        self._subsets: dict[tuple[int, ...], Sampler] = {}  # members -> subset(members)
 
     @property
     def start_boxes(self) -> Sequence[RolloutBox] | None:
@@ -104,6 +105,53 @@ class Sampler:
     def start_boxes(self, boxes: Sequence[RolloutBox] | None) -> None:
         self._start_boxes = boxes
         self._bounds = {}  # the ranges of the start states changed
+        self._subsets = {}
+
+    def subset(self, rows: Sequence[int]) -> Sampler:
+        """The sampler of members ``rows`` (ascending) alone (:meth:`Ensemble.subset`): a
+        member's draws and transitions are those it gets here, so members that stopped
+        training (``budget="adaptive"``) are neither drawn for nor simulated."""
+        key = tuple(int(i) for i in rows)
+        if key not in self._subsets:
+            sub = Sampler(self.ensemble.subset(key), self.config, self.device)
+            if self._start_boxes is not None:
+                sub.start_boxes = [self._start_boxes[i] for i in key]
+            self._subsets[key] = sub
+        return self._subsets[key]
+
+    def _restrict(self, chunk: Chunk, positions: Sequence[int]) -> tuple[Sampler, Chunk]:
+        """``chunk`` (drawn by this sampler) cut to its members ``positions`` (ascending), and
+        the sampler of those members (:meth:`subset`)."""
+        sub = self.subset(positions)
+        n, per_ep = chunk.n, chunk.obs.shape[2]
+        old = {m: (g, g.members.index(m)) for g in self.ensemble.groups for m in g.members}
+        where = {id(g): i for i, g in enumerate(self.ensemble.groups)}
+        states, inputs = [], []
+        for g in sub.ensemble.groups:
+            kept = [positions[j] for j in g.members]
+            group = old[kept[0]][0]
+            local = np.array([old[m][1] for m in kept])
+            size = len(group.members)
+            rows = (
+                np.arange(n)[:, None, None] * size * per_ep
+                + local[None, :, None] * per_ep
+                + np.arange(per_ep)[None, None, :]
+            ).reshape(-1)
+            i = where[id(group)]
+            states.append(map_arrays(lambda f: f[rows], chunk.states[i]))  # noqa: B023
+            inputs.append(chunk.inputs[i][rows])
+        cols = list(positions)
+        idx = torch.as_tensor(cols, dtype=torch.long, device=chunk.obs.device)
+        cut = Chunk(
+            n,
+            states,
+            inputs,
+            chunk.obs.index_select(1, idx),
+            chunk.leader_next[:, cols],
+            chunk.noise[:, cols],
+            None if chunk.minibatch is None else chunk.minibatch[:, cols],
+        )
+        return sub, cut
 
     def next_bounds(self, k: int) -> tuple[Tensor, Tensor]:
         """``(lo, hi)``, each ``(R, 1, D)``: the range of step ``k``'s start observations
@@ -130,28 +178,62 @@ class Sampler:
         actor: Net,
         target_value: Net,
         total: int | None = None,
+        active: Callable[[], Sequence[int]] | None = None,
     ) -> Iterator[Episode]:
         """The ``total`` (default ``episodes_per_step``) episodes of step ``k`` from ``rngs``.
 
         Lazy: with OU exploration the behaviour action of episode ``e`` is taken by
         ``actor`` when the episode is requested, i.e. after the updates of episodes ``< e``.
+        ``active()`` (default: every member), asked before every episode, lists the members
+        still training (ascending; ``budget="adaptive"``): an episode holds their rows only,
+        ``actor`` and ``target_value`` see theirs only, and from the next chunk on the others
+        are neither drawn for nor simulated. Every member's draws stay those of a run in
+        which all train, so when a member stops does not change the others' transitions.
         """
-        cfg = self.config
+        cfg, everyone = self.config, tuple(range(len(self.ensemble)))
         e_total = cfg.episodes_per_step if total is None else total
         chunk_len = max(1, min(e_total, _CHUNK_ROWS // self.per_episode))
         ou = OUNoise(cfg.ou_theta, cfg.ou_sigma, (len(self.ensemble), self.per_episode))
+
+        def members_now() -> tuple[int, ...]:
+            return everyone if active is None else tuple(active())
+
         for first in range(0, e_total, chunk_len):
-            chunk = self.draw(rngs, min(chunk_len, e_total - first), k)
+            members = members_now()
+            if not members:
+                return
+            sampler = self if members == everyone else self.subset(members)
+            chunk = sampler.draw([rngs[i] for i in members], min(chunk_len, e_total - first), k)
             if cfg.exploration == "uniform":  # actions known up front: simulate the chunk at once
-                targets = self.targets(chunk, slice(0, chunk.n), chunk.noise, k, target_value)
+                targets = sampler.targets(chunk, slice(0, chunk.n), chunk.noise, k, target_value)
                 for c in range(chunk.n):
-                    yield self._episode(chunk, c, chunk.noise[c], targets[c])
+                    now = members_now()
+                    if now != members:  # members stopped within the chunk: drop their rows
+                        if not now:
+                            return
+                        pos = [members.index(m) for m in now]
+                        sampler, chunk = sampler._restrict(chunk, pos)
+                        targets, members = targets[:, pos], now
+                    yield sampler._episode(chunk, c, chunk.noise[c], targets[c])
                 continue
-            noise = ou.path(chunk.noise)
+            if members == everyone:
+                noise = ou.path(chunk.noise)
+            else:  # each member's OU path continues on its own draws
+                part = OUNoise(cfg.ou_theta, cfg.ou_sigma, (len(members), self.per_episode))
+                part.state = ou.state[list(members)]
+                noise = part.path(chunk.noise)
+                ou.state[list(members)] = part.state
             for c in range(chunk.n):
-                action = self.behaviour(actor(chunk.obs[c]), noise[c])
-                target = self.targets(chunk, slice(c, c + 1), action[None], k, target_value)
-                yield self._episode(chunk, c, action, target[0])
+                now = members_now()
+                if now != members:
+                    if not now:
+                        return
+                    pos = [members.index(m) for m in now]
+                    sampler, chunk = sampler._restrict(chunk, pos)
+                    noise, members = noise[:, pos], now
+                action = sampler.behaviour(actor(chunk.obs[c]), noise[c])
+                target = sampler.targets(chunk, slice(c, c + 1), action[None], k, target_value)
+                yield sampler._episode(chunk, c, action, target[0])
 
     def behaviour(self, mu: Tensor, noise: Array) -> Array:
         """``clip(mu_k(s) + noise)`` as ``(R, T)`` numpy from actions ``mu (R, T, 1)``."""
@@ -176,12 +258,27 @@ class Sampler:
         Drawn like an episode with ``T = samples`` (its own ``rngs``); with OU exploration the
         action is ``clip(mu_k(s) + ou_sigma * z)``, the OU process's stationary spread.
         """
+        return self.transition_batch(rngs, k, samples, actor, target_value).target[..., 0]
+
+    def transition_batch(
+        self,
+        rngs: Sequence[np.random.Generator],
+        k: int,
+        samples: int,
+        actor: Net,
+        target_value: Net,
+    ) -> Episode:
+        """One batch of ``samples`` behaviour transitions per member, drawn as
+        :meth:`target_batch` draws them: observations ``(R, samples, D)``, actions and
+        targets ``(R, samples, 1)`` (``minibatch`` ``None``)."""
         chunk = self.draw(rngs, 1, k, samples)
         actions = chunk.noise
         if self.config.exploration == "ou":
             actions = self.behaviour(actor(chunk.obs[0]), self.config.ou_sigma * chunk.noise[0])
             actions = actions[None]
-        return self.targets(chunk, slice(0, 1), actions, k, target_value)[0]
+        target = self.targets(chunk, slice(0, 1), actions, k, target_value)[0]
+        act = torch.as_tensor(actions[0], dtype=torch.float32, device=self.device)
+        return Episode(chunk.obs[0], act.unsqueeze(-1), target.unsqueeze(-1), None)
 
     def draw(
         self, rngs: Sequence[np.random.Generator], n: int, k: int, per_episode: int | None = None

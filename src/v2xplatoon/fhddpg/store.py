@@ -10,7 +10,8 @@ stored in the ensemble's padded layout; a single member's state is unpadded, so
 it does not depend on the ensemble it was trained in. With ``target_norm`` the
 store also keeps ``critic.value_affine`` ``(R, K-1, 2)``: each step's
 ``(scale, shift)``, the critic's true value being ``scale * output + shift``
-(docs/fhddpg.md §14).
+(docs/fhddpg.md §14), and with ``budget="adaptive"`` ``budget.updates`` ``(R, K-1)``: the
+updates each member used at each step (docs/fhddpg.md §16).
 """
 
 from __future__ import annotations
@@ -27,10 +28,13 @@ from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, Layers
 from v2xplatoon.fhddpg.policy import FHDDPGPolicy
 from v2xplatoon.fhddpg.update import EnsembleUpdate
 
-__all__ = ["StepStore", "named_layers", "VALUE_AFFINE"]
+__all__ = ["StepStore", "named_layers", "VALUE_AFFINE", "UPDATES"]
 
 VALUE_AFFINE = "critic.value_affine"
 """Store and checkpoint key of the per-step ``(scale, shift)`` of the critics (``target_norm``)."""
+UPDATES = "budget.updates"
+"""Store and checkpoint key of the updates each member used at each step (``budget="adaptive"``,
+docs/fhddpg.md §16)."""
 
 
 def named_layers(actor: EnsembleActor, critic: EnsembleCritic) -> Iterator[tuple[str, Tensor]]:
@@ -57,6 +61,8 @@ class StepStore:
         }
         if config.target_norm != "none":  # identity until a step is fitted
             self._weights[VALUE_AFFINE] = torch.tensor([1.0, 0.0]).repeat(len(ensemble), steps, 1)
+        if config.budget == "adaptive":
+            self._weights[UPDATES] = torch.zeros((len(ensemble), steps), dtype=torch.int64)
         self._done: dict[int, set[int]] = {}  # step -> members trained or loaded there
         self.start_from_own = False
         """Whether step ``k`` starts from its own stored weights (pass 2 of
@@ -111,11 +117,31 @@ class StepStore:
                 b.mul_(ratio).add_(offset)
         store[:, k] = affine
 
-    def save(self, k: int) -> None:
-        """Step ``k`` := the online networks (in place: policies with ``copy=False`` see it)."""
+    def save(
+        self, k: int, engine: EnsembleUpdate | None = None, members: list[int] | None = None
+    ) -> None:
+        """Step ``k`` := the online networks (in place: policies with ``copy=False`` see it).
+
+        ``engine`` (default: the store's) holds ``members`` (default: all), row ``j`` member
+        ``members[j]``: the engine of the members still training an adaptive step
+        (:meth:`EnsembleUpdate.select`).
+        """
+        eng = self.engine if engine is None else engine
         with torch.no_grad():
-            for name, p in named_layers(self.engine.actor, self.engine.critic):
-                self._weights[name][:, k] = p.detach().to("cpu", torch.float32)
+            for name, p in named_layers(eng.actor, eng.critic):
+                if members is None:
+                    self._weights[name][:, k] = p.detach().to("cpu", torch.float32)
+                else:
+                    self._weights[name][members, k] = p.detach().to("cpu", torch.float32)
+
+    def set_updates(self, k: int, updates: Tensor) -> None:
+        """The updates ``(R,)`` every member used at step ``k`` (``budget="adaptive"``)."""
+        self._weights[UPDATES][:, k] = updates
+
+    def updates(self, k: int) -> Tensor | None:
+        """``(R,)`` updates of step ``k``; ``None`` without the adaptive budget."""
+        used = self._weights.get(UPDATES)
+        return None if used is None else used[:, k].clone()
 
     def mark_trained(self, k: int) -> None:
         """Record that every member has step ``k``."""

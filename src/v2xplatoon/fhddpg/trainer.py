@@ -32,11 +32,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from v2xplatoon.fhddpg.budget import StepBudget
 from v2xplatoon.fhddpg.buffer import ReplayBuffer
 from v2xplatoon.fhddpg.config import COMPILE_MIN_MEMBERS, FHDDPGConfig
 from v2xplatoon.fhddpg.members import (
     Ensemble,
     Member,
+    budget_rng,
     input_scale,
     norm_rng,
     prepass_action_rng,
@@ -46,7 +48,7 @@ from v2xplatoon.fhddpg.members import (
 )
 from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initial
 from v2xplatoon.fhddpg.policy import FHDDPGPolicy
-from v2xplatoon.fhddpg.sampling import Net, Sampler
+from v2xplatoon.fhddpg.sampling import Episode, Net, Sampler
 from v2xplatoon.fhddpg.starts import (
     RolloutBox,
     UniformPolicy,
@@ -69,7 +71,7 @@ EvalHook = Callable[[int, Sequence[FHDDPGPolicy]], None]
 
 @dataclass(frozen=True)
 class StepMetrics:
-    """Training statistics of one step, per member, averaged over its last tenth of episodes."""
+    """Training statistics of one step, per member, averaged over its last tenth of updates."""
 
     k: int
     """Decision step."""
@@ -84,21 +86,26 @@ class StepMetrics:
     """Mean ``Q_k(s, mu_k(s))`` on the actor's batches (critic output units)."""
     q_mean: tuple[float, ...]
     """Mean ``Q_k(s, a)`` on the critic's batches (critic output units)."""
+    updates: tuple[int, ...] | None = None
+    """Updates each member trained (``budget="adaptive"``, each averaged over the last
+    tenth of its own); ``None``: all of them ``episodes``."""
 
     def rows(self) -> list[dict[str, Any]]:
         """One dict per member, ready for a CSV writer."""
+        used = self.updates or (self.episodes,) * len(self.critic_loss)
         return [
             {
                 "member": m,
                 "k": self.k,
                 "episodes": self.episodes,
+                "updates": u,
                 "seconds": self.seconds,
                 "critic_loss": c,
                 "actor_objective": a,
                 "q_mean": q,
             }
-            for m, (c, a, q) in enumerate(
-                zip(self.critic_loss, self.actor_objective, self.q_mean, strict=True)
+            for m, (c, a, q, u) in enumerate(
+                zip(self.critic_loss, self.actor_objective, self.q_mean, used, strict=True)
             )
         ]
 
@@ -298,6 +305,8 @@ class FHDDPGTrainer:
             affine = torch.stack([y.std(dim=1).clamp_min(1e-12), y.mean(dim=1)], dim=1)
             self._store.set_value_affine(k, affine.float())
         self._engine.reset_optimizers()
+        if cfg.budget == "adaptive":
+            return self._train_adaptive(k, e_total, start, progress, eval_hook)
         buffer = None
         if cfg.sampling == "replay":
             widths = {"obs": self.ensemble.width, "action": 1, "target": 1}
@@ -341,6 +350,116 @@ class FHDDPGTrainer:
             tuple(means[2].tolist()),
         )
 
+    def _train_adaptive(
+        self,
+        k: int,
+        e_total: int,
+        start: float,
+        progress: ProgressFn | None,
+        eval_hook: EvalHook | None,
+    ) -> StepMetrics:
+        """:meth:`train_step` under the adaptive budget (:mod:`.budget`), after the step's
+        networks, targets and optimizers are set up.
+
+        The members still training form their own engine (:meth:`EnsembleUpdate.select`,
+        rebuilt whenever members stop) and sampler (:meth:`Sampler.subset`), so a stopped
+        member takes no part in any update, simulation or target pass.
+        """
+        cfg, r, norm_all = self.config, len(self.members), self._store.value_affine(k)
+        budget = StepBudget(cfg, r, e_total)
+        norm = None if norm_all is None else norm_all.to(self.device).view(r, 1, 2)
+        held = self._held_out(k, norm)
+        live, live_value = self._engine, self._true_target_value(k)
+
+        def act(obs: Tensor) -> Tensor:
+            return live.act(obs)
+
+        def value(next_obs: Tensor) -> Tensor:
+            return live_value(next_obs)
+
+        def check(done: int) -> None:
+            nonlocal live, live_value
+            rows = list(budget.active)
+            td, actions = _held_out_check(live, held, rows)
+            stopping = budget.check(done, td, actions)
+            if not stopping:
+                return
+            self._store.save(k, live.select([rows.index(m) for m in stopping]), stopping)
+            if budget.active:
+                live = live.select([rows.index(m) for m in budget.active])
+                live_value = self._true_target_value(k, live, budget.active)
+
+        buffer = None
+        if cfg.sampling == "replay":
+            widths = {"obs": self.ensemble.width, "action": 1, "target": 1}
+            buffer = ReplayBuffer(r, min(cfg.buffer_size, e_total), widths, self.device)
+        hook = eval_hook if k == 0 else None
+        hook_policies = []
+        if hook is not None:
+            hook_policies = [self.policy(i, copy=False, critics=False) for i in range(r)]
+        stats_of = torch.zeros(e_total, 3, r, device=self.device)  # every update's statistics
+        rngs = [step_rng(int(m.seed), k, self._second_pass) for m in self.members]
+        episodes = self._sampler.episodes(
+            rngs, k, act, value, e_total, active=lambda: budget.active
+        )
+        check(0)
+        for e, ep in enumerate(episodes):
+            rows = list(budget.active)
+            target = ep.target
+            if norm is not None:
+                part = norm[rows]
+                target = (target - part[..., 1:]) / part[..., :1]
+            batch = ep.obs, ep.action, target
+            if buffer is not None:
+                obs, action = ep.obs[:, 0], ep.action[:, 0]
+                buffer.add_rows(rows, obs=obs, action=action, target=target[:, 0])
+                assert ep.minibatch is not None
+                mb = buffer.sample_rows(ep.minibatch, rows)
+                batch = mb["obs"], mb["action"], mb["target"]
+            live.set_lr_factor(_lr_factor(cfg, e, e_total) * self._pass_lr_scale)
+            stats_of[e][:, rows] = live.update(*batch)
+            if progress is not None:
+                progress(k, e + 1)
+            if hook is not None and (e + 1) % cfg.eval_every == 0:
+                self._store.save(0, live, rows)  # the hook's policies view the store
+                hook(e + 1, hook_policies)
+            if budget.due(e + 1):
+                check(e + 1)
+        if budget.active:
+            self._store.save(k, live, list(budget.active))
+        self._store.set_updates(k, torch.as_tensor(budget.updates))
+        self._store.mark_trained(k)
+        means = np.empty((3, r))
+        for m, used in enumerate(budget.updates.tolist()):
+            window = max(1, used // 10)
+            means[:, m] = stats_of[used - window : used, :, m].mean(dim=0).cpu().double().numpy()
+        return StepMetrics(
+            k,
+            e_total,
+            time.perf_counter() - start,
+            tuple(means[0].tolist()),
+            tuple(means[1].tolist()),
+            tuple(means[2].tolist()),
+            tuple(int(u) for u in budget.updates),
+        )
+
+    def _held_out(self, k: int, norm: Tensor | None) -> Episode:
+        """Step ``k``'s held-out batch of every member (:func:`.members.budget_rng`), its
+        targets in the critic's units (``norm (R, 1, 2)``, ``target_norm``)."""
+        rngs = [budget_rng(int(m.seed), k, self._second_pass) for m in self.members]
+        held = self._sampler.transition_batch(
+            rngs, k, self.config.budget_probe_size, self._engine.act, self._true_target_value(k)
+        )
+        if norm is None:
+            return held
+        return held._replace(target=(held.target - norm[..., 1:]) / norm[..., :1])
+
+    def updates_used(self, k: int) -> list[int] | None:
+        """Updates each member used at trained step ``k`` (``None`` without the adaptive
+        budget; a checkpoint carries them)."""
+        used = self._store.updates(k)
+        return None if used is None else [int(u) for u in used.tolist()]
+
     @property
     def episodes(self) -> int:
         """Episodes per step E of the current pass (``rollout_pass_episodes`` in pass 2)."""
@@ -355,17 +474,38 @@ class FHDDPGTrainer:
         last = self.config.last_step_episodes
         return last if k == self.horizon - 2 and last > 0 else self.episodes
 
-    def _true_target_value(self, k: int) -> Net:
-        """``Q_k+1(s', mu_k+1(s'))`` in true units (step ``k+1``'s affine, ``target_norm``)."""
+    def _true_target_value(
+        self, k: int, engine: EnsembleUpdate | None = None, members: list[int] | None = None
+    ) -> Net:
+        """``Q_k+1(s', mu_k+1(s'))`` in true units (step ``k+1``'s affine, ``target_norm``)
+        of ``engine``'s target networks (default: the trainer's), which hold ``members``
+        (default: all)."""
+        eng = self._engine if engine is None else engine
         nxt = self._store.value_affine(k + 1) if k + 1 <= self.horizon - 2 else None
         if nxt is None:
-            return self._engine.target_value
+            return eng.target_value
+        if members is not None:
+            nxt = nxt[members]
         scale, shift = (t.to(self.device).view(-1, 1, 1) for t in nxt.unbind(dim=1))
 
         def value(next_obs: Tensor) -> Tensor:
-            return self._engine.target_value(next_obs) * scale + shift
+            return eng.target_value(next_obs) * scale + shift
 
         return value
+
+
+def _held_out_check(
+    engine: EnsembleUpdate, held: Episode, members: list[int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Held-out TD errors ``(A,)`` and probe actions ``(A, P)`` [m/s^2] of ``engine``, which
+    holds ``members`` (the rows of ``held`` they are checked on)."""
+    idx = torch.as_tensor(members, dtype=torch.long, device=held.obs.device)
+    obs, action, target = (t.index_select(0, idx) for t in (held.obs, held.action, held.target))
+    with torch.inference_mode(), engine.autocast():
+        q = engine.critic(obs, action).float()
+    td = (q - target).square().mean(dim=(1, 2))
+    actions = engine.act(obs)[..., 0]
+    return td.cpu().double().numpy(), actions.cpu().double().numpy()
 
 
 def _lr_factor(config: FHDDPGConfig, episode: int, total: int) -> float:

@@ -103,6 +103,7 @@ class EnsembleUpdate:
         self.actor, self.critic = actor, critic
         self.pair_weight = pair_weight
         self.actor_half = actor_half
+        self.critic_half = critic_half
         self.target_actor = copy.deepcopy(actor).requires_grad_(False)
         self.target_critic = copy.deepcopy(critic).requires_grad_(False)
         self.lr_actor, self.lr_critic = lr_actor, lr_critic
@@ -261,6 +262,60 @@ class EnsembleUpdate:
         )
         if self._low is not None:
             operands.refresh(params)
+
+    def select(self, rows: Sequence[int]) -> EnsembleUpdate:
+        """An engine of members ``rows`` (ascending) alone, continuing where this one is:
+        their online and target weights, Adam moments and step counts, and the learning-rate
+        factor are copied, so each of them takes the same next update (up to float rounding
+        of the smaller batched kernels). Its gradients are never compiled, whatever this
+        engine's: a compiled kernel per ensemble size would recompile at every stop
+        (docs/fhddpg.md §16)."""
+        actor, critic = self.actor.select(rows), self.critic.select(rows)
+        assert isinstance(actor, EnsembleActor) and isinstance(critic, EnsembleCritic)
+        with warnings.catch_warnings():  # the bf16 speed warning was given once already
+            warnings.simplefilter("ignore", RuntimeWarning)
+            sub = EnsembleUpdate(
+                actor,
+                critic,
+                self.lr_actor,
+                self.lr_critic,
+                bf16=self.bf16,
+                autograd=not self.hand_written,
+                pair_weight=self.pair_weight,
+                actor_half=self.actor_half,
+                critic_half=self.critic_half,
+            )
+        sub.target_actor = self.target_actor.select(rows).requires_grad_(False)  # type: ignore[assignment]
+        sub.target_critic = self.target_critic.select(rows).requires_grad_(False)  # type: ignore[assignment]
+        sub._polyak = (
+            [*sub.target_actor.parameters(), *sub.target_critic.parameters()],
+            [*sub.actor_params, *sub.critic_params],
+        )
+        idx = torch.as_tensor(list(rows), dtype=torch.long, device=self.actor_params[0].device)
+        if self.hand_written:
+            for kind in ("actor", "critic"):
+                mine, theirs = self._adam[kind], sub._adam[kind]
+                for key in ("exp_avg", "exp_avg_sq"):
+                    theirs[key] = [t.index_select(0, idx) for t in mine[key]]
+                theirs["step"] = [t.clone() for t in mine["step"]]
+                if self._fused:  # one counter shared by every parameter
+                    theirs["step"] = [theirs["step"][0]] * len(theirs["step"])
+        else:
+            pairs = (
+                (self.actor_opt, sub.actor_opt, self.actor_params, sub.actor_params),
+                (self.critic_opt, sub.critic_opt, self.critic_params, sub.critic_params),
+            )
+            for opt, sub_opt, params, sub_params in pairs:
+                for p, q in zip(params, sub_params, strict=True):
+                    state = opt.state.get(p)
+                    if state:
+                        sub_opt.state[q] = {
+                            "step": state["step"].clone(),
+                            "exp_avg": state["exp_avg"].index_select(0, idx),
+                            "exp_avg_sq": state["exp_avg_sq"].index_select(0, idx),
+                        }
+        sub.set_lr_factor(self._factor)
+        return sub
 
     @torch.no_grad()
     def soft_update(self, tau: float) -> None:

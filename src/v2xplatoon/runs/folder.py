@@ -7,6 +7,7 @@ folder (docs/experiments.md §6)::
     checkpoints/step_KKK.pt   every member's weights after step KKK (written atomically)
     checkpoints/pass2_step_KKK.pt  the same for pass 2 (``start_states="rollout"``)
     metrics.csv               per step and member: critic loss, actor objective, mean Q
+                              (and the updates used, with an adaptive budget)
     progress.json             steps done / total (read by progress bars)
     convergence.csv           Fig 4 data, measured while step 0 trains
     policies/SSDP_seedS.pt    each member's trained time-indexed actors and critics
@@ -111,6 +112,9 @@ METRIC_COLUMNS = (
 )
 PASS_COLUMN = "pass"
 """Extra ``metrics.csv`` column (1 or 2) of two-pass runs (``start_states="rollout"``)."""
+UPDATES_COLUMN = "updates"
+"""Extra ``metrics.csv`` column of runs with ``budget="adaptive"``: the updates the member
+used at the step (at most ``episodes``, docs/fhddpg.md §16)."""
 CONVERGENCE_COLUMNS = ("ssdp", "run", "seed", "episode", "performance")
 EVAL_RETURN_COLUMNS = ("ssdp", "seed", "run", "episode", "return")
 
@@ -210,11 +214,13 @@ class RunFolder:
         """Rows of ``metrics.csv`` (none before the first finished step)."""
         return list(read_rows(self.metrics)) if self.metrics.exists() else []
 
-    def write_metrics(self, rows: Iterable[Mapping[str, Any]], two_pass: bool = False) -> None:
-        """``metrics.csv``; ``two_pass`` adds the ``pass`` column."""
-        write_csv(
-            self.metrics, rows, (*METRIC_COLUMNS, PASS_COLUMN) if two_pass else METRIC_COLUMNS
-        )
+    def write_metrics(
+        self, rows: Iterable[Mapping[str, Any]], two_pass: bool = False, updates: bool = False
+    ) -> None:
+        """``metrics.csv``; ``updates`` adds the ``updates`` column, ``two_pass`` the ``pass``
+        column."""
+        columns = (*METRIC_COLUMNS, *([UPDATES_COLUMN] if updates else []))
+        write_csv(self.metrics, rows, (*columns, PASS_COLUMN) if two_pass else columns)
 
     def write_progress(self, done: int, total: int) -> None:
         atomic_write_json(self.progress, {"steps_done": done, "steps_total": total})

@@ -202,6 +202,7 @@ def train_run(
         [(t, seed) for t, (_, seed) in zip(tasks, members, strict=True)], spec.fhddpg_config()
     )
     two_pass = trainer.passes == 2
+    adaptive = trainer.config.budget == "adaptive"
     _load_checkpoints(trainer, folder, digest, second_pass=False)
     if two_pass and not trainer.pending_steps:
         trainer.begin_second_pass()
@@ -236,7 +237,7 @@ def train_run(
                 i = int(row["member"])
                 extra = {"pass": 2 if trainer.second_pass else 1} if two_pass else {}
                 metrics.append({**row, "ssdp": members[i][0], "seed": members[i][1], **extra})
-            folder.write_metrics(metrics, two_pass)
+            folder.write_metrics(metrics, two_pass, adaptive)
             if hook is not None:
                 folder.write_convergence(conv_rows)
             folder.write_progress(trainer.steps_done, total)
@@ -248,7 +249,16 @@ def train_run(
     policies = trainer.policies()
     for (ssdp, seed), pol in zip(members, policies, strict=True):
         pol.save(folder.policy(ssdp, seed))
-    return _evaluate_members(folder, spec, tasks, policies)
+    return _evaluate_members(folder, spec, tasks, policies, _updates(metrics) if adaptive else None)
+
+
+def _updates(metrics: list[dict[str, Any]]) -> dict[tuple[str, int], int]:
+    """``(ssdp, seed) ->`` the updates the member used over every step and pass."""
+    out: dict[tuple[str, int], int] = {}
+    for row in metrics:
+        key = (str(row["ssdp"]), int(row["seed"]))
+        out[key] = out.get(key, 0) + int(row["updates"])
+    return out
 
 
 def _set_threads(spec: TrainSpec) -> None:
@@ -289,15 +299,22 @@ def _kept(row: Mapping[str, Any], trainer: Any) -> bool:
 
 
 def _evaluate_members(
-    folder: RunFolder, spec: TrainSpec, tasks: list[Any], policies: list[Any]
+    folder: RunFolder,
+    spec: TrainSpec,
+    tasks: list[Any],
+    policies: list[Any],
+    updates: Mapping[tuple[str, int], int] | None = None,
 ) -> dict[str, Any]:
-    """Every member on the common test set: ``eval_returns.csv`` and ``eval.json``."""
+    """Every member on the common test set: ``eval_returns.csv`` and ``eval.json`` (with
+    ``updates``, each member's total updates: ``budget="adaptive"``)."""
     returns = []
     summary: dict[str, Any] = {}
     for (ssdp, seed), task, pol in zip(spec.members, tasks, policies, strict=True):
         res = evaluate_task(task, pol, spec.eval_episodes, spec.eval_seed)
         run = spec.run_index(seed)
         summary[member_name(ssdp, seed)] = {**res.summary(), "ssdp": ssdp, "seed": seed, "run": run}
+        if updates is not None:
+            summary[member_name(ssdp, seed)]["updates"] = updates[(ssdp, seed)]
         returns.append((ssdp, seed, run, res.returns))
     folder.write_eval_returns(returns)
     folder.write_eval_summary(summary)
