@@ -129,12 +129,13 @@ def test_adaptive_compare_pairs_members_and_sums_updates(tmp_path, monkeypatch, 
         ]
         (folder / "metrics.csv").write_text("\n".join([head, *rows]) + "\n")
         folders[name] = str(folder)
-    module.main([folders["a"], folders["f"], "--reference", "-1.9"])
+    module.main([folders["a"], folders["f"], "--reference", "P2=-1.0", "--reference", "-1.9"])
     lines = capsys.readouterr().out.splitlines()
     row = next(line for line in lines if line.startswith("| P1 |"))
     cells = [c.strip() for c in row.split("|")[1:-1]]
     assert cells[1] == "0,1,2" and cells[2] == "61" and cells[3] == "100"  # 30 + 31, 2 x 50
-    assert cells[8].startswith("+0.0200")
+    assert cells[4] == "-1.9000"  # P1 has no reference of its own
+    assert cells[9].startswith("+0.0200")
     assert lines[-1].startswith("updates: 183 adaptive, 300 fixed (0.61x)")
     assert "training seconds: 3 adaptive, 3 fixed" in lines[-1]
 

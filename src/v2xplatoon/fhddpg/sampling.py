@@ -191,6 +191,7 @@ class Sampler:
         which all train, so when a member stops does not change the others' transitions.
         """
         cfg, everyone = self.config, tuple(range(len(self.ensemble)))
+        self._subsets.clear()  # the member sets of the step before are done with
         e_total = cfg.episodes_per_step if total is None else total
         chunk_len = max(1, min(e_total, _CHUNK_ROWS // self.per_episode))
         ou = OUNoise(cfg.ou_theta, cfg.ou_sigma, (len(self.ensemble), self.per_episode))

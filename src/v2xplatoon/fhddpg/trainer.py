@@ -69,6 +69,12 @@ EvalHook = Callable[[int, Sequence[FHDDPGPolicy]], None]
 (current step-0 actor, trained later steps; the policies share the trainer's memory)."""
 
 
+_StepSetup = tuple[
+    ReplayBuffer | None, EvalHook | None, list[FHDDPGPolicy], list[np.random.Generator]
+]
+"""What :meth:`FHDDPGTrainer._step_setup` returns."""
+
+
 @dataclass(frozen=True)
 class StepMetrics:
     """Training statistics of one step, per member, averaged over its last tenth of updates."""
@@ -305,18 +311,11 @@ class FHDDPGTrainer:
             affine = torch.stack([y.std(dim=1).clamp_min(1e-12), y.mean(dim=1)], dim=1)
             self._store.set_value_affine(k, affine.float())
         self._engine.reset_optimizers()
+        buffer, hook, hook_policies, rngs = self._step_setup(k, e_total, eval_hook)
         if cfg.budget == "adaptive":
-            return self._train_adaptive(k, e_total, start, progress, eval_hook)
-        buffer = None
-        if cfg.sampling == "replay":
-            widths = {"obs": self.ensemble.width, "action": 1, "target": 1}
-            buffer = ReplayBuffer(r, min(cfg.buffer_size, e_total), widths, self.device)
-        hook = eval_hook if k == 0 else None
-        hook_policies = []
-        if hook is not None:
-            hook_policies = [self.policy(i, copy=False, critics=False) for i in range(r)]
+            setup = buffer, hook, hook_policies, rngs
+            return self._train_adaptive(k, e_total, start, progress, setup)
         window, sums = max(1, e_total // 10), torch.zeros(3, r, device=self.device)
-        rngs = [step_rng(int(m.seed), k, self._second_pass) for m in self.members]
         episodes = self._sampler.episodes(rngs, k, self._engine.act, target_value, e_total)
         norm = self._store.value_affine(k)
         if norm is not None:
@@ -356,10 +355,10 @@ class FHDDPGTrainer:
         e_total: int,
         start: float,
         progress: ProgressFn | None,
-        eval_hook: EvalHook | None,
+        setup: _StepSetup,
     ) -> StepMetrics:
         """:meth:`train_step` under the adaptive budget (:mod:`.budget`), after the step's
-        networks, targets and optimizers are set up.
+        networks, targets and optimizers are set up (and ``setup``, :meth:`_step_setup`).
 
         The members still training form their own engine (:meth:`EnsembleUpdate.select`,
         rebuilt whenever members stop) and sampler (:meth:`Sampler.subset`), so a stopped
@@ -389,16 +388,8 @@ class FHDDPGTrainer:
                 live = live.select([rows.index(m) for m in budget.active])
                 live_value = self._true_target_value(k, live, budget.active)
 
-        buffer = None
-        if cfg.sampling == "replay":
-            widths = {"obs": self.ensemble.width, "action": 1, "target": 1}
-            buffer = ReplayBuffer(r, min(cfg.buffer_size, e_total), widths, self.device)
-        hook = eval_hook if k == 0 else None
-        hook_policies = []
-        if hook is not None:
-            hook_policies = [self.policy(i, copy=False, critics=False) for i in range(r)]
+        buffer, hook, hook_policies, rngs = setup
         stats_of = torch.zeros(e_total, 3, r, device=self.device)  # every update's statistics
-        rngs = [step_rng(int(m.seed), k, self._second_pass) for m in self.members]
         episodes = self._sampler.episodes(
             rngs, k, act, value, e_total, active=lambda: budget.active
         )
@@ -442,6 +433,21 @@ class FHDDPGTrainer:
             tuple(means[2].tolist()),
             tuple(int(u) for u in budget.updates),
         )
+
+    def _step_setup(self, k: int, e_total: int, eval_hook: EvalHook | None) -> _StepSetup:
+        """Step ``k``'s replay buffer (``sampling="replay"``), its evaluation hook (step 0
+        only) with the policies it is shown, and every member's random stream."""
+        cfg, r = self.config, len(self.members)
+        buffer = None
+        if cfg.sampling == "replay":
+            widths = {"obs": self.ensemble.width, "action": 1, "target": 1}
+            buffer = ReplayBuffer(r, min(cfg.buffer_size, e_total), widths, self.device)
+        hook = eval_hook if k == 0 else None
+        hook_policies = []
+        if hook is not None:
+            hook_policies = [self.policy(i, copy=False, critics=False) for i in range(r)]
+        rngs = [step_rng(int(m.seed), k, self._second_pass) for m in self.members]
+        return buffer, hook, hook_policies, rngs
 
     def _held_out(self, k: int, norm: Tensor | None) -> Episode:
         """Step ``k``'s held-out batch of every member (:func:`.members.budget_rng`), its
