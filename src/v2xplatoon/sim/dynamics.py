@@ -14,7 +14,9 @@ Discretisation is forward Euler with step ``T`` (docs/model.md §4 corrects eq12
 
 * leader (eq15/eq16): only ``acc_0`` evolves, ``e_p = e_v = 0``.
 
-Control inputs are clipped to ``[u_min, u_max]`` (eq44) before use.
+Control inputs are clipped to ``[u_min, u_max]`` (eq44) before use. Under
+``params.standstill_mode = "hold"`` no speed turns negative (:func:`_hold_step`,
+docs/model.md §5); the default ``"none"`` is the paper's linear model.
 """
 
 from __future__ import annotations
@@ -130,11 +132,42 @@ def step(state: PlatoonState, u: Array, params: PlatoonParams) -> PlatoonState:
     acc_pred = np.concatenate([np.zeros_like(acc[:, :1]), acc[:, :-1]], axis=1)
     follower = np.ones(acc.shape[1])
     follower[0] = 0.0
-    e_p = state.spacing_error + dt * (state.speed_error - h * acc) * follower  # eq30
-    e_v = state.speed_error + dt * (acc_pred - acc) * follower  # eq30
     acc_next = np.clip(acc + (dt / tau) * (u - acc), params.acc_min, params.acc_max)  # eq4, eq43
     position = state.position + dt * state.velocity  # eq2
     velocity = state.velocity + dt * acc  # eq3
+    if params.standstill_mode == "hold":
+        return _hold_step(state, acc_next, position, velocity, h, follower, dt)
+    e_p = state.spacing_error + dt * (state.speed_error - h * acc) * follower  # eq30
+    e_v = state.speed_error + dt * (acc_pred - acc) * follower  # eq30
+    return PlatoonState(e_p, e_v, acc_next, position, velocity)
+
+
+def _hold_step(
+    state: PlatoonState,
+    acc_next: Array,
+    position: Array,
+    velocity: Array,
+    h: Array,
+    follower: Array,
+    dt: float,
+) -> PlatoonState:
+    """The step under ``standstill_mode = "hold"`` (docs/model.md §5).
+
+    A vehicle whose Euler speed would turn negative stops at 0 m/s within the step; its
+    effective acceleration over the step is ``-v / T`` instead of ``acc``. At 0 m/s the
+    acceleration cannot be negative (the brakes hold the car), so ``acc_next`` is floored
+    at 0 there: a held car keeps ``acc = 0`` while its command is <= 0 and leaves the hold
+    as soon as the command turns positive. The error coordinates move with the effective
+    accelerations, so they stay consistent with the absolute positions and speeds (eq5-eq8).
+    """
+    acc = state.acc
+    stopped = velocity <= 0.0
+    velocity = np.where(stopped, 0.0, velocity)
+    acc_eff = np.where(stopped, -state.velocity / dt, acc)  # the speed change over the step / T
+    acc_next = np.where(stopped, np.maximum(acc_next, 0.0), acc_next)
+    pred_eff = np.concatenate([np.zeros_like(acc_eff[:, :1]), acc_eff[:, :-1]], axis=1)
+    e_p = state.spacing_error + dt * (state.speed_error - h * acc_eff) * follower  # eq30
+    e_v = state.speed_error + dt * (pred_eff - acc_eff) * follower  # eq30
     return PlatoonState(e_p, e_v, acc_next, position, velocity)
 
 

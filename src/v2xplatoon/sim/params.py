@@ -22,7 +22,11 @@ __all__ = [
     "PRESETS",
     "from_dict",
     "reject_unknown_keys",
+    "STANDSTILL_MODES",
 ]
+
+STANDSTILL_MODES = ("none", "hold")
+"""Values of :attr:`PlatoonParams.standstill_mode` (docs/model.md §5)."""
 
 
 def reject_unknown_keys(cls: type, data: Mapping[str, Any], where: str) -> None:
@@ -74,6 +78,11 @@ class PlatoonParams:
     """Leader's initial speed [m/s]; only used for absolute positions."""
     leader_acc0: float = 0.0
     """Leader's initial acceleration [m/s^2]."""
+    standstill_mode: str = "none"
+    """What a vehicle does at 0 m/s (docs/model.md §5): ``"none"``, the paper's linear model
+    (speeds may turn negative: a car braking to a stop reverses), or ``"hold"``, a vehicle
+    reaching 0 m/s stays there (acc 0) until its command turns positive; one of
+    ``STANDSTILL_MODES``."""
     name: str = field(default="custom", compare=False)
     """Human-readable label (not part of equality)."""
 
@@ -122,6 +131,11 @@ class PlatoonParams:
         for fname in ("standstill", "length"):
             if any(not math.isfinite(x) for x in getattr(self, fname)):
                 raise ValueError(f"{fname}: entries must be finite")
+        if self.standstill_mode not in STANDSTILL_MODES:
+            raise ValueError(
+                f"standstill_mode: must be one of {list(STANDSTILL_MODES)}, "
+                f"got {self.standstill_mode!r}"
+            )
 
     @property
     def n_vehicles(self) -> int:
@@ -134,10 +148,14 @@ class PlatoonParams:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON/TOML-ready dict (tuples become lists)."""
-        return {
+        """JSON/TOML-ready dict (tuples become lists). ``standstill_mode`` is left out when it
+        is the paper's ``"none"``, so records written before the option keep their bytes."""
+        out = {
             k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
         }
+        if out["standstill_mode"] == "none":
+            del out["standstill_mode"]
+        return out
 
 
 def _positive(name: str, value: float) -> None:

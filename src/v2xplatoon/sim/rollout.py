@@ -8,6 +8,11 @@ predecessors (paper Sec. IV-B); :func:`advance` then moves the whole
 only step loop of the package: roll-outs, the Gymnasium envs, the trainers'
 transition sampling and evaluation all go through them.
 
+An optional input filter (:class:`InputFilter`, e.g. the safety filter of
+:mod:`v2xplatoon.control.safety`) caps each follower's input right after its controller
+acts, before later followers observe it; the requested-minus-applied inputs are the
+filter's interventions (:attr:`Trajectory.interventions`).
+
 A command may watch long roll-outs (:func:`count_steps`, e.g. a progress bar on a
 drive cycle); counting never touches the numbers.
 """
@@ -31,6 +36,7 @@ from v2xplatoon.sim.state import SimState, as_sim_state
 
 __all__ = [
     "Controller",
+    "InputFilter",
     "begin_step",
     "fill_inputs",
     "observe",
@@ -57,6 +63,21 @@ class Controller(Protocol):
 
     def act(self, obs: Array, k: int) -> Array:
         """Control input ``(B,)`` [m/s^2] for observations ``(B, dim)`` at decision ``k``."""
+        ...
+
+
+@runtime_checkable
+class InputFilter(Protocol):
+    """Caps the followers' inputs from above at each step, whatever their controllers.
+
+    The cap of step ``k`` depends on the state at ``k`` only (on-board measurements and
+    the V2X fields the state holds), so it is computed once per step for every vehicle;
+    each follower then applies ``min(u_controller, cap)``, clipped to the input bounds.
+    """
+
+    def bounds(self, state: SimState, k: int, params: PlatoonParams) -> Array:
+        """``(B, N)`` largest input [m/s^2] each vehicle may apply at step ``k`` (column 0,
+        the leader, is not used; ``+inf``: no cap)."""
         ...
 
 
@@ -118,15 +139,24 @@ def fill_inputs(
     controllers: Mapping[int, Controller],
     vehicles: Sequence[int],
     params: PlatoonParams,
+    caps: Array | None = None,
+    requested: Array | None = None,
 ) -> Array:
     """Let ``vehicles`` decide in the given order, writing clipped inputs into ``u`` (in place).
 
-    ``u`` is ``(B, N)`` and must already hold the inputs of earlier deciders.
+    ``u`` is ``(B, N)`` and must already hold the inputs of earlier deciders. With ``caps``
+    (``(B, N)``, :meth:`InputFilter.bounds`) vehicle ``j`` applies
+    ``clip(min(u_controller, caps[:, j]))`` and later vehicles observe that; ``requested``
+    (``(B, N)``, written in place) then receives the clipped inputs the controllers asked for.
     """
     for j in vehicles:
         ctrl = controllers[j]
         obs = observe(state, u, ctrl.ssdp, j)
         u[:, j] = dynamics.clip_input(np.asarray(ctrl.act(obs, k), dtype=np.float64), params)
+        if caps is not None:
+            if requested is not None:
+                requested[:, j] = u[:, j]
+            u[:, j] = dynamics.clip_input(np.minimum(u[:, j], caps[:, j]), params)
     return u
 
 
@@ -167,6 +197,16 @@ class Trajectory:
     """Scaled rewards (eq13 x reward_scale), ``(K, B, N)``."""
     min_gap: Array
     """Smallest bumper-to-bumper gap over the episode per follower [m], ``(B, N-1)``."""
+    interventions: Array | None = None
+    """Requested minus applied input [m/s^2], ``(K, B, N)``, >= 0: how much an input filter
+    lowered each controller's (clipped) command; 0 where it did not act; zeros without a
+    filter (pass ``None``)."""
+    filtered: bool = False
+    """Whether an input filter ran (then :meth:`summary` reports its interventions)."""
+
+    def __post_init__(self) -> None:
+        if self.interventions is None:
+            object.__setattr__(self, "interventions", np.zeros_like(self.inputs))
 
     def returns(self, vehicle: int) -> Array:
         """Scaled return of ``vehicle`` per episode, ``(B,)`` (the paper's performance)."""
@@ -188,7 +228,8 @@ class Trajectory:
         return self.min_gap <= 0.0
 
     def summary(self, vehicle: int) -> dict[str, Any]:
-        """Mean/std performance, safety and spacing-error amplification for ``vehicle``."""
+        """Mean/std performance, safety and spacing-error amplification for ``vehicle``; with
+        a filter (``filtered``) also its interventions (:meth:`intervention_summary`)."""
         ret = self.returns(vehicle)
         return {
             "mean": float(ret.mean()),
@@ -197,6 +238,27 @@ class Trajectory:
             "min_gap": float(self.min_gap.min()),
             "collisions": int(self.collided.any(axis=1).sum()),
             "spacing_amplification": self.spacing_amplification().tolist(),
+            **(self.intervention_summary(vehicle) if self.filtered else {}),
+        }
+
+    def intervention_summary(self, vehicle: int | None = None) -> dict[str, Any]:
+        """How often and by how much an input filter lowered the followers' inputs.
+
+        Over the steps of ``vehicle`` (``None``: every follower): ``interventions`` (steps
+        where the filter acted), ``intervention_rate`` (their share of the steps),
+        ``intervention_mean`` (mean reduction [m/s^2] over the steps it acted, 0 if never)
+        and ``intervention_max`` [m/s^2]. All 0 without a filter.
+        """
+        iv = self.interventions
+        assert iv is not None  # zeros when none was given (__post_init__)
+        part = iv[:, :, 1:] if vehicle is None else iv[:, :, vehicle]
+        acted = part > 0.0
+        count = int(acted.sum())
+        return {
+            "interventions": count,
+            "intervention_rate": float(count / part.size) if part.size else 0.0,
+            "intervention_mean": float(part[acted].mean()) if count else 0.0,
+            "intervention_max": float(part.max()) if part.size else 0.0,
         }
 
     def spacing_amplification(self) -> Array:
@@ -217,9 +279,15 @@ def iterate(
     controllers: Mapping[int, Controller],
     leader_inputs: Array,
     initial: SimState | PlatoonState | None = None,
+    safety: InputFilter | None = None,
+    requested: Callable[[int, Array], Any] | None = None,
 ) -> Iterator[tuple[int, SimState, Array, Array]]:
     """Yield ``(k, state_k, u_k (B, N), scaled reward_k (B, N))`` for k = 0..K-1, then
     ``(K, state_K, empty, empty)``; the closed loop without recording (for long batches).
+
+    ``u_k`` holds the applied inputs; with ``safety`` each follower's input is capped by
+    :meth:`InputFilter.bounds` and ``requested(k, r)`` (if given) receives the inputs the
+    controllers asked for, ``r (B, N)`` (the leader's column is its applied input).
     """
     leader_inputs = np.asarray(leader_inputs, dtype=np.float64)
     batch, horizon = leader_inputs.shape
@@ -230,9 +298,15 @@ def iterate(
     counter = None if opener is None else opener(horizon)
     try:
         for k in range(horizon):
-            u = fill_inputs(
-                state, begin_step(leader_inputs[:, k], params), k, controllers, followers, params
-            )
+            u = begin_step(leader_inputs[:, k], params)
+            if safety is None:
+                fill_inputs(state, u, k, controllers, followers, params)
+            else:
+                asked = u.copy()
+                caps = safety.bounds(state, k, params)
+                fill_inputs(state, u, k, controllers, followers, params, caps, asked)
+                if requested is not None:
+                    requested(k, asked)
             nxt, r = advance(state, u, params)
             if counter is not None:
                 counter.update(1)
@@ -249,6 +323,7 @@ def rollout(
     controllers: Mapping[int, Controller],
     leader_inputs: Array,
     initial: SimState | PlatoonState | None = None,
+    safety: InputFilter | None = None,
 ) -> Trajectory:
     """Simulate and record ``B`` episodes of ``K = leader_inputs.shape[1]`` steps.
 
@@ -258,16 +333,33 @@ def rollout(
     controllers : mapping follower index -> Controller, for every follower 1..N-1.
     leader_inputs : (B, K) array [m/s^2], the leader's inputs (clipped on use).
     initial : optional start state (fields ``(B, N)``); default the paper's.
+    safety : optional input filter (e.g. :func:`v2xplatoon.control.safety.parse_safety`)
+        applied to every follower; its interventions are recorded.
     """
     batch, horizon = np.shape(leader_inputs)
     n = params.n_vehicles
     rec = {name: np.empty((horizon + 1, batch, n)) for name in PlatoonState._fields}
     inputs, rewards = np.empty((horizon, batch, n)), np.empty((horizon, batch, n))
+    asked = np.empty((horizon, batch, n)) if safety is not None else None
     min_gap = np.full((batch, n - 1), np.inf)
-    for k, state, u, r in iterate(params, controllers, leader_inputs, initial):
+
+    def record(k: int, r: Array) -> None:
+        assert asked is not None
+        asked[k] = r
+
+    steps = iterate(params, controllers, leader_inputs, initial, safety, record)
+    for k, state, u, r in steps:
         for name, arr in zip(PlatoonState._fields, state.vehicles, strict=True):
             rec[name][k] = arr
         min_gap = np.minimum(min_gap, dynamics.gaps(state.vehicles, params))
         if k < horizon:
             inputs[k], rewards[k] = u, r
-    return Trajectory(**rec, inputs=inputs, rewards=rewards, min_gap=min_gap)
+    interventions = None if asked is None else np.maximum(asked - inputs, 0.0)
+    return Trajectory(
+        **rec,
+        inputs=inputs,
+        rewards=rewards,
+        min_gap=min_gap,
+        interventions=interventions,
+        filtered=safety is not None,
+    )
