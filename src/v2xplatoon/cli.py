@@ -112,6 +112,20 @@ def _add_evaluate(sub: Any) -> None:
         help="V2X channel every vehicle's V2X fields go through (docs/channel.md), e.g. "
         "delay=2,loss=0.1,burst=3,age=on; default: none (a perfect channel gives the same numbers)",
     )
+    p.add_argument(
+        "--safety",
+        default=None,
+        metavar="cbf[:PARAMS]",
+        help="safety filter on every follower's input (docs/safety.md), e.g. cbf or "
+        "cbf:headway=0.5,margin=1,brake=full; its interventions are reported",
+    )
+    p.add_argument(
+        "--standstill",
+        default=None,
+        choices=["none", "hold"],
+        help="what a car does at 0 m/s (docs/model.md §5): none, the paper's linear model "
+        "(default with the Gaussian leader), or hold (default with --leader-profile)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar on long roll-outs")
 
@@ -139,6 +153,7 @@ RUN_DIR_FIXED = {
     "(default: the run's eval_seed {eval_seed})",
     "leader_profile": "--leader-profile: not with RUN_DIR; trained policies drive profiles in "
     "`v2xplatoon reproduce drive-cycles --platoon-dir DIR` (docs/driving.md)",
+    "standstill": "--standstill: not with RUN_DIR; the run's own model ({standstill}) is used",
 }
 """``evaluate RUN_DIR``: the flags it refuses, because the run fixes what they set. It
 applies ``--episodes``, ``--seed-run``, ``--channel`` (with the run's age setting) and
@@ -159,6 +174,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from v2xplatoon.sim.ssdp import without_age
 
     channel = _channel_arg(args.channel)
+    safety = _safety_arg(args.safety)
     _check_seed("--seed", args.seed)
     _check_seed("--seed-run", args.seed_run)
     if args.run_dir is not None:
@@ -174,10 +190,16 @@ def _evaluate(args: argparse.Namespace) -> int:
         if args.channel is not None:
             raise ValueError("--channel: not available with --leader-profile (drive cycles)")
         return _evaluate_profile(args)
+    params = None
+    if args.standstill is not None:
+        from v2xplatoon.scenarios import scenario_params
+
+        params = scenario_params(args.scenario).replace(standstill_mode=args.standstill)
     task = make_task(
         args.scenario,
         ssdp=args.ssdp,
         vehicle=args.vehicle,
+        params=params,
         leader_std=args.leader_std,
         channel=channel,
     )
@@ -186,7 +208,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
         task = dataclasses.replace(task, ssdp=without_age(task.ssdp))
     ctrl = make_task_controller(args.controller, task, args.leader_std)
-    res = evaluate_task(task, ctrl, args.episodes, args.seed)
+    res = evaluate_task(task, ctrl, args.episodes, args.seed, safety)
     out = {
         "controller": args.controller,
         "scenario": args.scenario,
@@ -195,6 +217,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     }
     if task.channel is not None:
         out["channel"] = task.channel.spec()
+    if args.standstill is not None:
+        out["standstill_mode"] = task.params.standstill_mode
+    if safety is not None:
+        out["safety"] = safety.spec()
     _emit(out, args.json)
     return 0
 
@@ -213,6 +239,7 @@ def _evaluate_run_dir(args: argparse.Namespace, channel: Any) -> int:
     if given:
         raise ValueError(
             RUN_DIR_FIXED[given[0]].format(
+                standstill=spec.platoon_params().standstill_mode,
                 scenario=spec.scenario,
                 vehicle=spec.controlled,
                 ssdps=",".join(spec.ssdps),
@@ -221,7 +248,11 @@ def _evaluate_run_dir(args: argparse.Namespace, channel: Any) -> int:
             )
         )
     result = evaluate_run_dir(
-        args.run_dir, episodes=args.episodes, seed=args.seed_run, channel=channel
+        args.run_dir,
+        episodes=args.episodes,
+        seed=args.seed_run,
+        channel=channel,
+        safety=_safety_arg(args.safety),
     )
     channel = channel or spec.channel
     result["scenario"] = spec.scenario
@@ -234,6 +265,16 @@ def _evaluate_run_dir(args: argparse.Namespace, channel: Any) -> int:
         row = {**s, "controller": "FH-DDPG", "ssdp": name, "scenario": spec.scenario}
         _emit({**row, "channel": result.get("channel")}, False)
     return 0
+
+
+def _safety_arg(text: str | None) -> Any:
+    """``--safety`` text -> SafetyFilter or ``None``."""
+    from v2xplatoon.control.safety import parse_safety
+
+    try:
+        return parse_safety(text)
+    except ValueError as exc:
+        raise ValueError(f"--safety: {str(exc).removeprefix('safety: ')}") from None
 
 
 def _channel_arg(text: str | None) -> Any:
@@ -249,9 +290,16 @@ def _channel_arg(text: str | None) -> Any:
 def _evaluate_profile(args: argparse.Namespace) -> int:
     """``evaluate --leader-profile``: one episode of the profile's length (docs/driving.md)."""
     from v2xplatoon.driving import evaluate_profile
+    from v2xplatoon.sim.profiles import PROFILE_STANDSTILL
 
     out = evaluate_profile(
-        args.scenario, args.leader_profile, args.controller, ssdp=args.ssdp, vehicle=args.vehicle
+        args.scenario,
+        args.leader_profile,
+        args.controller,
+        ssdp=args.ssdp,
+        vehicle=args.vehicle,
+        standstill_mode=args.standstill or PROFILE_STANDSTILL,
+        safety=_safety_arg(args.safety),
     )
     if args.json:
         print(json.dumps(out))
@@ -289,6 +337,12 @@ def _emit(out: dict[str, Any], as_json: bool) -> None:
         f"(seed {out['seed']})"
     )
     print(f"  min gap {out['min_gap']:.2f} m, episodes with a collision: {out['collisions']}")
+    if "interventions" in out:
+        print(
+            f"  safety filter {out.get('safety', '')}: acted on {out['interventions']} steps "
+            f"({100 * out['intervention_rate']:.2f} %), mean reduction "
+            f"{out['intervention_mean']:.3f} m/s^2, max {out['intervention_max']:.3f} m/s^2"
+        )
     if out.get("spacing_amplification"):
         amp = ", ".join(f"{a:.3f}" for a in out["spacing_amplification"])
         print(f"  spacing-error amplification |e_p,i|/|e_p,i-1| for i = 2..N-1: {amp}")
@@ -452,6 +506,20 @@ def _add_reproduce(sub: Any) -> None:
         help="drive-cycles: an existing `reproduce platoon` results folder whose vehicle 1-5 "
         "P4 policies are driven (default: train them in OUT/platoon with the platoon preset)",
     )
+    p.add_argument(
+        "--safety",
+        default=None,
+        metavar="cbf[:PARAMS]",
+        help="drive-cycles: also drive every controller through this safety filter (rows "
+        "NAME+CBF; docs/safety.md)",
+    )
+    p.add_argument(
+        "--standstill",
+        default=None,
+        choices=["none", "hold"],
+        help="drive-cycles: what a car does at 0 m/s on the profiles (docs/model.md §5); "
+        "default hold",
+    )
     _add_backend_args(p)
 
 
@@ -476,6 +544,11 @@ def _reproduce(args: argparse.Namespace) -> int:
         from pathlib import Path
 
         settings["platoon_dir"] = str(Path(args.platoon_dir).resolve())
+    for flag in ("safety", "standstill"):  # recorded when given: older folders still match
+        if getattr(args, flag) is not None:
+            if args.experiment != "drive-cycles":
+                raise ValueError(f"--{flag}: only with reproduce drive-cycles")
+            settings[flag] = getattr(args, flag)
     with _claimed(args, f"reproduce {args.experiment}", settings):
         return _reproduce_in(args)
 
@@ -530,6 +603,7 @@ def _reproduce_drive_cycles(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from v2xplatoon.experiments.drive_cycles import reproduce_drive_cycles
+    from v2xplatoon.sim.profiles import PROFILE_STANDSTILL
 
     if args.set:
         raise ValueError("--set: drive-cycles trains with the platoon preset as it is")
@@ -540,6 +614,8 @@ def _reproduce_drive_cycles(args: argparse.Namespace) -> int:
         backend=args.backend,
         workers=args.workers,
         quiet=args.quiet,
+        safety=_safety_arg(args.safety),
+        standstill_mode=args.standstill or PROFILE_STANDSTILL,
     )
     print(Path(args.out, "drive_cycles.md").read_text())
     print(f"results in {args.out}")

@@ -17,8 +17,8 @@ from typing import Any
 from v2xplatoon.control.deploy import platoon_controllers
 from v2xplatoon.scenarios import make_task, scenario_params
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.profiles import LeaderDrive, leader_drive
-from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.profiles import PROFILE_STANDSTILL, LeaderDrive, leader_drive
+from v2xplatoon.sim.rollout import Controller, InputFilter
 from v2xplatoon.sim.ssdp import SSDP
 from v2xplatoon.sim.task import VehicleTask
 
@@ -33,6 +33,7 @@ def profile_task(
     params: PlatoonParams | None = None,
     controllers: Mapping[int, Controller] | None = None,
     at_rest: bool = True,
+    standstill_mode: str | None = PROFILE_STANDSTILL,
     **unused: Any,
 ) -> tuple[VehicleTask, LeaderDrive]:
     """``(task, drive)``: the scenario's task with the leader driving ``leader_profile``.
@@ -40,7 +41,9 @@ def profile_task(
     ``leader_profile`` is a built-in name (``v2xplatoon.sim.profiles.PROFILE_NAMES``) or
     a CSV file (time [s], speed [m/s]). ``params`` default to the scenario's; their
     horizon and initial speed are replaced by the profile's (and the initial errors by
-    zero when ``at_rest``). ``leader_std``/``leader`` are not accepted with a profile.
+    zero when ``at_rest``) and their ``standstill_mode`` by ``standstill_mode`` (default
+    ``"hold"``; ``None`` keeps ``params``'). ``leader_std``/``leader`` are not accepted with
+    a profile.
     """
     clash = sorted(set(unused) & {"leader", "leader_std"})
     if clash:
@@ -48,7 +51,7 @@ def profile_task(
     if unused:
         raise ValueError(f"profile_task: unknown argument(s) {sorted(unused)}")
     base = params if params is not None else scenario_params(scenario)
-    p, drive = leader_drive(leader_profile, base, at_rest)
+    p, drive = leader_drive(leader_profile, base, at_rest, standstill_mode)
     if controllers is None:
         own = vehicle
         if own is None:  # make_task's default follower
@@ -71,10 +74,14 @@ def evaluate_profile(
     controller: str,
     ssdp: str | None = None,
     vehicle: int | None = None,
+    standstill_mode: str = PROFILE_STANDSTILL,
+    safety: InputFilter | None = None,
 ) -> dict[str, Any]:
     """One episode of ``leader_profile`` with reference ``controller`` on the controlled
     follower; the summary of :func:`~v2xplatoon.sim.evaluation.evaluate_task` plus the
     driving metrics of every follower and how the leader tracks the profile.
+    ``standstill_mode``: docs/model.md §5; ``safety`` filters every follower's input
+    (docs/safety.md), its interventions are in the summary.
 
     ``controller`` uses its long-episode form when it has one (``lqr``: stationary gains;
     :data:`~v2xplatoon.control.deploy.LONG_EPISODE_CONTROLLERS`), else the registry's.
@@ -86,13 +93,15 @@ def evaluate_profile(
     from v2xplatoon.sim.evaluation import evaluate_task
     from v2xplatoon.sim.metrics import driving_metrics, per_vehicle_rows
 
-    task, drive = profile_task(scenario, leader_profile, ssdp=ssdp, vehicle=vehicle)
+    task, drive = profile_task(
+        scenario, leader_profile, ssdp=ssdp, vehicle=vehicle, standstill_mode=standstill_mode
+    )
     if controller in LONG_EPISODE_CONTROLLERS:
         ctrl = LONG_EPISODE_CONTROLLERS[controller](task.params, task.vehicle, task.ssdp, {})
     else:
         ctrl = make_task_controller(controller, task, 1.0)
     start = time.perf_counter()
-    res = evaluate_task(task, ctrl, episodes=1, seed=0)
+    res = evaluate_task(task, ctrl, episodes=1, seed=0, safety=safety)
     wall = time.perf_counter() - start
     metrics = driving_metrics(res.trajectory, task.params)
     out = {
@@ -106,7 +115,11 @@ def evaluate_profile(
         "leader": drive.tracking(),
         "wall_s": wall,
         "vehicles": per_vehicle_rows(metrics),
+        "standstill_mode": task.params.standstill_mode,
     }
+    if safety is not None:
+        spec = getattr(safety, "spec", None)
+        out["safety"] = spec() if callable(spec) else type(safety).__name__
     return _finite_or_none(out)
 
 

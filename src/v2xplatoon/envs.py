@@ -6,12 +6,14 @@
 * ``v2xplatoon/Platoon-v0`` - :class:`PlatoonEnv` on the paper's 5-follower platoon;
 
 :class:`PlatoonVectorEnv` steps ``B`` episodes of either in one call (one
-batched numpy state, as Gymnasium's ``CartPoleVectorEnv``).
+batched numpy state, as Gymnasium's ``CartPoleVectorEnv``). :class:`SafetyWrapper` and
+:class:`SafetyVectorWrapper` put a safety filter (docs/safety.md) between the agent and
+either.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -20,12 +22,19 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
+from v2xplatoon.control.safety import SafetyFilter, parse_safety
 from v2xplatoon.scenarios import make_task
 from v2xplatoon.sim import dynamics, rollout
 from v2xplatoon.sim.channel import parse_channel
 from v2xplatoon.sim.state import SimState
 
-__all__ = ["PlatoonEnv", "PlatoonVectorEnv", "register_envs"]
+__all__ = [
+    "PlatoonEnv",
+    "PlatoonVectorEnv",
+    "SafetyWrapper",
+    "SafetyVectorWrapper",
+    "register_envs",
+]
 
 Array = NDArray[np.float64]
 
@@ -112,6 +121,11 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         self.k = 0
         self._state: SimState | None = None
 
+    @property
+    def state(self) -> SimState | None:
+        """The simulator state at decision ``k`` (batch 1); ``None`` before ``reset``."""
+        return self._state
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Array, dict[str, Any]]:
@@ -180,6 +194,17 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
         self._rng = np.random.default_rng()
         self._needs_reset = True
         self.k = 0
+        self._state: SimState | None = None
+
+    @property
+    def state(self) -> SimState | None:
+        """The batched simulator state at decision ``k``; ``None`` before ``reset``."""
+        return self._state
+
+    @property
+    def needs_reset(self) -> bool:
+        """Whether the next ``step`` resets the episodes (after truncation)."""
+        return self._needs_reset
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -220,6 +245,90 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
             "collision": (gaps <= 0).any(axis=1),
         }
         return (obs, r, np.zeros(n, dtype=np.bool_), np.full(n, truncated), info)
+
+
+def _filtered(
+    safety: SafetyFilter, state: SimState, k: int, task: Any, action: Array
+) -> tuple[Array, Array]:
+    """``(applied, requested)`` actions ``(B,)`` of the task's vehicle: the request clipped
+    to the input bounds (eq44), capped by ``safety`` at step ``k``."""
+    p = task.params
+    asked = dynamics.clip_input(action, p)
+    cap = safety.bounds(state, k, p)[:, task.vehicle]
+    return dynamics.clip_input(np.minimum(asked, cap), p), asked
+
+
+def _as_filter(safety: SafetyFilter | str) -> SafetyFilter:
+    out = parse_safety(safety) if isinstance(safety, str) else safety
+    if out is None:
+        raise ValueError("safety: needs a filter (e.g. 'cbf'), got none")
+    return out
+
+
+class SafetyWrapper(gym.Wrapper[NDArray[np.float64], NDArray[np.float32], Any, Any]):
+    """A safety filter between the agent and a :class:`PlatoonEnv` (docs/safety.md §5).
+
+    The agent's action is replaced by ``clip(min(action, u_safe))`` before the env steps;
+    the other followers are not filtered. ``info["safety"]`` holds the ``requested`` and
+    ``applied`` inputs [m/s^2] and their difference ``intervention`` (>= 0), and
+    ``info["interventions"]`` the number of steps the filter acted on in this episode. The
+    learner stays model-free: it sees the observation, the executed action (in
+    ``info``) and the reward only.
+
+    ``safety``: a :class:`~v2xplatoon.control.safety.SafetyFilter` or ``--safety`` text
+    (``"cbf"``, ``"cbf:margin=1"``).
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], safety: SafetyFilter | str = "cbf") -> None:
+        super().__init__(env)
+        if not isinstance(env.unwrapped, PlatoonEnv):
+            raise TypeError(f"env: needs a PlatoonEnv, got {type(env.unwrapped).__name__}")
+        self.safety = _as_filter(safety)
+        self.interventions = 0
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        self.interventions = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        base = self.env.unwrapped
+        assert isinstance(base, PlatoonEnv)
+        if base.state is None:
+            raise RuntimeError("step() called before reset()")
+        a = _check_action(action, 1)
+        applied, asked = _filtered(self.safety, base.state, base.k, base.task, a)
+        obs, r, term, trunc, info = self.env.step(applied.astype(np.float32))
+        cut = float(asked[0] - applied[0])
+        self.interventions += int(cut > 0)
+        info["safety"] = {
+            "requested": float(asked[0]),
+            "applied": float(applied[0]),
+            "intervention": cut,
+        }
+        info["interventions"] = self.interventions
+        return obs, r, term, trunc, info
+
+
+class SafetyVectorWrapper(gym.vector.VectorWrapper):
+    """:class:`SafetyWrapper` for a :class:`PlatoonVectorEnv`: ``info["safety"]`` holds the
+    ``(num_envs,)`` arrays ``requested``, ``applied`` and ``intervention``."""
+
+    def __init__(self, env: VectorEnv[Any, Any, Any], safety: SafetyFilter | str = "cbf") -> None:
+        super().__init__(env)
+        if not isinstance(env.unwrapped, PlatoonVectorEnv):
+            raise TypeError(f"env: needs a PlatoonVectorEnv, got {type(env.unwrapped).__name__}")
+        self.safety = _as_filter(safety)
+
+    def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        base = self.env.unwrapped
+        assert isinstance(base, PlatoonVectorEnv)
+        if base.needs_reset or base.state is None:
+            return self.env.step(actions)
+        a = _check_action(actions, base.num_envs)
+        applied, asked = _filtered(self.safety, base.state, base.k, base.task, a)
+        obs, r, term, trunc, info = self.env.step(applied)
+        info["safety"] = {"requested": asked, "applied": applied, "intervention": asked - applied}
+        return obs, r, term, trunc, info
 
 
 def register_envs() -> None:

@@ -54,12 +54,13 @@ from v2xplatoon.sim.metrics import FOLLOWER_METRICS, driving_metrics, per_vehicl
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.profiles import (
     PROFILE_NAMES,
+    PROFILE_STANDSTILL,
     SpeedProfile,
     derive_leader_inputs,
     get_profile,
     profile_params,
 )
-from v2xplatoon.sim.rollout import Controller, rollout
+from v2xplatoon.sim.rollout import Controller, InputFilter, rollout
 
 __all__ = [
     "DRIVE_PRESETS",
@@ -242,8 +243,12 @@ def drive_profiles(
     k_star: int,
     profiles: Sequence[str],
     seconds: float | None,
+    safety: InputFilter | None = None,
+    standstill_mode: str = PROFILE_STANDSTILL,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, list[dict[str, Any]]]]:
-    """Drive every profile (cut to ``seconds``) with every controller, one episode each.
+    """Drive every profile (cut to ``seconds``) with every controller, one episode each,
+    under ``standstill_mode`` (docs/model.md §5); with ``safety`` every controller drives
+    once more through the filter (rows ``NAME+CBF``, docs/safety.md).
 
     Returns ``(drive_cycles.csv rows (ROW_COLUMNS), leader_profiles.csv rows, profile ->
     series_<profile>.csv rows)``; the series cover :data:`FIGURE_PROFILES` with the first
@@ -255,7 +260,7 @@ def drive_profiles(
     for name in profiles:
         prof = _truncate(get_profile(name), seconds)
         drive = derive_leader_inputs(prof, base)
-        p = profile_params(base, drive)
+        p = profile_params(base, drive, standstill_mode=standstill_mode)
         lead_rows.append({"profile": prof.name, "steps": drive.horizon, **drive.tracking()})
         inputs = drive.inputs[None, :]
         runs: list[tuple[str, int | str, Mapping[int, Controller]]] = [
@@ -274,6 +279,14 @@ def drive_profiles(
             rows += per_vehicle_rows(
                 driving_metrics(traj, p), profile=prof.name, controller=ctrl_name, seed=run_seed
             )
+            if safety is not None:
+                safe = rollout(p, ctrls, inputs, safety=safety)
+                rows += per_vehicle_rows(
+                    driving_metrics(safe, p),
+                    profile=prof.name,
+                    controller=f"{ctrl_name}+CBF",
+                    seed=run_seed,
+                )
             if name in FIGURE_PROFILES and (ctrl_name != "FH-DDPG" or run_seed == min(fh)):
                 stride = 1 if drive.horizon <= 2000 else 10
                 series += series_rows(traj, p, ctrl_name, stride)
@@ -290,8 +303,13 @@ def reproduce_drive_cycles(
     workers: int | None = None,
     quiet: bool = False,
     profiles: Sequence[str] = PROFILE_NAMES,
+    safety: InputFilter | None = None,
+    standstill_mode: str = PROFILE_STANDSTILL,
 ) -> dict[str, Any]:
     """Run the experiment (module docstring); returns the summary rows and timings.
+
+    ``standstill_mode`` of the profiles' episodes (default ``"hold"``; the Gaussian-leader
+    rows keep the paper's model); ``safety``: :func:`drive_profiles`.
 
     ``platoon_dir``: an existing ``reproduce platoon`` results folder; without it the
     five P4 stages are trained in ``out_dir/platoon`` with the platoon preset
@@ -324,7 +342,9 @@ def reproduce_drive_cycles(
     timings["gaussian_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    driven = drive_profiles(base, fh, ddpg, k_star, profiles, settings["profile_seconds"])
+    driven = drive_profiles(
+        base, fh, ddpg, k_star, profiles, settings["profile_seconds"], safety, standstill_mode
+    )
     rows, lead_rows, series = driven
     for name, series_of in series.items():
         write_csv(out / f"series_{name}.csv", series_of, SERIES_COLUMNS)
@@ -355,6 +375,8 @@ def reproduce_drive_cycles(
         "k_episodes": settings["k_episodes"],
         "k_horizon": settings["k_horizon"],
         "profile_seconds": settings["profile_seconds"],
+        "standstill_mode": standstill_mode,
+        "safety": None if safety is None else getattr(safety, "spec", lambda: "custom")(),
     }
     atomic_write_json(out / "drive_cycles.json", context)
     summary = write_markdown(out)

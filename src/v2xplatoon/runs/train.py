@@ -32,6 +32,7 @@ from v2xplatoon.runs.folder import RunFolder, member_name
 from v2xplatoon.runs.spec import SPEC_VERSION, TrainSpec, load_policies, read_spec, spec_record
 from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp
 from v2xplatoon.sim.evaluation import evaluate_task
+from v2xplatoon.sim.rollout import InputFilter
 
 __all__ = [
     "train_run",
@@ -312,9 +313,11 @@ def evaluate_run_dir(
     episodes: int | None = None,
     seed: int | None = None,
     channel: ChannelConfig | None = None,
+    safety: InputFilter | None = None,
 ) -> dict[str, Any]:
     """Evaluate every member of a finished run on a test set (default: the run's own,
-    ``eval_episodes`` episodes of ``eval_seed``).
+    ``eval_episodes`` episodes of ``eval_seed``); ``safety`` filters every follower's input
+    (docs/safety.md).
 
     ``channel`` replaces the run's own channel; every member must observe under it the
     SSDP it was trained on (:func:`~v2xplatoon.sim.channel.observed_ssdp`: the same age
@@ -338,7 +341,7 @@ def evaluate_run_dir(
             )
         spec = spec.with_channel(channel)
     for (ssdp, s), pol in policies.items():
-        res = evaluate_task(spec.task(ssdp, s), pol, episodes, test_seed)
+        res = evaluate_task(spec.task(ssdp, s), pol, episodes, test_seed, safety)
         out["members"][member_name(ssdp, s)] = res.summary()
     return out
 

@@ -14,7 +14,7 @@ from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.channel import ChannelConfig, channel_links, init_channel, test_keys
 from v2xplatoon.sim.leader import LeaderModel
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.rollout import Controller, Trajectory, rollout
+from v2xplatoon.sim.rollout import Controller, InputFilter, Trajectory, rollout
 from v2xplatoon.sim.state import SimState
 
 __all__ = ["EvalResult", "test_leader_inputs", "evaluate", "evaluate_task"]
@@ -60,11 +60,14 @@ def evaluate(
     episodes: int = 200,
     seed: int = 0,
     channel: ChannelConfig | None = None,
+    safety: InputFilter | None = None,
 ) -> EvalResult:
     """Roll out ``episodes`` noise-free test episodes and score follower ``vehicle``.
 
     Under a ``channel`` its draws come from the test seed's own child seed
     (:func:`~.channel.test_keys`): every controller sees the same losses and delays.
+    ``safety`` filters every follower's input (docs/safety.md); the summary then reports
+    its interventions.
     """
     if episodes >= 1:  # before allocating (test_leader_inputs rejects episodes < 1)
         check_memory(
@@ -78,15 +81,20 @@ def evaluate(
         links = channel_links(params.n_vehicles, controllers)
         keys = test_keys(seed, episodes)
         initial = SimState(vehicles, init_channel(channel, vehicles, keys, links=links))
-    traj = rollout(params, controllers, inputs, initial)
+    traj = rollout(params, controllers, inputs, initial, safety)
     return EvalResult(vehicle, traj.returns(vehicle), traj, seed)
 
 
 def evaluate_task(
-    task: Any, controller: Controller, episodes: int = 200, seed: int = 0
+    task: Any,
+    controller: Controller,
+    episodes: int = 200,
+    seed: int = 0,
+    safety: InputFilter | None = None,
 ) -> EvalResult:
     """Evaluate ``controller`` as the controlled follower of a :class:`~.task.VehicleTask`
-    (the task's other followers, leader model and channel unchanged)."""
+    (the task's other followers, leader model and channel unchanged); ``safety`` filters
+    every follower's input."""
     ctrls = {**task.controllers, task.vehicle: controller}
     channel = getattr(task, "channel", None)
-    return evaluate(task.params, ctrls, task.vehicle, task.leader, episodes, seed, channel)
+    return evaluate(task.params, ctrls, task.vehicle, task.leader, episodes, seed, channel, safety)

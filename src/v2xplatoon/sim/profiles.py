@@ -55,12 +55,17 @@ __all__ = [
     "derive_leader_inputs",
     "profile_params",
     "leader_drive",
+    "PROFILE_STANDSTILL",
 ]
 
 Array = NDArray[np.float64]
 
 KMH = 1.0 / 3.6
 """One km/h in m/s."""
+
+PROFILE_STANDSTILL = "hold"
+"""``standstill_mode`` of episodes on a profile (docs/model.md §5): manoeuvres and cycles
+stop the platoon, and the paper's linear model would let the cars roll backwards."""
 
 DRIVE_CYCLES: dict[str, str] = {
     "us06": "EPA US06 supplemental FTP (aggressive, up to 129 km/h and 3.8 m/s^2), 600 s",
@@ -374,11 +379,16 @@ def derive_leader_inputs(
 
 
 def profile_params(
-    params: PlatoonParams, drive: LeaderDrive, at_rest: bool = True
+    params: PlatoonParams,
+    drive: LeaderDrive,
+    at_rest: bool = True,
+    standstill_mode: str | None = PROFILE_STANDSTILL,
 ) -> PlatoonParams:
     """``params`` with the episode of ``drive``: ``horizon = K``, ``initial_speed`` = the
     profile's first speed and, when ``at_rest``, every follower starting in formation
     (``initial_error = [0, 0, 0]``: desired gap, predecessor's speed, no acceleration).
+    ``standstill_mode`` (default :data:`PROFILE_STANDSTILL`, ``"hold"``: cars stopping in a
+    manoeuvre do not roll backwards; ``None``: ``params``' own) is set too.
 
     With ``at_rest=False`` the scenario's initial errors are kept (docs/driving.md §3: the
     paper's platoon errors ``[1.5, -1, 0]`` at a standstill start make every follower roll
@@ -393,13 +403,18 @@ def profile_params(
     }
     if at_rest:
         changes["initial_error"] = (0.0, 0.0, 0.0)
+    if standstill_mode is not None:
+        changes["standstill_mode"] = standstill_mode
     return params.replace(**changes)
 
 
 def leader_drive(
-    name_or_file: str | Path, params: PlatoonParams, at_rest: bool = True
+    name_or_file: str | Path,
+    params: PlatoonParams,
+    at_rest: bool = True,
+    standstill_mode: str | None = PROFILE_STANDSTILL,
 ) -> tuple[PlatoonParams, LeaderDrive]:
     """Profile by name or file -> ``(episode params, LeaderDrive)``; the one call the CLI,
-    the envs and the experiment make."""
+    the envs and the experiment make (``standstill_mode``: :func:`profile_params`)."""
     drive = derive_leader_inputs(get_profile(name_or_file), params)
-    return profile_params(params, drive, at_rest), drive
+    return profile_params(params, drive, at_rest, standstill_mode), drive
