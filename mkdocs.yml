@@ -63,6 +63,7 @@ nav:
       - Optimal-control references: references.md
       - Real driving: driving.md
       - The V2X channel: channel.md
+      - The safety filter: safety.md
   - Experiments:
       - Experiments: experiments.md
       - Presets: presets.md

@@ -25,10 +25,10 @@ import numpy as np
 
 from v2xplatoon.control.lqr import default_controllers
 from v2xplatoon.control.safety import parse_safety
+from v2xplatoon.seeds import VALIDATION_SEED
 from v2xplatoon.sim import dynamics, rollout
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.params import paper_platoon
-from v2xplatoon.seeds import VALIDATION_SEED
 
 
 def _rollout_seconds(p, ctrls, inputs, safety=None) -> tuple[float, list]:  # type: ignore[no-untyped-def]

@@ -12,8 +12,8 @@ from v2xplatoon.cli import main
 from v2xplatoon.control.lqr import default_controllers
 from v2xplatoon.control.safety import SafetyFilter, parse_safety
 from v2xplatoon.envs import PlatoonVectorEnv, SafetyVectorWrapper, SafetyWrapper
-from v2xplatoon.sim import dynamics, params
 from v2xplatoon.sim import channel as chan
+from v2xplatoon.sim import dynamics, params
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.rollout import rollout
 from v2xplatoon.sim.ssdp import get_ssdp
