@@ -207,8 +207,12 @@ def test_driving_metrics_shapes_and_values_on_the_wltc():
     assert np.all(m["collision"] == 0) and np.all(m["min_gap"] > 1.0)
     assert np.all(m["min_time_gap"] >= 0.3)  # r + h v over v, h = 0.3 s
     np.testing.assert_allclose(m["return"][0, 3], traj.returns(4)[0])
-    # the paper's model has no standstill constraint: followers roll back at the stops
-    assert m["min_speed"].min() < 0.0
+    # profiles hold at standstill (docs/model.md §5): nobody rolls back at the stops ...
+    assert params.standstill_mode == "hold" and m["min_speed"].min() == 0.0
+    # ... while the paper's model, which has no standstill constraint, rolls back
+    free, _ = leader_drive("wltc3b", paper_platoon(), standstill_mode="none")
+    back = rollout(free, platoon_controllers("lqr", free), drive.inputs[None])
+    assert driving_metrics(back, free)["min_speed"].min() < 0.0
     rows = per_vehicle_rows(m, profile="wltc3b")
     assert [r["vehicle"] for r in rows] == [1, 2, 3, 4, 5] and rows[0]["profile"] == "wltc3b"
 

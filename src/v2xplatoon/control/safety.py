@@ -116,19 +116,35 @@ class SafetyFilter:
         ap1 = m.ap + (dt / m.tau_p) * (-b - m.ap)  # the predecessor brakes at full from now
         room = gap1 - self.margin - target
         lower = _pred_travel(vp1, ap1, m.tau_p, b, dt)
-        v_star = _largest_virtual_speed(room, lower, vp1, m.tau_p, self.headway, b, dt)
-        if not math.isinf(self.brake):
-            bp = self._brake_p(m.ap, b)
-            v_star = np.maximum(v_star, _largest_partial(room, vp1, bp, self.headway, b, dt))
+        v_full = _largest_virtual_speed(room, lower, vp1, m.tau_p, self.headway, b, dt)
+        u_safe = self._cap(v_full, vf1, room, m, params)
+        if math.isinf(self.brake):
+            return _with_leader(u_safe)
+        # a weaker predecessor braking (docs/safety.md §2.2): at least as hard as it brakes
+        # now, and as its own filter makes it brake (its cap, this step); a cap lowered in
+        # one pass raises the next follower's assumption in the next, at most N - 2 passes
+        bp = self._brake_p(m.ap, b)
+        for _ in range(u_safe.shape[1]):
+            v_star = np.maximum(v_full, _largest_partial(room, vp1, bp, self.headway, b, dt))
+            u_safe = self._cap(v_star, vf1, room, m, params)
+            forced = np.minimum(np.maximum(-u_safe[:, :-1], bp[:, 1:]), b)
+            if np.array_equal(forced, bp[:, 1:]):
+                break
+            bp = np.concatenate([bp[:, :1], forced], axis=1)
+        return _with_leader(u_safe)
+
+    def _cap(
+        self, v_star: Array, vf1: Array, room: Array, m: _Measured, params: PlatoonParams
+    ) -> Array:
+        """``(B, N-1)`` largest input [m/s^2] whose next virtual speed is at most
+        ``v_star`` (``u_min`` where none is)."""
+        b, dt = m.b, params.dt
         acc1_max = (v_star - vf1) / m.tau_f - b
-        if hold:  # a car held at 0 m/s with acc <= 0 has virtual speed 0 (no travel)
+        if m.hold:  # a car held at 0 m/s with acc <= 0 has virtual speed 0 (no travel)
             acc1_max = np.where(vf1 <= 0.0, np.maximum(acc1_max, 0.0), acc1_max)
         feasible = (room >= 0.0) & (acc1_max >= -b)
         u_safe = m.af + (m.tau_f / dt) * (acc1_max - m.af)  # inverts eq4's Euler step
-        u_safe = np.where(feasible, u_safe, params.u_min)
-        out = np.full((u_safe.shape[0], u_safe.shape[1] + 1), np.inf)
-        out[:, 1:] = u_safe
-        return out
+        return np.where(feasible, u_safe, params.u_min)
 
     def _h(
         self,
@@ -198,6 +214,13 @@ class _Measured:
             b=b,
             hold=params.standstill_mode == "hold",
         )
+
+
+def _with_leader(u_safe: Array) -> Array:
+    """``(B, N)`` caps: ``+inf`` for the leader, then the followers' ``u_safe (B, N-1)``."""
+    out = np.full((u_safe.shape[0], u_safe.shape[1] + 1), np.inf)
+    out[:, 1:] = u_safe
+    return out
 
 
 def _held_pred_acc(ch: ChannelState, params: PlatoonParams, tau: Array) -> Array:
