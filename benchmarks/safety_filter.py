@@ -56,7 +56,7 @@ def measure(batch: int, repeats: int) -> dict[str, float]:
         u = np.zeros((batch, p.n_vehicles))
         t0 = time.perf_counter()
         for k, state in enumerate(states[: p.horizon]):
-            caps = safety.bounds(state, k, p)
+            caps = safety.bounds(state, k, p, np.clip(inputs[:, k], p.u_min, p.u_max))
             for j in range(1, p.n_vehicles):  # what fill_inputs adds per follower
                 u[:, j] = dynamics.clip_input(np.minimum(u[:, j], caps[:, j]), p)
         alone.append((time.perf_counter() - t0) / p.horizon)

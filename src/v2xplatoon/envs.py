@@ -126,6 +126,12 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         """The simulator state at decision ``k`` (batch 1); ``None`` before ``reset``."""
         return self._state
 
+    @property
+    def decided(self) -> Array:
+        """``(1, N)`` inputs [m/s^2] decided so far at step ``k`` (leader and predecessors;
+        0 for the rest)."""
+        return self._u
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Array, dict[str, Any]]:
@@ -202,6 +208,12 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
         return self._state
 
     @property
+    def decided(self) -> Array:
+        """``(num_envs, N)`` inputs [m/s^2] decided so far at step ``k`` (leader and
+        predecessors; 0 for the rest)."""
+        return self._u
+
+    @property
     def needs_reset(self) -> bool:
         """Whether the next ``step`` resets the episodes (after truncation)."""
         return self._needs_reset
@@ -248,13 +260,14 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
 
 
 def _filtered(
-    safety: SafetyFilter, state: SimState, k: int, task: Any, action: Array
+    safety: SafetyFilter, state: SimState, k: int, task: Any, action: Array, leader_u: Array
 ) -> tuple[Array, Array]:
     """``(applied, requested)`` actions ``(B,)`` of the task's vehicle: the request clipped
-    to the input bounds (eq44), capped by ``safety`` at step ``k``."""
+    to the input bounds (eq44), capped by ``safety`` at step ``k`` (``leader_u (B,)``: the
+    leader's input of the step)."""
     p = task.params
     asked = dynamics.clip_input(action, p)
-    cap = safety.bounds(state, k, p)[:, task.vehicle]
+    cap = safety.bounds(state, k, p, leader_u)[:, task.vehicle]
     return dynamics.clip_input(np.minimum(asked, cap), p), asked
 
 
@@ -296,7 +309,8 @@ class SafetyWrapper(gym.Wrapper[NDArray[np.float64], NDArray[np.float32], Any, A
         if base.state is None:
             raise RuntimeError("step() called before reset()")
         a = _check_action(action, 1)
-        applied, asked = _filtered(self.safety, base.state, base.k, base.task, a)
+        lead = base.decided[:, 0]
+        applied, asked = _filtered(self.safety, base.state, base.k, base.task, a, lead)
         obs, r, term, trunc, info = self.env.step(applied.astype(np.float32))
         cut = float(asked[0] - applied[0])
         self.interventions += int(cut > 0)
@@ -325,7 +339,8 @@ class SafetyVectorWrapper(gym.vector.VectorWrapper):
         if base.needs_reset or base.state is None:
             return self.env.step(actions)
         a = _check_action(actions, base.num_envs)
-        applied, asked = _filtered(self.safety, base.state, base.k, base.task, a)
+        lead = base.decided[:, 0]
+        applied, asked = _filtered(self.safety, base.state, base.k, base.task, a, lead)
         obs, r, term, trunc, info = self.env.step(applied)
         info["safety"] = {"requested": asked, "applied": applied, "intervention": asked - applied}
         return obs, r, term, trunc, info

@@ -100,9 +100,16 @@ class SafetyFilter:
         m = _Measured.of(state, params, self.v2x)
         return self._h(m.gap, m.vf, m.af, m.vp, m.ap, m, params)
 
-    def bounds(self, state: SimState, k: int, params: PlatoonParams) -> Array:
+    def bounds(
+        self, state: SimState, k: int, params: PlatoonParams, leader_u: Array | None = None
+    ) -> Array:
         """``(B, N)`` largest input [m/s^2] each follower may apply at step ``k`` (column 0,
-        the leader, is ``+inf``): the :class:`~v2xplatoon.sim.rollout.InputFilter` hook."""
+        the leader, is ``+inf``): the :class:`~v2xplatoon.sim.rollout.InputFilter` hook.
+
+        ``leader_u (B,)``: the leader's input of step ``k``, which follower 1 receives
+        before it decides (paper Sec. IV-B); without a channel and with ``v2x`` it raises
+        the braking assumed of the leader (docs/safety.md §2.2).
+        """
         m = _Measured.of(state, params, self.v2x)
         b, dt, hold = m.b, params.dt, m.hold
         target: Array | float = 0.0
@@ -124,6 +131,8 @@ class SafetyFilter:
         # now, and as its own filter makes it brake (its cap, this step); a cap lowered in
         # one pass raises the next follower's assumption in the next, at most N - 2 passes
         bp = self._brake_p(m.ap, b)
+        if leader_u is not None and self.v2x and state.channel is None:
+            bp[:, 0] = np.minimum(np.maximum(bp[:, 0], -np.asarray(leader_u)), b)
         for _ in range(u_safe.shape[1]):
             v_star = np.maximum(v_full, _largest_partial(room, vp1, bp, self.headway, b, dt))
             u_safe = self._cap(v_star, vf1, room, m, params)

@@ -75,9 +75,12 @@ class InputFilter(Protocol):
     each follower then applies ``min(u_controller, cap)``, clipped to the input bounds.
     """
 
-    def bounds(self, state: SimState, k: int, params: PlatoonParams) -> Array:
+    def bounds(
+        self, state: SimState, k: int, params: PlatoonParams, leader_u: Array | None = None
+    ) -> Array:
         """``(B, N)`` largest input [m/s^2] each vehicle may apply at step ``k`` (column 0,
-        the leader, is not used; ``+inf``: no cap)."""
+        the leader, is not used; ``+inf``: no cap). ``leader_u (B,)``: the leader's input of
+        step ``k`` (decided before every follower), when known."""
         ...
 
 
@@ -303,7 +306,7 @@ def iterate(
                 fill_inputs(state, u, k, controllers, followers, params)
             else:
                 asked = u.copy()
-                caps = safety.bounds(state, k, params)
+                caps = safety.bounds(state, k, params, u[:, 0])
                 fill_inputs(state, u, k, controllers, followers, params, caps, asked)
                 if requested is not None:
                     requested(k, asked)
