@@ -64,6 +64,7 @@ nav:
       - Real driving: driving.md
       - The V2X channel: channel.md
       - Leader models with memory: leaders.md
+      - The safety filter: safety.md
   - Experiments:
       - Experiments: experiments.md
       - Presets: presets.md
