@@ -11,16 +11,11 @@ the clipped roll-out).
 Only vehicle ``i``'s own state depends on its gains: its predecessors do not react to it
 and its followers do not enter its reward. So the predecessors are simulated once by the
 simulator itself (any controllers, trained ones included), and the fit iterates on
-``i``'s own rows of the platoon model (:func:`~.linear_platoon.platoon_matrices`):
-
-.. math::
-
-    x_{k+1} = A x_k + c\, acc_{i-1,k} + b\, \mathrm{clip}(-g_k \cdot o_k), \qquad
-    J = \frac1M \sum_{m,k} e_{p}^2 + \alpha e_v^2 + \beta u^2,
-
-``x = [e_p, e_v, acc]`` of vehicle ``i`` and ``o_k`` its observation (own columns from
-``x_k``, the others' from the simulated episodes). The fitting episodes come from their
-own stream (:data:`FIT_SEED`), never from a test set.
+``i``'s own errors alone: the recorded episodes and the adjoint of the clipped follower
+dynamics are :mod:`~v2xplatoon.control.fitted_linear`'s (:class:`ExogenousEpisodes`,
+:func:`~v2xplatoon.control.fitted_linear.cost_and_gradient`), here with the leader's plan
+among the recorded columns. The fitting episodes come from their own stream
+(:data:`FIT_SEED`), never from a test set.
 """
 
 from __future__ import annotations
@@ -33,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize
 
-from v2xplatoon.control.linear_platoon import platoon_matrices, state_index
+from v2xplatoon.control.fitted_linear import ExogenousEpisodes, cost_and_gradient
 from v2xplatoon.control.lqr import LinearController
 from v2xplatoon.control.lqr_full import linear_others
 from v2xplatoon.seeds import VALIDATION_SEED
@@ -59,8 +54,6 @@ FIT_SEED = (VALIDATION_SEED, 1)
 """Seed of the fitting episodes, ``numpy.random.default_rng(FIT_SEED)``: a stream of its own,
 apart from every test set (``default_rng(seed)`` of one integer)."""
 
-_OWN = ("e_p", "e_v", "acc")
-
 
 @dataclass(frozen=True)
 class ClippedProblem:
@@ -69,20 +62,8 @@ class ClippedProblem:
     params: PlatoonParams
     vehicle: int
     ssdp: SSDP
-    exogenous: Array
-    """``(K, M, dim)`` the observation's columns of other vehicles (own columns 0)."""
-    own: tuple[int, int, int]
-    """Observation columns of ``e_p, e_v, acc`` of ``vehicle``."""
-    pred_acc: Array
-    """``(K, M)`` the predecessor's acceleration [m/s^2]."""
-    a: Array
-    """``(3, 3)`` own rows of the platoon model."""
-    c: Array
-    """``(3,)`` effect of the predecessor's acceleration."""
-    b: Array
-    """``(3,)`` effect of the own input."""
-    x0: Array
-    """``(M, 3)`` start state of ``vehicle``."""
+    episodes: ExogenousEpisodes
+    """What ``vehicle`` observes of the others, and its predecessor's acceleration."""
 
 
 def _column(traj: Trajectory, inputs: Array, j: int, q: str, k: int) -> Array:
@@ -123,68 +104,20 @@ def clipped_problem(
     preview = leader_preview(leader)
     inputs = leader.sample(np.random.default_rng(seed), episodes, horizon)
     traj = rollout(params, ctrls, inputs, preview=preview)
-    own = tuple(cols.index((i, q)) for q in _OWN)
-    exo = np.zeros((horizon, episodes, len(cols)))
-    for c, (j, q) in enumerate(cols):
-        if j != i:
-            for k in range(horizon):
-                exo[k, :, c] = _column(traj, inputs, j, q, k)
-    a_s, b_s = platoon_matrices(params)
-    idx = state_index(n)
-    rows = [idx[i, q] for q in _OWN]
+    exo = np.empty((horizon, episodes, len(cols) - 3))  # after the own [e_p, e_v, acc]
+    for c, (j, q) in enumerate(cols[3:]):
+        for k in range(horizon):
+            exo[k, :, c] = _column(traj, inputs, j, q, k)
     start = dynamics.initial_state(params, episodes)
     x0 = np.stack([start.spacing_error[:, i], start.speed_error[:, i], start.acc[:, i]], axis=1)
-    return ClippedProblem(
-        params,
-        i,
-        s,
-        exo,
-        (own[0], own[1], own[2]),
-        traj.acc[:horizon, :, i - 1],
-        a_s[np.ix_(rows, rows)],
-        a_s[rows, idx[i - 1, "acc"]],
-        b_s[rows, i],
-        x0,
-    )
+    return ClippedProblem(params, i, s, ExogenousEpisodes(i, x0, exo, traj.acc[:horizon, :, i - 1]))
 
 
 def _cost_and_gradient(prob: ClippedProblem, gains: Array) -> tuple[float, Array]:
     """Mean unscaled cost over the episodes and its gradient ``(K, dim)`` (adjoint)."""
-    p = prob.params
-    horizon, episodes, _ = prob.exogenous.shape
-    own = list(prob.own)
-    weights = np.array([1.0, p.alpha, 0.0])
-    xs = np.empty((horizon + 1, episodes, 3))
-    inside = np.empty((horizon, episodes), dtype=bool)
-    acc_free = np.empty((horizon, episodes), dtype=bool)
-    us = np.empty((horizon, episodes))
-    obs = np.empty_like(prob.exogenous)
-    xs[0] = prob.x0
-    total = 0.0
-    for k in range(horizon):
-        o = prob.exogenous[k].copy()
-        o[:, own] = xs[k]
-        obs[k] = o
-        v = -(o @ gains[k])
-        u = np.clip(v, p.u_min, p.u_max)  # eq44
-        inside[k] = (v > p.u_min) & (v < p.u_max)
-        us[k] = u
-        total += float(np.sum(xs[k] ** 2 * weights) + p.beta * np.sum(u * u))
-        nxt = xs[k] @ prob.a.T + np.outer(prob.pred_acc[k], prob.c) + np.outer(u, prob.b)
-        acc = np.clip(nxt[:, 2], p.acc_min, p.acc_max)  # eq43
-        acc_free[k] = acc == nxt[:, 2]
-        nxt[:, 2] = acc
-        xs[k + 1] = nxt
-    grad = np.zeros_like(gains)
-    lam = np.zeros((episodes, 3))  # dJ/dx_{k+1}
-    for k in range(horizon - 1, -1, -1):
-        mu = lam.copy()
-        mu[:, 2] *= acc_free[k]
-        dv = (2.0 * p.beta * us[k] + mu @ prob.b) * inside[k]
-        grad[k] = -(dv @ obs[k])
-        lam = 2.0 * xs[k] * weights + mu @ prob.a
-        lam -= np.outer(dv, gains[k][own])
-    return total / episodes, grad / episodes
+    scale = prob.params.reward_scale
+    cost, grad = cost_and_gradient(gains, prob.episodes, prob.params)
+    return cost / scale, grad / scale
 
 
 def clipped_cost(prob: ClippedProblem, gains: Array) -> float:
