@@ -64,7 +64,26 @@ def _check_action(action: Any, size: int) -> Array:
     return a
 
 
-class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
+class _SimView:
+    """What a wrapper (e.g. the safety filter's) reads of an env between steps."""
+
+    _state: SimState | None
+    _u: Array
+
+    @property
+    def state(self) -> SimState | None:
+        """The simulator state at decision ``k``, batch-first (1 for the single env,
+        ``num_envs`` for the vector env); ``None`` before ``reset``."""
+        return self._state
+
+    @property
+    def decided(self) -> Array:
+        """``(B, N)`` inputs [m/s^2] decided so far at step ``k`` (leader and predecessors;
+        0 for the rest)."""
+        return self._u
+
+
+class PlatoonEnv(_SimView, gym.Env[NDArray[np.float64], NDArray[np.float32]]):
     """Longitudinal control of one follower of a platoon (Lei et al., TVT 2022).
 
     ## Description
@@ -121,17 +140,6 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         self.k = 0
         self._state: SimState | None = None
 
-    @property
-    def state(self) -> SimState | None:
-        """The simulator state at decision ``k`` (batch 1); ``None`` before ``reset``."""
-        return self._state
-
-    @property
-    def decided(self) -> Array:
-        """``(1, N)`` inputs [m/s^2] decided so far at step ``k`` (leader and predecessors;
-        0 for the rest)."""
-        return self._u
-
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Array, dict[str, Any]]:
@@ -174,7 +182,9 @@ class PlatoonEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         return obs[0], float(r[0]), False, bool(truncated), info
 
 
-class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArray[np.float64]]):
+class PlatoonVectorEnv(
+    _SimView, VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArray[np.float64]]
+):
     """``num_envs`` synchronous episodes of :class:`PlatoonEnv` in one batched state.
 
     Every episode has the same length, so all truncate together; the next
@@ -203,17 +213,6 @@ class PlatoonVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float32], NDArr
         self._needs_reset = True
         self.k = 0
         self._state: SimState | None = None
-
-    @property
-    def state(self) -> SimState | None:
-        """The batched simulator state at decision ``k``; ``None`` before ``reset``."""
-        return self._state
-
-    @property
-    def decided(self) -> Array:
-        """``(num_envs, N)`` inputs [m/s^2] decided so far at step ``k`` (leader and
-        predecessors; 0 for the rest)."""
-        return self._u
 
     @property
     def needs_reset(self) -> bool:
