@@ -68,6 +68,7 @@ nav:
       - Presets: presets.md
       - The platoon learner: platoon-learner.md
       - The paper's learner: paper-learner.md
+      - Emergency braking: emergency-braking.md
       - Validation and test seeds: seeds.md
       - Reproducibility: reproducibility.md
       - Performance: performance.md

@@ -1,6 +1,7 @@
 """Leader speed profiles, the derived leader inputs, driving metrics and long episodes."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -372,12 +373,45 @@ def test_drive_cycles_markdown_tables_render_and_the_reading_follows_the_numbers
     ]
     fh = summary[0]
     assert fh["return_per_10s"] == pytest.approx(-0.05) and fh["runs"] == 2
-    assert summary[3]["collisions"] == "10/10"  # brake, FH-DDPG: 5 followers x 2 seeds
+    assert summary[3]["collided_followers"] == "10/10"  # brake, FH-DDPG: 5 followers x 2 seeds
+    assert summary[3]["collided_runs"] == "2/2"  # ... in both platoons
     md = (tmp_path / "drive_cycles.md").read_text()
     assert table_problems(md) == []
     assert "within 25 % of LQR on 1 of 2 profiles (wltc3b)" in md
-    assert "fails (more than twice LQR's cost or a collision) on brake" in md
+    assert "fails (more than twice LQR's cost, a collision or divergence) on brake" in md
+    assert "collided in 2/2 platoons (10/10 followers)" in md
     assert "brake 25.0 % of steps" in md
+
+
+def test_a_diverged_run_is_reported_as_diverged_not_as_numbers(tmp_path):
+    from v2xplatoon.experiments.drive_cycles import ROW_COLUMNS, write_markdown
+    from v2xplatoon.io import read_rows, write_csv
+
+    _fake_results(tmp_path)
+    rows = read_rows(tmp_path / "drive_cycles.csv")
+    for j in range(1, 6):  # a DDPG platoon that drove through itself (wltc3b), one that did not
+        for profile, gap in (("wltc3b", -4.19e6), ("brake", 1.0)):
+            row = {c: "0.5" for c in ROW_COLUMNS}
+            row.update(profile=profile, controller="DDPG", seed="0", vehicle=str(j))
+            row.update(return_per_10s="-2e12" if gap < 0 else "-0.01", min_gap=str(gap))
+            row.update(spacing_max="4.19e6" if gap < 0 else "0.5", collision="1.0")
+            rows.append(row)
+    write_csv(tmp_path / "drive_cycles.csv", rows, ROW_COLUMNS)
+    summary = write_markdown(tmp_path)
+    ddpg = {r["profile"]: r for r in summary if r["controller"] == "DDPG"}
+    assert ddpg["wltc3b"]["diverged"] == "1/1" and math.isnan(ddpg["wltc3b"]["min_gap"])
+    assert ddpg["wltc3b"]["collided_runs"] == "1/1"  # a diverged run's collision still counts
+    assert ddpg["brake"]["diverged"] == "0/1" and ddpg["brake"]["min_gap"] == 1.0
+    md = (tmp_path / "drive_cycles.md").read_text()
+    line = next(x for x in md.splitlines() if x.startswith("| wltc3b | DDPG |"))
+    assert "diverged" in line and "e+12" not in line and "e+06" not in line
+    assert "-4.19e+06" not in md
+    csv_row = next(
+        r
+        for r in read_rows(tmp_path / "drive_cycles_summary.csv")
+        if (r["profile"], r["controller"]) == ("wltc3b", "DDPG")
+    )
+    assert csv_row["min_gap"] == "diverged" and csv_row["collided_runs"] == "1/1"
 
 
 def test_committed_drive_cycle_results_render():

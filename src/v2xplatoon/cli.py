@@ -416,6 +416,7 @@ def _add_reproduce(sub: Any) -> None:
             "paper-learner",
             "channel",
             "drive-cycles",
+            "emergency-braking",
         ],
     )
     p.add_argument(
@@ -449,8 +450,9 @@ def _add_reproduce(sub: Any) -> None:
     p.add_argument(
         "--platoon-dir",
         default=None,
-        help="drive-cycles: an existing `reproduce platoon` results folder whose vehicle 1-5 "
-        "P4 policies are driven (default: train them in OUT/platoon with the platoon preset)",
+        help="drive-cycles, emergency-braking: an existing `reproduce platoon` results folder "
+        "whose vehicle 1-5 P4 policies are driven (default: train them in OUT/platoon with "
+        "the platoon preset)",
     )
     _add_backend_args(p)
 
@@ -472,7 +474,7 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 @command("reproduce")
 def _reproduce(args: argparse.Namespace) -> int:
     settings: dict[str, Any] = {"preset": args.preset, "set": parse_overrides(args.set)}
-    if args.experiment == "drive-cycles" and args.platoon_dir is not None:
+    if args.experiment in PLATOON_DIR_EXPERIMENTS and args.platoon_dir is not None:
         from pathlib import Path
 
         settings["platoon_dir"] = str(Path(args.platoon_dir).resolve())
@@ -481,8 +483,8 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _reproduce_in(args: argparse.Namespace) -> int:
-    if args.experiment == "drive-cycles":
-        return _reproduce_drive_cycles(args)
+    if args.experiment in PLATOON_DIR_EXPERIMENTS:
+        return PLATOON_DIR_EXPERIMENTS[args.experiment](args)
     overrides = parse_overrides(args.set)
     common = {
         "backend": args.backend,
@@ -544,6 +546,34 @@ def _reproduce_drive_cycles(args: argparse.Namespace) -> int:
     print(Path(args.out, "drive_cycles.md").read_text())
     print(f"results in {args.out}")
     return 0
+
+
+def _reproduce_emergency_braking(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from v2xplatoon.experiments.emergency_braking import reproduce_emergency_braking
+
+    if args.set:
+        raise ValueError("--set: emergency-braking trains with the platoon preset as it is")
+    reproduce_emergency_braking(
+        args.out,
+        args.preset,
+        platoon_dir=args.platoon_dir,
+        safety=getattr(args, "safety", None) or "cbf",
+        backend=args.backend,
+        workers=args.workers,
+        quiet=args.quiet,
+    )
+    print(Path(args.out, "emergency_braking.md").read_text())
+    print(f"results in {args.out}")
+    return 0
+
+
+PLATOON_DIR_EXPERIMENTS: dict[str, Handler] = {
+    "drive-cycles": _reproduce_drive_cycles,
+    "emergency-braking": _reproduce_emergency_braking,
+}
+"""The reproductions that drive a ``reproduce platoon`` folder's policies (``--platoon-dir``)."""
 
 
 def _add_theorems(sub: Any) -> None:

@@ -43,6 +43,7 @@ from v2xplatoon.experiments.drive_cycles_render import (
     drive_cycles_markdown,
     fig_drive_series,
     series_rows,
+    summary_csv_row,
 )
 from v2xplatoon.experiments.platoon import FOLLOWERS, plan
 from v2xplatoon.experiments.presets import QUICK_DDPG, preset
@@ -50,7 +51,12 @@ from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_
 from v2xplatoon.runs.folder import run_dir, vehicle_run_name
 from v2xplatoon.runs.spec import TrainSpec, policy_for_seed, read_spec
 from v2xplatoon.sim.leader import make_leader
-from v2xplatoon.sim.metrics import FOLLOWER_METRICS, driving_metrics, per_vehicle_rows
+from v2xplatoon.sim.metrics import (
+    FOLLOWER_METRICS,
+    diverged,
+    driving_metrics,
+    per_vehicle_rows,
+)
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.profiles import (
     PROFILE_NAMES,
@@ -66,6 +72,10 @@ __all__ = [
     "CONTROLLER_ORDER",
     "FIGURE_PROFILES",
     "reproduce_drive_cycles",
+    "train_platoon",
+    "trained_policies",
+    "truncate_profile",
+    "relative_to",
     "choose_k_star",
     "drive_profiles",
     "summarise",
@@ -100,7 +110,7 @@ as the published drive-cycle runs trained, not the two-vehicle baseline's 248)."
 ROW_COLUMNS = ("profile", "controller", "seed", "vehicle", *FOLLOWER_METRICS)
 
 
-def _train_platoon(
+def train_platoon(
     out: Path, preset_name: str, backend: str, workers: int | None, quiet: bool
 ) -> Path:
     """Train vehicles 1..5 on P4 with the platoon preset (chain runs 1-5 of reproduce platoon)."""
@@ -111,7 +121,7 @@ def _train_platoon(
     return root
 
 
-def _trained_policies(platoon_dir: Path) -> tuple[TrainSpec, dict[int, dict[int, Any]]]:
+def trained_policies(platoon_dir: Path) -> tuple[TrainSpec, dict[int, dict[int, Any]]]:
     """``(spec of vehicle 1's run, seed -> vehicle -> FHDDPGPolicy)`` from a platoon folder."""
     folders = {j: run_dir(platoon_dir, vehicle_run_name(j)) for j in FOLLOWERS}
     for j, folder in folders.items():
@@ -201,7 +211,8 @@ def _gaussian_rows(
     return rows
 
 
-def _truncate(profile: SpeedProfile, seconds: float | None) -> SpeedProfile:
+def truncate_profile(profile: SpeedProfile, seconds: float | None) -> SpeedProfile:
+    """``profile`` cut to its first ``seconds`` [s] (``None``, or a shorter profile: whole)."""
     if seconds is None or profile.duration <= seconds:
         return profile
     keep = profile.time <= seconds
@@ -253,7 +264,7 @@ def drive_profiles(
     lead_rows: list[dict[str, Any]] = []
     series_by: dict[str, list[dict[str, Any]]] = {}
     for name in profiles:
-        prof = _truncate(get_profile(name), seconds)
+        prof = truncate_profile(get_profile(name), seconds)
         drive = derive_leader_inputs(prof, base)
         p = profile_params(base, drive)
         lead_rows.append({"profile": prof.name, "steps": drive.horizon, **drive.tracking()})
@@ -305,9 +316,9 @@ def reproduce_drive_cycles(
     timings: dict[str, float] = {}
     start = time.perf_counter()
     if platoon_dir is None:
-        platoon_dir = _train_platoon(out, preset_name, backend, workers, quiet)
+        platoon_dir = train_platoon(out, preset_name, backend, workers, quiet)
         timings["train_fhddpg_s"] = time.perf_counter() - start
-    spec, fh = _trained_policies(Path(platoon_dir))
+    spec, fh = trained_policies(Path(platoon_dir))
     base = spec.platoon_params()
     t0 = time.perf_counter()
     ddpg = _ddpg_policies(out, base, spec.leader_std, settings["ddpg"])
@@ -347,7 +358,7 @@ def reproduce_drive_cycles(
     context = {
         "equilibrium_input_max": equilibrium,
         "preset": preset_name,
-        "platoon_dir": _relative(Path(platoon_dir), out),
+        "platoon_dir": relative_to(Path(platoon_dir), out),
         "seeds": list(fh),
         "k_star": k_star,
         "k_mean": mean_by_k,
@@ -361,7 +372,7 @@ def reproduce_drive_cycles(
     return {"summary": summary, "timings": timings, "k_star": k_star}
 
 
-def _relative(path: Path, root: Path) -> str:
+def relative_to(path: Path, root: Path) -> str:
     """``path`` relative to ``root`` when inside it (the results stay movable), else as given."""
     try:
         return str(path.resolve().relative_to(root.resolve()))
@@ -372,20 +383,33 @@ def _relative(path: Path, root: Path) -> str:
 def summarise(rows: Sequence[Mapping[str, str]]) -> list[dict[str, Any]]:
     """One row per (profile, controller) from the per-vehicle rows of ``drive_cycles.csv``.
 
-    ``return_per_10s``: the followers' returns summed, then averaged over seeds; the other
-    columns are worst cases over followers and seeds; ``collisions``: followers whose gap
-    reached 0 (all seeds counted) of all followers run.
+    A run is one platoon episode (one seed). ``diverged``: runs that diverged
+    (:func:`~v2xplatoon.sim.metrics.diverged`); ``collided_runs``: runs in which some
+    follower's gap reached 0 m, of all runs (diverged ones included);
+    ``collided_followers``: followers whose gap reached 0 m, of all followers run.
+    ``return_per_10s``: the followers' returns summed, then averaged over the runs that did
+    not diverge; the other columns are worst cases over followers and those runs. When
+    every run diverged the metric columns are ``nan`` (the tables print ``diverged``).
     """
     groups: dict[tuple[str, str], list[Mapping[str, str]]] = {}
     for r in rows:
         groups.setdefault((r["profile"], r["controller"]), []).append(r)
     out = []
     for (profile, ctrl), grp in groups.items():
-        seeds = sorted({r["seed"] for r in grp})
-        per_seed = [
-            sum(csv_float(r["return_per_10s"]) for r in grp if r["seed"] == s) for s in seeds
-        ]
-        col = {m: np.array([csv_float(r[m]) for r in grp]) for m in FOLLOWER_METRICS}
+        seeds = list(dict.fromkeys(r["seed"] for r in grp))
+        runs = {s: [r for r in grp if r["seed"] == s] for s in seeds}
+        by_run = {
+            s: {m: np.array([[csv_float(r[m]) for r in rs]]) for m in FOLLOWER_METRICS}
+            for s, rs in runs.items()
+        }
+        gone = {s for s, m in by_run.items() if diverged(m)[0]}
+        kept = [s for s in seeds if s not in gone]
+        per_seed = [float(by_run[s]["return_per_10s"].sum()) for s in kept]
+        col = {
+            m: np.concatenate([by_run[s][m].ravel() for s in kept]) if kept else np.zeros(0)
+            for m in FOLLOWER_METRICS
+        }
+        hits = {s: by_run[s]["collision"].ravel() > 0 for s in seeds}
 
         def worst(m: str, fn: Any, col: dict[str, np.ndarray] = col) -> float:
             vals = col[m][~np.isnan(col[m])]
@@ -396,14 +420,16 @@ def summarise(rows: Sequence[Mapping[str, str]]) -> list[dict[str, Any]]:
                 "profile": profile,
                 "controller": ctrl,
                 "runs": len(seeds),
-                "return_per_10s": float(np.mean(per_seed)),
-                "return_per_10s_worst": float(np.min(per_seed)),
-                "spacing_offset": float(np.nanmax(np.abs(col["spacing_mean"]))),
+                "diverged": f"{len(gone)}/{len(seeds)}",
+                "return_per_10s": float(np.mean(per_seed)) if per_seed else math.nan,
+                "return_per_10s_worst": float(np.min(per_seed)) if per_seed else math.nan,
+                "spacing_offset": worst("spacing_mean", lambda v: np.max(np.abs(v))),
                 "spacing_rms": worst("spacing_rms", np.max),
                 "spacing_max": worst("spacing_max", np.max),
                 "min_gap": worst("min_gap", np.min),
                 "min_time_gap": worst("min_time_gap", np.min),
-                "collisions": f"{int(col['collision'].sum())}/{len(grp)}",
+                "collided_runs": f"{sum(h.any() for h in hits.values())}/{len(seeds)}",
+                "collided_followers": f"{sum(int(h.sum()) for h in hits.values())}/{len(grp)}",
                 "jerk_max": worst("jerk_max", np.max),
                 "min_speed": worst("min_speed", np.min),
                 "error_amplification": worst("error_amplification", np.max),
@@ -421,7 +447,7 @@ def write_markdown(out: str | Path) -> list[dict[str, Any]]:
     summary = summarise(read_rows(out / "drive_cycles.csv"))
     write_csv(
         out / "drive_cycles_summary.csv",
-        summary,
+        [summary_csv_row(r) for r in summary],
         [k for k, _, _ in SUMMARY_HEADER] + ["runs", "return_per_10s_worst"],
     )
     leader = read_rows(out / "leader_profiles.csv")

@@ -23,6 +23,9 @@ __all__ = [
     "SERIES_COLUMNS",
     "SUMMARY_HEADER",
     "csv_float",
+    "DIVERGED",
+    "all_diverged",
+    "summary_csv_row",
     "series_rows",
     "summary_markdown",
     "reading",
@@ -36,9 +39,28 @@ SERIES_COLUMNS = ("controller", "vehicle", "t", "speed", "gap", "spacing_error")
 """Columns of ``series_<profile>.csv``."""
 
 
+DIVERGED = "diverged"
+"""What a table prints instead of the numbers of a group whose every run diverged
+(:func:`~v2xplatoon.sim.metrics.diverged`)."""
+
+
 def csv_float(x: str) -> float:
-    """A number of a CSV cell; ``""`` and ``"nan"`` -> NaN."""
-    return float(x) if x not in ("", "nan") else math.nan
+    """A number of a CSV cell; ``""``, ``"nan"`` and :data:`DIVERGED` -> NaN."""
+    return float(x) if x not in ("", "nan", DIVERGED) else math.nan
+
+
+def all_diverged(row: Mapping[str, Any]) -> bool:
+    """Whether every run of a summary row diverged (its ``diverged`` cell ``"k/n"``, k = n)."""
+    done, _, runs = str(row.get("diverged", "0/0")).partition("/")
+    return int(runs or 0) > 0 and done == runs
+
+
+def summary_csv_row(row: Mapping[str, Any]) -> dict[str, Any]:
+    """A summary row for ``drive_cycles_summary.csv``: its numbers replaced by
+    :data:`DIVERGED` when every run of the row diverged."""
+    if not all_diverged(row):
+        return dict(row)
+    return {k: DIVERGED if isinstance(v, float) else v for k, v in row.items()}
 
 
 def series_rows(
@@ -77,7 +99,9 @@ SUMMARY_HEADER = (
     ("spacing_max", "max abs e_p [m]", "{:.3f}"),
     ("min_gap", "min gap [m]", "{:.2f}"),
     ("min_time_gap", "min time gap [s]", "{:.2f}"),
-    ("collisions", "collided", "{}"),
+    ("collided_runs", "platoons collided", "{}"),
+    ("collided_followers", "followers collided", "{}"),
+    ("diverged", "diverged runs", "{}"),
     ("jerk_max", "max jerk [m/s^3]", "{:.2f}"),
     ("min_speed", "min speed [m/s]", "{:.2f}"),
     ("error_amplification", "max e_p ratio", "{:.2f}"),
@@ -102,7 +126,9 @@ def summary_markdown(summary: Sequence[Mapping[str, Any]]) -> str:
         "|" + "|".join("---" if i < 2 else "---:" for i in range(len(SUMMARY_HEADER))) + "|",
     ]
     for r in summary:
-        lines.append("| " + " | ".join(_fmt(f, r[k]) for k, _, f in SUMMARY_HEADER) + " |")
+        gone = all_diverged(r)
+        cells = [DIVERGED if gone and f != "{}" else _fmt(f, r[k]) for k, _, f in SUMMARY_HEADER]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -114,6 +140,113 @@ def _gaussian_ratio(gauss: Sequence[Mapping[str, str]], name: str) -> float:
     mine = [csv_float(r["return_per_10s"]) for r in gauss if r["controller"] == name]
     ref = [csv_float(r["return_per_10s"]) for r in gauss if r["controller"] == "LQR"]
     return float(np.mean(mine) / np.mean(ref)) if mine and ref and np.mean(ref) else math.nan
+
+
+def gaussian_diverged(row: Mapping[str, str]) -> bool:
+    """Whether a ``gaussian.csv`` row diverged (judged on its return and smallest gap)."""
+    from v2xplatoon.sim.metrics import diverged
+
+    cells = {m: [[csv_float(row[m])]] for m in ("return_per_10s", "min_gap")}
+    return bool(diverged(cells)[0])
+
+
+def _collided_text(row: Mapping[str, Any]) -> str:
+    return f"{row['collided_runs']} platoons ({row['collided_followers']} followers)"
+
+
+def _transfer_sentence(
+    learned: str,
+    by: Mapping[tuple[str, str], Mapping[str, Any]],
+    profiles: Sequence[str],
+    gauss: Sequence[Mapping[str, str]],
+) -> str:
+    """The reading's sentence on one learned controller against clipped LQR(P4); ``""``
+    when the summary has no row of it beside LQR."""
+    mine = {p: by[(p, learned)] for p in profiles if (p, learned) in by and (p, "LQR") in by}
+    if not mine:
+        return ""
+    g_rows = [r for r in gauss if r["controller"] == learned]
+    g_gone = [r for r in g_rows if gaussian_diverged(r)]
+    text = f"**{learned}**: "
+    if g_gone:
+        which = (
+            "it diverged"
+            if len(g_gone) == len(g_rows)
+            else f"{len(g_gone)} of its {len(g_rows)} training seeds diverged"
+        )
+        episodes = sum(int(r["collided_episodes"]) for r in g_gone)
+        text += (
+            f"on its training distribution (Gaussian leader, 10-s episodes) {which} (a gap "
+            f"below -100 m; {episodes} episodes with a collision); "
+        )
+    elif math.isfinite(g := _gaussian_ratio(gauss, learned)):
+        text += (
+            f"on its training distribution (Gaussian leader, 10-s episodes) the platoon costs "
+            f"{_ratio_text(g)} times clipped LQR(P4); "
+        )
+    if all(all_diverged(r) for r in mine.values()):
+        runs = ", ".join(f"{p} {r['diverged']}" for p, r in mine.items())
+        return text + (
+            f"it diverged on every profile ({runs} runs; docs/driving.md §5), so the tables "
+            "print no numbers for it."
+        )
+    ratios: dict[str, float] = {}
+    fails = []
+    for prof, lr in mine.items():
+        ref = by[(prof, "LQR")]["return_per_10s"]
+        ratios[prof] = lr["return_per_10s"] / ref if ref else math.nan
+        gone = not lr["diverged"].startswith("0/")
+        crash = not lr["collided_runs"].startswith("0/")
+        if gone or crash or not math.isfinite(ratios[prof]) or ratios[prof] > 2.0:
+            fails.append(prof)
+    finite = {k: v for k, v in ratios.items() if math.isfinite(v)}
+    good = sorted(k for k, v in finite.items() if v <= 1.25)
+    text += (
+        f"on the profiles {_ratio_text(min(finite.values()))}–"
+        f"{_ratio_text(max(finite.values()))} times clipped stationary LQR(P4)"
+        if finite
+        else "no finite cost on the profiles"
+    )
+    text += (
+        f"; within 25 % of LQR on {len(good)} of {len(ratios)} profiles"
+        + (f" ({', '.join(good)})" if good else "")
+        + "."
+    )
+    if not fails:
+        return text + " It never collides and never costs more than twice LQR."
+
+    def detail(p: str) -> str:
+        r = by[(p, learned)]
+        parts = [f"cost x{_ratio_text(ratios[p])}"] if math.isfinite(ratios[p]) else []
+        if not r["diverged"].startswith("0/"):
+            parts.append(f"diverged in {r['diverged']} runs")
+        parts.append(
+            f"collided in {_collided_text(r)} against LQR's {_collided_text(by[(p, 'LQR')])}"
+        )
+        if math.isfinite(r["min_gap"]):
+            parts.append(f"min gap {_fmt('{:.2f}', r['min_gap'])} m")
+        return f"{p} ({', '.join(parts)})"
+
+    if len(fails) > 3:
+        crashed = [p for p in fails if not mine[p]["collided_runs"].startswith("0/")]
+        gaps = [mine[p]["min_gap"] for p in fails if math.isfinite(mine[p]["min_gap"])]
+        return text + (
+            f" It fails (more than twice LQR's cost, a collision or divergence) on {len(fails)} "
+            f"of {len(ratios)} profiles ({', '.join(fails)})"
+            + (
+                "; collisions on " + ", ".join(f"{p} {_collided_text(mine[p])}" for p in crashed)
+                if crashed
+                else ""
+            )
+            + (f"; smallest gap {_fmt('{:.2f}', min(gaps))} m" if gaps else "")
+            + "."
+        )
+    return (
+        text
+        + " It fails (more than twice LQR's cost, a collision or divergence) on "
+        + "; ".join(detail(p) for p in fails)
+        + "."
+    )
 
 
 def reading(
@@ -131,66 +264,9 @@ def reading(
     profiles = list(dict.fromkeys(r["profile"] for r in summary))
     out = []
     for learned in ("FH-DDPG", "DDPG"):
-        ratios, fails = {}, []
-        for prof in profiles:
-            lr, ref = by.get((prof, learned)), by.get((prof, "LQR"))
-            if lr is None or ref is None:
-                continue
-            ratio = (
-                lr["return_per_10s"] / ref["return_per_10s"] if ref["return_per_10s"] else math.nan
-            )
-            ratios[prof] = ratio
-            if not lr["collisions"].startswith("0/") or not math.isfinite(ratio) or ratio > 2.0:
-                fails.append(prof)
-        if not ratios:
-            continue
-        finite = {k: v for k, v in ratios.items() if math.isfinite(v)}
-        good = sorted(k for k, v in finite.items() if v <= 1.25)
-        g = _gaussian_ratio(gauss, learned)
-        text = f"**{learned}**: " + (
-            f"on its training distribution (Gaussian leader, 10-s episodes) the platoon costs "
-            f"{_ratio_text(g)} times clipped LQR(P4); "
-            if math.isfinite(g)
-            else ""
-        )
-        text += (
-            f"on the profiles {_ratio_text(min(finite.values()))}–"
-            f"{_ratio_text(max(finite.values()))} times clipped stationary LQR(P4)"
-            if finite
-            else "no finite cost on the profiles"
-        )
-        text += (
-            f"; within 25 % of LQR on {len(good)} of {len(ratios)} profiles"
-            + (f" ({', '.join(good)})" if good else "")
-            + "."
-        )
-        if len(fails) > 3:
-            worst_gap = min(by[(p, learned)]["min_gap"] for p in fails)
-            text += (
-                f" It fails (more than twice LQR's cost or a collision) on {len(fails)} of "
-                f"{len(ratios)} profiles ({', '.join(fails)}); collisions on "
-                + ", ".join(
-                    f"{p} {by[(p, learned)]['collisions']}"
-                    for p in fails
-                    if not by[(p, learned)]["collisions"].startswith("0/")
-                )
-                + f"; smallest gap {_fmt('{:.2f}', worst_gap)} m."
-            )
-        elif fails:
-            detail = [
-                f"{p} (cost x{_ratio_text(ratios[p])}, collided {by[(p, learned)]['collisions']}"
-                f" against LQR's {by[(p, 'LQR')]['collisions']}, min gap "
-                f"{_fmt('{:.2f}', by[(p, learned)]['min_gap'])} m)"
-                for p in fails
-            ]
-            text += (
-                " It fails (more than twice LQR's cost or a collision) on "
-                + "; ".join(detail)
-                + "."
-            )
-        else:
-            text += " It never collides and never costs more than twice LQR."
-        out.append(text)
+        text = _transfer_sentence(learned, by, profiles, gauss)
+        if text:
+            out.append(text)
     offsets = {
         c: max((r["spacing_offset"] for r in summary if r["controller"] == c), default=math.nan)
         for c in ("FH-DDPG", "LQR", "MPC", "CACC")
@@ -231,7 +307,10 @@ def reading(
         ctrls = list(dict.fromkeys(r["controller"] for r in summary))
         lowest = []
         for c in ctrls:
-            worst = min((r for r in summary if r["controller"] == c), key=lambda r: r["min_speed"])
+            mine = [r for r in summary if r["controller"] == c and math.isfinite(r["min_speed"])]
+            if not mine:
+                continue
+            worst = min(mine, key=lambda r: r["min_speed"])
             if worst["min_speed"] < -1e-6:
                 lowest.append(f"{c} {_fmt('{:.2f}', worst['min_speed'])} m/s ({worst['profile']})")
         out.append(
@@ -282,7 +361,12 @@ def drive_cycles_markdown(
         "return per 10 s = the five followers' scaled returns (eq13 x 5e-3) summed, per 100 "
         "steps, averaged over the FH-DDPG seeds; the other columns are the worst follower "
         "(and seed); mean e_p = a follower's spacing error averaged over the profile; "
-        "collided = followers whose gap reached 0 m / followers run; "
+        "platoons collided = runs (one platoon, one seed) in which some follower's gap "
+        "reached 0 m / runs; followers collided = followers whose gap reached 0 m / "
+        "followers run; diverged runs = runs in which a follower's spacing error exceeded "
+        "100 m in magnitude, its gap fell below -100 m or a number was not finite "
+        "(docs/driving.md §5): their numbers are left out of the other columns, which read "
+        "`diverged` when every run diverged; "
         "e_p ratio = ||e_p,i|| / ||e_p,i-1||, acc ratio = ||acc_i|| / ||acc_i-1|| (l2 over "
         "time, from the leader on); min time gap over speeds >= 1 m/s.",
         "",
@@ -309,17 +393,19 @@ def drive_cycles_markdown(
             "",
             "The whole platoon on the training runs' own test set (Gaussian leader, "
             "the preset's K, the paper's start state); FH-DDPG with its time-indexed actors, "
-            "LQR with finite-horizon gains.",
+            "LQR with finite-horizon gains; a row whose smallest gap fell below -100 m (or "
+            "whose return is not finite) reads `diverged`.",
             "",
             "| controller | seed | return per 10 s (5 followers) | episodes with a collision "
             "| min gap [m] |",
             "|---|---|---:|---:|---:|",
         ]
         for r in gauss:
+            gone = gaussian_diverged(r)
+            ret = DIVERGED if gone else _fmt("{:.4f}", csv_float(r["return_per_10s"]))
+            gap = DIVERGED if gone else _fmt("{:.2f}", csv_float(r["min_gap"]))
             lines.append(
-                f"| {r['controller']} | {r['seed']} | "
-                f"{_fmt('{:.4f}', csv_float(r['return_per_10s']))} "
-                f"| {r['collided_episodes']} | {_fmt('{:.2f}', csv_float(r['min_gap']))} |"
+                f"| {r['controller']} | {r['seed']} | {ret} | {r['collided_episodes']} | {gap} |"
             )
     lines += [
         "",

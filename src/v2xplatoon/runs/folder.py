@@ -274,6 +274,7 @@ _TABLES = {
     "channel.md": "reproduce channel",
     "ablation.md": "reproduce platoon-ablation",
     "drive_cycles.md": "reproduce drive-cycles",
+    "emergency_braking.md": "reproduce emergency-braking",
 }
 """The top-level table of each reproduction (evidence of who wrote an unmarked folder)."""
 _RUN_NAMES = (

@@ -8,6 +8,7 @@ quantities (column ``j`` is follower ``j + 1``), ``(B, N)`` where the leader is 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,8 @@ __all__ = [
     "driving_metrics",
     "per_vehicle_rows",
     "leader_speed_check",
+    "DIVERGENCE_BOUND",
+    "diverged",
 ]
 
 Array = NDArray[np.float64]
@@ -130,3 +133,37 @@ def per_vehicle_rows(metrics: dict[str, Array], **labels: Any) -> list[dict[str,
 def leader_speed_check(traj: Trajectory, expected: Array) -> float:
     """Largest difference [m/s] between the simulated leader's speed and ``expected (K+1,)``."""
     return float(np.abs(traj.velocity[:, :, 0] - np.asarray(expected)[:, None]).max())
+
+
+DIVERGENCE_BOUND = 100.0
+"""[m] A follower whose spacing error exceeds this in magnitude, or whose gap falls below
+its negative, has left any physical meaning (docs/driving.md §5): a gap of -100 m is a car
+driven 100 m through the car ahead (the model has no contact), and 100 m is about ten
+times the desired gap at 30 m/s."""
+
+
+def diverged(metrics: Mapping[str, Any], bound: float = DIVERGENCE_BOUND) -> NDArray[np.bool_]:
+    """``(B,)``: which episodes diverged, from per-follower metrics ``(B, F)`` by name.
+
+    An episode is diverged when any follower has a non-finite ``return`` /
+    ``return_per_10s`` / ``spacing_max`` / ``min_gap``, a ``spacing_max`` above ``bound``
+    [m] or a ``min_gap`` below ``-bound`` [m]. Only the names present are checked (a
+    table that keeps the gap but not the spacing error is judged on its gap); one diverged
+    follower makes the whole platoon episode diverged, as every follower behind it is
+    driven by it.
+    """
+    checked = [m for m in ("return", "return_per_10s", "spacing_max", "min_gap") if m in metrics]
+    if not checked:
+        raise ValueError(
+            "diverged: needs at least one of return, return_per_10s, spacing_max, min_gap"
+        )
+    cols = {m: np.atleast_2d(np.asarray(metrics[m], dtype=np.float64)) for m in checked}
+    bad = np.zeros(next(iter(cols.values())).shape[0], dtype=bool)
+    for m, x in cols.items():
+        bad |= ~np.isfinite(x).all(axis=1)
+        with np.errstate(invalid="ignore"):
+            if m == "spacing_max":
+                bad |= (x > bound).any(axis=1)
+            elif m == "min_gap":
+                bad |= (x < -bound).any(axis=1)
+    return bad
