@@ -513,7 +513,7 @@ def _add_reproduce(sub: Any) -> None:
         default=None,
         metavar="cbf[:PARAMS]",
         help="drive-cycles: also drive every controller through this safety filter (rows "
-        "NAME+CBF; docs/safety.md)",
+        "NAME+CBF; docs/safety.md); emergency-braking: the filter compared (default cbf)",
     )
     p.add_argument(
         "--standstill",
@@ -539,6 +539,14 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
+REPRODUCE_FILTER_FLAGS = {
+    "safety": ("drive-cycles", "emergency-braking"),
+    "standstill": ("drive-cycles",),
+}
+"""``reproduce`` flags that only some experiments take (emergency-braking always holds at
+standstill, docs/emergency-braking.md §2)."""
+
+
 @command("reproduce")
 def _reproduce(args: argparse.Namespace) -> int:
     settings: dict[str, Any] = {"preset": args.preset, "set": parse_overrides(args.set)}
@@ -546,10 +554,10 @@ def _reproduce(args: argparse.Namespace) -> int:
         from pathlib import Path
 
         settings["platoon_dir"] = str(Path(args.platoon_dir).resolve())
-    for flag in ("safety", "standstill"):  # recorded when given: older folders still match
-        if getattr(args, flag) is not None:
-            if args.experiment != "drive-cycles":
-                raise ValueError(f"--{flag}: only with reproduce drive-cycles")
+    for flag, allowed in REPRODUCE_FILTER_FLAGS.items():  # recorded when given: older
+        if getattr(args, flag) is not None:  # folders still match
+            if args.experiment not in allowed:
+                raise ValueError(f"--{flag}: only with reproduce {' or '.join(allowed)}")
             settings[flag] = getattr(args, flag)
     with _claimed(args, f"reproduce {args.experiment}", settings):
         return _reproduce_in(args)
@@ -631,11 +639,12 @@ def _reproduce_emergency_braking(args: argparse.Namespace) -> int:
 
     if args.set:
         raise ValueError("--set: emergency-braking trains with the platoon preset as it is")
+    _safety_arg(args.safety)  # a bad --safety fails before any training
     reproduce_emergency_braking(
         args.out,
         args.preset,
         platoon_dir=args.platoon_dir,
-        safety=getattr(args, "safety", None) or "cbf",
+        safety=args.safety or "cbf",
         backend=args.backend,
         workers=args.workers,
         quiet=args.quiet,

@@ -657,7 +657,7 @@ def campaign_files(
         **context,
         "seeds": list(fh),
         "k_star": k_star,
-        "safety": safety,
+        "safety": flt.spec(),
         "channels": CHANNELS,
         "channel_episodes": settings["channel_episodes"],
         "platoons": {name: list(make(base).driveline_tau) for name, make in PLATOONS.items()},
