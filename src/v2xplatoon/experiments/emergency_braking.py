@@ -107,6 +107,7 @@ EB_PRESETS: dict[str, dict[str, Any]] = {
         "levels": [-2.6],
         "stop_and_go": [[20.0, -2.6]],
         "channel_episodes": 2,
+        "cycle_seconds": 60.0,
         "drive": "smoke",
     },
     "quick": {
@@ -114,14 +115,17 @@ EB_PRESETS: dict[str, dict[str, Any]] = {
         "levels": [-1.0, -2.0, -2.6],
         "stop_and_go": [[20.0, -2.6]],
         "channel_episodes": 10,
+        "cycle_seconds": 300.0,
         "drive": "quick",
     },
 }
 """Settings of the campaign: the leader brakes at every ``levels`` [m/s^2] from every
 ``speeds`` [m/s], plus a stop-and-go per ``[speed, level]``; ``channel_episodes`` runs
 per scenario under the lossy channel (its losses differ per run; the perfect channel has
-one run); ``drive``: the ``reproduce drive-cycles`` preset whose k* selection and profile
-lengths are used (the FH-DDPG training settings are the platoon preset's)."""
+one run); ``cycle_seconds``: the cost of safety on the drive cycles is measured on the
+first that many seconds of every profile (``None``: whole; the manoeuvres last 60 s);
+``drive``: the ``reproduce drive-cycles`` preset whose k* selection is used (the FH-DDPG
+training settings are the platoon preset's)."""
 
 WIDE_LAG_TAU = (0.45, 0.9, 0.1, 0.7, 0.15, 0.6)
 """[s] Driveline lags of the wide-lag platoon: the paper's leader, then followers that
@@ -630,7 +634,6 @@ def campaign_files(
     timings = dict(timings or {})
     start = time.perf_counter()
     base = spec.platoon_params()
-    drive = DRIVE_PRESETS[settings["drive"]]
     t0 = time.perf_counter()
     rows, scen_rows = run_campaign(base, fh, k_star, settings, flt, spec.eval_seed, quiet)
     write_csv(out / "campaign.csv", rows, CAMPAIGN_COLUMNS)
@@ -647,7 +650,7 @@ def campaign_files(
     write_csv(out / "safety_cost_gaussian.csv", gaussian_cost(spec, fh, flt), COST_GAUSSIAN_COLUMNS)
     timings["cost_gaussian_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cycles = cycles_cost(base, fh, k_star, flt, drive["profile_seconds"], quiet=quiet)
+    cycles = cycles_cost(base, fh, k_star, flt, settings["cycle_seconds"], quiet=quiet)
     write_csv(out / "safety_cost_cycles.csv", cycles, COST_CYCLE_COLUMNS)
     timings["cost_cycles_s"] = time.perf_counter() - t0
     timings["campaign_total_s"] = time.perf_counter() - start
@@ -662,7 +665,7 @@ def campaign_files(
         "channel_episodes": settings["channel_episodes"],
         "platoons": {name: list(make(base).driveline_tau) for name, make in PLATOONS.items()},
         "trained_tau": list(base.driveline_tau),
-        "profile_seconds": drive["profile_seconds"],
+        "cycle_seconds": settings["cycle_seconds"],
         "worst": dict(worst),
     }
     atomic_write_json(out / "emergency_braking.json", record)

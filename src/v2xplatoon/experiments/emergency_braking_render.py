@@ -325,7 +325,9 @@ def reading(
 
 
 def _cost_tables(
-    gauss: Sequence[Mapping[str, str]], cycles: Sequence[Mapping[str, str]]
+    gauss: Sequence[Mapping[str, str]],
+    cycles: Sequence[Mapping[str, str]],
+    seconds: float | None,
 ) -> list[str]:
     lines = [
         "## Cost of safety: Gaussian test episodes",
@@ -353,7 +355,9 @@ def _cost_tables(
         "## Cost of safety: drive cycles",
         "",
         'One episode per profile (`standstill_mode = "hold"`, the platoon in formation at '
-        "the profile's first speed); FH-DDPG per seed with actor k*.",
+        "the profile's first speed)"
+        + (f", each cut to its first {seconds:g} s" if seconds else "")
+        + "; FH-DDPG per seed with actor k*.",
         "",
         "| profile | controller | seed | return without | return with | cost [%] | collided "
         "followers without / with | min gap without / with [m] | interventions |",
@@ -431,7 +435,7 @@ def emergency_braking_markdown(
         + "; `fig_worst.png` shows speed and gap over time without and with the filter "
         "(`series_worst.csv`).",
         "",
-        *_cost_tables(gauss, cycles),
+        *_cost_tables(gauss, cycles, ctx.get("cycle_seconds")),
         "",
         "## Scenarios",
         "",
