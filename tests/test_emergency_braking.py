@@ -146,16 +146,22 @@ def _stand_in_fh(params):
 
 
 def test_campaign_files_end_to_end_with_stand_in_policies(tmp_path):
-    from v2xplatoon.experiments.emergency_braking import EB_PRESETS, campaign_files
+    from v2xplatoon.experiments.emergency_braking import (
+        DEFAULT_SAFETY,
+        EB_PRESETS,
+        campaign_files,
+    )
     from v2xplatoon.runs.spec import TrainSpec
 
     spec = TrainSpec.from_dict(
         {"scenario": "platoon", "params": {"horizon": 10}, "eval_episodes": 4, "seeds": [0]}
     )
-    settings = {**EB_PRESETS["smoke"], "stop_and_go": []}
+    # one scenario, one lossy run, the cycles cut to 10 s: the plumbing, quickly
+    settings = {**EB_PRESETS["smoke"], "stop_and_go": [], "channel_episodes": 1}
+    settings["cycle_seconds"] = 10.0
     context = {"preset": "smoke", "platoon_dir": "stand-in", "k_mean": {"0": -0.1}}
     summary = campaign_files(
-        tmp_path, spec, _stand_in_fh(spec.platoon_params()), 0, settings, "cbf", context
+        tmp_path, spec, _stand_in_fh(spec.platoon_params()), 0, settings, DEFAULT_SAFETY, context
     )
     for name in (
         "campaign.csv",
@@ -170,11 +176,14 @@ def test_campaign_files_end_to_end_with_stand_in_policies(tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
     with (tmp_path / "campaign.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    # 2 platoons x (1 perfect + 2 lossy runs) x 4 controllers x 2 filter settings
-    assert len(rows) == 2 * 3 * 4 * 2
+    # 2 platoons x (1 perfect + 1 lossy run) x 4 controllers x 2 filter settings
+    assert len(rows) == 2 * 2 * 4 * 2
     assert {r["filter"] for r in rows} == {"off", "on"}
     with_filter = [r for r in rows if r["filter"] == "on"]
+    # the guaranteed filter (brake=full): no collision anywhere, the controllers alone collide
     assert all(r["collided"] == "0" for r in with_filter)
+    assert any(r["collided"] == "1" for r in rows if r["filter"] == "off")
+    assert any(int(r["interventions"]) > 0 for r in with_filter)
     assert all(float(r["min_speed"]) >= 0.0 for r in rows)  # standstill_mode = "hold"
     assert all(r["interventions"] == "0" for r in rows if r["filter"] == "off")
     md = (tmp_path / "emergency_braking.md").read_text()

@@ -513,7 +513,8 @@ def _add_reproduce(sub: Any) -> None:
         default=None,
         metavar="cbf[:PARAMS]",
         help="drive-cycles: also drive every controller through this safety filter (rows "
-        "NAME+CBF; docs/safety.md); emergency-braking: the filter compared (default cbf)",
+        "NAME+CBF; docs/safety.md); emergency-braking: the filter compared (default "
+        "cbf:brake=full)",
     )
     p.add_argument(
         "--standstill",
@@ -635,7 +636,10 @@ def _reproduce_drive_cycles(args: argparse.Namespace) -> int:
 def _reproduce_emergency_braking(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from v2xplatoon.experiments.emergency_braking import reproduce_emergency_braking
+    from v2xplatoon.experiments.emergency_braking import (
+        DEFAULT_SAFETY,
+        reproduce_emergency_braking,
+    )
 
     if args.set:
         raise ValueError("--set: emergency-braking trains with the platoon preset as it is")
@@ -644,7 +648,7 @@ def _reproduce_emergency_braking(args: argparse.Namespace) -> int:
         args.out,
         args.preset,
         platoon_dir=args.platoon_dir,
-        safety=args.safety or "cbf",
+        safety=args.safety or DEFAULT_SAFETY,
         backend=args.backend,
         workers=args.workers,
         quiet=args.quiet,

@@ -14,7 +14,7 @@ The campaign is a grid, every cell one batched roll-out of the five followers:
 * **controllers**: FH-DDPG (the P4 policies of vehicles 1-5 of a ``reproduce platoon``
   folder, deployed as actor ``k*`` as in ``reproduce drive-cycles``; one platoon per
   training seed), stationary LQR, MPC (H = 20), CACC; each without and with the safety
-  filter (``--safety`` text, default ``cbf``).
+  filter (``--safety`` text, default :data:`DEFAULT_SAFETY`).
 
 It also measures the cost of safety: the return with the filter against without, paired,
 on the training runs' own Gaussian test episodes and on the drive cycles.
@@ -84,6 +84,7 @@ from v2xplatoon.stats import paired_difference
 
 __all__ = [
     "EB_PRESETS",
+    "DEFAULT_SAFETY",
     "WIDE_LAG_TAU",
     "PLATOONS",
     "CHANNELS",
@@ -132,6 +133,11 @@ WIDE_LAG_TAU = (0.45, 0.9, 0.1, 0.7, 0.15, 0.6)
 alternate heavy (0.6-0.9 s, a loaded truck or bus) and light (0.1-0.15 s) drivelines,
 spread over 0.1-0.9 s instead of the paper's 0.1-0.5 s (Table 5). A slow follower behind a
 quick predecessor is the hard case of a stop."""
+
+DEFAULT_SAFETY = "cbf:brake=full"
+"""The filter the campaign compares by default: the safety filter guarding against the
+hardest braking the model allows, the setting that carries its guarantee (docs/safety.md
+§2.2); the leader here brakes at up to ``u_min`` (docs/emergency-braking.md §3)."""
 
 STAND_SECONDS = 10.0
 """[s] How long the leader stands after an emergency stop (the end of the episode)."""
@@ -453,7 +459,9 @@ def gaussian_cost(
 
 def _cost_percent(difference: float, reference: float) -> float:
     """How much of the return the filter costs [%] (> 0: the return got worse)."""
-    return float(-100.0 * difference / abs(reference)) if reference else float("nan")
+    if not reference:
+        return float("nan")
+    return float(-100.0 * difference / abs(reference)) + 0.0  # + 0.0: no "-0.000 %"
 
 
 def cycles_cost(
@@ -562,7 +570,7 @@ def reproduce_emergency_braking(
     out_dir: str | Path,
     preset_name: str = "quick",
     platoon_dir: str | Path | None = None,
-    safety: str = "cbf",
+    safety: str = DEFAULT_SAFETY,
     backend: str = "process",
     workers: int | None = None,
     quiet: bool = False,
