@@ -561,6 +561,7 @@ def _add_reproduce(sub: Any) -> None:
             "paper-learner",
             "channel",
             "drive-cycles",
+            "emergency-braking",
         ],
     )
     p.add_argument(
@@ -594,15 +595,17 @@ def _add_reproduce(sub: Any) -> None:
     p.add_argument(
         "--platoon-dir",
         default=None,
-        help="drive-cycles: an existing `reproduce platoon` results folder whose vehicle 1-5 "
-        "P4 policies are driven (default: train them in OUT/platoon with the platoon preset)",
+        help="drive-cycles, emergency-braking: an existing `reproduce platoon` results folder "
+        "whose vehicle 1-5 P4 policies are driven (default: train them in OUT/platoon with "
+        "the platoon preset)",
     )
     p.add_argument(
         "--safety",
         default=None,
         metavar="cbf[:PARAMS]",
         help="drive-cycles: also drive every controller through this safety filter (rows "
-        "NAME+CBF; docs/safety.md)",
+        "NAME+CBF; docs/safety.md); emergency-braking: the filter compared (default "
+        "cbf:brake=full)",
     )
     p.add_argument(
         "--standstill",
@@ -628,25 +631,33 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
+REPRODUCE_FILTER_FLAGS = {
+    "safety": ("drive-cycles", "emergency-braking"),
+    "standstill": ("drive-cycles",),
+}
+"""``reproduce`` flags that only some experiments take (emergency-braking always holds at
+standstill, docs/emergency-braking.md §2)."""
+
+
 @command("reproduce")
 def _reproduce(args: argparse.Namespace) -> int:
     settings: dict[str, Any] = {"preset": args.preset, "set": parse_overrides(args.set)}
-    if args.experiment == "drive-cycles" and args.platoon_dir is not None:
+    if args.experiment in PLATOON_DIR_EXPERIMENTS and args.platoon_dir is not None:
         from pathlib import Path
 
         settings["platoon_dir"] = str(Path(args.platoon_dir).resolve())
-    for flag in ("safety", "standstill"):  # recorded when given: older folders still match
-        if getattr(args, flag) is not None:
-            if args.experiment != "drive-cycles":
-                raise ValueError(f"--{flag}: only with reproduce drive-cycles")
+    for flag, allowed in REPRODUCE_FILTER_FLAGS.items():  # recorded when given: older
+        if getattr(args, flag) is not None:  # folders still match
+            if args.experiment not in allowed:
+                raise ValueError(f"--{flag}: only with reproduce {' or '.join(allowed)}")
             settings[flag] = getattr(args, flag)
     with _claimed(args, f"reproduce {args.experiment}", settings):
         return _reproduce_in(args)
 
 
 def _reproduce_in(args: argparse.Namespace) -> int:
-    if args.experiment == "drive-cycles":
-        return _reproduce_drive_cycles(args)
+    if args.experiment in PLATOON_DIR_EXPERIMENTS:
+        return PLATOON_DIR_EXPERIMENTS[args.experiment](args)
     overrides = parse_overrides(args.set)
     common = {
         "backend": args.backend,
@@ -711,6 +722,38 @@ def _reproduce_drive_cycles(args: argparse.Namespace) -> int:
     print(Path(args.out, "drive_cycles.md").read_text())
     print(f"results in {args.out}")
     return 0
+
+
+def _reproduce_emergency_braking(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from v2xplatoon.experiments.emergency_braking import (
+        DEFAULT_SAFETY,
+        reproduce_emergency_braking,
+    )
+
+    if args.set:
+        raise ValueError("--set: emergency-braking trains with the platoon preset as it is")
+    _safety_arg(args.safety)  # a bad --safety fails before any training
+    reproduce_emergency_braking(
+        args.out,
+        args.preset,
+        platoon_dir=args.platoon_dir,
+        safety=args.safety or DEFAULT_SAFETY,
+        backend=args.backend,
+        workers=args.workers,
+        quiet=args.quiet,
+    )
+    print(Path(args.out, "emergency_braking.md").read_text())
+    print(f"results in {args.out}")
+    return 0
+
+
+PLATOON_DIR_EXPERIMENTS: dict[str, Handler] = {
+    "drive-cycles": _reproduce_drive_cycles,
+    "emergency-braking": _reproduce_emergency_braking,
+}
+"""The reproductions that drive a ``reproduce platoon`` folder's policies (``--platoon-dir``)."""
 
 
 def _add_theorems(sub: Any) -> None:
