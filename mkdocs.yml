@@ -83,6 +83,7 @@ nav:
       - Platoon followers: results/platoon/followers.md
       - Linear platoon: results/platoon/linear.md
       - Fig 7 readings: results/platoon/fig7_readings.md
+      - Best linear feedback behind trained predecessors: results/platoon/voi_trained.md
       - Ablation: results/ablation/ablation.md
       - Channel: results/channel/channel.md
       - String stability: results/channel/string_stability.md
