@@ -395,21 +395,19 @@ def test_platoon_ablation_reads_a_row_from_a_finished_run(platoon_smoke, tmp_pat
     assert reusable(_spec(base, rows["both"], ["P4", "P5"]), old)
     assert not reusable(_spec(base, rows["preset"], ["P4", "P5"]), old)
     assert not reusable(_spec(base, rows["preset"], ["P4", "P5"]), tmp_path)  # no run there
-    out = tmp_path / "ablation"
-    cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--out", str(out), "--quiet"]
-    assert main([*cmd, "--rows", "preset", "--reuse", str(linear)]) == 0
+    # the ablation chooses on the validation seed: a reproduction's run, scored on the test
+    # seed, is not reused; a run of the ablation's own settings is
+    from v2xplatoon.experiments.ablation import ablation_base
+
+    assert not reusable(_spec(ablation_base("smoke"), rows["preset"], ["P4", "P5"]), linear)
+    first, out = tmp_path / "first", tmp_path / "ablation"
+    cmd = ["reproduce", "platoon-ablation", "--preset", "smoke", "--quiet", "--rows", "preset"]
+    assert main([*cmd, "--out", str(first)]) == 0
+    trained = first / "runs" / "ablation-preset"
+    assert main([*cmd, "--out", str(out), "--reuse", str(trained)]) == 0
     assert not (out / "runs").exists()  # nothing trained
-    assert (
-        f"`preset` from `{platoon_smoke.name}/runs/vehicle4_linear`"
-        in (out / "ablation.md").read_text()
-    )
-    with (out / "ablation.csv").open() as fh:
-        mine = {r["ssdp"]: r for r in csv.DictReader(fh)}
-    with (platoon_smoke / "linear.csv").open() as fh:
-        theirs = {r["ssdp"]: r for r in csv.DictReader(fh)}
-    for key in ("gap_mean_pct", "worst_ratio", "reference_mean"):
-        assert mine["P4"][key] == theirs["P4"][key]
-    assert mine["P5-P4"]["diff_mean"] == theirs["P5-P4"]["diff_mean"]
+    assert "`preset` from `first/runs/ablation-preset`" in (out / "ablation.md").read_text()
+    assert (out / "ablation.csv").read_bytes() == (first / "ablation.csv").read_bytes()
 
 
 def test_ablation_rows_keep_the_settings_they_were_measured_with():
