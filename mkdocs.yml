@@ -88,6 +88,7 @@ nav:
       - Channel: results/channel/channel.md
       - String stability: results/channel/string_stability.md
       - Drive cycles: results/drive-cycles/drive_cycles.md
+      - Emergency braking: results/emergency-braking/emergency_braking.md
   - API reference:
       - sim: api/sim.md
       - fhddpg: api/fhddpg.md
