@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ from v2xplatoon.runs.progress import StepProgress
 from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.runs.train import TRAIN_JOB
 
-__all__ = ["run_all", "steps_total", "collect_returns", "concat_csv"]
+__all__ = ["run_all", "steps_total", "collect_returns", "concat_csv", "one_torch_thread"]
 
 
 def run_all(
@@ -60,3 +61,23 @@ def concat_csv(parts: Sequence[Path], out: Path) -> Path:
             columns = list(part[0])
         rows += part
     return write_csv(out, rows, columns)
+
+
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Within the block torch runs on one thread (restored after).
+
+    The evaluations of the experiments act on a few hundred episodes at a time: their
+    forward passes are too small to share, and on a loaded machine two threads waiting on
+    each other made a step thirty times slower (docs/emergency-braking.md §4; 2000
+    recorded episodes of ``analyze best-linear`` 86 s -> 7 s). Forward passes give the same
+    numbers; a training inside the block may differ in the last bits of its sums.
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from v2xplatoon.control.deploy import RecedingActor, platoon_controllers, select_k_star
-from v2xplatoon.experiments.common import run_all
+from v2xplatoon.experiments.common import one_torch_thread, run_all
 from v2xplatoon.experiments.drive_cycles_render import (
     CONTROLLER_ORDER,
     SERIES_COLUMNS,
@@ -342,56 +342,61 @@ def reproduce_drive_cycles(
     ddpg = _ddpg_policies(out, base, spec.leader_std, settings["ddpg"])
     timings["train_ddpg_s"] = time.perf_counter() - t0
 
-    # k*: long Gaussian-leader episodes from the paper's initial state (not the test profiles)
-    t0 = time.perf_counter()
-    horizon = next(iter(next(iter(fh.values())).values())).horizon
-    k_star, mean_by_k, sel_rows = choose_k_star(base, fh, spec.leader_std, horizon, settings)
-    write_csv(out / "k_selection.csv", sel_rows, ["seed", "k", "platoon_return_per_10s", "min_gap"])
-    timings["select_k_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    write_csv(out / "gaussian.csv", _gaussian_rows(spec, fh, ddpg), GAUSSIAN_COLUMNS)
-    timings["gaussian_s"] = time.perf_counter() - t0
+    with one_torch_thread():  # evaluation only: small forwards (experiments.common)
+        # k*: long Gaussian-leader episodes from the paper's initial state (not the test profiles)
+        t0 = time.perf_counter()
+        horizon = next(iter(next(iter(fh.values())).values())).horizon
+        k_star, mean_by_k, sel_rows = choose_k_star(base, fh, spec.leader_std, horizon, settings)
+        write_csv(
+            out / "k_selection.csv", sel_rows, ["seed", "k", "platoon_return_per_10s", "min_gap"]
+        )
+        timings["select_k_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        write_csv(out / "gaussian.csv", _gaussian_rows(spec, fh, ddpg), GAUSSIAN_COLUMNS)
+        timings["gaussian_s"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    driven = drive_profiles(
-        base, fh, ddpg, k_star, profiles, settings["profile_seconds"], safety, standstill_mode
-    )
-    rows, lead_rows, series = driven
-    for name, series_of in series.items():
-        write_csv(out / f"series_{name}.csv", series_of, SERIES_COLUMNS)
-    timings["evaluate_s"] = time.perf_counter() - t0
-    write_csv(out / "drive_cycles.csv", rows, ROW_COLUMNS)
-    lead_cols = ["profile", "steps"] + [c for c in lead_rows[0] if c not in ("profile", "steps")]
-    write_csv(out / "leader_profiles.csv", lead_rows, lead_cols)
-    timings["total_s"] = time.perf_counter() - start
-    atomic_write_json(out / "timings.json", timings)
+        t0 = time.perf_counter()
+        driven = drive_profiles(
+            base, fh, ddpg, k_star, profiles, settings["profile_seconds"], safety, standstill_mode
+        )
+        rows, lead_rows, series = driven
+        for name, series_of in series.items():
+            write_csv(out / f"series_{name}.csv", series_of, SERIES_COLUMNS)
+        timings["evaluate_s"] = time.perf_counter() - t0
+        write_csv(out / "drive_cycles.csv", rows, ROW_COLUMNS)
+        lead_cols = ["profile", "steps"] + [
+            c for c in lead_rows[0] if c not in ("profile", "steps")
+        ]
+        write_csv(out / "leader_profiles.csv", lead_rows, lead_cols)
+        timings["total_s"] = time.perf_counter() - start
+        atomic_write_json(out / "timings.json", timings)
 
-    for name in FIGURE_PROFILES:
-        if (out / f"series_{name}.csv").exists():
-            fig_drive_series(out / f"series_{name}.csv", out / f"fig_{name}.png", name)
-    # what actor k* commands in formation (zero errors, zero accelerations, zero inputs)
-    equilibrium = max(
-        float(np.abs(pol.act(np.zeros((1, pol.obs_dim)), k_star)).max())
-        for pols in fh.values()
-        for pol in pols.values()
-    )
-    context = {
-        "equilibrium_input_max": equilibrium,
-        "preset": preset_name,
-        "platoon_dir": relative_to(Path(platoon_dir), out),
-        "seeds": list(fh),
-        "k_star": k_star,
-        "k_mean": mean_by_k,
-        "horizon": horizon,
-        "k_episodes": settings["k_episodes"],
-        "k_horizon": settings["k_horizon"],
-        "profile_seconds": settings["profile_seconds"],
-        "standstill_mode": standstill_mode,
-        "safety": None if safety is None else getattr(safety, "spec", lambda: "custom")(),
-    }
-    atomic_write_json(out / "drive_cycles.json", context)
-    summary = write_markdown(out)
-    return {"summary": summary, "timings": timings, "k_star": k_star}
+        for name in FIGURE_PROFILES:
+            if (out / f"series_{name}.csv").exists():
+                fig_drive_series(out / f"series_{name}.csv", out / f"fig_{name}.png", name)
+        # what actor k* commands in formation (zero errors, zero accelerations, zero inputs)
+        equilibrium = max(
+            float(np.abs(pol.act(np.zeros((1, pol.obs_dim)), k_star)).max())
+            for pols in fh.values()
+            for pol in pols.values()
+        )
+        context = {
+            "equilibrium_input_max": equilibrium,
+            "preset": preset_name,
+            "platoon_dir": relative_to(Path(platoon_dir), out),
+            "seeds": list(fh),
+            "k_star": k_star,
+            "k_mean": mean_by_k,
+            "horizon": horizon,
+            "k_episodes": settings["k_episodes"],
+            "k_horizon": settings["k_horizon"],
+            "profile_seconds": settings["profile_seconds"],
+            "standstill_mode": standstill_mode,
+            "safety": None if safety is None else getattr(safety, "spec", lambda: "custom")(),
+        }
+        atomic_write_json(out / "drive_cycles.json", context)
+        summary = write_markdown(out)
+        return {"summary": summary, "timings": timings, "k_star": k_star}
 
 
 def relative_to(path: Path, root: Path) -> str:

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from v2xplatoon.control.deploy import RecedingActor, platoon_controllers
+from v2xplatoon.experiments.common import one_torch_thread
 from v2xplatoon.experiments.drive_cycles import (
     DRIVE_PRESETS,
     choose_k_star,
@@ -546,24 +546,6 @@ def worst_series(
                     )
         return rows
     raise ValueError(f"worst run: no cell {worst['platoon']!r}, {worst['channel']!r}")
-
-
-@contextmanager
-def one_torch_thread() -> Iterator[None]:
-    """Within the block torch runs on one thread (restored after).
-
-    The campaign's policies act on a few episodes at a time: their forward passes are too
-    small to share, and on a loaded machine two threads waiting on each other made one
-    step thirty times slower (docs/emergency-braking.md §4). The numbers are the same.
-    """
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def reproduce_emergency_braking(

@@ -23,7 +23,7 @@ import numpy as np
 
 from v2xplatoon.control.fitted_linear import ExogenousEpisodes, fit_linear_feedback
 from v2xplatoon.control.lqr import LinearController, lqr_controller
-from v2xplatoon.experiments.common import collect_returns
+from v2xplatoon.experiments.common import collect_returns, one_torch_thread
 from v2xplatoon.experiments.optimum import VEHICLE4_SSDPS
 from v2xplatoon.experiments.tables import markdown_table
 from v2xplatoon.io import atomic_write_text, write_csv
@@ -215,15 +215,9 @@ def run_best_linear(
     root: str | Path, fit_episodes: int = 2000, progress: Callable[[str], None] | None = None
 ) -> dict[str, Any]:
     """Write ``voi_trained.csv`` and ``voi_trained.md`` into the platoon results folder."""
-    import torch
-
     out = Path(root)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # small batched forwards: one thread is faster, and far faster
-    try:  # on a busy machine (measured: 2000 recorded episodes 86 s -> 7 s under load)
+    with one_torch_thread():
         rows = best_linear_rows(out, fit_episodes, progress=progress)
-    finally:
-        torch.set_num_threads(threads)
     write_csv(out / "voi_trained.csv", rows, list(rows[0]))
     atomic_write_text(out / "voi_trained.md", best_linear_markdown(rows))
     return {"rows": rows}
