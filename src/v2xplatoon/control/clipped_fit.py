@@ -26,17 +26,20 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import optimize
 
-from v2xplatoon.control.fitted_linear import ExogenousEpisodes, cost_and_gradient
+from v2xplatoon.control.fitted_linear import (
+    ExogenousEpisodes,
+    cost_and_gradient,
+    exogenous_episodes,
+    fit_linear_feedback,
+)
 from v2xplatoon.control.lqr import LinearController
 from v2xplatoon.control.lqr_full import linear_others
 from v2xplatoon.seeds import VALIDATION_SEED
-from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.leader import LeaderModel, leader_preview
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.rollout import Trajectory, rollout
-from v2xplatoon.sim.ssdp import SSDP, get_ssdp, is_plan
+from v2xplatoon.sim.rollout import rollout
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp
 
 __all__ = [
     "FIT_SEED",
@@ -64,15 +67,6 @@ class ClippedProblem:
     ssdp: SSDP
     episodes: ExogenousEpisodes
     """What ``vehicle`` observes of the others, and its predecessor's acceleration."""
-
-
-def _column(traj: Trajectory, inputs: Array, j: int, q: str, k: int) -> Array:
-    if is_plan(q):
-        return inputs[:, k + int(q[4:])]
-    if q == "u":
-        return traj.inputs[k, :, j]
-    field = {"e_p": traj.spacing_error, "e_v": traj.speed_error, "acc": traj.acc}[q]
-    return field[k, :, j]
 
 
 def clipped_problem(
@@ -104,13 +98,7 @@ def clipped_problem(
     preview = leader_preview(leader)
     inputs = leader.sample(np.random.default_rng(seed), episodes, horizon)
     traj = rollout(params, ctrls, inputs, preview=preview)
-    exo = np.empty((horizon, episodes, len(cols) - 3))  # after the own [e_p, e_v, acc]
-    for c, (j, q) in enumerate(cols[3:]):
-        for k in range(horizon):
-            exo[k, :, c] = _column(traj, inputs, j, q, k)
-    start = dynamics.initial_state(params, episodes)
-    x0 = np.stack([start.spacing_error[:, i], start.speed_error[:, i], start.acc[:, i]], axis=1)
-    return ClippedProblem(params, i, s, ExogenousEpisodes(i, x0, exo, traj.acc[:horizon, :, i - 1]))
+    return ClippedProblem(params, i, s, exogenous_episodes(traj, inputs, s, i))
 
 
 def _cost_and_gradient(prob: ClippedProblem, gains: Array) -> tuple[float, Array]:
@@ -168,20 +156,12 @@ def fit_clipped_gains(
     prob = clipped_problem(params, vehicle, s, leader, others, episodes, seed)
     g0 = _start_gains(params, vehicle, s, leader, others) if init is None else np.array(init)
     g0 = np.asarray(g0, dtype=np.float64)
-    shape = g0.shape
-
-    def fun(x: Array) -> tuple[float, Array]:
-        c, gr = _cost_and_gradient(prob, x.reshape(shape))
-        d = x - g0.ravel()
-        return c + ridge * float(d @ d), gr.ravel() + 2.0 * ridge * d
-
-    j0 = clipped_cost(prob, g0)
-    res = optimize.minimize(
-        fun, g0.ravel(), jac=True, method="L-BFGS-B", options={"maxiter": max_iter}
-    )
-    g = res.x.reshape(shape) if float(res.fun) < j0 else g0
     scale = params.reward_scale
-    return ClippedFit(g, -scale * clipped_cost(prob, g), -scale * j0, int(res.nit), episodes)
+    fit = fit_linear_feedback(prob.episodes, params, g0, max_iter, ridge, unit=scale)
+    d = (fit.gains - g0).ravel()
+    j0 = clipped_cost(prob, g0)
+    g = fit.gains if clipped_cost(prob, fit.gains) + ridge * float(d @ d) < j0 else g0
+    return ClippedFit(g, -scale * clipped_cost(prob, g), -scale * j0, fit.iterations, episodes)
 
 
 def _start_gains(

@@ -31,8 +31,16 @@ from numpy.typing import NDArray
 from scipy.optimize import minimize
 
 from v2xplatoon.sim.params import PlatoonParams
+from v2xplatoon.sim.rollout import Trajectory
+from v2xplatoon.sim.ssdp import SSDP, is_plan
 
-__all__ = ["ExogenousEpisodes", "FitResult", "cost_and_gradient", "fit_linear_feedback"]
+__all__ = [
+    "ExogenousEpisodes",
+    "FitResult",
+    "exogenous_episodes",
+    "cost_and_gradient",
+    "fit_linear_feedback",
+]
 
 Array = NDArray[np.float64]
 
@@ -62,6 +70,40 @@ class ExogenousEpisodes:
     def dim(self) -> int:
         """Observation dimension ``3 + m``."""
         return 3 + self.others.shape[2]
+
+
+def _column(traj: Trajectory, inputs: Array, j: int, q: str, k: int) -> Array:
+    """``(B,)`` the recorded quantity ``q`` of vehicle ``j`` at decision ``k`` (a leader's
+    plan column ``planH`` from the inputs it broadcast)."""
+    if is_plan(q):
+        return inputs[:, k + int(q[4:])]
+    if q == "u":
+        return traj.inputs[k, :, j]
+    field = {"e_p": traj.spacing_error, "e_v": traj.speed_error, "acc": traj.acc}[q]
+    return field[k, :, j]
+
+
+def exogenous_episodes(
+    traj: Trajectory, leader_inputs: Array, ssdp: SSDP, vehicle: int
+) -> ExogenousEpisodes:
+    """What ``vehicle`` observes on ``ssdp`` of the others in the recorded ``traj`` (driven by
+    ``leader_inputs (B, K + preview)``), and its own start. The caller checks that ``ssdp``
+    sees no follower and no message age: those would not be fixed by the recording."""
+    cols = ssdp.columns(vehicle, traj.acc.shape[2])
+    horizon, batch = traj.inputs.shape[:2]
+    others = np.empty((horizon, batch, len(cols) - 3))  # after the own [e_p, e_v, acc]
+    for c, (j, q) in enumerate(cols[3:]):
+        for k in range(horizon):
+            others[k, :, c] = _column(traj, leader_inputs, j, q, k)
+    own0 = np.stack(
+        [
+            traj.spacing_error[0, :, vehicle],
+            traj.speed_error[0, :, vehicle],
+            traj.acc[0, :, vehicle],
+        ],
+        axis=1,
+    )
+    return ExogenousEpisodes(vehicle, own0, others, traj.acc[:horizon, :, vehicle - 1])
 
 
 @dataclass(frozen=True)
@@ -130,18 +172,30 @@ def cost_and_gradient(gains: Array, ep: ExogenousEpisodes, p: PlatoonParams) -> 
 
 
 def fit_linear_feedback(
-    ep: ExogenousEpisodes, p: PlatoonParams, start: Array, max_iter: int = 500
+    ep: ExogenousEpisodes,
+    p: PlatoonParams,
+    start: Array,
+    max_iter: int = 500,
+    ridge: float = 0.0,
+    unit: float = 1.0,
 ) -> FitResult:
     """L-BFGS from the gains ``start (K, dim)`` (e.g. LQR's, embedded in the SSDP's layout)
-    to a local optimum of the recorded episodes' mean return."""
+    to a local optimum of the recorded episodes' mean return.
+
+    The objective is the mean scaled cost divided by ``unit`` plus
+    ``ridge ||G - start||^2`` (the clipped fit of :mod:`.clipped_fit` minimises the
+    unscaled cost, ``unit = reward_scale``, with a ridge)."""
     shape = start.shape
     if shape != (ep.others.shape[0], ep.dim):
         raise ValueError(f"start: gains must be {(ep.others.shape[0], ep.dim)}, got {shape}")
+    g0 = start.ravel()
 
     def fun(x: Array) -> tuple[float, Array]:
         c, g = cost_and_gradient(x.reshape(shape), ep, p)
-        return c, g.ravel()
+        d = x - g0
+        return c / unit + ridge * float(d @ d), g.ravel() / unit + 2.0 * ridge * d
 
     c0, _ = cost_and_gradient(start, ep, p)
-    res = minimize(fun, start.ravel(), jac=True, method="L-BFGS-B", options={"maxiter": max_iter})
-    return FitResult(res.x.reshape(shape), -float(res.fun), -c0, int(res.nit))
+    res = minimize(fun, g0, jac=True, method="L-BFGS-B", options={"maxiter": max_iter})
+    gains = res.x.reshape(shape)
+    return FitResult(gains, -cost_and_gradient(gains, ep, p)[0], -c0, int(res.nit))

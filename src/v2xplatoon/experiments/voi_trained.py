@@ -21,7 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from v2xplatoon.control.fitted_linear import ExogenousEpisodes, fit_linear_feedback
+from v2xplatoon.control.fitted_linear import (
+    ExogenousEpisodes,
+    exogenous_episodes,
+    fit_linear_feedback,
+)
 from v2xplatoon.control.lqr import LinearController, lqr_controller
 from v2xplatoon.experiments.common import collect_returns, one_torch_thread
 from v2xplatoon.experiments.optimum import VEHICLE4_SSDPS
@@ -74,13 +78,8 @@ def exogenous(traj: Trajectory, ssdp: SSDP, vehicle: int) -> ExogenousEpisodes:
             f"ssdp: {ssdp.name} observes followers, which react to the fitted vehicle; "
             "its episodes cannot be recorded once"
         )
-    horizon = traj.inputs.shape[0]
-    obs = np.stack(
-        [ssdp.observe(traj.state_at(k), traj.inputs[k], vehicle) for k in range(horizon)]
-    )
-    return ExogenousEpisodes(
-        vehicle, obs[0, :, :3].copy(), obs[:, :, 3:].copy(), traj.acc[:-1, :, vehicle - 1]
-    )
+    leader = traj.inputs[:, :, 0].T  # (B, K): no plan is broadcast in Table 6's setting
+    return exogenous_episodes(traj, leader, ssdp, vehicle)
 
 
 def record_episodes(task: Any, episodes: int, seed: int) -> ExogenousEpisodes:
@@ -121,7 +120,9 @@ def best_linear_rows(
         if s in folders and not any(f.vehicles == "followers" for f in get_ssdp(s).fields)
     ]
     rows: list[dict[str, Any]] = []
-    recorded: dict[tuple[str, int], Trajectory] = {}  # one roll-out per set of predecessors
+    # per set of predecessors and seed: one recorded roll-out, one LQR(P4) score
+    recorded: dict[tuple[str, int], Trajectory] = {}
+    lqr_of: dict[tuple[str, int, int, int], float] = {}
     for ssdp in wanted:
         spec: TrainSpec = read_spec(folders[ssdp])
         drl = collect_returns([folders[ssdp]])[ssdp]  # (seeds, episodes), by seed
@@ -140,16 +141,19 @@ def best_linear_rows(
             )
             ctrl = LinearController(task.ssdp, task.vehicle, fit.gains, p.u_min, p.u_max)
             fitted = evaluate_task(task, ctrl, spec.eval_episodes, spec.eval_seed).returns
-            lqr = evaluate_task(
-                task, lqr_controller(p, task.vehicle, "P4"), spec.eval_episodes, spec.eval_seed
-            ).returns
+            test = (*key, spec.eval_episodes, spec.eval_seed)
+            if test not in lqr_of:
+                lqr = lqr_controller(p, task.vehicle, "P4")
+                lqr_of[test] = float(
+                    evaluate_task(task, lqr, spec.eval_episodes, spec.eval_seed).returns.mean()
+                )
             rows.append(
                 {
                     "ssdp": ssdp,
                     "seed": seed,
                     "fhddpg": float(drl[n].mean()),
                     "best_linear": float(fitted.mean()),
-                    "lqr_p4": float(lqr.mean()),
+                    "lqr_p4": lqr_of[test],
                     "best_linear_fit": fit.fit_return,
                     "fit_iterations": fit.iterations,
                     "fit_episodes": fit_episodes,

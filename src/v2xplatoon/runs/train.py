@@ -207,6 +207,7 @@ class _StepCurves:
             from v2xplatoon.io import read_rows
 
             self.rows = read_rows(folder.step_curves)
+        self._runs: dict[int, tuple[Any, Any, Any]] = {}  # seed -> LQR's recorded run
         self._starts: dict[tuple[int, int], tuple[Any, Any, float]] = {}
 
     def keep_finished(self, trained: Any) -> None:
@@ -215,23 +216,32 @@ class _StepCurves:
         self.rows = [r for r in self.rows if int(r["step"]) in done]
 
     def _start(self, i: int, k: int) -> tuple[Any, Any, float]:
-        """``(leader inputs, platoon state at step k, LQR's mean return-to-go)`` of member i."""
-        if (i, k) not in self._starts:
-            from v2xplatoon.control.lqr import lqr_controller
-            from v2xplatoon.sim.evaluation import return_to_go, test_leader_inputs
-            from v2xplatoon.sim.rollout import rollout
+        """``(leader inputs, platoon state at step k, LQR's mean return-to-go)`` of member i:
+        the same for every member of one seed (its other vehicles are the seed's), so one
+        LQR roll-out per seed serves every step."""
+        from v2xplatoon.sim.evaluation import return_to_go
 
-            task, spec = self.tasks[i], self.spec
-            p = task.params
-            ref = "P3" if p.n_vehicles == 2 else "P4"
-            ctrls = {**task.controllers, task.vehicle: lqr_controller(p, task.vehicle, ref)}
-            inputs = test_leader_inputs(
-                task.leader, spec.convergence_episodes, p.horizon, spec.eval_seed + 1
-            )
-            state = rollout(p, ctrls, inputs).state_at(k)
-            lqr = float(return_to_go(p, ctrls, task.vehicle, inputs, k, state).mean())
-            self._starts[i, k] = (inputs, state, lqr)
-        return self._starts[i, k]
+        seed = int(self.members[i][1])
+        if (seed, k) not in self._starts:
+            if seed not in self._runs:
+                from v2xplatoon.control.lqr import lqr_controller
+                from v2xplatoon.sim.evaluation import test_leader_inputs
+                from v2xplatoon.sim.rollout import rollout
+
+                task, spec = self.tasks[i], self.spec
+                p = task.params
+                ref = "P3" if p.n_vehicles == 2 else "P4"
+                ctrls = {**task.controllers, task.vehicle: lqr_controller(p, task.vehicle, ref)}
+                inputs = test_leader_inputs(
+                    task.leader, spec.convergence_episodes, p.horizon, spec.eval_seed + 1
+                )
+                self._runs[seed] = (inputs, ctrls, rollout(p, ctrls, inputs))
+            inputs, ctrls, traj = self._runs[seed]
+            task = self.tasks[i]
+            state = traj.state_at(k)
+            lqr = float(return_to_go(task.params, ctrls, task.vehicle, inputs, k, state).mean())
+            self._starts[seed, k] = (inputs, state, lqr)
+        return self._starts[seed, k]
 
     def hook(self, k: int) -> Callable[[int, Any], None]:
         """The evaluation hook of step ``k``."""
