@@ -122,6 +122,24 @@ def train_platoon(
     return root
 
 
+def platoon_policies(
+    out: Path,
+    platoon_dir: str | Path | None,
+    preset_name: str,
+    backend: str,
+    workers: int | None,
+    quiet: bool,
+    timings: dict[str, float],
+) -> tuple[TrainSpec, dict[int, dict[int, Any]]]:
+    """:func:`trained_policies` of ``platoon_dir``, or of the chain :func:`train_platoon`
+    trains in ``out`` when it is ``None`` (its wall time in ``timings["train_fhddpg_s"]``)."""
+    if platoon_dir is None:
+        start = time.perf_counter()
+        platoon_dir = train_platoon(out, preset_name, backend, workers, quiet)
+        timings["train_fhddpg_s"] = time.perf_counter() - start
+    return trained_policies(Path(platoon_dir))
+
+
 def trained_policies(platoon_dir: Path) -> tuple[TrainSpec, dict[int, dict[int, Any]]]:
     """``(spec of vehicle 1's run, seed -> vehicle -> FHDDPGPolicy)`` from a platoon folder."""
     folders = {j: run_dir(platoon_dir, vehicle_run_name(j)) for j in FOLLOWERS}
@@ -333,10 +351,7 @@ def reproduce_drive_cycles(
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    if platoon_dir is None:
-        platoon_dir = train_platoon(out, preset_name, backend, workers, quiet)
-        timings["train_fhddpg_s"] = time.perf_counter() - start
-    spec, fh = trained_policies(Path(platoon_dir))
+    spec, fh = platoon_policies(out, platoon_dir, preset_name, backend, workers, quiet, timings)
     base = spec.platoon_params()
     t0 = time.perf_counter()
     ddpg = _ddpg_policies(out, base, spec.leader_std, settings["ddpg"])

@@ -42,9 +42,8 @@ from v2xplatoon.experiments.common import one_torch_thread
 from v2xplatoon.experiments.drive_cycles import (
     DRIVE_PRESETS,
     choose_k_star,
+    platoon_policies,
     relative_to,
-    train_platoon,
-    trained_policies,
     truncate_profile,
 )
 from v2xplatoon.experiments.emergency_braking_metrics import braking_metrics
@@ -574,11 +573,7 @@ def reproduce_emergency_braking(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
-    start = time.perf_counter()
-    if platoon_dir is None:
-        platoon_dir = train_platoon(out, preset_name, backend, workers, quiet)
-        timings["train_fhddpg_s"] = time.perf_counter() - start
-    spec, fh = trained_policies(Path(platoon_dir))
+    spec, fh = platoon_policies(out, platoon_dir, preset_name, backend, workers, quiet, timings)
     base = spec.platoon_params()
 
     with one_torch_thread():
