@@ -46,13 +46,7 @@ CHANNEL_COLUMNS = (
 """Columns of ``channel.csv``."""
 
 FALLBACK_COLUMNS = (
-    "channel",
-    "delivery",
-    "delay",
-    "burst",
-    "controller",
-    "ssdp",
-    "age",
+    *CHANNEL_COLUMNS[:7],  # the grid point and the controller, as in channel.csv
     "onboard",
     "runs",
     "hold_mean",
