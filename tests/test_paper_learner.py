@@ -64,3 +64,26 @@ def test_smoke_writes_the_table_and_resumes(tmp_path):
     before = {p.name: p.read_bytes() for p in out.glob("*.csv")}
     pl.reproduce_paper_learner(out, "smoke", backend="serial", quiet=True)  # all finished
     assert {p.name: p.read_bytes() for p in out.glob("*.csv")} == before
+
+
+def test_the_linear_contrast_is_written_while_the_chain_still_trains(tmp_path):
+    out = tmp_path / "pl"
+    base, groups = pl._preset("smoke", None)
+    runs = pl.plan(out, base, groups)
+    assert pl.write_results(out, runs) == {}  # nothing finished: nothing written
+    assert not (out / "table.csv").exists()
+    from v2xplatoon.runs.backends import run_jobs
+
+    run_jobs(runs.linear, backend="serial")
+    status = pl.training_status(runs)
+    assert status["lqr"] == [] and len(status["trained"]) == 8  # 2 groups x (3 chain + v4)
+    assert status["trained"][0] == "vehicle1_P4_s0-1: 0/5 steps"
+    pl.write_results(out, runs)
+    with open(out / "table.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["ssdp"], r["predecessors"]) for r in rows] == [("P4", "lqr"), ("P5", "lqr")]
+    md = (out / "table.md").read_text()
+    assert "Still training (trained predecessors): vehicle1_P4_s0-1: 0/5 steps" in md
+    assert "lqr predecessors" in md and "trained predecessors [" not in md
+    conv = (out / "fig4_convergence.csv").read_text()
+    assert "P5, lqr predecessors" in conv and "trained predecessors" not in conv

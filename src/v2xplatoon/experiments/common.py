@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -20,10 +20,16 @@ __all__ = ["run_all", "steps_total", "collect_returns", "concat_csv", "one_torch
 
 
 def run_all(
-    jobs: Sequence[Job], desc: str, backend: str, workers: int | None, quiet: bool
+    jobs: Sequence[Job],
+    desc: str,
+    backend: str,
+    workers: int | None,
+    quiet: bool,
+    on_outcome: Callable[[JobOutcome], None] | None = None,
 ) -> list[JobOutcome]:
     """Run ``jobs`` (each as soon as the jobs it needs have finished, list order as the
-    priority) under one step progress bar.
+    priority) under one step progress bar; ``on_outcome`` is called as each job finishes
+    (or is found finished).
 
     Progress counts the FH-DDPG steps (of every backward pass) of the jobs that are
     training runs. Returns every job's outcome, in job order.
@@ -34,7 +40,7 @@ def run_all(
     with StepProgress(
         [j.out_dir for j in train], steps, sum(len(s.members) for s in specs), desc, quiet
     ):
-        return run_jobs(jobs, backend=backend, workers=workers)
+        return run_jobs(jobs, backend=backend, workers=workers, on_outcome=on_outcome)
 
 
 def steps_total(spec: TrainSpec) -> int:

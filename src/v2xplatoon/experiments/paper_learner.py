@@ -15,7 +15,9 @@ seeds can be added later without retraining the finished ones. Every run resumes
 its last finished step. Evaluated on the test episodes (:data:`~v2xplatoon.seeds.TEST_SEED`):
 nothing is chosen here. Files: ``table.csv``, ``table.md`` (with the paired P5 - P4
 across seeds), ``fig4_convergence.csv``/``.png`` (Fig 4: vehicle 4's test performance
-while its step 0 trains) and the run folders under ``runs/``.
+while its step 0 trains) and the run folders under ``runs/``. The files are written as
+soon as one kind of predecessors has finished (the linear contrast first) and rewritten
+when the other does; ``table.md`` names the runs still training and their progress.
 """
 
 from __future__ import annotations
@@ -27,13 +29,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from v2xplatoon.experiments.common import collect_returns, run_all
+from v2xplatoon.experiments.common import collect_returns, run_all, steps_total
 from v2xplatoon.experiments.optimum import optimum_returns
 from v2xplatoon.experiments.paper import TABLE6
 from v2xplatoon.experiments.plots import fig4_convergence
 from v2xplatoon.experiments.tables import markdown_table
 from v2xplatoon.io import atomic_write_text, read_rows, write_csv
-from v2xplatoon.runs.backends import Job
+from v2xplatoon.runs.backends import Job, JobOutcome, cached_summary
 from v2xplatoon.runs.folder import RunFolder, run_dir, vehicle_run_name
 from v2xplatoon.runs.spec import TrainSpec, load_policies
 from v2xplatoon.runs.train import train_job
@@ -163,7 +165,13 @@ def reproduce_paper_learner(
     out.mkdir(parents=True, exist_ok=True)
     base, groups = _preset(preset_name, overrides)
     runs = plan(out, base, groups)
-    run_all(runs.jobs(), "paper-learner FH-DDPG", backend, workers, quiet)
+    vehicle4 = {j.name for j in (*runs.linear, *runs.trained)}
+
+    def on_outcome(outcome: JobOutcome) -> None:  # a kind of predecessors may be complete
+        if outcome.job.name in vehicle4 and outcome.status != "failed":  # (or was before)
+            write_results(out, runs)
+
+    run_all(runs.jobs(), "paper-learner FH-DDPG", backend, workers, quiet, on_outcome)
     return write_results(out, runs)
 
 
@@ -174,14 +182,40 @@ def _returns(jobs: Sequence[Job]) -> dict[str, np.ndarray]:
     return collect_returns([Path(j.out_dir) for j in jobs])
 
 
+def _kinds(runs: PaperPlan) -> tuple[tuple[str, list[Job]], ...]:
+    return (("lqr", runs.linear), ("trained", runs.trained))
+
+
+def training_status(runs: PaperPlan) -> dict[str, list[str]]:
+    """Predecessor kind -> ``"run: done/total steps"`` of its unfinished runs (vehicle 4's
+    and, behind trained predecessors, the chain's); empty lists where every run finished."""
+    status: dict[str, list[str]] = {}
+    for predecessors, jobs in _kinds(runs):
+        needed = jobs if predecessors == "lqr" else [*(j for c in runs.chain for j in c), *jobs]
+        status[predecessors] = [
+            f"{j.name}: {RunFolder(j.out_dir).steps_done()}/"
+            f"{steps_total(TrainSpec.from_dict(j.spec))} steps"
+            for j in needed
+            if cached_summary(j) is None
+        ]
+    return status
+
+
 def write_results(out: Path, runs: PaperPlan) -> dict[str, Any]:
-    """``table.csv`` / ``table.md`` from the finished runs (columns in docs/paper-learner.md)."""
+    """``table.csv`` / ``table.md`` from the finished runs (columns in docs/paper-learner.md):
+    one row per SSDP for each kind of predecessors whose runs have all finished; nothing
+    (an empty dict) while neither has."""
+    status = training_status(runs)
+    if all(status.values()):
+        return {}
     spec = TrainSpec.from_dict(runs.linear[0].spec)
     optimum = optimum_returns(spec, SSDPS)
     e = spec.fhddpg_config().episodes_per_step
     rows: list[dict[str, Any]] = []
     diffs = {}
-    for predecessors, jobs in (("lqr", runs.linear), ("trained", runs.trained)):
+    for predecessors, jobs in _kinds(runs):
+        if status[predecessors]:
+            continue
         drl = _returns(jobs)
         for ssdp in SSDPS:
             means = drl[ssdp].mean(axis=1)
@@ -200,16 +234,18 @@ def write_results(out: Path, runs: PaperPlan) -> dict[str, Any]:
         diffs[predecessors] = mean_interval((drl["P5"] - drl["P4"]).mean(axis=1))
     columns = list(rows[0]) + [k for r in rows for k in r if k not in rows[0]]
     write_csv(out / "table.csv", rows, list(dict.fromkeys(columns)))
-    atomic_write_text(out / "table.md", _markdown(rows, diffs, optimum, spec))
-    _write_convergence(out, runs)
+    atomic_write_text(out / "table.md", _markdown(rows, diffs, optimum, spec, status))
+    _write_convergence(out, runs, [k for k, left in status.items() if not left])
     return {"rows": rows, "p5_minus_p4": {k: v.to_dict() for k, v in diffs.items()}}
 
 
-def _write_convergence(out: Path, runs: PaperPlan) -> None:
-    """Fig 4 of vehicle 4's runs: one curve per SSDP and kind of predecessors, the runs of
-    every seed group numbered by seed."""
+def _write_convergence(out: Path, runs: PaperPlan, kinds: Sequence[str]) -> None:
+    """Fig 4 of vehicle 4's finished runs: one curve per SSDP and kind of predecessors (of
+    ``kinds``), the runs of every seed group numbered by seed."""
     rows: list[dict[str, Any]] = []
-    for predecessors, jobs in (("lqr", runs.linear), ("trained", runs.trained)):
+    for predecessors, jobs in _kinds(runs):
+        if predecessors not in kinds:
+            continue
         seeds = sorted(s for j in jobs for s in TrainSpec.from_dict(j.spec).seeds)
         for j in jobs:
             for r in read_rows(RunFolder(j.out_dir).convergence):
@@ -219,7 +255,13 @@ def _write_convergence(out: Path, runs: PaperPlan) -> None:
     fig4_convergence(csv, out / "fig4_convergence.png")
 
 
-def _markdown(rows: list[dict], diffs: Mapping[str, Any], optimum: Mapping, spec: TrainSpec) -> str:
+def _markdown(
+    rows: list[dict],
+    diffs: Mapping[str, Any],
+    optimum: Mapping,
+    spec: TrainSpec,
+    status: Mapping[str, list[str]],
+) -> str:
     head = ["SSDP", "predecessors", "E", "seeds", "average", "std err (seeds)", "optimum", "paper"]
     cells = [
         [
@@ -248,4 +290,7 @@ def _markdown(rows: list[dict], diffs: Mapping[str, Any], optimum: Mapping, spec
         + "; ".join(f"{k} predecessors {v}" for k, v in diffs.items())
         + f". At the optimum: {opt:+.1e}; the paper: {TABLE6['P5'][6] - TABLE6['P4'][6]:+.4f}.",
     ]
+    for predecessors, left in status.items():
+        if left:
+            lines += ["", f"Still training ({predecessors} predecessors): " + "; ".join(left) + "."]
     return "\n".join(lines) + "\n"
