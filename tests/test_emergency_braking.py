@@ -172,6 +172,7 @@ def test_campaign_files_end_to_end_with_stand_in_policies(tmp_path):
         "series_worst.csv",
         "fig_worst.png",
         "emergency_braking.md",
+        "reaction_bound.csv",
     ):
         assert (tmp_path / name).stat().st_size > 0, name
     with (tmp_path / "campaign.csv").open() as fh:
@@ -189,6 +190,8 @@ def test_campaign_files_end_to_end_with_stand_in_policies(tmp_path):
     md = (tmp_path / "emergency_braking.md").read_text()
     assert table_problems(md) == []
     assert "no run collided" in md and "outside their training distribution" in md
+    assert "Announced-braking bound, paper platoon" in md and "announced-braking bound" in md
+    assert "h = -1.37 m for follower 1" in md  # the paper's start is not certified
     assert len(summary) == 2 * 1 * 2 * 4 * 2  # platoon x scenario x channel x controller x filter
 
 
@@ -217,3 +220,39 @@ def test_unknown_preset_is_a_clear_error(tmp_path, capsys):
     argv = ["reproduce", "emergency-braking", "--preset", "paper", "--out", str(tmp_path / "o")]
     assert main([*argv, "--quiet"]) == 2
     assert "preset" in capsys.readouterr().err
+
+
+def test_reaction_bound_from_formation():
+    from v2xplatoon.experiments.reaction_bound import braking_onset, reaction_bound
+    from v2xplatoon.sim.params import PlatoonParams
+    from v2xplatoon.sim.dynamics import PlatoonState
+
+    def formation(p, speed):
+        n = p.n_vehicles
+        gap = np.array(p.standstill[1:]) + np.array(p.time_gap[1:]) * speed
+        pos = np.concatenate([[0.0], -np.cumsum(gap + np.array(p.length[:-1]))])
+        zero = np.zeros((1, n))
+        return PlatoonState(zero, zero, zero, pos[None], np.full((1, n), speed))
+
+    inputs = np.zeros((3, 120))
+    inputs[1, 10:] = -2.6  # a full stop from step 10 on
+    inputs[2, 30:50] = -1.0  # a braking that starts later
+    assert braking_onset(inputs).tolist() == [120, 10, 30]
+    same = PlatoonParams(driveline_tau=(0.3, 0.3), horizon=120, standstill_mode="hold")
+    start = formation(same, 20.0)
+    d0 = 2.0 + 0.3 * 20.0
+    # no stop: the gap never changes; equal lags braking together: neither does it
+    bound = reaction_bound(same, inputs[:2], PlatoonState(*(np.repeat(f, 2, 0) for f in start)))
+    np.testing.assert_allclose(bound, d0, atol=1e-9)
+    # a slower driveline behind a faster one closes in by about v * (tau_f - tau_p)
+    gaps = []
+    for tau_f in (0.4, 0.6, 0.9):
+        p = same.replace(driveline_tau=(0.3, tau_f))
+        gaps.append(reaction_bound(p, inputs[1:2], formation(p, 20.0))[0, 0])
+    assert gaps[0] > gaps[1] > gaps[2]
+    assert d0 - gaps[2] == pytest.approx(20.0 * 0.6, rel=0.15)
+    assert gaps[2] < 0  # 8 m at 20 m/s is not enough for 0.6 s more lag
+    # only each row's own steps count
+    p = same.replace(driveline_tau=(0.3, 0.9))
+    short = reaction_bound(p, inputs[1:2], formation(p, 20.0), lengths=np.array([10]))
+    assert short[0, 0] == pytest.approx(d0)

@@ -58,6 +58,7 @@ from v2xplatoon.experiments.emergency_braking_render import (
     fig_worst,
     worst_run,
 )
+from v2xplatoon.experiments.reaction_bound import reaction_bound
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_rows, write_csv
 from v2xplatoon.runs.progress import bar
 from v2xplatoon.runs.spec import TrainSpec
@@ -92,6 +93,7 @@ __all__ = [
     "wide_lag_platoon",
     "EpisodeBatch",
     "stack_drives",
+    "reaction_bounds",
     "run_campaign",
     "gaussian_cost",
     "cycles_cost",
@@ -305,16 +307,45 @@ def _campaign_cells(
     k_star: int,
     settings: Mapping[str, Any],
 ) -> Iterator[tuple[str, str, ChannelConfig | None, EpisodeBatch, list[Any], int]]:
-    sc = scenarios(settings, base.u_min)
-    for pname, make in PLATOONS.items():
-        p = make(base).replace(standstill_mode="hold")
-        drives = [derive_leader_inputs(s.profile(), p) for s in sc]
+    for pname, p, sc, drives in _platoon_drives(base, settings):
         # built for the padded length: MPC truncates its horizon at the episode's end
         runs = _controller_runs(stack_drives(p, drives, 1).params, fh, k_star)
         for cname, text in CHANNELS.items():
             cfg = parse_channel(text)
             reps = 1 if cfg is None else int(settings["channel_episodes"])
             yield pname, cname, cfg, stack_drives(p, drives, reps), runs, len(sc)
+
+
+def _platoon_drives(
+    base: PlatoonParams, settings: Mapping[str, Any]
+) -> Iterator[tuple[str, PlatoonParams, list[BrakeScenario], list[LeaderDrive]]]:
+    """``(platoon name, its params under hold, scenarios, their leader drives)``."""
+    sc = scenarios(settings, base.u_min)
+    for pname, make in PLATOONS.items():
+        p = make(base).replace(standstill_mode="hold")
+        yield pname, p, sc, [derive_leader_inputs(s.profile(), p) for s in sc]
+
+
+def reaction_bounds(base: PlatoonParams, settings: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """One row per platoon and scenario: each follower's smallest gap [m] when every
+    follower brakes at ``u_min`` from the leader's first braking step on, from formation
+    (:func:`~v2xplatoon.experiments.reaction_bound.reaction_bound`; docs/emergency-braking.md
+    §8): ``min_gap``, the follower it belongs to and ``gap_1..gap_F``."""
+    rows: list[dict[str, Any]] = []
+    for pname, p, sc, drives in _platoon_drives(base, settings):
+        batch = stack_drives(p, drives, 1)
+        gaps = reaction_bound(batch.params, batch.inputs, batch.initial, batch.lengths)
+        for scenario, g in zip(sc, gaps, strict=True):
+            rows.append(
+                {
+                    "platoon": pname,
+                    "scenario": scenario.name,
+                    "min_gap": float(g.min()),
+                    "worst_follower": int(g.argmin()) + 1,
+                    **{f"gap_{j + 1}": float(x) for j, x in enumerate(g)},
+                }
+            )
+    return rows
 
 
 def run_campaign(
@@ -623,6 +654,8 @@ def campaign_files(
     rows, scen_rows = run_campaign(base, fh, k_star, settings, flt, spec.eval_seed, quiet)
     write_csv(out / "campaign.csv", rows, CAMPAIGN_COLUMNS)
     write_csv(out / "scenarios.csv", scen_rows, list(scen_rows[0]))
+    bounds = reaction_bounds(base, settings)
+    write_csv(out / "reaction_bound.csv", bounds, list(bounds[0]))
     timings["campaign_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -652,6 +685,10 @@ def campaign_files(
         "trained_tau": list(base.driveline_tau),
         "cycle_seconds": settings["cycle_seconds"],
         "worst": dict(worst),
+        # the Gaussian episodes' start (the paper's): h < 0 is outside the certified set
+        "start_barrier": [
+            float(h) for h in flt.barrier(SimState(dynamics.initial_state(base, 1)), base)[0]
+        ],
     }
     atomic_write_json(out / "emergency_braking.json", record)
     fig_worst(out / "series_worst.csv", out / "fig_worst.png", worst)
@@ -678,6 +715,7 @@ def write_markdown(out: str | Path) -> list[dict[str, Any]]:
         read_rows(out / "safety_cost_cycles.csv"),
         read_json(out / "emergency_braking.json"),
         read_json(out / "timings.json"),
+        read_rows(out / "reaction_bound.csv") if (out / "reaction_bound.csv").exists() else [],
     )
     atomic_write_text(out / "emergency_braking.md", text)
     return summary

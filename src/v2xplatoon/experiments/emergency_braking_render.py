@@ -219,9 +219,11 @@ def reading(
     gauss: Sequence[Mapping[str, str]],
     cycles: Sequence[Mapping[str, str]],
     ctx: Mapping[str, Any],
+    bounds: Sequence[Mapping[str, str]] = (),
 ) -> list[str]:
     """Sentences answering: does the filter prevent every collision, at what cost, and
-    where do the controllers fail without it?"""
+    where do the controllers fail without it; which stops no controller survives from
+    formation, and why a filter that guards against them costs return."""
     out = []
     on = [r for r in totals if r["filter"] == "on"]
     off = [r for r in totals if r["filter"] == "off"]
@@ -308,6 +310,16 @@ def reading(
             "Cost of safety on the Gaussian test episodes (return lost with the filter, % of "
             "the return without): " + "; ".join(bits) + f"; at most {worst:.3f} %."
         )
+        start = ctx.get("start_barrier", [])
+        below = [(j + 1, h) for j, h in enumerate(start) if h < 0]
+        if below:
+            out.append(
+                "Those episodes start outside the filter's certified set: at the paper's "
+                "start (each follower 1 m/s faster than its predecessor) the barrier is "
+                + ", ".join(f"h = {h:.2f} m for follower {j}" for j, h in below)
+                + ", so the filter brakes from the first step whatever the controller does "
+                "(docs/emergency-braking.md §8)."
+            )
     if cycles:
         fin = [r for r in cycles if math.isfinite(csv_float(r["cost_percent"]))]
         if fin:
@@ -321,7 +333,57 @@ def reading(
                 + f", {w['profile']}); runs with a collision {crashes} of {len(cycles)} "
                 f"without the filter, {left} with it."
             )
+    out += _bound_reading(bounds)
     return out
+
+
+def _bound_reading(bounds: Sequence[Mapping[str, str]]) -> list[str]:
+    """The announced-braking bound in a sentence per platoon."""
+    out = []
+    for platoon in dict.fromkeys(r["platoon"] for r in bounds):
+        rows = [r for r in bounds if r["platoon"] == platoon]
+        hit = [r for r in rows if csv_float(r["min_gap"]) <= 0.0]
+        low = min(rows, key=lambda r: csv_float(r["min_gap"]))
+        text = (
+            f"Announced-braking bound, {platoon} platoon: with every follower braking at "
+            "u_min from the leader's first braking step, from formation, the smallest gap is "
+            f"{csv_float(low['min_gap']):.2f} m (follower {low['worst_follower']}, "
+            f"{low['scenario']})"
+        )
+        if hit:
+            text += (
+                f"; {len(hit)} of {len(rows)} scenarios collide even so, so no controller "
+                "that keeps the spacing policy's gap until the stop survives them: only a "
+                "larger gap beforehand does, which a filter guarding against full braking "
+                "enforces at a cost on the Gaussian episodes."
+            )
+        else:
+            text += "; every stop is survivable from formation."
+        out.append(text)
+    return out
+
+
+def _bound_table(bounds: Sequence[Mapping[str, str]]) -> list[str]:
+    if not bounds:
+        return []
+    followers = sorted(k for k in bounds[0] if k.startswith("gap_"))
+    head = ["platoon", "scenario", *(f"follower {k[4:]} [m]" for k in followers)]
+    lines = [
+        "## What no controller beats: the announced-braking bound",
+        "",
+        "Smallest gap of each follower when every follower brakes at u_min from the "
+        "leader's first braking step on (the earliest and hardest reaction: the leader's "
+        "input reaches every follower before it decides), starting in formation "
+        "(`reaction_bound.csv`). A value <= 0 is a collision that no controller holding "
+        "the spacing policy's gap until the stop avoids.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * 2 + "---:|" * len(followers),
+    ]
+    for r in bounds:
+        cells = [r["platoon"], r["scenario"], *(f"{csv_float(r[k]):.2f}" for k in followers)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return [*lines, ""]
 
 
 def _cost_tables(
@@ -385,13 +447,15 @@ def emergency_braking_markdown(
     cycles: Sequence[Mapping[str, str]],
     ctx: Mapping[str, Any],
     timings: Mapping[str, float],
+    bounds: Sequence[Mapping[str, str]] = (),
 ) -> str:
     """The text of ``emergency_braking.md``.
 
     ``summary`` / ``totals``: :func:`campaign_summary` rows by (platoon, scenario,
     channel, controller, filter) and by (platoon, controller, filter); ``scen``,
     ``gauss``, ``cycles``: the rows of ``scenarios.csv``, ``safety_cost_gaussian.csv``,
-    ``safety_cost_cycles.csv``; ``ctx``: ``emergency_braking.json``; ``timings`` [s].
+    ``safety_cost_cycles.csv``; ``ctx``: ``emergency_braking.json``; ``timings`` [s];
+    ``bounds``: the rows of ``reaction_bound.csv`` (none in folders written before it).
     """
     w = ctx["worst"]
     channels = ", ".join(f"{k} ({v or 'no channel'})" for k, v in ctx["channels"].items())
@@ -407,7 +471,7 @@ def emergency_braking_markdown(
         "",
         "## Reading",
         "",
-        *[f"* {s}" for s in reading(summary, totals, gauss, cycles, ctx)],
+        *[f"* {s}" for s in reading(summary, totals, gauss, cycles, ctx, bounds)],
         "",
         "## The whole campaign, per platoon and controller",
         "",
@@ -437,6 +501,7 @@ def emergency_braking_markdown(
         "",
         *_cost_tables(gauss, cycles, ctx.get("cycle_seconds")),
         "",
+        *_bound_table(bounds),
         "## Scenarios",
         "",
         "| scenario | speed [m/s] | level [m/s^2] | drives off again | steps | leader speed "
