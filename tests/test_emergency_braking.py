@@ -224,8 +224,8 @@ def test_unknown_preset_is_a_clear_error(tmp_path, capsys):
 
 def test_reaction_bound_from_formation():
     from v2xplatoon.experiments.reaction_bound import braking_onset, reaction_bound
-    from v2xplatoon.sim.params import PlatoonParams
     from v2xplatoon.sim.dynamics import PlatoonState
+    from v2xplatoon.sim.params import PlatoonParams
 
     def formation(p, speed):
         n = p.n_vehicles

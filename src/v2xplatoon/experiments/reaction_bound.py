@@ -23,8 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from v2xplatoon.sim import dynamics
-from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.dynamics import PlatoonState
+from v2xplatoon.sim.params import PlatoonParams
 
 __all__ = ["BRAKING_ONSET", "braking_onset", "reaction_bound"]
 
