@@ -190,7 +190,7 @@ def test_campaign_files_end_to_end_with_stand_in_policies(tmp_path):
     md = (tmp_path / "emergency_braking.md").read_text()
     assert table_problems(md) == []
     assert "no run collided" in md and "outside their training distribution" in md
-    assert "Announced-braking bound, paper platoon" in md and "announced-braking bound" in md
+    assert "Stops from formation, paper platoon" in md and "what any controller can do" in md
     assert "h = -1.37 m for follower 1" in md  # the paper's start is not certified
     assert len(summary) == 2 * 1 * 2 * 4 * 2  # platoon x scenario x channel x controller x filter
 
@@ -243,16 +243,30 @@ def test_reaction_bound_from_formation():
     d0 = 2.0 + 0.3 * 20.0
     # no stop: the gap never changes; equal lags braking together: neither does it
     bound = reaction_bound(same, inputs[:2], PlatoonState(*(np.repeat(f, 2, 0) for f in start)))
-    np.testing.assert_allclose(bound, d0, atol=1e-9)
+    np.testing.assert_allclose(bound.gap, d0, atol=1e-9)
+    np.testing.assert_allclose(bound.room, d0, atol=1e-9)  # one follower: room = its gap
     # a slower driveline behind a faster one closes in by about v * (tau_f - tau_p)
     gaps = []
     for tau_f in (0.4, 0.6, 0.9):
         p = same.replace(driveline_tau=(0.3, tau_f))
-        gaps.append(reaction_bound(p, inputs[1:2], formation(p, 20.0))[0, 0])
+        gaps.append(reaction_bound(p, inputs[1:2], formation(p, 20.0)).gap[0, 0])
     assert gaps[0] > gaps[1] > gaps[2]
     assert d0 - gaps[2] == pytest.approx(20.0 * 0.6, rel=0.15)
     assert gaps[2] < 0  # 8 m at 20 m/s is not enough for 0.6 s more lag
     # only each row's own steps count
     p = same.replace(driveline_tau=(0.3, 0.9))
     short = reaction_bound(p, inputs[1:2], formation(p, 20.0), lengths=np.array([10]))
-    assert short[0, 0] == pytest.approx(d0)
+    assert short.gap[0, 0] == pytest.approx(d0)
+    # three cars: a quick middle car braking fully crushes the slow last one (gap < 0), yet
+    # the gaps ahead of it still sum to more than 0 (room): a softer middle car could help
+    p3 = PlatoonParams(
+        driveline_tau=(0.5, 0.1, 0.8),
+        time_gap=(0.3,) * 3,
+        standstill=(2.0,) * 3,
+        length=(4.0,) * 3,
+        horizon=120,
+        standstill_mode="hold",
+    )
+    b3 = reaction_bound(p3, inputs[1:2], formation(p3, 20.0))
+    assert b3.gap[0, 1] < 0 < b3.room[0, 1]
+    np.testing.assert_allclose(b3.room[0, 0], b3.gap[0, 0])

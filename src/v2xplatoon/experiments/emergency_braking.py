@@ -330,18 +330,20 @@ def reaction_bounds(base: PlatoonParams, settings: Mapping[str, Any]) -> list[di
     """One row per platoon and scenario: each follower's smallest gap [m] when every
     follower brakes at ``u_min`` from the leader's first braking step on, from formation
     (:func:`~v2xplatoon.experiments.reaction_bound.reaction_bound`; docs/emergency-braking.md
-    §8): ``min_gap``, the follower it belongs to and ``gap_1..gap_F``."""
+    §8): ``min_gap``, the follower it belongs to, ``min_room`` (the smallest sum of the
+    gaps ahead of a follower) and ``gap_1..gap_F``."""
     rows: list[dict[str, Any]] = []
     for pname, p, sc, drives in _platoon_drives(base, settings):
         batch = stack_drives(p, drives, 1)
-        gaps = reaction_bound(batch.params, batch.inputs, batch.initial, batch.lengths)
-        for scenario, g in zip(sc, gaps, strict=True):
+        bound = reaction_bound(batch.params, batch.inputs, batch.initial, batch.lengths)
+        for scenario, g, room in zip(sc, bound.gap, bound.room, strict=True):
             rows.append(
                 {
                     "platoon": pname,
                     "scenario": scenario.name,
                     "min_gap": float(g.min()),
                     "worst_follower": int(g.argmin()) + 1,
+                    "min_room": float(room.min()),
                     **{f"gap_{j + 1}": float(x) for j, x in enumerate(g)},
                 }
             )

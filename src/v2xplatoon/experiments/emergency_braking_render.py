@@ -338,27 +338,40 @@ def reading(
 
 
 def _bound_reading(bounds: Sequence[Mapping[str, str]]) -> list[str]:
-    """The announced-braking bound in a sentence per platoon."""
+    """The two bounds of the stop from formation in a sentence per platoon."""
     out = []
     for platoon in dict.fromkeys(r["platoon"] for r in bounds):
         rows = [r for r in bounds if r["platoon"] == platoon]
         hit = [r for r in rows if csv_float(r["min_gap"]) <= 0.0]
+        lost = [r for r in rows if csv_float(r["min_room"]) <= 0.0]
         low = min(rows, key=lambda r: csv_float(r["min_gap"]))
         text = (
-            f"Announced-braking bound, {platoon} platoon: with every follower braking at "
-            "u_min from the leader's first braking step, from formation, the smallest gap is "
+            f"Stops from formation, {platoon} platoon: with every follower braking at u_min "
+            "from the leader's first braking step the smallest gap is "
             f"{csv_float(low['min_gap']):.2f} m (follower {low['worst_follower']}, "
             f"{low['scenario']})"
         )
-        if hit:
+        if not hit:
             text += (
-                f"; {len(hit)} of {len(rows)} scenarios collide even so, so no controller "
-                "that keeps the spacing policy's gap until the stop survives them: only a "
-                "larger gap beforehand does, which a filter guarding against full braking "
-                "enforces at a cost on the Gaussian episodes."
+                f", so every one of the {len(rows)} stops is survivable and a collision is "
+                "the controller's (or the filter's) doing."
             )
         else:
-            text += "; every stop is survivable from formation."
+            text += f"; that reaction collides in {len(hit)} of {len(rows)} scenarios"
+            if lost:
+                text += (
+                    f", and in {len(lost)} no reaction can avoid a collision (the gaps ahead "
+                    "of a follower sum to <= 0 even under full braking): only larger gaps "
+                    "before the stop help."
+                )
+            else:
+                least = min(csv_float(r["min_room"]) for r in rows)
+                text += (
+                    ", but none is lost from formation (the gaps ahead of every follower "
+                    f"still sum to at least {least:.2f} m): surviving takes a coordinated "
+                    "reaction, quick drivelines braking less than fully to leave room for "
+                    "slower cars behind, or larger gaps before the stop."
+                )
         out.append(text)
     return out
 
@@ -367,22 +380,23 @@ def _bound_table(bounds: Sequence[Mapping[str, str]]) -> list[str]:
     if not bounds:
         return []
     followers = sorted(k for k in bounds[0] if k.startswith("gap_"))
-    head = ["platoon", "scenario", *(f"follower {k[4:]} [m]" for k in followers)]
+    head = ["platoon", "scenario", *(f"follower {k[4:]} [m]" for k in followers), "room [m]"]
     lines = [
-        "## What no controller beats: the announced-braking bound",
+        "## Stops from formation: what any controller can do",
         "",
         "Smallest gap of each follower when every follower brakes at u_min from the "
         "leader's first braking step on (the earliest and hardest reaction: the leader's "
-        "input reaches every follower before it decides), starting in formation "
-        "(`reaction_bound.csv`). A value <= 0 is a collision that no controller holding "
-        "the spacing policy's gap until the stop avoids.",
+        "input reaches every follower before it decides), starting in formation; room = "
+        "the smallest sum of the gaps ahead of any follower under that reaction "
+        "(`reaction_bound.csv`). Every gap > 0: the stop is survivable. Room <= 0: no "
+        "reaction survives it. In between, only a coordinated one does.",
         "",
         "| " + " | ".join(head) + " |",
-        "|" + "---|" * 2 + "---:|" * len(followers),
+        "|" + "---|" * 2 + "---:|" * (len(followers) + 1),
     ]
     for r in bounds:
         cells = [r["platoon"], r["scenario"], *(f"{csv_float(r[k]):.2f}" for k in followers)]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join([*cells, f"{csv_float(r['min_room']):.2f}"]) + " |")
     return [*lines, ""]
 
 

@@ -1,23 +1,31 @@
-"""What no controller can beat in an emergency stop: the announced-braking bound.
+"""What the platoon can do in an emergency stop from formation: two bounds.
 
 The campaign of ``reproduce emergency-braking`` starts every scenario with the platoon
 in formation (every gap at the spacing policy's ``r + h v``, equal speeds, zero
-accelerations). When the leader starts braking, the best any follower can do is to brake
-at ``u_min`` at once: in the paper's decision order (docs/model.md §7) the leader's input
-of step ``k`` reaches every follower before it decides at ``k``, so full braking from the
-leader's first braking step, all followers together, is the earliest and hardest reaction
-a causal platoon has. :func:`reaction_bound` simulates exactly that reaction (the model's
-own Euler steps, its lags, ``standstill_mode``) and returns each follower's smallest gap.
+accelerations). When the leader starts braking, the earliest and hardest reaction a
+causal platoon has is full braking at once: in the paper's decision order
+(docs/model.md §7) the leader's input of step ``k`` reaches every follower before it
+decides at ``k``. :func:`reaction_bound` simulates every follower commanding ``u_min``
+from the leader's first braking step on (the model's own Euler steps, lags and
+``standstill_mode``) and returns two things per follower ``j``:
 
-Where the bound is ``<= 0``, every controller that holds the spacing policy's gap until
-the stop begins collides, whatever it does afterwards: the only way out is a larger gap
-before the stop, which is what a filter guarding against full braking enforces
-(docs/safety.md §2) and what costs return on the Gaussian episodes
-(docs/emergency-braking.md §8). Where the bound is ``> 0``, the stop is survivable from
-formation, and whether a controller survives it is the controller's doing.
+* ``gap``: its smallest gap under that reaction. All ``> 0``: the stop is survivable
+  from formation (this reaction survives it), so a collision is the controller's doing.
+* ``room``: the smallest, over time, of the sum of the gaps of followers ``1..j``, i.e.
+  the distance between the leader's rear and follower ``j``'s front. Full braking from
+  the onset puts every follower as far back as it can be at every step (eq2-eq4 are
+  monotone in the input), so if ``room <= 0`` no reaction of followers ``1..j`` avoids a
+  collision among them: the stop cannot be survived from formation, only from larger
+  gaps.
+
+Between the two (some ``gap <= 0``, every ``room > 0``) the stop needs a coordinated
+reaction: a quick driveline braking less than fully, to leave room for the slower car
+behind it.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,12 +34,23 @@ from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.dynamics import PlatoonState
 from v2xplatoon.sim.params import PlatoonParams
 
-__all__ = ["BRAKING_ONSET", "braking_onset", "reaction_bound"]
+__all__ = ["BRAKING_ONSET", "ReactionBound", "braking_onset", "reaction_bound"]
 
 Array = NDArray[np.float64]
 
 BRAKING_ONSET = -1e-6
 """[m/s^2] A leader input below this is braking (the onset of the stop)."""
+
+
+class ReactionBound(NamedTuple):
+    """Per follower (column j: follower j+1), ``(B, N-1)`` [m]."""
+
+    gap: Array
+    """Smallest gap when every follower brakes at ``u_min`` from the onset: all ``> 0``
+    proves the stop survivable."""
+    room: Array
+    """Smallest sum of the gaps of followers ``1..j+1`` under the same reaction: ``<= 0``
+    proves a collision unavoidable."""
 
 
 def braking_onset(leader_inputs: Array) -> NDArray[np.int64]:
@@ -49,9 +68,9 @@ def reaction_bound(
     leader_inputs: Array,
     initial: PlatoonState,
     lengths: NDArray[np.int64] | None = None,
-) -> Array:
-    """``(B, N-1)`` smallest gap [m] of each follower (column j: follower j+1) when every
-    follower commands 0 until its row's braking onset and ``u_min`` from then on.
+) -> ReactionBound:
+    """Both bounds (module docstring) when every follower commands 0 until its row's
+    braking onset and ``u_min`` from then on.
 
     ``leader_inputs``: ``(B, K)`` [m/s^2]; ``initial``: the start, fields ``(B, N)``;
     ``lengths``: ``(B,)`` steps each row's gaps count for (default ``K``). From formation
@@ -62,12 +81,15 @@ def reaction_bound(
     steps = np.full(batch, horizon) if lengths is None else np.asarray(lengths)
     onset = braking_onset(u0)
     state = initial
-    lowest = dynamics.gaps(state, params)
+    gap = dynamics.gaps(state, params)
+    room = np.cumsum(gap, axis=1)
     for k in range(horizon):
         u = np.zeros((batch, params.n_vehicles))
         u[:, 0] = u0[:, k]
         u[:, 1:] = np.where((k >= onset)[:, None], params.u_min, 0.0)
         state = dynamics.step(state, dynamics.clip_input(u, params), params)
+        now = dynamics.gaps(state, params)
         counted = (k + 1 <= steps)[:, None]
-        lowest = np.where(counted, np.minimum(lowest, dynamics.gaps(state, params)), lowest)
-    return lowest
+        gap = np.where(counted, np.minimum(gap, now), gap)
+        room = np.where(counted, np.minimum(room, np.cumsum(now, axis=1)), room)
+    return ReactionBound(gap, room)
