@@ -129,6 +129,31 @@ def test_guarantee_holds_under_a_lossy_delayed_channel():
     assert blind.min_gap.min() >= 0.0
 
 
+def test_refine_uses_the_predecessors_input_of_the_same_step():
+    p = params.paper_platoon()
+    start = dynamics.initial_state(p, 2)
+    pos = start.position.copy()
+    pos[:, 2:] += 5.0  # followers 2-5 five metres closer to vehicle 1: follower 2 is tight
+    state = SimState(start._replace(position=pos))
+    f = parse_safety("cbf")
+    caps = f.bounds(state, 0, p, np.zeros(2))
+    u = np.zeros((2, p.n_vehicles))
+    u[0, 1], u[1, 1] = p.u_min, -1.0  # row 0: vehicle 1 brakes at full; row 1: below `brake`
+    refined = caps.copy()
+    f.refine(state, 0, p, u, 1, refined)
+    assert refined[0, 2] < 0 < caps[0, 2]  # follower 2 now has to brake
+    known = np.full((2, p.n_vehicles), np.nan)
+    known[:, :2] = u[:, :2]
+    assert refined[0, 2] == pytest.approx(f.bounds(state, 0, p, u[:, 0], known)[0, 2])
+    np.testing.assert_array_equal(refined[1], caps[1])  # braking within `brake`: no change
+    np.testing.assert_array_equal(np.delete(refined, 2, axis=1), np.delete(caps, 2, axis=1))
+    full = parse_safety("cbf:brake=full")  # the worst case is assumed anyway
+    caps_full = full.bounds(state, 0, p, np.zeros(2))
+    same = caps_full.copy()
+    full.refine(state, 0, p, u, 1, same)
+    np.testing.assert_array_equal(same, caps_full)
+
+
 def test_default_filter_is_free_on_the_papers_gaussian_episodes():
     p = params.paper_platoon()
     inputs = make_leader(p).sample(np.random.default_rng(2022), 50, p.horizon)

@@ -101,14 +101,21 @@ class SafetyFilter:
         return self._h(m.gap, m.vf, m.af, m.vp, m.ap, m, params)
 
     def bounds(
-        self, state: SimState, k: int, params: PlatoonParams, leader_u: Array | None = None
+        self,
+        state: SimState,
+        k: int,
+        params: PlatoonParams,
+        leader_u: Array | None = None,
+        applied: Array | None = None,
     ) -> Array:
         """``(B, N)`` largest input [m/s^2] each follower may apply at step ``k`` (column 0,
         the leader, is ``+inf``): the :class:`~v2xplatoon.sim.rollout.InputFilter` hook.
 
         ``leader_u (B,)``: the leader's input of step ``k``, which follower 1 receives
         before it decides (paper Sec. IV-B); without a channel and with ``v2x`` it raises
-        the braking assumed of the leader (docs/safety.md §2.2).
+        the braking assumed of the leader (docs/safety.md §2.2). ``applied (B, N)``: the
+        inputs already decided at step ``k`` (NaN: not yet), used the same way for every
+        follower whose predecessor has decided (:meth:`refine`).
         """
         m = _Measured.of(state, params, self.v2x)
         b, dt, hold = m.b, params.dt, m.hold
@@ -133,6 +140,9 @@ class SafetyFilter:
         bp = self._brake_p(m.ap, b)
         if leader_u is not None and self.v2x and state.channel is None:
             bp[:, 0] = np.minimum(np.maximum(bp[:, 0], -np.asarray(leader_u)), b)
+        if applied is not None and self.v2x and state.channel is None:
+            known = -np.asarray(applied, dtype=np.float64)[:, :-1]  # predecessor's input
+            bp = np.where(np.isnan(known), bp, np.minimum(np.maximum(bp, known), b))
         for _ in range(u_safe.shape[1]):
             v_star = np.maximum(v_full, _largest_partial(room, vp1, bp, self.headway, b, dt))
             u_safe = self._cap(v_star, vf1, room, m, params)
@@ -141,6 +151,29 @@ class SafetyFilter:
                 break
             bp = np.concatenate([bp[:, :1], forced], axis=1)
         return _with_leader(u_safe)
+
+    def refine(
+        self, state: SimState, k: int, params: PlatoonParams, u: Array, j: int, caps: Array
+    ) -> None:
+        """Lower follower ``j + 1``'s cap in ``caps (B, N)`` (in place) once vehicle ``j``
+        has applied ``u[:, j]``: where it brakes harder than :attr:`brake`, the cap is
+        recomputed with that input as the braking assumed of the predecessor
+        (docs/safety.md §2.2). The inputs of step ``k`` reach every later follower before
+        it decides (paper Sec. IV-B); under a channel, where they may be late or lost, and
+        with ``v2x`` off or ``brake=full`` nothing changes.
+        """
+        if state.channel is not None or not self.v2x or math.isinf(self.brake):
+            return
+        if not 1 <= j < params.n_vehicles - 1:
+            return
+        rows = np.flatnonzero(-u[:, j] > self.brake)
+        if rows.size == 0:
+            return
+        sub = SimState(type(state.vehicles)(*(f[rows] for f in state.vehicles)))
+        known = np.full((rows.size, params.n_vehicles), np.nan)
+        known[:, : j + 1] = u[rows, : j + 1]
+        new = self.bounds(sub, k, params, u[rows, 0], known)[:, j + 1]
+        caps[rows, j + 1] = np.minimum(caps[rows, j + 1], new)
 
     def _cap(
         self, v_star: Array, vf1: Array, room: Array, m: _Measured, params: PlatoonParams

@@ -71,9 +71,11 @@ class Controller(Protocol):
 class InputFilter(Protocol):
     """Caps the followers' inputs from above at each step, whatever their controllers.
 
-    The cap of step ``k`` depends on the state at ``k`` only (on-board measurements and
-    the V2X fields the state holds), so it is computed once per step for every vehicle;
-    each follower then applies ``min(u_controller, cap)``, clipped to the input bounds.
+    The cap of step ``k`` depends on the state at ``k`` (on-board measurements and the
+    V2X fields the state holds), so it is computed once per step for every vehicle; each
+    follower then applies ``min(u_controller, cap)``, clipped to the input bounds. A filter
+    may also define ``refine(state, k, params, u, j, caps)``, called after vehicle ``j``
+    has applied its input, to lower the caps of the vehicles behind it in place.
     """
 
     def bounds(
@@ -164,13 +166,16 @@ def fill_inputs(
     params: PlatoonParams,
     caps: Array | None = None,
     requested: Array | None = None,
+    refine: Callable[..., None] | None = None,
 ) -> Array:
     """Let ``vehicles`` decide in the given order, writing clipped inputs into ``u`` (in place).
 
     ``u`` is ``(B, N)`` and must already hold the inputs of earlier deciders. With ``caps``
     (``(B, N)``, :meth:`InputFilter.bounds`) vehicle ``j`` applies
     ``clip(min(u_controller, caps[:, j]))`` and later vehicles observe that; ``requested``
-    (``(B, N)``, written in place) then receives the clipped inputs the controllers asked for.
+    (``(B, N)``, written in place) then receives the clipped inputs the controllers asked for;
+    ``refine(state, k, params, u, j, caps)`` (a filter's optional ``refine`` method) may
+    lower later vehicles' caps once vehicle ``j`` has applied its input.
     """
     for j in vehicles:
         ctrl = controllers[j]
@@ -180,6 +185,8 @@ def fill_inputs(
             if requested is not None:
                 requested[:, j] = u[:, j]
             u[:, j] = dynamics.clip_input(np.minimum(u[:, j], caps[:, j]), params)
+            if refine is not None:
+                refine(state, k, params, u, j, caps)
     return u
 
 
@@ -333,7 +340,8 @@ def iterate(
             else:
                 asked = u.copy()
                 caps = safety.bounds(state, k, params, u[:, 0])
-                fill_inputs(state, u, k, controllers, followers, params, caps, asked)
+                refine = getattr(safety, "refine", None)
+                fill_inputs(state, u, k, controllers, followers, params, caps, asked, refine)
                 if requested is not None:
                     requested(k, asked)
             nxt, r = advance(state, u, params)
