@@ -562,6 +562,7 @@ def _add_reproduce(sub: Any) -> None:
             "channel",
             "drive-cycles",
             "emergency-braking",
+            "leader-memory",
         ],
     )
     p.add_argument(
@@ -569,7 +570,7 @@ def _add_reproduce(sub: Any) -> None:
         default="quick",
         choices=["smoke", "quick", "paper", "full"],
         help="smoke, quick, paper (two-vehicle, platoon, platoon-ablation), smoke or paper "
-        "(paper-learner), or full (channel)",
+        "(paper-learner), full (channel); smoke or quick (leader-memory)",
     )
     p.add_argument("--out", required=True, help="results folder; rerun to resume")
     p.add_argument(
@@ -685,6 +686,14 @@ def _reproduce_in(args: argparse.Namespace) -> int:
 
         reproduce_channel(args.out, args.preset, **common)
         table = "channel.md"
+    elif args.experiment == "leader-memory":
+        from v2xplatoon.experiments.leader_memory import reproduce_leader_memory
+
+        if overrides:
+            raise ValueError("--set: leader-memory uses the two-vehicle preset's learner as is")
+        common.pop("overrides")
+        reproduce_leader_memory(args.out, args.preset, **common)
+        table = "leader_memory.md"
     else:
         from v2xplatoon.experiments.ablation import reproduce_ablation
 

@@ -1,0 +1,259 @@
+"""``v2xplatoon reproduce leader-memory``: what V2X information is worth behind a leader
+whose next move can be predicted (docs/leaders.md §7).
+
+For every ``rho`` of the preset the leader's input is Gauss-Markov,
+``gauss-markov:rho=R,std=1`` (``rho = 0``: independent inputs, the paper's law). In the
+two-vehicle scenario, per ``rho``:
+
+* **learned**: FH-DDPG with the two-vehicle preset's learner (same fields, same seeds)
+  trains P1, P2 and P3 under that leader; model-free, it sees only observations and
+  rewards (:meth:`~v2xplatoon.sim.task.VehicleTask.sample_leader_pair` draws a swept
+  step's leader input and the next from the leader's law);
+* **best linear**: each SSDP's best time-varying linear feedback on the clipped problem
+  (:func:`~v2xplatoon.control.clipped_fit.fitted_linear_controller`), fitted on
+  validation-seed episodes, never on the test set.
+
+Both are scored on the same test episodes (the runs' test seed). The value of V2X
+information is each SSDP's return minus P1's: for the learner paired by seed (a
+t-interval across seeds), for the best linear feedback paired by episode. Files:
+``leader_memory.csv`` (one row per ``rho`` and SSDP), ``leader_memory_gains.csv``,
+``leader_memory.md`` and ``fig_value_vs_rho.png``, the runs under ``runs/``.
+
+Not yet here (docs/leaders.md §7): the platoon's Table 6 under these leaders and the
+drive-cycle segments leader.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from v2xplatoon.experiments.common import collect_returns, one_torch_thread, run_all
+from v2xplatoon.experiments.presets import preset
+from v2xplatoon.experiments.tables import markdown_table
+from v2xplatoon.io import atomic_write_json, atomic_write_text, read_rows, write_csv
+from v2xplatoon.runs.backends import Job
+from v2xplatoon.runs.folder import ensemble_run_name, run_dir
+from v2xplatoon.runs.spec import TrainSpec, load_policies
+from v2xplatoon.runs.train import train_job
+from v2xplatoon.stats import mean_interval, paired_difference
+
+__all__ = ["PRESETS", "leader_spec_of", "plan", "reproduce_leader_memory", "write_results"]
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "smoke": {"learner": "smoke", "rhos": [0.0, 0.9], "fit_episodes": 100},
+    "quick": {"learner": "quick", "rhos": [0.0, 0.5, 0.9, 0.98], "fit_episodes": 2000},
+}
+"""``learner``: the two-vehicle preset whose FH-DDPG settings, seeds and test set are used;
+``rhos``: the leader's lag-1 correlations; ``fit_episodes``: validation episodes of each
+best-linear fit."""
+
+BASELINE = "P1"
+"""The SSDP without V2X information (the two-vehicle follower's own sensors)."""
+
+
+def leader_spec_of(rho: float) -> dict[str, Any]:
+    """The ``[leader]`` table of ``rho``: Gauss-Markov, stationary std 1 m/s^2."""
+    return {"model": "gauss-markov", "rho": float(rho), "std": 1.0}
+
+
+def plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job]]:
+    """``rho -> its FH-DDPG ensemble jobs`` (one per group of the learner preset)."""
+    cfg = preset("two-vehicle", settings["learner"])
+    jobs: dict[float, list[Job]] = {}
+    for rho in settings["rhos"]:
+        jobs[float(rho)] = []
+        for g in cfg["groups"]:
+            spec = TrainSpec.from_dict({**cfg["spec"], **g, "leader": leader_spec_of(rho)})
+            name = f"rho{rho:g}_" + ensemble_run_name(spec.ssdps, spec.seeds)
+            jobs[float(rho)].append(train_job(name, spec, run_dir(out, name)))
+    return jobs
+
+
+def reproduce_leader_memory(
+    out_dir: str | Path,
+    preset_name: str = "quick",
+    backend: str = "process",
+    workers: int | None = None,
+    quiet: bool = False,
+) -> list[dict[str, Any]]:
+    """Train every run (resuming finished ones), fit the references, write the files."""
+    if preset_name not in PRESETS:
+        raise ValueError(f"preset: unknown preset {preset_name!r}; available: {sorted(PRESETS)}")
+    settings = PRESETS[preset_name]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = plan(out, settings)
+    t0 = time.perf_counter()
+    run_all(
+        [j for js in jobs.values() for j in js], "leader-memory FH-DDPG", backend, workers, quiet
+    )
+    timings = {"training_s": time.perf_counter() - t0}
+    return write_results(out, jobs, settings, timings)
+
+
+def _best_linear(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.ndarray:
+    """``(episodes,)`` test returns of ``ssdp``'s best linear feedback under ``spec``'s leader."""
+    from v2xplatoon.control.clipped_fit import fitted_linear_controller
+    from v2xplatoon.sim.evaluation import evaluate
+
+    p = spec.platoon_params()
+    task = spec.task(ssdp, spec.seeds[0])
+    vehicle = spec.controlled
+    others = {j: c for j, c in task.controllers.items() if j != vehicle}
+    ctrl = fitted_linear_controller(p, vehicle, ssdp, task.leader, others, episodes=fit_episodes)
+    ctrls = {**others, vehicle: ctrl}
+    res = evaluate(p, ctrls, vehicle, task.leader, spec.eval_episodes, spec.eval_seed)
+    return res.returns
+
+
+def write_results(
+    out: Path,
+    jobs: Mapping[float, Sequence[Job]],
+    settings: Mapping[str, Any],
+    timings: dict[str, float] | None = None,
+) -> list[dict[str, Any]]:
+    """The tables, gains, figure and reading of the finished runs in ``jobs``."""
+    timings = dict(timings or {})
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    gains: list[dict[str, Any]] = []
+    with one_torch_thread():
+        for rho, js in jobs.items():
+            for j in js:
+                load_policies(Path(j.out_dir))  # a clear error if a run is unfinished
+            spec = TrainSpec.from_dict(js[0].spec)
+            learned = collect_returns([Path(j.out_dir) for j in js])  # ssdp -> (seeds, eps)
+            ref = {s: _best_linear(spec, s, int(settings["fit_episodes"])) for s in learned}
+            for ssdp, runs in learned.items():
+                means = runs.mean(axis=1)
+                best = float(ref[ssdp].mean())
+                row = {
+                    "rho": rho,
+                    "ssdp": ssdp,
+                    "best_linear": best,
+                    "learned": float(means.mean()),
+                    "gap_percent": 100.0 * (best - float(means.mean())) / abs(best),
+                    "seeds": int(means.size),
+                    "std_seeds": float(means.std(ddof=1)) if means.size > 1 else 0.0,
+                }
+                row.update({f"run{i + 1}": float(m) for i, m in enumerate(means)})
+                rows.append(row)
+                if ssdp == BASELINE or BASELINE not in learned:
+                    continue
+                opt = paired_difference(ref[ssdp], ref[BASELINE])
+                got = mean_interval(means - learned[BASELINE].mean(axis=1))
+                gains.append(
+                    {
+                        "rho": rho,
+                        "ssdp": ssdp,
+                        "best_linear_gain": opt.mean,
+                        "best_linear_low": opt.low,
+                        "best_linear_high": opt.high,
+                        "best_linear_gain_percent": 100.0 * opt.mean / abs(ref[BASELINE].mean()),
+                        "learned_gain": got.mean,
+                        "learned_low": got.low,
+                        "learned_high": got.high,
+                        "resolved": int(got.low > 0 or got.high < 0),
+                    }
+                )
+    timings["references_s"] = time.perf_counter() - t0
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    write_csv(out / "leader_memory.csv", rows, columns)
+    write_csv(out / "leader_memory_gains.csv", gains, list(gains[0]) if gains else ["rho"])
+    atomic_write_json(out / "timings.json", timings)
+    if gains:
+        fig_value_vs_rho(out / "leader_memory_gains.csv", out / "fig_value_vs_rho.png")
+    atomic_write_text(out / "leader_memory.md", _markdown(rows, gains, settings))
+    return rows
+
+
+def fig_value_vs_rho(csv_path: str | Path, out: str | Path) -> Path:
+    """Each V2X SSDP's gain over P1 against ``rho``: best linear (line) and learned (markers
+    with the 95 % interval across seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from v2xplatoon.experiments.plots import save_figure
+
+    data = read_rows(csv_path)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for i, ssdp in enumerate(dict.fromkeys(r["ssdp"] for r in data)):
+        rs = sorted((r for r in data if r["ssdp"] == ssdp), key=lambda r: float(r["rho"]))
+        rho = np.array([float(r["rho"]) for r in rs])
+        best = np.array([float(r["best_linear_gain"]) for r in rs])
+        got = np.array([float(r["learned_gain"]) for r in rs])
+        err = np.array(
+            [
+                [g - float(r["learned_low"]), float(r["learned_high"]) - g]
+                for r, g in zip(rs, got, strict=True)
+            ]
+        ).T
+        color = f"C{i}"
+        ax.plot(rho, best, "-", color=color, label=f"{ssdp} - P1, best linear")
+        ax.errorbar(
+            rho, got, yerr=err, fmt="o", color=color, capsize=3, label=f"{ssdp} - P1, FH-DDPG"
+        )
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.set_xlabel("leader's lag-1 correlation rho")
+    ax.set_ylabel("return gain over P1 (scaled)")
+    ax.set_title("Value of V2X information against leader predictability")
+    ax.legend(fontsize=8)
+    return save_figure(fig, out)
+
+
+def _markdown(rows: list[dict], gains: list[dict], settings: Mapping[str, Any]) -> str:
+    head = ["rho", "SSDP", "best linear", "FH-DDPG", "gap to best linear", "std (seeds)"]
+    cells = [
+        [
+            f"{r['rho']:g}",
+            r["ssdp"],
+            f"{r['best_linear']:.4f}",
+            f"{r['learned']:.4f}",
+            f"{r['gap_percent']:.2f} %",
+            f"{r['std_seeds']:.4f}",
+        ]
+        for r in rows
+    ]
+    ghead = ["rho", "gain", "best linear", "best linear [%]", "FH-DDPG (95 % across seeds)"]
+    gcells = [
+        [
+            f"{g['rho']:g}",
+            f"{g['ssdp']} - {BASELINE}",
+            f"{g['best_linear_gain']:+.4f} "
+            f"[{g['best_linear_low']:+.4f}, {g['best_linear_high']:+.4f}]",
+            f"{g['best_linear_gain_percent']:+.2f} %",
+            f"{g['learned_gain']:+.4f} [{g['learned_low']:+.4f}, {g['learned_high']:+.4f}]"
+            + ("" if g["resolved"] else " (not resolved)"),
+        ]
+        for g in gains
+    ]
+    lines = [
+        "# The value of V2X information behind a leader with memory (two-vehicle)",
+        "",
+        f"Leader `gauss-markov:rho=R,std=1` for R in {list(settings['rhos'])}; FH-DDPG with "
+        f"the two-vehicle `{settings['learner']}` learner, trained under each leader; best "
+        "linear = each SSDP's best time-varying linear feedback on the clipped problem, "
+        f"fitted on {settings['fit_episodes']} validation-seed episodes. Both on the same "
+        "test episodes (the runs' test seed). Gap = how far FH-DDPG is below the best "
+        "linear feedback, in % of it.",
+        "",
+        *markdown_table(head, cells),
+        "",
+        "## Value of V2X information: each SSDP minus P1",
+        "",
+        "Best linear: paired by test episode (95 % t-interval); FH-DDPG: paired by "
+        "training seed (95 % t-interval across seeds).",
+        "",
+        *markdown_table(ghead, gcells),
+        "",
+        "![gain against rho](fig_value_vs_rho.png)",
+        "",
+    ]
+    return "\n".join(lines)
