@@ -84,6 +84,7 @@ nav:
       - Linear platoon: results/platoon/linear.md
       - Fig 7 readings: results/platoon/fig7_readings.md
       - Best linear feedback behind trained predecessors: results/platoon/voi_trained.md
+      - The paper's learner (Table 6 contrast): results/paper-learner/table.md
       - Ablation: results/ablation/ablation.md
       - Channel: results/channel/channel.md
       - String stability: results/channel/string_stability.md
