@@ -1,0 +1,53 @@
+"""``reproduce leader-memory``: the plan, the tables, the figure and the CLI."""
+
+import csv
+
+import pytest
+from markdown_tables import table_problems
+
+from v2xplatoon.cli import main
+from v2xplatoon.experiments import leader_memory as lm
+from v2xplatoon.runs.spec import TrainSpec
+from v2xplatoon.seeds import TEST_SEED
+
+
+def test_plan_trains_every_rho_under_its_gauss_markov_leader(tmp_path):
+    jobs = lm.plan(tmp_path, lm.PRESETS["quick"])
+    assert list(jobs) == [0.0, 0.5, 0.9, 0.98]
+    for rho, js in jobs.items():
+        (job,) = js
+        spec = TrainSpec.from_dict(job.spec)
+        assert (spec.leader.model, spec.leader.rho, spec.leader.std) == ("gauss-markov", rho, 1.0)
+        assert spec.ssdps == ("P1", "P2", "P3") and spec.eval_seed == TEST_SEED
+        assert job.name.startswith(f"rho{rho:g}_")
+    # the same learner as the two-vehicle table: only the leader differs
+    quick = TrainSpec.from_dict(jobs[0.9][0].spec).fhddpg_config()
+    assert quick.episodes_per_step == 250 and quick.weight_transfer
+
+
+def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
+    settings = {"learner": "smoke", "rhos": [0.9], "fit_episodes": 20}
+    monkeypatch.setitem(lm.PRESETS, "tiny", settings)
+    out = tmp_path / "lm"
+    rows = lm.reproduce_leader_memory(out, "tiny", backend="serial", quiet=True)
+    assert [(r["rho"], r["ssdp"]) for r in rows] == [(0.9, "P1"), (0.9, "P2"), (0.9, "P3")]
+    for r in rows:
+        runs = [r[f"run{i}"] for i in range(1, 6)]
+        assert r["learned"] == pytest.approx(sum(runs) / 5)
+        assert r["gap_percent"] == pytest.approx(
+            100 * (r["best_linear"] - r["learned"]) / abs(r["best_linear"])
+        )
+    with open(out / "leader_memory_gains.csv") as f:
+        gains = list(csv.DictReader(f))
+    assert [g["ssdp"] for g in gains] == ["P2", "P3"]
+    for g in gains:
+        assert float(g["learned_low"]) <= float(g["learned_gain"]) <= float(g["learned_high"])
+    md = (out / "leader_memory.md").read_text()
+    assert table_problems(md) == [] and "each SSDP minus P1" in md
+    assert (out / "fig_value_vs_rho.png").stat().st_size > 0
+
+
+def test_cli_rejects_an_unknown_preset(tmp_path, capsys):
+    code = main(["reproduce", "leader-memory", "--preset", "paper", "--out", str(tmp_path)])
+    assert code != 0
+    assert "preset: unknown preset 'paper'" in capsys.readouterr().err
