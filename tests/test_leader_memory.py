@@ -3,8 +3,8 @@
 import csv
 
 import pytest
-from markdown_tables import table_problems
 
+from markdown_tables import table_problems
 from v2xplatoon.cli import main
 from v2xplatoon.experiments import leader_memory as lm
 from v2xplatoon.runs.spec import TrainSpec
