@@ -34,6 +34,7 @@ def test_the_studies_are_the_probe_folders_and_the_adaptive_budget():
         "adaptive-budget",
         "channel-probes",
         "platoon-probes",
+        "safety",
         "two-vehicle-probes",
     ]
     assert len(list((STUDIES / "platoon-probes").glob("*.toml"))) == 81
@@ -43,6 +44,7 @@ def test_the_studies_are_the_probe_folders_and_the_adaptive_budget():
         "p6_sensitivity.py",
         "paired_seeds.py",
         "compare.py",
+        "cost_by_time.py",
     }
 
 

@@ -12,6 +12,7 @@ on and the return lost in each window as % of the whole return without the filte
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 
 from v2xplatoon.control.lqr import lqr_controller
 from v2xplatoon.control.safety import parse_safety
@@ -25,11 +26,12 @@ WINDOWS = ((0, 10), (10, 30), (30, None))
 """Step windows [k0, k1) of the split; ``None``: to the horizon."""
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
+    """Print each filter's cost split by time window (see the module doc)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--filters", default="cbf:brake=full;cbf", help="';'-separated --safety texts")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     p = paper_platoon()
     u0 = test_leader_inputs(make_leader(p, 1.0), args.episodes, p.horizon, VALIDATION_SEED)
     ctrls = {j: lqr_controller(p, j, "P4") for j in range(1, p.n_vehicles)}
