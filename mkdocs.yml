@@ -90,6 +90,7 @@ nav:
       - String stability: results/channel/string_stability.md
       - Drive cycles: results/drive-cycles/drive_cycles.md
       - Emergency braking: results/emergency-braking/emergency_braking.md
+      - Leader with memory: results/leader-memory/leader_memory.md
   - API reference:
       - sim: api/sim.md
       - fhddpg: api/fhddpg.md
