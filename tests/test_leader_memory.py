@@ -26,7 +26,13 @@ def test_plan_trains_every_rho_under_its_gauss_markov_leader(tmp_path):
 
 
 def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
-    settings = {"learner": "smoke", "rhos": [0.9], "fit_episodes": 20}
+    settings = {
+        "learner": "smoke",
+        "rhos": [0.9],
+        "fit_episodes": 20,
+        "platoon_ssdps": ["P4", "P5"],
+        "platoon_horizon": 10,
+    }
     monkeypatch.setitem(lm.PRESETS, "tiny", settings)
     out = tmp_path / "lm"
     rows = lm.reproduce_leader_memory(out, "tiny", backend="serial", quiet=True)
@@ -45,6 +51,11 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
     md = (out / "leader_memory.md").read_text()
     assert table_problems(md) == [] and "each SSDP minus P1" in md
     assert (out / "fig_value_vs_rho.png").stat().st_size > 0
+    with open(out / "platoon_reference.csv") as f:
+        platoon = list(csv.DictReader(f))
+    assert [(p["rho"], p["ssdp"]) for p in platoon] == [("0.9", "P4"), ("0.9", "P5")]
+    assert platoon[0]["gain"] == "" and float(platoon[1]["gain_low"]) <= float(platoon[1]["gain"])
+    assert "vehicle 4 behind clipped-LQR(P4) predecessors" in md
 
 
 def test_cli_rejects_an_unknown_preset(tmp_path, capsys):

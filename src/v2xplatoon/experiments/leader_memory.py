@@ -19,8 +19,11 @@ t-interval across seeds), for the best linear feedback paired by episode. Files:
 ``leader_memory.csv`` (one row per ``rho`` and SSDP), ``leader_memory_gains.csv``,
 ``leader_memory.md`` and ``fig_value_vs_rho.png``, the runs under ``runs/``.
 
-Not yet here (docs/leaders.md §7): the platoon's Table 6 under these leaders and the
-drive-cycle segments leader.
+The platoon part is the reference only (:func:`platoon_references`,
+``platoon_reference.csv``): vehicle 4 of the paper's platoon behind clipped-LQR(P4)
+predecessors, each SSDP's best linear feedback and its gain over P4. Not yet here
+(docs/leaders.md §7): FH-DDPG in the platoon under these leaders, trained predecessors,
+and the drive-cycle segments leader.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from v2xplatoon.experiments.common import collect_returns, one_torch_thread, run_all
+from v2xplatoon.experiments.optimum import VEHICLE4_SSDPS
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import markdown_table
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_rows, write_csv
@@ -45,12 +49,28 @@ from v2xplatoon.stats import mean_interval, paired_difference
 __all__ = ["PRESETS", "leader_spec_of", "plan", "reproduce_leader_memory", "write_results"]
 
 PRESETS: dict[str, dict[str, Any]] = {
-    "smoke": {"learner": "smoke", "rhos": [0.0, 0.9], "fit_episodes": 100},
-    "quick": {"learner": "quick", "rhos": [0.0, 0.5, 0.9, 0.98], "fit_episodes": 2000},
+    "smoke": {
+        "learner": "smoke",
+        "rhos": [0.0, 0.9],
+        "fit_episodes": 100,
+        "platoon_ssdps": ["P4", "P5"],
+        "platoon_horizon": 20,
+    },
+    "quick": {
+        "learner": "quick",
+        "rhos": [0.0, 0.5, 0.9, 0.98],
+        "fit_episodes": 2000,
+        "platoon_ssdps": list(VEHICLE4_SSDPS),
+        "platoon_horizon": None,
+    },
 }
 """``learner``: the two-vehicle preset whose FH-DDPG settings, seeds and test set are used;
 ``rhos``: the leader's lag-1 correlations; ``fit_episodes``: validation episodes of each
-best-linear fit."""
+best-linear fit; ``platoon_ssdps``: vehicle 4's SSDPs in the platoon's reference table
+(``platoon_horizon``: its ``K``, ``None``: the paper's)."""
+
+PLATOON_BASELINE = "P4"
+"""Vehicle 4's SSDP with its predecessor's information only (Table 6's reference point)."""
 
 BASELINE = "P1"
 """The SSDP without V2X information (the two-vehicle follower's own sensors)."""
@@ -111,6 +131,43 @@ def _best_linear(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.ndarray:
     return res.returns
 
 
+def platoon_references(settings: Mapping[str, Any], episodes: int, seed: int) -> list[dict]:
+    """Vehicle 4 of the paper's platoon behind clipped-LQR(P4) predecessors: for every
+    ``rho`` and SSDP of ``settings["platoon_ssdps"]``, its best linear feedback on the
+    clipped problem (fitted on validation-seed episodes) scored on ``episodes`` test
+    episodes of ``seed``, and its gain over P4 paired by episode."""
+    from v2xplatoon.control.clipped_fit import fitted_linear_controller
+    from v2xplatoon.control.lqr import default_controllers
+    from v2xplatoon.sim.evaluation import evaluate
+    from v2xplatoon.sim.leader import LeaderConfig
+    from v2xplatoon.sim.params import paper_platoon
+
+    k = settings.get("platoon_horizon")
+    p = paper_platoon() if k is None else paper_platoon(horizon=int(k))
+    others = default_controllers(p, skip=4)
+    rows: list[dict[str, Any]] = []
+    for rho in settings["rhos"]:
+        leader = LeaderConfig.from_dict(leader_spec_of(rho)).build(p)
+        got = {}
+        for ssdp in settings["platoon_ssdps"]:
+            n = int(settings["fit_episodes"])
+            ctrl = fitted_linear_controller(p, 4, ssdp, leader, others, episodes=n)
+            got[ssdp] = evaluate(p, {**others, 4: ctrl}, 4, leader, episodes, seed).returns
+        base = got.get(PLATOON_BASELINE)
+        for ssdp, returns in got.items():
+            row = {"rho": float(rho), "ssdp": ssdp, "best_linear": float(returns.mean())}
+            if base is not None and ssdp != PLATOON_BASELINE:
+                gain = paired_difference(returns, base)
+                row.update(
+                    gain=gain.mean,
+                    gain_low=gain.low,
+                    gain_high=gain.high,
+                    gain_percent=100.0 * gain.mean / abs(float(base.mean())),
+                )
+            rows.append(row)
+    return rows
+
+
 def write_results(
     out: Path,
     jobs: Mapping[float, Sequence[Job]],
@@ -161,14 +218,20 @@ def write_results(
                         "resolved": int(got.low > 0 or got.high < 0),
                     }
                 )
+        t1 = time.perf_counter()
+        first = TrainSpec.from_dict(next(iter(jobs.values()))[0].spec)
+        platoon = platoon_references(settings, first.eval_episodes, first.eval_seed)
+        timings["platoon_references_s"] = time.perf_counter() - t1
     timings["references_s"] = time.perf_counter() - t0
+    pcols = ["rho", "ssdp", "best_linear", "gain", "gain_low", "gain_high", "gain_percent"]
+    write_csv(out / "platoon_reference.csv", platoon, pcols)
     columns = list(dict.fromkeys(k for r in rows for k in r))
     write_csv(out / "leader_memory.csv", rows, columns)
     write_csv(out / "leader_memory_gains.csv", gains, list(gains[0]) if gains else ["rho"])
     atomic_write_json(out / "timings.json", timings)
     if gains:
         fig_value_vs_rho(out / "leader_memory_gains.csv", out / "fig_value_vs_rho.png")
-    atomic_write_text(out / "leader_memory.md", _markdown(rows, gains, settings))
+    atomic_write_text(out / "leader_memory.md", _markdown(rows, gains, platoon, settings))
     return rows
 
 
@@ -208,7 +271,9 @@ def fig_value_vs_rho(csv_path: str | Path, out: str | Path) -> Path:
     return save_figure(fig, out)
 
 
-def _markdown(rows: list[dict], gains: list[dict], settings: Mapping[str, Any]) -> str:
+def _markdown(
+    rows: list[dict], gains: list[dict], platoon: list[dict], settings: Mapping[str, Any]
+) -> str:
     head = ["rho", "SSDP", "best linear", "FH-DDPG", "gap to best linear", "std (seeds)"]
     cells = [
         [
@@ -254,6 +319,28 @@ def _markdown(rows: list[dict], gains: list[dict], settings: Mapping[str, Any]) 
         *markdown_table(ghead, gcells),
         "",
         "![gain against rho](fig_value_vs_rho.png)",
+        "",
+        "## The platoon: vehicle 4 behind clipped-LQR(P4) predecessors (reference only)",
+        "",
+        "Each SSDP's best linear feedback on the clipped problem (fitted on validation-seed "
+        "episodes, the same leaders), on the same test episodes; gain over P4 paired by "
+        "episode (95 % t-interval). No learner here yet.",
+        "",
+        *markdown_table(
+            ["rho", "SSDP", "best linear", "gain over P4", "gain [%]"],
+            [
+                [
+                    f"{r['rho']:g}",
+                    r["ssdp"],
+                    f"{r['best_linear']:.4f}",
+                    f"{r['gain']:+.2e} [{r['gain_low']:+.2e}, {r['gain_high']:+.2e}]"
+                    if "gain" in r
+                    else "-",
+                    f"{r['gain_percent']:+.3f} %" if "gain" in r else "-",
+                ]
+                for r in platoon
+            ],
+        ),
         "",
     ]
     return "\n".join(lines)
