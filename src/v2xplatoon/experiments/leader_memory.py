@@ -60,7 +60,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "learner": "quick",
         "rhos": [0.0, 0.5, 0.9, 0.98],
         "fit_episodes": 2000,
-        "platoon_ssdps": list(VEHICLE4_SSDPS),
+        # P6 also observes vehicle 5, which reacts to vehicle 4: the clipped fit takes
+        # only exogenous columns (predecessors, the leader)
+        "platoon_ssdps": [s for s in VEHICLE4_SSDPS if s != "P6"],
         "platoon_horizon": None,
     },
 }
