@@ -32,6 +32,7 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
         "fit_episodes": 20,
         "platoon_ssdps": ["P4", "P5"],
         "platoon_horizon": 10,
+        "platoon_learned": {"rhos": [0.9], "ssdps": ["P4", "P5"]},
     }
     monkeypatch.setitem(lm.PRESETS, "tiny", settings)
     out = tmp_path / "lm"
@@ -55,6 +56,11 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
         platoon = list(csv.DictReader(f))
     assert [(p["rho"], p["ssdp"]) for p in platoon] == [("0.9", "P4"), ("0.9", "P5")]
     assert platoon[0]["gain"] == "" and float(platoon[1]["gain_low"]) <= float(platoon[1]["gain"])
+    assert platoon[0]["seeds"] == "2" and platoon[0]["learned_gain"] == ""  # smoke: 2 seeds
+    low, gain, high = (
+        float(platoon[1][k]) for k in ("learned_gain_low", "learned_gain", "learned_gain_high")
+    )
+    assert low <= gain <= high and "FH-DDPG in the platoon under these leaders" in md
     assert "vehicle 4 behind clipped-LQR(P4) predecessors" in md
 
 

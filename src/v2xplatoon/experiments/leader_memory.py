@@ -54,7 +54,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "rhos": [0.0, 0.9],
         "fit_episodes": 100,
         "platoon_ssdps": ["P4", "P5"],
-        "platoon_horizon": 20,
+        "platoon_horizon": 10,
+        "platoon_learned": {"rhos": [0.9], "ssdps": ["P4", "P5"]},
     },
     "quick": {
         "learner": "quick",
@@ -64,12 +65,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         # only exogenous columns (predecessors, the leader)
         "platoon_ssdps": [s for s in VEHICLE4_SSDPS if s != "P6"],
         "platoon_horizon": None,
+        "platoon_learned": {"rhos": [0.9, 0.98], "ssdps": ["P4", "P5"]},
     },
 }
 """``learner``: the two-vehicle preset whose FH-DDPG settings, seeds and test set are used;
 ``rhos``: the leader's lag-1 correlations; ``fit_episodes``: validation episodes of each
 best-linear fit; ``platoon_ssdps``: vehicle 4's SSDPs in the platoon's reference table
-(``platoon_horizon``: its ``K``, ``None``: the paper's)."""
+(``platoon_horizon``: its ``K``, ``None``: the paper's; it must be the platoon preset
+``learner``'s); ``platoon_learned``: the ``rhos`` and ``ssdps`` under which FH-DDPG (the
+platoon preset ``learner``) trains vehicle 4 behind clipped-LQR(P4) predecessors."""
 
 PLATOON_BASELINE = "P4"
 """Vehicle 4's SSDP with its predecessor's information only (Table 6's reference point)."""
@@ -96,6 +100,27 @@ def plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job]]:
     return jobs
 
 
+def _platoon_spec(settings: Mapping[str, Any], ssdps: Sequence[str], rho: float) -> TrainSpec:
+    """Vehicle 4's spec under ``rho`` with the platoon preset ``settings["learner"]``."""
+    base = preset("platoon", settings["learner"])["spec"]
+    fields = {"scenario": "platoon", "vehicle": 4, "ssdps": list(ssdps)}
+    return TrainSpec.from_dict({**base, **fields, "leader": leader_spec_of(rho)})
+
+
+def platoon_plan(out: Path, settings: Mapping[str, Any]) -> dict[float, Job]:
+    """``rho -> vehicle 4's FH-DDPG job`` behind clipped-LQR(P4) predecessors (the linear
+    platoon of ``reproduce platoon``, with the platoon preset's learner and seeds)."""
+    learned = settings.get("platoon_learned")
+    if not learned:
+        return {}
+    jobs: dict[float, Job] = {}
+    for rho in learned["rhos"]:
+        spec = _platoon_spec(settings, learned["ssdps"], rho)
+        name = f"platoon_rho{rho:g}_vehicle4_" + "-".join(spec.ssdps)
+        jobs[float(rho)] = train_job(name, spec, run_dir(out, name))
+    return jobs
+
+
 def reproduce_leader_memory(
     out_dir: str | Path,
     preset_name: str = "quick",
@@ -110,12 +135,12 @@ def reproduce_leader_memory(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     jobs = plan(out, settings)
+    platoon = platoon_plan(out, settings)
     t0 = time.perf_counter()
-    run_all(
-        [j for js in jobs.values() for j in js], "leader-memory FH-DDPG", backend, workers, quiet
-    )
+    every = [*platoon.values(), *(j for js in jobs.values() for j in js)]  # the long ones first
+    run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)
     timings = {"training_s": time.perf_counter() - t0}
-    return write_results(out, jobs, settings, timings)
+    return write_results(out, jobs, settings, timings, platoon)
 
 
 def _best_linear(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.ndarray:
@@ -175,8 +200,10 @@ def write_results(
     jobs: Mapping[float, Sequence[Job]],
     settings: Mapping[str, Any],
     timings: dict[str, float] | None = None,
+    platoon_jobs: Mapping[float, Job] | None = None,
 ) -> list[dict[str, Any]]:
-    """The tables, gains, figure and reading of the finished runs in ``jobs``."""
+    """The tables, gains, figure and reading of the finished runs in ``jobs`` (and of
+    vehicle 4's runs ``platoon_jobs``, merged into the platoon table)."""
     timings = dict(timings or {})
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
@@ -221,11 +248,13 @@ def write_results(
                     }
                 )
         t1 = time.perf_counter()
-        first = TrainSpec.from_dict(next(iter(jobs.values()))[0].spec)
-        platoon = platoon_references(settings, first.eval_episodes, first.eval_seed)
+        pspec = _platoon_spec(settings, ["P4"], 0.0)  # the platoon runs' test set
+        platoon = platoon_references(settings, pspec.eval_episodes, pspec.eval_seed)
         timings["platoon_references_s"] = time.perf_counter() - t1
+        _merge_learned(platoon, platoon_jobs or {})
     timings["references_s"] = time.perf_counter() - t0
     pcols = ["rho", "ssdp", "best_linear", "gain", "gain_low", "gain_high", "gain_percent"]
+    pcols += [c for c in LEARNED_COLUMNS if any(c in r for r in platoon)]
     write_csv(out / "platoon_reference.csv", platoon, pcols)
     columns = list(dict.fromkeys(k for r in rows for k in r))
     write_csv(out / "leader_memory.csv", rows, columns)
@@ -235,6 +264,39 @@ def write_results(
         fig_value_vs_rho(out / "leader_memory_gains.csv", out / "fig_value_vs_rho.png")
     atomic_write_text(out / "leader_memory.md", _markdown(rows, gains, platoon, settings))
     return rows
+
+
+LEARNED_COLUMNS = [
+    "learned",
+    "learned_gap_percent",
+    "learned_gain",
+    "learned_gain_low",
+    "learned_gain_high",
+    "seeds",
+]
+"""Columns of ``platoon_reference.csv`` for the rows FH-DDPG trained."""
+
+
+def _merge_learned(rows: list[dict[str, Any]], jobs: Mapping[float, Job]) -> None:
+    """Add FH-DDPG's mean return, its gap to the best linear feedback and its gain over P4
+    (paired by seed, 95 % t-interval) to the platoon rows of every trained ``rho``."""
+    for rho, job in jobs.items():
+        load_policies(Path(job.out_dir))  # a clear error if the run is unfinished
+        learned = collect_returns([Path(job.out_dir)])
+        base = learned.get(PLATOON_BASELINE)
+        for row in rows:
+            if row["rho"] != rho or row["ssdp"] not in learned:
+                continue
+            means = learned[row["ssdp"]].mean(axis=1)
+            row["learned"] = float(means.mean())
+            row["learned_gap_percent"] = (
+                100.0 * (row["best_linear"] - row["learned"]) / abs(row["best_linear"])
+            )
+            row["seeds"] = int(means.size)
+            if base is not None and row["ssdp"] != PLATOON_BASELINE:
+                got = mean_interval(means - base.mean(axis=1))
+                row.update(learned_gain=got.mean, learned_gain_low=got.low)
+                row["learned_gain_high"] = got.high
 
 
 def fig_value_vs_rho(csv_path: str | Path, out: str | Path) -> Path:
@@ -344,5 +406,37 @@ def _markdown(
             ],
         ),
         "",
+        *_learned_platoon_table(platoon),
     ]
     return "\n".join(lines)
+
+
+def _learned_platoon_table(platoon: list[dict[str, Any]]) -> list[str]:
+    rows = [r for r in platoon if "learned" in r]
+    if not rows:
+        return []
+    head = ["rho", "SSDP", "best linear", "FH-DDPG", "gap", "FH-DDPG gain over P4"]
+    cells = [
+        [
+            f"{r['rho']:g}",
+            r["ssdp"],
+            f"{r['best_linear']:.4f}",
+            f"{r['learned']:.4f}",
+            f"{r['learned_gap_percent']:.2f} %",
+            f"{r['learned_gain']:+.4f} [{r['learned_gain_low']:+.4f}, "
+            f"{r['learned_gain_high']:+.4f}]"
+            if "learned_gain" in r
+            else "-",
+        ]
+        for r in rows
+    ]
+    return [
+        "### FH-DDPG in the platoon under these leaders",
+        "",
+        "Vehicle 4 trained by the platoon preset's learner behind the same clipped-LQR(P4) "
+        "predecessors (seeds as in `reproduce platoon`); gain over P4 paired by training "
+        "seed (95 % t-interval across seeds).",
+        "",
+        *markdown_table(head, cells),
+        "",
+    ]
