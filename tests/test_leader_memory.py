@@ -33,6 +33,7 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
         "platoon_ssdps": ["P4", "P5"],
         "platoon_horizon": 10,
         "platoon_learned": {"rhos": [0.9], "ssdps": ["P4", "P5"]},
+        "segments": True,
     }
     monkeypatch.setitem(lm.PRESETS, "tiny", settings)
     out = tmp_path / "lm"
@@ -62,6 +63,18 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
     )
     assert low <= gain <= high and "FH-DDPG in the platoon under these leaders" in md
     assert "vehicle 4 behind clipped-LQR(P4) predecessors" in md
+    with open(out / "segments.csv") as f:
+        seg = list(csv.DictReader(f))
+    assert [r["ssdp"] for r in seg] == ["P1", "P2", "P3"] and seg[0]["seeds"] == "5"
+    assert float(seg[1]["learned_low"]) <= float(seg[1]["learned_gain"])
+    assert "scored on US06 and WLTC" in md
+
+
+def test_segments_runs_train_on_the_training_cycles_only(tmp_path):
+    (job,) = lm.segments_plan(tmp_path, lm.PRESETS["quick"])
+    spec = TrainSpec.from_dict(job.spec)
+    assert spec.leader.model == "segments" and spec.leader.cycles == ("udds", "hwfet")
+    assert set(lm.SEGMENTS_TEST["cycles"]).isdisjoint(spec.leader.cycles)
 
 
 def test_cli_rejects_an_unknown_preset(tmp_path, capsys):

@@ -44,6 +44,7 @@ from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import ensemble_run_name, run_dir
 from v2xplatoon.runs.spec import TrainSpec, load_policies
 from v2xplatoon.runs.train import train_job
+from v2xplatoon.sim.leader import TEST_CYCLES, TRAIN_CYCLES
 from v2xplatoon.stats import mean_interval, paired_difference
 
 __all__ = ["PRESETS", "leader_spec_of", "plan", "reproduce_leader_memory", "write_results"]
@@ -56,6 +57,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "platoon_ssdps": ["P4", "P5"],
         "platoon_horizon": 10,
         "platoon_learned": {"rhos": [0.9], "ssdps": ["P4", "P5"]},
+        "segments": True,
     },
     "quick": {
         "learner": "quick",
@@ -66,6 +68,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "platoon_ssdps": [s for s in VEHICLE4_SSDPS if s != "P6"],
         "platoon_horizon": None,
         "platoon_learned": {"rhos": [0.9, 0.98], "ssdps": ["P4", "P5"]},
+        "segments": True,
     },
 }
 """``learner``: the two-vehicle preset whose FH-DDPG settings, seeds and test set are used;
@@ -73,7 +76,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 best-linear fit; ``platoon_ssdps``: vehicle 4's SSDPs in the platoon's reference table
 (``platoon_horizon``: its ``K``, ``None``: the paper's; it must be the platoon preset
 ``learner``'s); ``platoon_learned``: the ``rhos`` and ``ssdps`` under which FH-DDPG (the
-platoon preset ``learner``) trains vehicle 4 behind clipped-LQR(P4) predecessors."""
+platoon preset ``learner``) trains vehicle 4 behind clipped-LQR(P4) predecessors;
+``segments``: also train the two-vehicle SSDPs on drive-cycle segments of the training
+cycles and score them on the held-out ones."""
 
 PLATOON_BASELINE = "P4"
 """Vehicle 4's SSDP with its predecessor's information only (Table 6's reference point)."""
@@ -107,6 +112,71 @@ def _platoon_spec(settings: Mapping[str, Any], ssdps: Sequence[str], rho: float)
     return TrainSpec.from_dict({**base, **fields, "leader": leader_spec_of(rho)})
 
 
+SEGMENTS_TRAIN = {"model": "segments", "cycles": list(TRAIN_CYCLES)}
+"""The ``[leader]`` table of the segments runs: windows of the training cycles."""
+SEGMENTS_TEST = {"model": "segments", "cycles": list(TEST_CYCLES)}
+"""The leader they are scored behind: windows of the held-out cycles (docs/leaders.md §3)."""
+
+
+def segments_plan(out: Path, settings: Mapping[str, Any]) -> list[Job]:
+    """The two-vehicle ensembles trained on drive-cycle segments (empty without
+    ``settings["segments"]``)."""
+    if not settings.get("segments"):
+        return []
+    cfg = preset("two-vehicle", settings["learner"])
+    jobs = []
+    for g in cfg["groups"]:
+        spec = TrainSpec.from_dict({**cfg["spec"], **g, "leader": SEGMENTS_TRAIN})
+        name = "segments_" + ensemble_run_name(spec.ssdps, spec.seeds)
+        jobs.append(train_job(name, spec, run_dir(out, name)))
+    return jobs
+
+
+def segments_rows(jobs: Sequence[Job], fit_episodes: int) -> list[dict[str, Any]]:
+    """Per SSDP, on the held-out cycles' test episodes: FH-DDPG trained on the training
+    cycles (every member's policy re-scored) and the best linear feedback fitted on the
+    training cycles, with the gains over P1 (FH-DDPG paired by seed, the reference by
+    episode)."""
+    from v2xplatoon.control.clipped_fit import fitted_linear_controller
+    from v2xplatoon.sim.evaluation import evaluate_task
+
+    learned: dict[str, dict[int, float]] = {}
+    ref: dict[str, np.ndarray] = {}
+    for job in jobs:
+        policies = load_policies(Path(job.out_dir))
+        test = TrainSpec.from_dict({**job.spec, "leader": SEGMENTS_TEST})
+        train = TrainSpec.from_dict(job.spec)
+        for (ssdp, seed), policy in sorted(policies.items()):
+            res = evaluate_task(test.task(ssdp, seed), policy, test.eval_episodes, test.eval_seed)
+            learned.setdefault(ssdp, {})[seed] = float(res.returns.mean())
+            if ssdp in ref:
+                continue
+            t_train, t_test = train.task(ssdp, seed), test.task(ssdp, seed)
+            p, i = train.platoon_params(), train.controlled
+            ctrl = fitted_linear_controller(p, i, ssdp, t_train.leader, episodes=fit_episodes)
+            ref[ssdp] = evaluate_task(t_test, ctrl, test.eval_episodes, test.eval_seed).returns
+    rows = []
+    base = np.array([v for _, v in sorted(learned.get(BASELINE, {}).items())])
+    for ssdp, by_seed in learned.items():
+        means = np.array([v for _, v in sorted(by_seed.items())])
+        best = float(ref[ssdp].mean())
+        row: dict[str, Any] = {
+            "ssdp": ssdp,
+            "best_linear": best,
+            "learned": float(means.mean()),
+            "gap_percent": 100.0 * (best - float(means.mean())) / abs(best),
+            "seeds": int(means.size),
+        }
+        if ssdp != BASELINE and base.size == means.size:
+            opt = paired_difference(ref[ssdp], ref[BASELINE])
+            got = mean_interval(means - base)
+            row.update(best_linear_gain=opt.mean, best_linear_low=opt.low)
+            row.update(best_linear_high=opt.high, learned_gain=got.mean)
+            row.update(learned_low=got.low, learned_high=got.high)
+        rows.append(row)
+    return rows
+
+
 def platoon_plan(out: Path, settings: Mapping[str, Any]) -> dict[float, Job]:
     """``rho -> vehicle 4's FH-DDPG job`` behind clipped-LQR(P4) predecessors (the linear
     platoon of ``reproduce platoon``, with the platoon preset's learner and seeds)."""
@@ -136,11 +206,12 @@ def reproduce_leader_memory(
     out.mkdir(parents=True, exist_ok=True)
     jobs = plan(out, settings)
     platoon = platoon_plan(out, settings)
+    segments = segments_plan(out, settings)
     t0 = time.perf_counter()
-    every = [*platoon.values(), *(j for js in jobs.values() for j in js)]  # the long ones first
-    run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)
+    every = [*platoon.values(), *(j for js in jobs.values() for j in js), *segments]
+    run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)  # the long ones first
     timings = {"training_s": time.perf_counter() - t0}
-    return write_results(out, jobs, settings, timings, platoon)
+    return write_results(out, jobs, settings, timings, platoon, segments)
 
 
 def _best_linear(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.ndarray:
@@ -201,6 +272,7 @@ def write_results(
     settings: Mapping[str, Any],
     timings: dict[str, float] | None = None,
     platoon_jobs: Mapping[float, Job] | None = None,
+    segment_jobs: Sequence[Job] = (),
 ) -> list[dict[str, Any]]:
     """The tables, gains, figure and reading of the finished runs in ``jobs`` (and of
     vehicle 4's runs ``platoon_jobs``, merged into the platoon table)."""
@@ -252,6 +324,11 @@ def write_results(
         platoon = platoon_references(settings, pspec.eval_episodes, pspec.eval_seed)
         timings["platoon_references_s"] = time.perf_counter() - t1
         _merge_learned(platoon, platoon_jobs or {})
+        t1 = time.perf_counter()
+        segments = (
+            segments_rows(segment_jobs, int(settings["fit_episodes"])) if segment_jobs else []
+        )
+        timings["segments_s"] = time.perf_counter() - t1
     timings["references_s"] = time.perf_counter() - t0
     pcols = ["rho", "ssdp", "best_linear", "gain", "gain_low", "gain_high", "gain_percent"]
     pcols += [c for c in LEARNED_COLUMNS if any(c in r for r in platoon)]
@@ -262,7 +339,12 @@ def write_results(
     atomic_write_json(out / "timings.json", timings)
     if gains:
         fig_value_vs_rho(out / "leader_memory_gains.csv", out / "fig_value_vs_rho.png")
-    atomic_write_text(out / "leader_memory.md", _markdown(rows, gains, platoon, settings))
+    if segments:
+        write_csv(
+            out / "segments.csv", segments, list(dict.fromkeys(k for r in segments for k in r))
+        )
+    text = _markdown(rows, gains, platoon, settings) + _segments_markdown(segments)
+    atomic_write_text(out / "leader_memory.md", text)
     return rows
 
 
@@ -440,3 +522,40 @@ def _learned_platoon_table(platoon: list[dict[str, Any]]) -> list[str]:
         *markdown_table(head, cells),
         "",
     ]
+
+
+def _segments_markdown(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return ""
+    head = ["SSDP", "best linear", "FH-DDPG", "gap", "gain over P1, best linear", "FH-DDPG"]
+    cells = []
+    for r in rows:
+        gain = "best_linear_gain" in r
+        cells.append(
+            [
+                r["ssdp"],
+                f"{r['best_linear']:.4f}",
+                f"{r['learned']:.4f}",
+                f"{r['gap_percent']:.2f} %",
+                f"{r['best_linear_gain']:+.4f} [{r['best_linear_low']:+.4f}, "
+                f"{r['best_linear_high']:+.4f}]"
+                if gain
+                else "-",
+                f"{r['learned_gain']:+.4f} [{r['learned_low']:+.4f}, {r['learned_high']:+.4f}]"
+                if gain
+                else "-",
+            ]
+        )
+    lines = [
+        "",
+        "## Drive-cycle segments: trained on UDDS and HWFET, scored on US06 and WLTC",
+        "",
+        "Leader `segments`: windows of the drive-cycle leader inputs. FH-DDPG (the same "
+        "learner) and the best linear feedbacks are trained or fitted on windows of the "
+        "training cycles and scored on windows of the held-out ones (the runs' test seed); "
+        "gains over P1 paired by seed (FH-DDPG) and by episode (best linear).",
+        "",
+        *markdown_table(head, cells),
+        "",
+    ]
+    return "\n".join(lines)
