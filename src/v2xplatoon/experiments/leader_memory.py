@@ -437,10 +437,9 @@ def _markdown(
         [
             f"{g['rho']:g}",
             f"{g['ssdp']} - {BASELINE}",
-            f"{g['best_linear_gain']:+.4f} "
-            f"[{g['best_linear_low']:+.4f}, {g['best_linear_high']:+.4f}]",
+            _interval(g, "best_linear_gain", "best_linear_low", "best_linear_high"),
             f"{g['best_linear_gain_percent']:+.2f} %",
-            f"{g['learned_gain']:+.4f} [{g['learned_low']:+.4f}, {g['learned_high']:+.4f}]"
+            _interval(g, "learned_gain", "learned_low", "learned_high")
             + ("" if g["resolved"] else " (not resolved)"),
         ]
         for g in gains
@@ -479,9 +478,7 @@ def _markdown(
                     f"{r['rho']:g}",
                     r["ssdp"],
                     f"{r['best_linear']:.4f}",
-                    f"{r['gain']:+.2e} [{r['gain_low']:+.2e}, {r['gain_high']:+.2e}]"
-                    if "gain" in r
-                    else "-",
+                    _interval(r, "gain", "gain_low", "gain_high", "+.2e"),
                     f"{r['gain_percent']:+.3f} %" if "gain" in r else "-",
                 ]
                 for r in platoon
@@ -505,10 +502,7 @@ def _learned_platoon_table(platoon: list[dict[str, Any]]) -> list[str]:
             f"{r['best_linear']:.4f}",
             f"{r['learned']:.4f}",
             f"{r['learned_gap_percent']:.2f} %",
-            f"{r['learned_gain']:+.4f} [{r['learned_gain_low']:+.4f}, "
-            f"{r['learned_gain_high']:+.4f}]"
-            if "learned_gain" in r
-            else "-",
+            _interval(r, "learned_gain", "learned_gain_low", "learned_gain_high"),
         ]
         for r in rows
     ]
@@ -530,20 +524,14 @@ def _segments_markdown(rows: list[dict[str, Any]]) -> str:
     head = ["SSDP", "best linear", "FH-DDPG", "gap", "gain over P1, best linear", "FH-DDPG"]
     cells = []
     for r in rows:
-        gain = "best_linear_gain" in r
         cells.append(
             [
                 r["ssdp"],
                 f"{r['best_linear']:.4f}",
                 f"{r['learned']:.4f}",
                 f"{r['gap_percent']:.2f} %",
-                f"{r['best_linear_gain']:+.4f} [{r['best_linear_low']:+.4f}, "
-                f"{r['best_linear_high']:+.4f}]"
-                if gain
-                else "-",
-                f"{r['learned_gain']:+.4f} [{r['learned_low']:+.4f}, {r['learned_high']:+.4f}]"
-                if gain
-                else "-",
+                _interval(r, "best_linear_gain", "best_linear_low", "best_linear_high"),
+                _interval(r, "learned_gain", "learned_low", "learned_high"),
             ]
         )
     lines = [
@@ -559,3 +547,10 @@ def _segments_markdown(rows: list[dict[str, Any]]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _interval(row: Mapping[str, Any], mean: str, low: str, high: str, fmt: str = "+.4f") -> str:
+    """``mean [low, high]`` of ``row``'s three fields; ``-`` where the row has none."""
+    if mean not in row:
+        return "-"
+    return f"{row[mean]:{fmt}} [{row[low]:{fmt}}, {row[high]:{fmt}}]"
