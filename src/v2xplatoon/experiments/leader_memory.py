@@ -421,17 +421,7 @@ def _markdown(
     rows: list[dict], gains: list[dict], platoon: list[dict], settings: Mapping[str, Any]
 ) -> str:
     head = ["rho", "SSDP", "best linear", "FH-DDPG", "gap to best linear", "std (seeds)"]
-    cells = [
-        [
-            f"{r['rho']:g}",
-            r["ssdp"],
-            f"{r['best_linear']:.4f}",
-            f"{r['learned']:.4f}",
-            f"{r['gap_percent']:.2f} %",
-            f"{r['std_seeds']:.4f}",
-        ]
-        for r in rows
-    ]
+    cells = [[f"{r['rho']:g}", *_compared(r, "gap_percent"), f"{r['std_seeds']:.4f}"] for r in rows]
     ghead = ["rho", "gain", "best linear", "best linear [%]", "FH-DDPG (95 % across seeds)"]
     gcells = [
         [
@@ -498,10 +488,7 @@ def _learned_platoon_table(platoon: list[dict[str, Any]]) -> list[str]:
     cells = [
         [
             f"{r['rho']:g}",
-            r["ssdp"],
-            f"{r['best_linear']:.4f}",
-            f"{r['learned']:.4f}",
-            f"{r['learned_gap_percent']:.2f} %",
+            *_compared(r, "learned_gap_percent"),
             _interval(r, "learned_gain", "learned_gain_low", "learned_gain_high"),
         ]
         for r in rows
@@ -522,18 +509,14 @@ def _segments_markdown(rows: list[dict[str, Any]]) -> str:
     if not rows:
         return ""
     head = ["SSDP", "best linear", "FH-DDPG", "gap", "gain over P1, best linear", "FH-DDPG"]
-    cells = []
-    for r in rows:
-        cells.append(
-            [
-                r["ssdp"],
-                f"{r['best_linear']:.4f}",
-                f"{r['learned']:.4f}",
-                f"{r['gap_percent']:.2f} %",
-                _interval(r, "best_linear_gain", "best_linear_low", "best_linear_high"),
-                _interval(r, "learned_gain", "learned_low", "learned_high"),
-            ]
-        )
+    cells = [
+        [
+            *_compared(r, "gap_percent"),
+            _interval(r, "best_linear_gain", "best_linear_low", "best_linear_high"),
+            _interval(r, "learned_gain", "learned_low", "learned_high"),
+        ]
+        for r in rows
+    ]
     lines = [
         "",
         "## Drive-cycle segments: trained on UDDS and HWFET, scored on US06 and WLTC",
@@ -554,3 +537,8 @@ def _interval(row: Mapping[str, Any], mean: str, low: str, high: str, fmt: str =
     if mean not in row:
         return "-"
     return f"{row[mean]:{fmt}} [{row[low]:{fmt}}, {row[high]:{fmt}}]"
+
+
+def _compared(row: Mapping[str, Any], gap: str) -> list[str]:
+    """The cells SSDP, best linear, FH-DDPG and the gap (field ``gap``) of a table row."""
+    return [row["ssdp"], f"{row['best_linear']:.4f}", f"{row['learned']:.4f}", f"{row[gap]:.2f} %"]
