@@ -137,7 +137,6 @@ def segments_rows(jobs: Sequence[Job], fit_episodes: int) -> list[dict[str, Any]
     cycles (every member's policy re-scored) and the best linear feedback fitted on the
     training cycles, with the gains over P1 (FH-DDPG paired by seed, the reference by
     episode)."""
-    from v2xplatoon.control.clipped_fit import fitted_linear_controller
     from v2xplatoon.sim.evaluation import evaluate_task
 
     learned: dict[str, dict[int, float]] = {}
@@ -151,10 +150,10 @@ def segments_rows(jobs: Sequence[Job], fit_episodes: int) -> list[dict[str, Any]
             learned.setdefault(ssdp, {})[seed] = float(res.returns.mean())
             if ssdp in ref:
                 continue
-            t_train, t_test = train.task(ssdp, seed), test.task(ssdp, seed)
-            p, i = train.platoon_params(), train.controlled
-            ctrl = fitted_linear_controller(p, i, ssdp, t_train.leader, episodes=fit_episodes)
-            ref[ssdp] = evaluate_task(t_test, ctrl, test.eval_episodes, test.eval_seed).returns
+            fit_on, score_on = train.task(ssdp, seed), test.task(ssdp, seed)
+            ref[ssdp] = _best_linear_returns(
+                fit_on, score_on.leader, fit_episodes, test.eval_episodes, test.eval_seed
+            )
     rows = []
     base = np.array([v for _, v in sorted(learned.get(BASELINE, {}).items())])
     for ssdp, by_seed in learned.items():
@@ -216,17 +215,24 @@ def reproduce_leader_memory(
 
 def _best_linear(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.ndarray:
     """``(episodes,)`` test returns of ``ssdp``'s best linear feedback under ``spec``'s leader."""
+    task = spec.task(ssdp, spec.seeds[0])
+    return _best_linear_returns(task, task.leader, fit_episodes, spec.eval_episodes, spec.eval_seed)
+
+
+def _best_linear_returns(
+    task: Any, test_leader: Any, fit_episodes: int, episodes: int, seed: int
+) -> np.ndarray:
+    """``(episodes,)`` returns of the best linear feedback of ``task``'s vehicle on its SSDP,
+    fitted behind ``task``'s leader and other followers (validation-seed episodes,
+    :func:`~v2xplatoon.control.clipped_fit.fitted_linear_controller`), scored behind
+    ``test_leader`` on ``episodes`` test episodes of ``seed``."""
     from v2xplatoon.control.clipped_fit import fitted_linear_controller
     from v2xplatoon.sim.evaluation import evaluate
 
-    p = spec.platoon_params()
-    task = spec.task(ssdp, spec.seeds[0])
-    vehicle = spec.controlled
-    others = {j: c for j, c in task.controllers.items() if j != vehicle}
-    ctrl = fitted_linear_controller(p, vehicle, ssdp, task.leader, others, episodes=fit_episodes)
-    ctrls = {**others, vehicle: ctrl}
-    res = evaluate(p, ctrls, vehicle, task.leader, spec.eval_episodes, spec.eval_seed)
-    return res.returns
+    p, i = task.params, task.vehicle
+    others = {j: c for j, c in task.controllers.items() if j != i}
+    ctrl = fitted_linear_controller(p, i, task.ssdp, task.leader, others, episodes=fit_episodes)
+    return evaluate(p, {**others, i: ctrl}, i, test_leader, episodes, seed).returns
 
 
 def platoon_references(settings: Mapping[str, Any], episodes: int, seed: int) -> list[dict]:
@@ -234,11 +240,10 @@ def platoon_references(settings: Mapping[str, Any], episodes: int, seed: int) ->
     ``rho`` and SSDP of ``settings["platoon_ssdps"]``, its best linear feedback on the
     clipped problem (fitted on validation-seed episodes) scored on ``episodes`` test
     episodes of ``seed``, and its gain over P4 paired by episode."""
-    from v2xplatoon.control.clipped_fit import fitted_linear_controller
     from v2xplatoon.control.lqr import default_controllers
-    from v2xplatoon.sim.evaluation import evaluate
     from v2xplatoon.sim.leader import LeaderConfig
     from v2xplatoon.sim.params import paper_platoon
+    from v2xplatoon.sim.task import VehicleTask
 
     k = settings.get("platoon_horizon")
     p = paper_platoon() if k is None else paper_platoon(horizon=int(k))
@@ -248,9 +253,9 @@ def platoon_references(settings: Mapping[str, Any], episodes: int, seed: int) ->
         leader = LeaderConfig.from_dict(leader_spec_of(rho)).build(p)
         got = {}
         for ssdp in settings["platoon_ssdps"]:
+            task = VehicleTask(p, 4, ssdp, others, leader)
             n = int(settings["fit_episodes"])
-            ctrl = fitted_linear_controller(p, 4, ssdp, leader, others, episodes=n)
-            got[ssdp] = evaluate(p, {**others, 4: ctrl}, 4, leader, episodes, seed).returns
+            got[ssdp] = _best_linear_returns(task, leader, n, episodes, seed)
         base = got.get(PLATOON_BASELINE)
         for ssdp, returns in got.items():
             row = {"rho": float(rho), "ssdp": ssdp, "best_linear": float(returns.mean())}

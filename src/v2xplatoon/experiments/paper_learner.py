@@ -27,8 +27,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
-
 from v2xplatoon.experiments.common import collect_returns, run_all, steps_total
 from v2xplatoon.experiments.optimum import optimum_returns
 from v2xplatoon.experiments.paper import TABLE6
@@ -37,7 +35,7 @@ from v2xplatoon.experiments.tables import markdown_table
 from v2xplatoon.io import atomic_write_text, read_rows, write_csv
 from v2xplatoon.runs.backends import Job, JobOutcome, cached_summary
 from v2xplatoon.runs.folder import RunFolder, run_dir, vehicle_run_name
-from v2xplatoon.runs.spec import TrainSpec, load_policies
+from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.runs.train import train_job
 from v2xplatoon.seeds import TEST_SEED
 from v2xplatoon.stats import mean_interval
@@ -175,13 +173,6 @@ def reproduce_paper_learner(
     return write_results(out, runs)
 
 
-def _returns(jobs: Sequence[Job]) -> dict[str, np.ndarray]:
-    """SSDP -> ``(seeds, episodes)`` test returns over every seed group's run."""
-    for j in jobs:
-        load_policies(Path(j.out_dir))  # a clear error if a run is unfinished
-    return collect_returns([Path(j.out_dir) for j in jobs])
-
-
 def _kinds(runs: PaperPlan) -> tuple[tuple[str, list[Job]], ...]:
     return (("lqr", runs.linear), ("trained", runs.trained))
 
@@ -216,7 +207,7 @@ def write_results(out: Path, runs: PaperPlan) -> dict[str, Any]:
     for predecessors, jobs in _kinds(runs):
         if status[predecessors]:
             continue
-        drl = _returns(jobs)
+        drl = collect_returns([Path(j.out_dir) for j in jobs])  # finished: status above
         for ssdp in SSDPS:
             means = drl[ssdp].mean(axis=1)
             row = {

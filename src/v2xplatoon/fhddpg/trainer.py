@@ -97,6 +97,20 @@ class StepMetrics:
     """Updates each member trained (``budget="adaptive"``, each averaged over the last
     tenth of its own); ``None``: all of them ``episodes``."""
 
+    @classmethod
+    def of(
+        cls,
+        k: int,
+        episodes: int,
+        start: float,
+        means: Any,
+        updates: tuple[int, ...] | None = None,
+    ) -> StepMetrics:
+        """Step ``k``'s metrics from ``means (3, R)`` (critic loss, actor objective, Q mean per
+        member), timed from ``start`` (a ``time.perf_counter()`` reading)."""
+        loss, objective, q = (tuple(row.tolist()) for row in means)
+        return cls(k, episodes, time.perf_counter() - start, loss, objective, q, updates)
+
     def rows(self) -> list[dict[str, Any]]:
         """One dict per member, ready for a CSV writer."""
         used = self.updates or (self.episodes,) * len(self.critic_loss)
@@ -341,15 +355,7 @@ class FHDDPGTrainer:
                 hook(e + 1, hook_policies)
         self._store.save(k)
         self._store.mark_trained(k)
-        means = (sums / window).cpu().double().numpy()
-        return StepMetrics(
-            k,
-            e_total,
-            time.perf_counter() - start,
-            tuple(means[0].tolist()),
-            tuple(means[1].tolist()),
-            tuple(means[2].tolist()),
-        )
+        return StepMetrics.of(k, e_total, start, (sums / window).cpu().double().numpy())
 
     def _train_adaptive(
         self,
@@ -426,15 +432,7 @@ class FHDDPGTrainer:
         for m, used in enumerate(budget.updates.tolist()):
             window = max(1, used // 10)
             means[:, m] = stats_of[used - window : used, :, m].mean(dim=0).cpu().double().numpy()
-        return StepMetrics(
-            k,
-            e_total,
-            time.perf_counter() - start,
-            tuple(means[0].tolist()),
-            tuple(means[1].tolist()),
-            tuple(means[2].tolist()),
-            tuple(int(u) for u in budget.updates),
-        )
+        return StepMetrics.of(k, e_total, start, means, tuple(int(u) for u in budget.updates))
 
     def _step_setup(self, k: int, e_total: int, eval_hook: EvalHook | None) -> _StepSetup:
         """Step ``k``'s replay buffer (``sampling="replay"``), its evaluation hook with the

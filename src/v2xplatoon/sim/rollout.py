@@ -329,6 +329,7 @@ def iterate(
     check_controllers(controllers, params)
     state = as_sim_state(dynamics.initial_state(params, batch) if initial is None else initial)
     followers = range(1, params.n_vehicles)
+    refine = getattr(safety, "refine", None)  # optional: InputFilter docstring
     opener = _open_counter.get()
     counter = None if opener is None else opener(horizon)
     try:
@@ -340,7 +341,6 @@ def iterate(
             else:
                 asked = u.copy()
                 caps = safety.bounds(state, k, params, u[:, 0])
-                refine = getattr(safety, "refine", None)
                 fill_inputs(state, u, k, controllers, followers, params, caps, asked, refine)
                 if requested is not None:
                     requested(k, asked)
