@@ -17,7 +17,7 @@ from v2xplatoon.control.lqr import default_controllers
 from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp
 from v2xplatoon.sim.leader import LeaderModel, make_leader, parse_leader
 from v2xplatoon.sim.params import PlatoonParams, paper_platoon, two_vehicle
-from v2xplatoon.sim.rollout import Controller
+from v2xplatoon.sim.rollout import Controller, InputFilter
 from v2xplatoon.sim.ssdp import SSDP
 from v2xplatoon.sim.task import VehicleTask
 
@@ -42,6 +42,7 @@ def make_task(
     leader_std: float = 1.0,
     leader: LeaderModel | str | None = None,
     channel: ChannelConfig | None = None,
+    safety: InputFilter | None = None,
 ) -> VehicleTask:
     """Build the :class:`VehicleTask` behind the envs.
 
@@ -52,7 +53,9 @@ def make_task(
     :func:`~v2xplatoon.sim.channel.observed_ssdp` of ``ssdp`` (its age variant under
     ``age=on``). ``leader`` is a LeaderModel or a spec read by
     :func:`~v2xplatoon.sim.leader.parse_leader` (``"gauss-markov:rho=0.9,std=1"``,
-    docs/leaders.md); default the i.i.d. Gaussian of std ``leader_std``.
+    docs/leaders.md); default the i.i.d. Gaussian of std ``leader_std``. ``safety`` (an
+    input filter, e.g. :func:`~v2xplatoon.control.safety.parse_safety`'s) filters every
+    follower's input in the task's steps (docs/safety.md §8).
     """
     if channel is not None and not isinstance(channel, ChannelConfig):
         raise TypeError(
@@ -75,4 +78,4 @@ def make_task(
         leader = parse_leader(leader, params)
     lead = leader if leader is not None else make_leader(params, leader_std)
     observed = observed_ssdp(ssdp, channel)
-    return VehicleTask(params, int(vehicle), observed, others, lead, channel)
+    return VehicleTask(params, int(vehicle), observed, others, lead, channel, safety)

@@ -421,7 +421,7 @@ def record_rollouts(
     inputs = np.empty((p.horizon, episodes, p.n_vehicles))
     channels: list[ChannelState] = []
     initial = task.initial_state(episodes, rng)  # under a channel, its draws from ``rng``
-    steps = rollout.iterate(p, controllers, leader_inputs, initial, task.preview)
+    steps = rollout.iterate(p, controllers, leader_inputs, initial, task.preview, task.safety)
     for k, state, u, _ in steps:
         if k < p.horizon:  # the final state K is never a decision state
             v = state.vehicles

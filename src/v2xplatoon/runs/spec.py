@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from v2xplatoon.control.lqr import default_controllers
+from v2xplatoon.control.safety import parse_safety
 from v2xplatoon.memory import check_training_memory
 from v2xplatoon.runs.folder import RunFolder
 from v2xplatoon.scenarios import SCENARIOS, make_task, scenario_params
@@ -112,6 +113,11 @@ class TrainSpec:
     leader: LeaderConfig | None = None
     """The leader model (TOML ``[leader]``, docs/leaders.md); ``None``: the i.i.d. Gaussian of
     ``leader_std`` (and the run's record has no ``leader``, as before the field existed)."""
+    safety: str | None = None
+    """A safety filter (``--safety`` text, e.g. ``"cbf"`` or ``"cbf:margin=1"``) every
+    follower's input goes through, in training and in the run's evaluations: the filter in
+    the loop, part of the environment the model-free learner acts in (docs/safety.md §8);
+    ``None``: none (and the run's record has no ``safety``)."""
 
     def __post_init__(self) -> None:
         if self.ssdp is not None:  # before the SSDP names below are looked up
@@ -132,6 +138,10 @@ class TrainSpec:
                 raise ValueError(f"{name}: must be an integer >= 1, got {getattr(self, name)!r}")
         if not isinstance(self.threads, int) or self.threads < 0:
             raise ValueError(f"threads: must be an integer >= 0, got {self.threads!r}")
+        if self.safety is not None:
+            if not isinstance(self.safety, str):
+                raise ValueError(f"safety: needs --safety text (e.g. 'cbf'), got {self.safety!r}")
+            parse_safety(self.safety)  # a one-line error naming the bad field
         if self.channel is not None and not isinstance(self.channel, ChannelConfig):
             raise TypeError(
                 f"channel: needs a ChannelConfig (a [channel] table: TrainSpec.from_dict), "
@@ -196,7 +206,7 @@ class TrainSpec:
             del out["channel"]
         else:  # serialised here only: the table as read, else the config's fields
             out["channel"] = table if table is not None else self.channel.to_dict()
-        for key in ("preset", "ssdp", "leader"):  # records of runs without them stay as they were
+        for key in ("preset", "ssdp", "leader", "safety"):  # records without them stay as they were
             if out[key] is None:
                 del out[key]
         if self.leader is not None:
@@ -254,6 +264,7 @@ class TrainSpec:
             leader_std=self.leader_std,
             leader=None if self.leader is None else self.leader.build(p),
             channel=self.channel,
+            safety=parse_safety(self.safety),
         )
 
     @property

@@ -95,8 +95,10 @@ def evaluate_task(
 ) -> EvalResult:
     """Evaluate ``controller`` as the controlled follower of a :class:`~.task.VehicleTask`
     (the task's other followers, leader model and channel unchanged); ``safety`` filters
-    every follower's input."""
+    every follower's input (default the task's own filter, ``task.safety``)."""
     ctrls = {**task.controllers, task.vehicle: controller}
+    if safety is None:
+        safety = getattr(task, "safety", None)
     channel = getattr(task, "channel", None)
     return evaluate(task.params, ctrls, task.vehicle, task.leader, episodes, seed, channel, safety)
 

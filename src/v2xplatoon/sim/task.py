@@ -20,7 +20,7 @@ messages, ages and messages in flight consistently with the channel
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,7 +39,7 @@ from v2xplatoon.sim.leader import (
     leader_spec,
 )
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.rollout import Controller, check_controllers, fill_inputs
+from v2xplatoon.sim.rollout import Controller, InputFilter, check_controllers, fill_inputs
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp, is_plan
 from v2xplatoon.sim.state import SimState
 
@@ -89,6 +89,10 @@ class VehicleTask:
     leader: LeaderModel = field(default_factory=GaussianLeader)
     channel: ChannelConfig | None = None
     """The V2X channel every vehicle's V2X fields go through; ``None``: none (docs/channel.md)."""
+    safety: InputFilter | None = None
+    """The input filter every follower's input goes through at every step, the controlled
+    vehicle's included (e.g. :class:`~v2xplatoon.control.safety.SafetyFilter`): part of the
+    environment, in training and in evaluation (docs/safety.md §8); ``None``: none."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "ssdp", get_ssdp(self.ssdp))
@@ -132,7 +136,10 @@ class VehicleTask:
                 "states with VehicleTask.initial_state / sample_start / with_channel"
             )
         u = rollout.begin_step(leader_u, self.params)
-        fill_inputs(state, u, k, self.controllers, range(1, self.vehicle), self.params)
+        caps, refine = self._caps(state, u, k, 0)
+        fill_inputs(
+            state, u, k, self.controllers, range(1, self.vehicle), self.params, caps, refine=refine
+        )
         return u, rollout.observe(state, u, self.ssdp, self.vehicle)
 
     def advance(
@@ -142,12 +149,33 @@ class VehicleTask:
 
         Returns ``(next_state, reward (B,) scaled, u (B, N) applied)``.
         """
-        u = u.copy()
-        u[:, self.vehicle] = dynamics.clip_input(np.asarray(action, dtype=np.float64), self.params)
-        followers = range(self.vehicle + 1, self.params.n_vehicles)
-        fill_inputs(state, u, k, self.controllers, followers, self.params)
-        nxt, rewards = rollout.advance(state, u, self.params)
-        return nxt, rewards[:, self.vehicle], u
+        u, i, p = u.copy(), self.vehicle, self.params
+        u[:, i] = dynamics.clip_input(np.asarray(action, dtype=np.float64), p)
+        caps, refine = self._caps(state, u, k, i)
+        if caps is not None:  # the controlled vehicle's input goes through the filter too
+            u[:, i] = dynamics.clip_input(np.minimum(u[:, i], caps[:, i]), p)
+            if refine is not None:
+                refine(state, k, p, u, i, caps)
+        followers = range(i + 1, p.n_vehicles)
+        fill_inputs(state, u, k, self.controllers, followers, p, caps, refine=refine)
+        nxt, rewards = rollout.advance(state, u, p)
+        return nxt, rewards[:, i], u
+
+    def _caps(
+        self, state: SimState, u: Array, k: int, decided: int
+    ) -> tuple[Array | None, Callable[..., None] | None]:
+        """The filter's caps ``(B, N)`` at step ``k`` and its ``refine`` (both ``None``
+        without a filter), with the refinements of vehicles ``1..decided-1``, whose inputs
+        ``u`` already holds, replayed: the caps a roll-out's step loop reaches when vehicle
+        ``decided`` is next (:func:`~.rollout.iterate`)."""
+        if self.safety is None:
+            return None, None
+        caps = self.safety.bounds(state, k, self.params, u[:, 0])
+        refine = getattr(self.safety, "refine", None)
+        if refine is not None:
+            for j in range(1, decided):
+                refine(state, k, self.params, u, j, caps)
+        return caps, refine
 
     def initial_state(
         self, batch: int, rng: np.random.Generator | None = None, seed: int | None = None
