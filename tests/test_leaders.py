@@ -391,3 +391,50 @@ def test_fhddpg_trains_and_evaluates_under_a_leader_with_memory(tmp_path):
     # its test set is the Gauss-Markov leader's: a run under the i.i.d. leader scores otherwise
     iid = api.train({k: v for k, v in config.items() if k != "leader"}, tmp_path / "iid")
     assert next(iter(iid.summary().values()))["mean"] != first["mean"]
+
+
+def test_swept_steps_under_a_preview_carry_the_plans_of_both_steps():
+    task = make_task("two-vehicle", ssdp="P3+plan2", leader="gauss-markov:rho=0.8/preview:2")
+    window = task.sample_leader_window(np.random.default_rng(4), 20000)
+    assert window.shape == (20000, 4)  # u_k, u_k+1 .. u_k+3: both steps' plans
+    assert np.corrcoef(window[:, 0], window[:, 2])[0, 1] == pytest.approx(0.64, abs=0.02)
+    with pytest.raises(ValueError, match="no plan"):
+        make_task("two-vehicle").sample_leader_window(np.random.default_rng(0), 3)
+    # the sampler's start and next states hold them: the observation's plan columns are the
+    # window's, and the next state's plan follows it by one step (checked through targets)
+    import torch
+
+    from v2xplatoon.fhddpg.config import preset
+    from v2xplatoon.fhddpg.members import Ensemble
+    from v2xplatoon.fhddpg.sampling import Sampler
+
+    cfg = preset("smoke", batch_size=8, paired_actions=True)
+    ens = Ensemble.of([(task, 0)])
+    sampler = Sampler(ens, cfg, torch.device("cpu"))
+    chunk = sampler.draw([np.random.default_rng(1)], 2, 1)
+    plan_cols = chunk.obs[..., -2:].numpy().reshape(-1, 2)
+    assert chunk.plan_next is not None and chunk.plan_next.shape == (2, 1, 8, 2)
+    np.testing.assert_allclose(plan_cols[:, 1], chunk.plan_next.reshape(-1, 2)[:, 0], atol=1e-6)
+    np.testing.assert_allclose(plan_cols[:, 0], chunk.leader_next.reshape(-1), atol=1e-6)
+
+
+def test_fhddpg_trains_under_a_leader_broadcasting_its_plan(tmp_path):
+    from v2xplatoon import api
+
+    config = {
+        "scenario": "two-vehicle",
+        "ssdps": ["P3", "P3+plan2"],
+        "seeds": [0],
+        "eval_episodes": 4,
+        "convergence_episodes": 2,
+        "params": {"horizon": 4},
+        "preset": "smoke",
+        "fhddpg": {"episodes_per_step": 4, "actor_hidden": [8], "critic_hidden": [8]},
+        "leader": {"model": "gauss-markov", "rho": 0.9, "preview": 2},
+    }
+    run = api.train(config, tmp_path / "run")
+    summary = run.summary()
+    assert set(summary) == {"P3_seed0", "P3+plan2_seed0"}
+    assert all(np.isfinite(m["mean"]) for m in summary.values())
+    again = run.evaluate()
+    assert again["P3+plan2_seed0"]["mean"] == summary["P3+plan2_seed0"]["mean"]

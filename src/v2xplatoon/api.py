@@ -237,12 +237,12 @@ def load_run(path: str | Path) -> Run:
 
 def with_declarations(spec: TrainSpec) -> TrainSpec:
     """``spec`` with a ``[ssdp.NAME]`` declaration of every member SSDP that is registered
-    in this process but not built in (age variants by their base SSDP)."""
+    in this process but not built in (``+age`` and ``+planH`` variants by their base SSDP)."""
     from v2xplatoon.sim.ssdp import BUILTIN_SSDPS, get_ssdp, ssdp_to_dict
 
     declared = dict(spec.ssdp or {})
     for name in spec.ssdps:
-        base = get_ssdp(name).name.partition("+age")[0]
+        base = get_ssdp(name).name.partition("+")[0]
         if base not in BUILTIN_SSDPS and base not in declared:
             declared[base] = ssdp_to_dict(get_ssdp(base))
     if declared == (spec.ssdp or {}):

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from v2xplatoon.sim.ssdp import is_plan
 from v2xplatoon.sim.task import StartBox, VehicleTask
 
 __all__ = [
@@ -155,7 +156,8 @@ def input_scale(task: VehicleTask, box: StartBox) -> Array:
         "age": (0.0, float(max(task.ssdp.age_max, 1))),  # ages of held messages [steps]
     }
     cols = task.ssdp.columns(task.vehicle, p.n_vehicles)
-    return np.array([1.0 / max(abs(half[q][0]), abs(half[q][1]), 1e-12) for _, q in cols])
+    ranges = [half["u"] if is_plan(q) else half[q] for _, q in cols]  # plans are inputs
+    return np.array([1.0 / max(abs(lo), abs(hi), 1e-12) for lo, hi in ranges])
 
 
 def init_generator(seed: int) -> torch.Generator:

@@ -68,6 +68,9 @@ class Chunk:
     """``(n, R, T)``: standard normals (``ou``) or the actions themselves (``uniform``)."""
     minibatch: Array | None
     """``(n, R, B)`` uniforms in [0, 1) for the replay minibatch rows (replay only)."""
+    plan_next: Array | None = None
+    """``(n, R, T, H)`` the leader's plan ``u_0,k+2..k+H+1`` at step ``k+1`` [m/s^2] for the
+    targets, under a leader broadcasting ``H`` planned inputs; ``None`` without a preview."""
 
 
 class Episode(NamedTuple):
@@ -150,6 +153,7 @@ class Sampler:
             chunk.leader_next[:, cols],
             chunk.noise[:, cols],
             None if chunk.minibatch is None else chunk.minibatch[:, cols],
+            None if chunk.plan_next is None else chunk.plan_next[:, cols],
         )
         return sub, cut
 
@@ -290,22 +294,32 @@ class Sampler:
         """
         cfg, ens = self.config, self.ensemble
         per_ep = self.per_episode if per_episode is None else per_episode
-        r = len(ens)
+        r, preview = len(ens), ens.members[0].task.preview  # one leader model per run
         starts: list[SimState] = []
         lead, lead_next, noise = (np.empty((n, r, per_ep)) for _ in range(3))
         minibatch = np.empty((n, r, cfg.batch_size)) if cfg.sampling == "replay" else None
+        plan_next = np.empty((n, r, per_ep, preview)) if preview else None
         for i, (member, rng) in enumerate(zip(ens.members, rngs, strict=True)):
             task = member.task
             if self.start_boxes is None:
                 starts.append(task.sample_start(rng, n * per_ep, cfg.box))
             else:
                 starts.append(self.start_boxes[i].sample(task, rng, n * per_ep, cfg.box, k))
-            now, after = task.sample_leader_pair(rng, n * per_ep)
+            if preview:  # the step's input, its plan and the next step's, one window
+                window = task.sample_leader_window(rng, n * per_ep)
+                now, after = window[:, 0], window[:, 1]
+                starts[-1] = starts[-1]._replace(leader_plan=window[:, 1 : preview + 1])
+                plan_next[:, i] = window[:, 2:].reshape(n, per_ep, preview)  # type: ignore[index]
+            else:
+                now, after = task.sample_leader_pair(rng, n * per_ep)
             lead[:, i], lead_next[:, i] = now.reshape(n, per_ep), after.reshape(n, per_ep)
             if cfg.paired_actions:  # drawn as unpaired, then each pair's second row copied
                 starts[-1] = map_arrays(lambda a: _paired(a, n), starts[-1])
                 for drawn in (lead, lead_next):
                     drawn[:, i] = _paired(drawn[:, i].reshape(-1), n).reshape(n, per_ep)
+                if plan_next is not None:
+                    flat = plan_next[:, i].reshape(n * per_ep, preview)
+                    plan_next[:, i] = _paired(flat, n).reshape(n, per_ep, preview)
             if cfg.exploration == "uniform":
                 lo, hi = ens.bounds[i]
                 noise[:, i] = rng.uniform(lo, hi, size=(n, per_ep))
@@ -323,7 +337,7 @@ class Sampler:
             states.append(state)
             inputs.append(u)
         obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        return Chunk(n, states, inputs, obs_t, lead_next, noise, minibatch)
+        return Chunk(n, states, inputs, obs_t, lead_next, noise, minibatch, plan_next)
 
     def targets(
         self, chunk: Chunk, episodes: slice, actions: Array, k: int, target_value: Net
@@ -345,6 +359,9 @@ class Sampler:
             rows = slice(c0 * size, c1 * size)
             state = map_arrays(lambda f: f[rows], start)  # noqa: B023
             nxt, rew, _ = g.task.advance(state, u[rows], actions[:, idx].reshape(-1), k)
+            if chunk.plan_next is not None:  # the state at k+1 carries the plan of k+1
+                plan = chunk.plan_next[c0:c1][:, idx]
+                nxt = nxt._replace(leader_plan=plan.reshape(-1, plan.shape[-1]))
             reward[:, idx] = rew.reshape(n, len(idx), per_ep)
             u_next, o = g.task.observe(nxt, chunk.leader_next[c0:c1][:, idx].reshape(-1), k + 1)
             if next_obs is None:  # Q_K-1(s', a') = r(s', a') and mu_K-1 = 0

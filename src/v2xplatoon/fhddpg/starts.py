@@ -42,7 +42,7 @@ from v2xplatoon.sim import channel as chan
 from v2xplatoon.sim import dynamics, rollout
 from v2xplatoon.sim.channel import ChannelState
 from v2xplatoon.sim.rollout import Controller
-from v2xplatoon.sim.ssdp import SSDP
+from v2xplatoon.sim.ssdp import SSDP, is_plan
 from v2xplatoon.sim.state import SimState, map_arrays
 from v2xplatoon.sim.task import StartBox, VehicleTask
 
@@ -336,7 +336,8 @@ _ROW = {"e_p": 0, "e_v": 1, "acc": 2}
 
 def obs_bounds(task: VehicleTask, ranges: Array) -> tuple[Array, Array]:
     """``(lo, hi)``, each ``(dim,)``: the range of each observation column given the start
-    quantities' ``ranges (3, N, 2)``; inputs ``u`` span ``[u_min, u_max]``, ages
+    quantities' ``ranges (3, N, 2)``; inputs ``u`` and the leader's plan span
+    ``[u_min, u_max]``, ages
     ``[0, age_max]``."""
     p = task.params
     cols = task.ssdp.columns(task.vehicle, p.n_vehicles)
@@ -344,7 +345,7 @@ def obs_bounds(task: VehicleTask, ranges: Array) -> tuple[Array, Array]:
     for c, (j, q) in enumerate(cols):
         if q in _ROW:
             lo[c], hi[c] = ranges[_ROW[q], j]
-        elif q == "u":
+        elif q == "u" or is_plan(q):  # an input, or the leader's planned one
             lo[c], hi[c] = p.u_min, p.u_max
         else:  # age [steps]
             lo[c], hi[c] = 0.0, float(task.ssdp.age_max)

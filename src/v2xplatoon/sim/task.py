@@ -251,15 +251,30 @@ class VehicleTask:
         A leader with memory draws them as one two-step window of its stationary law (every
         model's episode starts in it), so the next input follows the current one as in an
         episode; an i.i.d. leader draws them apart, as it always has (the same bytes). A
-        leader broadcasting a plan is refused: swept start states do not carry the plan
-        yet (docs/leaders.md §6).
+        leader broadcasting a plan is refused here: its steps draw the plans with the inputs
+        (:meth:`sample_leader_window`, docs/leaders.md §6).
         """
         if isinstance(self.leader, PreviewLeader):
             raise ValueError(
-                f"leader {leader_spec(self.leader)}: FH-DDPG's swept start states do not carry "
-                "the broadcast plan yet (docs/leaders.md §6)"
+                f"leader {leader_spec(self.leader)}: broadcasts a plan; draw a step's inputs "
+                "with the plans (sample_leader_window, docs/leaders.md §6)"
             )
         if isinstance(self.leader, GaussMarkovLeader | SegmentsLeader):
             window = self.leader.sample(rng, batch, 2)
             return window[:, 0], window[:, 1]
         return self.sample_leader(rng, batch), self.sample_leader(rng, batch)
+
+    def sample_leader_window(self, rng: np.random.Generator, batch: int) -> Array:
+        """``(batch, H + 2)`` inputs ``u_0,k .. u_0,k+H+1`` of a leader broadcasting ``H``
+        planned inputs (``.../preview:H``): one window of its base model's stationary law.
+
+        A swept step's leader input is column 0, its plan columns ``1..H``; the next step's
+        input is column 1, its plan columns ``2..H+1`` (:func:`~.rollout.with_plan`'s
+        convention). Only for a leader with a preview (:attr:`preview` >= 1).
+        """
+        if not isinstance(self.leader, PreviewLeader):
+            raise ValueError(
+                f"leader {leader_spec(self.leader)}: broadcasts no plan; draw a step's inputs "
+                "with sample_leader_pair"
+            )
+        return self.leader.base.sample(rng, batch, self.preview + 2)
