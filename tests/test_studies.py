@@ -33,6 +33,7 @@ def test_the_studies_are_the_probe_folders_and_the_adaptive_budget():
     assert [p.name for p in FOLDERS] == [
         "adaptive-budget",
         "channel-probes",
+        "paper-learner-probes",
         "platoon-probes",
         "safety",
         "two-vehicle-probes",
@@ -45,6 +46,8 @@ def test_the_studies_are_the_probe_folders_and_the_adaptive_budget():
         "paired_seeds.py",
         "compare.py",
         "cost_by_time.py",
+        "diagnose.py",
+        "values.py",
     }
 
 
