@@ -367,20 +367,23 @@ def test_swept_steps_draw_the_next_leader_input_from_the_current_one():
         make_task("two-vehicle", leader="preview:2").sample_leader_pair(np.random.default_rng(0), 3)
 
 
+TINY_RUN = {
+    "scenario": "two-vehicle",
+    "ssdps": ["P3"],
+    "seeds": [0],
+    "eval_episodes": 4,
+    "convergence_episodes": 2,
+    "params": {"horizon": 4},
+    "preset": "smoke",
+    "fhddpg": {"episodes_per_step": 4, "actor_hidden": [8], "critic_hidden": [8]},
+}
+"""A two-vehicle train config of seconds (add its ``leader``)."""
+
+
 def test_fhddpg_trains_and_evaluates_under_a_leader_with_memory(tmp_path):
     from v2xplatoon import api
 
-    config = {
-        "scenario": "two-vehicle",
-        "ssdps": ["P3"],
-        "seeds": [0],
-        "eval_episodes": 4,
-        "convergence_episodes": 2,
-        "params": {"horizon": 4},
-        "preset": "smoke",
-        "fhddpg": {"episodes_per_step": 4, "actor_hidden": [8], "critic_hidden": [8]},
-        "leader": {"model": "gauss-markov", "rho": 0.9},
-    }
+    config = {**TINY_RUN, "leader": {"model": "gauss-markov", "rho": 0.9}}
     run = api.train(config, tmp_path / "run")
     assert run.spec.leader is not None and run.spec.leader.rho == 0.9
     task = run.spec.task("P3", 0)
@@ -422,14 +425,8 @@ def test_fhddpg_trains_under_a_leader_broadcasting_its_plan(tmp_path):
     from v2xplatoon import api
 
     config = {
-        "scenario": "two-vehicle",
+        **TINY_RUN,
         "ssdps": ["P3", "P3+plan2"],
-        "seeds": [0],
-        "eval_episodes": 4,
-        "convergence_episodes": 2,
-        "params": {"horizon": 4},
-        "preset": "smoke",
-        "fhddpg": {"episodes_per_step": 4, "actor_hidden": [8], "critic_hidden": [8]},
         "leader": {"model": "gauss-markov", "rho": 0.9, "preview": 2},
     }
     run = api.train(config, tmp_path / "run")
