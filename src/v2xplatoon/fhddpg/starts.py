@@ -337,8 +337,7 @@ _ROW = {"e_p": 0, "e_v": 1, "acc": 2}
 def obs_bounds(task: VehicleTask, ranges: Array) -> tuple[Array, Array]:
     """``(lo, hi)``, each ``(dim,)``: the range of each observation column given the start
     quantities' ``ranges (3, N, 2)``; inputs ``u`` and the leader's plan span
-    ``[u_min, u_max]``, ages
-    ``[0, age_max]``."""
+    ``[u_min, u_max]``, ages ``[0, age_max]``."""
     p = task.params
     cols = task.ssdp.columns(task.vehicle, p.n_vehicles)
     lo, hi = np.empty(len(cols)), np.empty(len(cols))
