@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from test_safety import Floor  # a follower that always asks for the same input
 from v2xplatoon.api import train
 from v2xplatoon.control.safety import parse_safety
 from v2xplatoon.fhddpg.config import preset
@@ -26,16 +27,6 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-class Pushy:
-    """A follower on P4 that asks for ``u_max`` at every step (the filter must hold it)."""
-
-    def __init__(self, ssdp):
-        self.ssdp = ssdp
-
-    def act(self, obs, k):
-        return np.full(obs.shape[0], 2.6)
-
-
 def _tight_start(p, batch, rng):
     """Start states with every gap between 1 and 4 m and the followers closing in."""
     e_p = rng.uniform(-7.0, -4.0, (batch, p.n_vehicles))
@@ -52,7 +43,7 @@ def test_a_filtered_task_steps_as_a_filtered_rollout():
     rng = np.random.default_rng(3)
     start = _tight_start(p, 64, rng)
     task = make_task("platoon", ssdp="P4", vehicle=2, params=p, safety=f)
-    pushy = Pushy(task.ssdp)
+    pushy = Floor(2.6)  # asks for u_max at every step: the filter must hold it
     leader = rng.normal(-1.0, 1.5, (64, p.horizon))
     ref = rollout(p, {**task.controllers, 2: pushy}, leader, start, safety=f)
     state, rewards = start, []
@@ -73,7 +64,7 @@ def test_evaluation_defaults_to_the_tasks_filter():
     p = params.paper_platoon(horizon=20, standstill_mode="hold")
     f = parse_safety("cbf:brake=full")
     task = make_task("platoon", ssdp="P4", params=p, safety=f)
-    pushy = Pushy(task.ssdp)
+    pushy = Floor(2.6)  # asks for u_max at every step: the filter must hold it
     own = evaluate_task(task, pushy, 20, seed=1)
     explicit = evaluate_task(make_task("platoon", ssdp="P4", params=p), pushy, 20, 1, f)
     np.testing.assert_array_equal(own.returns, explicit.returns)

@@ -63,10 +63,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         optimum = {
             name: float(r.mean()) for name, r in optimum_returns(spec, tuple(spec.ssdps)).items()
         }
-        task = spec.task("P4", spec.seeds[0])
-        tau = task.params.driveline_tau[task.vehicle]
+        p, vehicle = spec.platoon_params(), spec.controlled
         print(
-            f"{path}: vehicle {spec.vehicle}, lag {tau} s, optimum "
+            f"{path}: vehicle {vehicle}, lag {p.driveline_tau[vehicle]} s, optimum "
             + ", ".join(f"{s} {v:.4f}" for s, v in optimum.items())
         )
         obs, act = lqr_states(run)

@@ -41,7 +41,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = ap.parse_args(argv)
     for path in args.runs:
         run = Run(path)
-        spec, box = run.spec, run.spec.fhddpg_config().box
+        spec = run.spec
+        box = spec.fhddpg_config().box
         policies = run.policies()
         print(f"{path}: vehicle {spec.task('P4', spec.seeds[0]).vehicle}, steps {STEPS}")
         for (ssdp, seed), pol in [(("LQR", None), None), *policies.items()]:

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from v2xplatoon.sim.ssdp import is_plan
+from v2xplatoon.sim.ssdp import is_input
 from v2xplatoon.sim.task import StartBox, VehicleTask
 
 __all__ = [
@@ -156,7 +156,7 @@ def input_scale(task: VehicleTask, box: StartBox) -> Array:
         "age": (0.0, float(max(task.ssdp.age_max, 1))),  # ages of held messages [steps]
     }
     cols = task.ssdp.columns(task.vehicle, p.n_vehicles)
-    ranges = [half["u"] if is_plan(q) else half[q] for _, q in cols]  # plans are inputs
+    ranges = [half["u"] if is_input(q) else half[q] for _, q in cols]
     return np.array([1.0 / max(abs(lo), abs(hi), 1e-12) for lo, hi in ranges])
 
 

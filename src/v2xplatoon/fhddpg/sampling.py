@@ -315,11 +315,9 @@ class Sampler:
             lead[:, i], lead_next[:, i] = now.reshape(n, per_ep), after.reshape(n, per_ep)
             if cfg.paired_actions:  # drawn as unpaired, then each pair's second row copied
                 starts[-1] = map_arrays(lambda a: _paired(a, n), starts[-1])
-                for drawn in (lead, lead_next):
-                    drawn[:, i] = _paired(drawn[:, i].reshape(-1), n).reshape(n, per_ep)
-                if plan_next is not None:
-                    flat = plan_next[:, i].reshape(n * per_ep, preview)
-                    plan_next[:, i] = _paired(flat, n).reshape(n, per_ep, preview)
+                for drawn in (lead, lead_next, *([] if plan_next is None else [plan_next])):
+                    rows = drawn[:, i].reshape(n * per_ep, *drawn.shape[3:])
+                    drawn[:, i] = _paired(rows, n).reshape(drawn[:, i].shape)
             if cfg.exploration == "uniform":
                 lo, hi = ens.bounds[i]
                 noise[:, i] = rng.uniform(lo, hi, size=(n, per_ep))

@@ -42,7 +42,7 @@ from v2xplatoon.sim import channel as chan
 from v2xplatoon.sim import dynamics, rollout
 from v2xplatoon.sim.channel import ChannelState
 from v2xplatoon.sim.rollout import Controller
-from v2xplatoon.sim.ssdp import SSDP, is_plan
+from v2xplatoon.sim.ssdp import SSDP, is_input
 from v2xplatoon.sim.state import SimState, map_arrays
 from v2xplatoon.sim.task import StartBox, VehicleTask
 
@@ -344,7 +344,7 @@ def obs_bounds(task: VehicleTask, ranges: Array) -> tuple[Array, Array]:
     for c, (j, q) in enumerate(cols):
         if q in _ROW:
             lo[c], hi[c] = ranges[_ROW[q], j]
-        elif q == "u" or is_plan(q):  # an input, or the leader's planned one
+        elif is_input(q):
             lo[c], hi[c] = p.u_min, p.u_max
         else:  # age [steps]
             lo[c], hi[c] = 0.0, float(task.ssdp.age_max)

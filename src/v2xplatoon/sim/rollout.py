@@ -40,6 +40,7 @@ __all__ = [
     "begin_step",
     "with_plan",
     "fill_inputs",
+    "cap_input",
     "observe",
     "advance",
     "iterate",
@@ -184,10 +185,25 @@ def fill_inputs(
         if caps is not None:
             if requested is not None:
                 requested[:, j] = u[:, j]
-            u[:, j] = dynamics.clip_input(np.minimum(u[:, j], caps[:, j]), params)
-            if refine is not None:
-                refine(state, k, params, u, j, caps)
+            cap_input(state, u, k, j, params, caps, refine)
     return u
+
+
+def cap_input(
+    state: SimState,
+    u: Array,
+    k: int,
+    j: int,
+    params: PlatoonParams,
+    caps: Array,
+    refine: Callable[..., None] | None = None,
+) -> None:
+    """Vehicle ``j``'s input ``u[:, j]`` (already clipped) capped by ``caps[:, j]`` and
+    clipped again, in place; then ``refine(state, k, params, u, j, caps)`` may lower the
+    caps of the vehicles behind it (:func:`fill_inputs`)."""
+    u[:, j] = dynamics.clip_input(np.minimum(u[:, j], caps[:, j]), params)
+    if refine is not None:
+        refine(state, k, params, u, j, caps)
 
 
 def advance(state: SimState, u: Array, params: PlatoonParams) -> tuple[SimState, Array]:

@@ -51,6 +51,7 @@ __all__ = [
     "without_age",
     "with_preview",
     "is_plan",
+    "is_input",
     "DEFAULT_AGE_MAX",
     "BUILTIN_SSDPS",
     "ssdp_from_dict",
@@ -72,6 +73,12 @@ def is_plan(quantity: str) -> bool:
     """Whether ``quantity`` is ``plan<h>`` (``h >= 1``): the leader's input ``h`` steps ahead."""
     h = quantity.removeprefix("plan")
     return h != quantity and h.isdigit() and int(h) >= 1 and not h.startswith("0")
+
+
+def is_input(quantity: str) -> bool:
+    """Whether ``quantity`` is an input [m/s^2]: a vehicle's ``u`` or the leader's planned
+    ``plan<h>`` (both span ``[u_min, u_max]``)."""
+    return quantity == "u" or is_plan(quantity)
 
 
 def _allowed_quantity(q: str) -> bool:

@@ -39,7 +39,13 @@ from v2xplatoon.sim.leader import (
     leader_spec,
 )
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.rollout import Controller, InputFilter, check_controllers, fill_inputs
+from v2xplatoon.sim.rollout import (
+    Controller,
+    InputFilter,
+    cap_input,
+    check_controllers,
+    fill_inputs,
+)
 from v2xplatoon.sim.ssdp import SSDP, get_ssdp, is_plan
 from v2xplatoon.sim.state import SimState
 
@@ -153,9 +159,7 @@ class VehicleTask:
         u[:, i] = dynamics.clip_input(np.asarray(action, dtype=np.float64), p)
         caps, refine = self._caps(state, u, k, i)
         if caps is not None:  # the controlled vehicle's input goes through the filter too
-            u[:, i] = dynamics.clip_input(np.minimum(u[:, i], caps[:, i]), p)
-            if refine is not None:
-                refine(state, k, p, u, i, caps)
+            cap_input(state, u, k, i, p, caps, refine)
         followers = range(i + 1, p.n_vehicles)
         fill_inputs(state, u, k, self.controllers, followers, p, caps, refine=refine)
         nxt, rewards = rollout.advance(state, u, p)
