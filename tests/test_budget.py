@@ -65,6 +65,7 @@ def test_off_in_the_defaults_and_every_preset_and_validated() -> None:
         ({"budget_action_tol": -0.1}, "budget_action_tol: must be >= 0"),
         ({"budget_criterion": "loss"}, "budget_criterion: must be one of"),
         ({"budget_probe_size": 1}, "budget_probe_size: must be an integer >= 2"),
+        ({"budget_tail": -1}, "budget_tail: must be an integer >= 0"),
     ]:
         with pytest.raises(ValueError, match=match):
             FHDDPGConfig.from_dict(bad)
@@ -116,6 +117,61 @@ def test_min_and_max_are_kept() -> None:
     assert stops[6] == [0, 1, 2] and early.updates.tolist() == [30, 30, 30]
     capped = StepBudget(_cfg(budget_min_updates=500), 1, max_updates=20)
     assert capped.min_updates == 20  # min capped by the step's E
+
+
+def test_a_member_meeting_the_criterion_trains_its_tail_on_a_decaying_rate() -> None:
+    cfg = _cfg(budget_min_updates=10, budget_tail=8, **LOOSE)
+    budget = StepBudget(cfg, 3, max_updates=60)
+    assert budget.lr_weights(0) is None
+    assert _feed(budget, [1.0, 1.0, 1.0], [0.0] * 3) == [[], [], []]
+    assert budget.tail_start.tolist() == [10, 10, 10] and budget.active == [0, 1, 2]
+    weights = [budget.lr_weights(e) for e in range(10, 18)]
+    assert np.allclose([w[0] for w in weights], 0.5 * (1 + np.cos(np.pi * np.arange(8) / 8)))
+    assert budget.finish(17) == [] and budget.finish(18) == [0, 1, 2]
+    assert budget.updates.tolist() == [18, 18, 18] and budget.active == []
+    budget = StepBudget(_cfg(budget_tail=8, **LOOSE), 1, max_updates=60)
+    _feed(budget, [1.0] * 3, [0.0] * 3)
+    budget.check(15, np.ones(1), np.zeros((1, 4)))  # met again within its tail: no restart
+    assert budget.tail_start.tolist() == [10]
+
+
+@pytest.mark.parametrize("autograd", [False, True], ids=["hand-written", "autograd"])
+def test_per_member_rates_scale_each_members_step(autograd: bool) -> None:
+    trainer = FHDDPGTrainer([(_task("P3"), s) for s in range(3)], _cfg(budget="fixed"))
+    eng = trainer._engine
+    obs = torch.randn(3, 16, eng.actor_params[0].shape[1])
+    batch = obs, torch.rand(3, 16, 1) * 2 - 1, torch.randn(3, 16, 1)
+    before = [p.detach().clone() for p in eng.actor_params + eng.critic_params]
+    plain = update_mod.EnsembleUpdate(eng.actor, eng.critic, 1e-3, 3e-3, autograd=autograd)
+    plain.set_lr_factor(0.5)
+    plain.update(*batch)
+    full = [p.detach().clone() for p in plain.actor_params + plain.critic_params]
+    with torch.no_grad():
+        for p, b in zip(plain.actor_params + plain.critic_params, before, strict=True):
+            p.copy_(b)
+    scaled = update_mod.EnsembleUpdate(eng.actor, eng.critic, 1e-3, 3e-3, autograd=autograd)
+    scaled.set_lr_factor(0.5, torch.tensor([1.0, 0.25, 0.0]))
+    scaled.update(*batch)
+    n_actor = len(scaled.actor_params)
+    for i, (p, b, f) in enumerate(
+        zip(scaled.actor_params + scaled.critic_params, before, full, strict=True)
+    ):
+        assert torch.allclose(p[0], f[0], atol=1e-7)  # factor 1: the common step
+        assert torch.equal(p[2], b[2])  # factor 0: no change
+        if i >= n_actor:  # the critic steps first, on the same gradients: a quarter of it
+            assert torch.allclose(p[1] - b[1], 0.25 * (f[1] - b[1]), atol=1e-7)
+
+
+def test_a_toy_run_with_a_tail_stops_past_its_tail_and_is_deterministic() -> None:
+    def run() -> tuple[np.ndarray, FHDDPGTrainer]:
+        t = FHDDPGTrainer([(_task("P3"), 0), (_task("P1"), 1)], _cfg(budget_tail=12, **LOOSE))
+        return np.array([m.updates for m in t.train()]), t
+
+    used, a = run()
+    assert used.min() >= 10 + 12 and used.max() <= 60 and (used < 60).any()
+    assert ((used % 5 == 2) | (used == 60)).all()  # a check (every 5) plus the tail of 12
+    again, b = run()
+    assert np.array_equal(used, again) and _policies_close(a, 1, b, 1)
 
 
 # --- the trainer ---------------------------------------------------------------------------

@@ -15,6 +15,9 @@ their own (:func:`~.members.budget_rng`), which no update ever sees:
 
 A member stops after at least ``budget_min_updates`` updates once ``budget_criterion``
 (``td``, ``actions`` or ``both``) holds, and at the step's ``E`` updates at the latest.
+With ``budget_tail = T > 0`` it first trains ``T`` more updates with its own learning
+rate decaying on a cosine from the schedule's to 0 (:meth:`StepBudget.lr_weights`), so it
+stops with a settled actor, as a fixed-budget member ends its schedule.
 Only the step's own transitions enter: no reference controller, no test episode.
 :class:`StepBudget` is the bookkeeping; the trainer evaluates the networks.
 """
@@ -65,6 +68,8 @@ class StepBudget:
         self._stalled = np.zeros(members, dtype=np.int64)
         self._steady = np.zeros(members, dtype=np.int64)
         self._actions: Array | None = None  # (R, P) probe actions at the last check
+        self.tail_start = np.full(members, -1, dtype=np.int64)
+        """``(R,)`` update at which each member's tail began (``-1``: not in its tail)."""
 
     def due(self, done: int) -> bool:
         """Whether a check falls after ``done`` updates (also before the first, ``done = 0``,
@@ -96,9 +101,33 @@ class StepBudget:
         td_done = self._stalled[rows] >= cfg.budget_patience
         actions_done = self._steady[rows] >= cfg.budget_patience
         stop = {"td": td_done, "actions": actions_done, "both": td_done & actions_done}
-        stopping = [int(m) for m in rows[stop[cfg.budget_criterion]]]
+        met = rows[stop[cfg.budget_criterion] & (self.tail_start[rows] < 0)]
+        if cfg.budget_tail > 0:
+            self.tail_start[met] = done
+            return self.finish(done)
+        stopping = [int(m) for m in met]
         self.stop(stopping, done)
         return stopping
+
+    def lr_weights(self, done: int) -> Array | None:
+        """``(A,)`` factor on the schedule's learning rate of each :attr:`active` member for
+        the update after ``done`` ones: 1, or within its tail ``0.5 (1 + cos(pi j / T))``
+        after ``j`` of its ``T`` updates; ``None`` while no member is in its tail."""
+        start = self.tail_start[self.active]
+        if not (start >= 0).any():
+            return None
+        into = np.clip(done - start, 0, self.config.budget_tail)
+        tail = 0.5 * (1.0 + np.cos(np.pi * into / self.config.budget_tail))
+        return np.where(start >= 0, tail, 1.0)
+
+    def finish(self, done: int) -> list[int]:
+        """Stop the :attr:`active` members whose tail has ended after ``done`` updates;
+        return them."""
+        start = self.tail_start[self.active]
+        ended = [m for m, s in zip(self.active, start, strict=True) if s >= 0]
+        ended = [m for m in ended if done - self.tail_start[m] >= self.config.budget_tail]
+        self.stop(ended, done)
+        return ended
 
     def stop(self, members: Sequence[int], done: int) -> None:
         """Stop ``members`` after ``done`` updates."""

@@ -248,6 +248,10 @@ class FHDDPGConfig:
     counts as steady (``budget="adaptive"``). >= 0."""
     budget_patience: int = 2
     """Consecutive checks a criterion must hold (``budget="adaptive"``). >= 1."""
+    budget_tail: int = 0
+    """Updates a member keeps training once ``budget_criterion`` holds, with its own
+    learning rate decaying from the schedule's to 0 on a cosine over them; it stops at
+    the tail's end (or at ``E``). 0: it stops at once (``budget="adaptive"``). >= 0."""
 
     def __post_init__(self) -> None:
         _int_at_least("episodes_per_step", self.episodes_per_step, 1)
@@ -262,6 +266,7 @@ class FHDDPGConfig:
         _int_at_least("budget_check_every", self.budget_check_every, 1)
         _int_at_least("budget_probe_size", self.budget_probe_size, 2)
         _int_at_least("budget_patience", self.budget_patience, 1)
+        _int_at_least("budget_tail", self.budget_tail, 0)
         if not (_is_real(self.budget_td_tol) and 0.0 <= self.budget_td_tol < 1.0):
             raise ValueError(
                 f"FHDDPGConfig.budget_td_tol: must be in [0, 1), got {self.budget_td_tol!r}"

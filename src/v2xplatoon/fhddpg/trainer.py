@@ -385,10 +385,13 @@ class FHDDPGTrainer:
             return live_value(next_obs)
 
         def check(done: int) -> None:
-            nonlocal live, live_value
             rows = list(budget.active)
             td, actions = _held_out_check(live, held, rows)
-            stopping = budget.check(done, td, actions)
+            retire(rows, budget.check(done, td, actions))
+
+        def retire(rows: list[int], stopping: list[int]) -> None:
+            """Save the members ``stopping`` (of ``rows``, the engine's) and drop them."""
+            nonlocal live, live_value
             if not stopping:
                 return
             self._store.save(k, live.select([rows.index(m) for m in stopping]), stopping)
@@ -415,14 +418,18 @@ class FHDDPGTrainer:
                 assert ep.minibatch is not None
                 mb = buffer.sample_rows(ep.minibatch, rows)
                 batch = mb["obs"], mb["action"], mb["target"]
-            live.set_lr_factor(_lr_factor(cfg, e, e_total) * self._pass_lr_scale)
+            weights = budget.lr_weights(e)
+            if weights is not None:
+                weights = torch.as_tensor(weights, dtype=torch.float32, device=self.device)
+            live.set_lr_factor(_lr_factor(cfg, e, e_total) * self._pass_lr_scale, weights)
             stats_of[e][:, rows] = live.update(*batch)
             if progress is not None:
                 progress(k, e + 1)
             if hook is not None and (e + 1) % cfg.eval_every == 0:
                 self._store.save(k, live, rows)  # the hook's policies view the store
                 hook(e + 1, hook_policies)
-            if budget.due(e + 1):
+            retire(rows, budget.finish(e + 1))
+            if budget.active and budget.due(e + 1):
                 check(e + 1)
         if budget.active:
             self._store.save(k, live, list(budget.active))

@@ -18,7 +18,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -134,6 +134,7 @@ class EnsembleUpdate:
             self._critic_grads = torch.compile(self._critic_grads, dynamic=False)
             self._actor_grads = torch.compile(actor_grads, dynamic=False)
         self._factor = 1.0
+        self._members: Tensor | None = None
         self.reset_optimizers()
 
     def reset_optimizers(self) -> None:
@@ -157,9 +158,17 @@ class EnsembleUpdate:
         self.actor_opt = make_adam(self.actor_params, self.lr_actor)
         self.critic_opt = make_adam(self.critic_params, self.lr_critic)
 
-    def set_lr_factor(self, factor: float) -> None:
-        """Scale both learning rates by ``factor`` (schedules)."""
+    def set_lr_factor(self, factor: float, members: Tensor | None = None) -> None:
+        """Scale both learning rates by ``factor`` (schedules), and each member's further by
+        ``members (R,)`` in [0, 1] if given (``None``: 1 for all).
+
+        Adam's step is linear in the learning rate (no weight decay), so a member's factor
+        scales its parameter change: each step moves a member ``members[m]`` of the way
+        from its weights before to the step's at the common rate; its moments advance as
+        at any rate.
+        """
         self._factor = factor
+        self._members = members
         if self.hand_written:
             return
         for opt, lr in ((self.actor_opt, self.lr_actor), (self.critic_opt, self.lr_critic)):
@@ -194,7 +203,8 @@ class EnsembleUpdate:
         total = loss + self.pair_weight * pair_loss(err) if self.pair_weight > 0.0 else loss
         self.critic_opt.zero_grad(set_to_none=True)
         total.sum().backward()
-        self.critic_opt.step()
+        with self._member_rates(self.critic_params):
+            self.critic_opt.step()
         return loss.detach(), q.detach().mean(dim=(1, 2))
 
     def actor_step(self, obs: Tensor) -> Tensor:
@@ -204,7 +214,8 @@ class EnsembleUpdate:
         objective = q.mean(dim=(1, 2))
         self.actor_opt.zero_grad(set_to_none=True)
         (-objective.sum()).backward(inputs=self.actor_params)  # no critic weight gradients
-        self.actor_opt.step()
+        with self._member_rates(self.actor_params):
+            self.actor_opt.step()
         return objective.detach()
 
     def update(self, obs: Tensor, action: Tensor, target: Tensor) -> Tensor:
@@ -257,11 +268,26 @@ class EnsembleUpdate:
         its bf16 working copies ``operands`` (when computing in bf16)."""
         params = self.actor_params if kind == "actor" else self.critic_params
         lr = self.lr_actor if kind == "actor" else self.lr_critic
-        adam_step(
-            params, [g.float() for g in grads], self._adam[kind], lr * self._factor, self._fused
-        )
+        with self._member_rates(params):
+            adam_step(
+                params, [g.float() for g in grads], self._adam[kind], lr * self._factor, self._fused
+            )
         if self._low is not None:
             operands.refresh(params)
+
+    @contextlib.contextmanager
+    def _member_rates(self, params: Sequence[Tensor]) -> Iterator[None]:
+        """Around an optimizer step on ``params`` (each ``(R, ...)``): scale each member's
+        change by its factor (:meth:`set_lr_factor`); nothing without factors."""
+        if self._members is None:
+            yield
+            return
+        before = [p.detach().clone() for p in params]
+        yield
+        with torch.no_grad():
+            for p, b in zip(params, before, strict=True):
+                keep = (1.0 - self._members).to(p.dtype).view(-1, *([1] * (p.dim() - 1)))
+                p.lerp_(b, keep)
 
     def select(self, rows: Sequence[int]) -> EnsembleUpdate:
         """An engine of members ``rows`` (ascending) alone, continuing where this one is:
