@@ -300,6 +300,32 @@ def test_reproduce_drive_cycles_smoke(tmp_path, capsys):
         assert (again / name).read_bytes() == (out / name).read_bytes(), name
 
 
+def test_leader_flag_is_drive_cycles_only_and_not_with_a_platoon_dir(tmp_path, capsys):
+    out = ["--out", str(tmp_path / "o"), "--quiet"]
+    leader = ["--leader", "segments:cycles=udds+hwfet"]
+    dc = ["reproduce", "drive-cycles", "--preset", "smoke", *out, *leader]
+    assert main([*dc, "--platoon-dir", str(tmp_path)]) == 2
+    assert "--leader: not with --platoon-dir" in capsys.readouterr().err
+    assert main(["reproduce", "platoon", "--preset", "smoke", *out, *leader]) == 2
+    assert "--leader: only with reproduce drive-cycles" in capsys.readouterr().err
+    assert main([*dc[:-1], "segments:cycles=nope"]) == 2
+    assert "nope" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_reproduce_drive_cycles_with_segment_trained_policies(tmp_path):
+    out = tmp_path / "dc"
+    argv = ["reproduce", "drive-cycles", "--preset", "smoke", "--out", str(out), "--quiet"]
+    assert main([*argv, "--leader", "segments:cycles=udds+hwfet", "--backend", "serial"]) == 0
+    spec = json.loads((out / "platoon" / "runs" / "vehicle3_P4" / "job.json").read_text())
+    assert spec["spec"]["leader"] == {"model": "segments", "cycles": ["udds", "hwfet"]}
+    md = (out / "drive_cycles.md").read_text()
+    assert table_problems(md) == []
+    assert "trained behind the leader `segments:cycles=udds+hwfet`" in md
+    assert "## Choice of k* (`segments:cycles=udds+hwfet` episodes" in md
+    assert json.loads((out / "drive_cycles.json").read_text())["platoon_dir"] == "platoon"
+
+
 def test_platoon_dir_without_runs_is_a_clear_error(tmp_path):
     argv = ["reproduce", "drive-cycles", "--preset", "smoke", "--out", str(tmp_path / "o")]
     assert main([*argv, "--platoon-dir", str(tmp_path), "--quiet"]) == 2

@@ -29,6 +29,7 @@ from v2xplatoon.sim.leader import (
     TRAIN_CYCLES,
     GaussianLeader,
     GaussMarkovLeader,
+    LeaderConfig,
     PreviewLeader,
     SegmentsLeader,
     gauss_markov_path,
@@ -211,6 +212,8 @@ def test_leader_specs_read_back():
         "gauss-markov:rho=0.9,std=1/preview:3",
     ):
         assert leader_spec(parse_leader(text, p)) == text
+        table = LeaderConfig.of(parse_leader(text, p))  # --leader text -> [leader] table
+        assert leader_spec(table.build(p)) == text
 
 
 # --- train configs ---------------------------------------------------------------------

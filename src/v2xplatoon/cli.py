@@ -288,6 +288,17 @@ def _fallback_arg(text: str | None) -> Any:
         raise ValueError(f"--fallback: {exc}") from None
 
 
+def _leader_config(text: str | None, platoon_dir: str | None) -> Any:
+    """``reproduce drive-cycles --leader`` text -> the chain's ``[leader]`` table, or ``None``."""
+    from v2xplatoon.sim.leader import LeaderConfig
+
+    if text is None:
+        return None
+    if platoon_dir is not None:
+        raise ValueError("--leader: not with --platoon-dir (its runs' own leader is used)")
+    return LeaderConfig.of(_leader_arg(text, "platoon"))
+
+
 def _leader_arg(text: str | None, scenario: str) -> Any:
     """``--leader`` text -> LeaderModel on the scenario's parameters, or ``None``."""
     from v2xplatoon.scenarios import scenario_params
@@ -601,6 +612,14 @@ def _add_reproduce(sub: Any) -> None:
         "the platoon preset)",
     )
     p.add_argument(
+        "--leader",
+        default=None,
+        metavar="MODEL",
+        help="drive-cycles: the leader model the platoon's FH-DDPG trains under when no "
+        "--platoon-dir is given, e.g. segments:cycles=udds+hwfet (docs/leaders.md; default "
+        "the paper's Gaussian leader); k* is chosen behind it",
+    )
+    p.add_argument(
         "--safety",
         default=None,
         metavar="cbf[:PARAMS]",
@@ -635,6 +654,7 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 REPRODUCE_FILTER_FLAGS = {
     "safety": ("drive-cycles", "emergency-braking"),
     "standstill": ("drive-cycles",),
+    "leader": ("drive-cycles",),
 }
 """``reproduce`` flags that only some experiments take (emergency-braking always holds at
 standstill, docs/emergency-braking.md §2)."""
@@ -727,6 +747,7 @@ def _reproduce_drive_cycles(args: argparse.Namespace) -> int:
         quiet=args.quiet,
         safety=_safety_arg(args.safety),
         standstill_mode=args.standstill or PROFILE_STANDSTILL,
+        leader=_leader_config(args.leader, args.platoon_dir),
     )
     print(Path(args.out, "drive_cycles.md").read_text())
     print(f"results in {args.out}")

@@ -50,7 +50,7 @@ from v2xplatoon.experiments.presets import QUICK_DDPG, preset
 from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_rows, write_csv
 from v2xplatoon.runs.folder import run_dir, vehicle_run_name
 from v2xplatoon.runs.spec import TrainSpec, policy_for_seed, read_spec
-from v2xplatoon.sim.leader import make_leader
+from v2xplatoon.sim.leader import LeaderConfig, LeaderModel, make_leader
 from v2xplatoon.sim.metrics import (
     FOLLOWER_METRICS,
     diverged,
@@ -112,12 +112,19 @@ ROW_COLUMNS = ("profile", "controller", "seed", "vehicle", *FOLLOWER_METRICS)
 
 
 def train_platoon(
-    out: Path, preset_name: str, backend: str, workers: int | None, quiet: bool
+    out: Path,
+    preset_name: str,
+    backend: str,
+    workers: int | None,
+    quiet: bool,
+    leader: LeaderConfig | None = None,
 ) -> Path:
-    """Train vehicles 1..5 on P4 with the platoon preset (chain runs 1-5 of reproduce platoon)."""
+    """Train vehicles 1..5 on P4 with the platoon preset (chain runs 1-5 of reproduce
+    platoon), behind ``leader`` (``None``: the preset's Gaussian leader)."""
     cfg = preset("platoon", preset_name)
     root = out / "platoon"
-    chain = plan(root, cfg["spec"]).chain
+    spec = cfg["spec"] if leader is None else {**cfg["spec"], "leader": leader.to_dict()}
+    chain = plan(root, spec).chain
     run_all(chain, "platoon FH-DDPG (vehicles 1-5, P4)", backend, workers, quiet)
     return root
 
@@ -130,12 +137,14 @@ def platoon_policies(
     workers: int | None,
     quiet: bool,
     timings: dict[str, float],
+    leader: LeaderConfig | None = None,
 ) -> tuple[TrainSpec, dict[int, dict[int, Any]]]:
     """:func:`trained_policies` of ``platoon_dir``, or of the chain :func:`train_platoon`
-    trains in ``out`` when it is ``None`` (its wall time in ``timings["train_fhddpg_s"]``)."""
+    trains in ``out`` behind ``leader`` when it is ``None`` (its wall time in
+    ``timings["train_fhddpg_s"]``)."""
     if platoon_dir is None:
         start = time.perf_counter()
-        platoon_dir = train_platoon(out, preset_name, backend, workers, quiet)
+        platoon_dir = train_platoon(out, preset_name, backend, workers, quiet, leader)
         timings["train_fhddpg_s"] = time.perf_counter() - start
     return trained_policies(Path(platoon_dir))
 
@@ -241,17 +250,19 @@ def truncate_profile(profile: SpeedProfile, seconds: float | None) -> SpeedProfi
 def choose_k_star(
     base: PlatoonParams,
     fh: Mapping[int, Mapping[int, Any]],
-    leader_std: float,
+    leader: float | LeaderModel,
     horizon: int,
     settings: Mapping[str, Any],
 ) -> tuple[int, dict[int, float], list[dict[str, Any]]]:
     """The deployed actor index ``k*``: the candidate of ``settings`` whose platoon return on
-    long Gaussian-leader episodes, averaged over the FH-DDPG seeds of ``fh`` (seed ->
-    vehicle -> policy of ``horizon`` actors), is best. Returns ``(k*, mean return per 10 s
-    by k, the k_selection.csv rows)``."""
+    long episodes behind ``leader`` (the policies' training leader; a number: the Gaussian
+    leader of that std), averaged over the FH-DDPG seeds of ``fh`` (seed -> vehicle ->
+    policy of ``horizon`` actors), is best. Returns ``(k*, mean return per 10 s by k, the
+    k_selection.csv rows)``."""
     cands = settings["k_candidates"] or sorted({0, (horizon - 1) // 2, horizon - 2})
     cands = [k for k in cands if 0 <= k <= horizon - 2]
-    leader = make_leader(base, leader_std)
+    if isinstance(leader, int | float):
+        leader = make_leader(base, leader)
     sel_rows: list[dict[str, Any]] = []
     for seed, pols in fh.items():
         _, k_rows = select_k_star(
@@ -334,8 +345,13 @@ def reproduce_drive_cycles(
     profiles: Sequence[str] = PROFILE_NAMES,
     safety: InputFilter | None = None,
     standstill_mode: str = PROFILE_STANDSTILL,
+    leader: LeaderConfig | None = None,
 ) -> dict[str, Any]:
     """Run the experiment (module docstring); returns the summary rows and timings.
+
+    ``leader``: the leader model the platoon's FH-DDPG trains under when it is trained
+    here (``None``: the preset's Gaussian leader); with ``platoon_dir`` the runs' own
+    leader is used. ``k*`` is chosen on episodes behind the policies' training leader.
 
     ``standstill_mode`` of the profiles' episodes (default ``"hold"``; the Gaussian-leader
     rows keep the paper's model); ``safety``: :func:`drive_profiles`.
@@ -351,8 +367,15 @@ def reproduce_drive_cycles(
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    spec, fh = platoon_policies(out, platoon_dir, preset_name, backend, workers, quiet, timings)
+    if leader is not None and platoon_dir is not None:
+        raise ValueError("leader: not with platoon_dir (its runs' own leader is used)")
+    spec, fh = platoon_policies(
+        out, platoon_dir, preset_name, backend, workers, quiet, timings, leader
+    )
+    if platoon_dir is None:
+        platoon_dir = out / "platoon"
     base = spec.platoon_params()
+    trained_behind = spec.leader_std if spec.leader is None else spec.leader.build(base)
     t0 = time.perf_counter()
     ddpg = _ddpg_policies(out, base, spec.leader_std, settings["ddpg"])
     timings["train_ddpg_s"] = time.perf_counter() - t0
@@ -361,7 +384,7 @@ def reproduce_drive_cycles(
         # k*: long Gaussian-leader episodes from the paper's initial state (not the test profiles)
         t0 = time.perf_counter()
         horizon = next(iter(next(iter(fh.values())).values())).horizon
-        k_star, mean_by_k, sel_rows = choose_k_star(base, fh, spec.leader_std, horizon, settings)
+        k_star, mean_by_k, sel_rows = choose_k_star(base, fh, trained_behind, horizon, settings)
         write_csv(
             out / "k_selection.csv", sel_rows, ["seed", "k", "platoon_return_per_10s", "min_gap"]
         )
@@ -409,6 +432,8 @@ def reproduce_drive_cycles(
             "standstill_mode": standstill_mode,
             "safety": None if safety is None else getattr(safety, "spec", lambda: "custom")(),
         }
+        if spec.leader is not None:  # the Gaussian-trained record stays as it was
+            context["trained_leader"] = spec.leader.spec()
         atomic_write_json(out / "drive_cycles.json", context)
         summary = write_markdown(out)
         return {"summary": summary, "timings": timings, "k_star": k_star}

@@ -150,6 +150,10 @@ def gaussian_diverged(row: Mapping[str, str]) -> bool:
     return bool(diverged(cells)[0])
 
 
+TRAINING_DISTRIBUTION = "on its training distribution (Gaussian leader, 10-s episodes)"
+"""What the Gaussian rows are to a controller trained behind the paper's leader."""
+
+
 def _collided_text(row: Mapping[str, Any]) -> str:
     return f"{row['collided_runs']} platoons ({row['collided_followers']} followers)"
 
@@ -159,9 +163,12 @@ def _transfer_sentence(
     by: Mapping[tuple[str, str], Mapping[str, Any]],
     profiles: Sequence[str],
     gauss: Sequence[Mapping[str, str]],
+    where: str = "",
 ) -> str:
     """The reading's sentence on one learned controller against clipped LQR(P4); ``""``
-    when the summary has no row of it beside LQR."""
+    when the summary has no row of it beside LQR. ``where``: what ``gauss``'s episodes are
+    to it (default :data:`TRAINING_DISTRIBUTION`)."""
+    where = where or TRAINING_DISTRIBUTION
     mine = {p: by[(p, learned)] for p in profiles if (p, learned) in by and (p, "LQR") in by}
     if not mine:
         return ""
@@ -175,15 +182,9 @@ def _transfer_sentence(
             else f"{len(g_gone)} of its {len(g_rows)} training seeds diverged"
         )
         episodes = sum(int(r["collided_episodes"]) for r in g_gone)
-        text += (
-            f"on its training distribution (Gaussian leader, 10-s episodes) {which} (a gap "
-            f"below -100 m; {episodes} episodes with a collision); "
-        )
+        text += f"{where} {which} (a gap below -100 m; {episodes} episodes with a collision); "
     elif math.isfinite(g := _gaussian_ratio(gauss, learned)):
-        text += (
-            f"on its training distribution (Gaussian leader, 10-s episodes) the platoon costs "
-            f"{_ratio_text(g)} times clipped LQR(P4); "
-        )
+        text += f"{where} the platoon costs {_ratio_text(g)} times clipped LQR(P4); "
     if all(all_diverged(r) for r in mine.values()):
         runs = ", ".join(f"{p} {r['diverged']}" for p, r in mine.items())
         return text + (
@@ -263,8 +264,12 @@ def reading(
     by = {(r["profile"], r["controller"]): r for r in summary}
     profiles = list(dict.fromkeys(r["profile"] for r in summary))
     out = []
+    trained = (context or {}).get("trained_leader")
     for learned in ("FH-DDPG", "DDPG"):
-        text = _transfer_sentence(learned, by, profiles, gauss)
+        where = TRAINING_DISTRIBUTION
+        if learned == "FH-DDPG" and trained is not None:  # DDPG trains behind the Gaussian
+            where = f"on the paper's Gaussian test episodes (it trained behind `{trained}`)"
+        text = _transfer_sentence(learned, by, profiles, gauss, where)
         if text:
             out.append(text)
     offsets = {
@@ -345,14 +350,18 @@ def drive_cycles_markdown(
     ``drive_cycles.json`` record; ``timings``: ``timings.json`` [s].
     """
     seconds = ctx["profile_seconds"]
+    trained = ctx.get("trained_leader")  # None: the paper's Gaussian leader
+    behind = "Gaussian-leader" if trained is None else f"`{trained}`"
     lines = [
         "# Drive cycles and manoeuvres: the whole platoon",
         "",
         f"Preset `{ctx['preset']}`; FH-DDPG policies of vehicles 1-5 (P4) from "
         f"`{ctx['platoon_dir']}` (relative to this folder when inside it), seeds "
-        f"{ctx['seeds']}, deployed as actor k* = "
-        f"{ctx['k_star']} at every step (chosen on {ctx['k_episodes']} Gaussian-leader "
-        f"episodes of {ctx['k_horizon']} steps). One deterministic episode per profile"
+        f"{ctx['seeds']}"
+        + ("" if trained is None else f", trained behind the leader `{trained}`")
+        + f", deployed as actor k* = {ctx['k_star']} at every step (chosen on "
+        f"{ctx['k_episodes']} {behind} episodes of {ctx['k_horizon']} steps). One "
+        "deterministic episode per profile"
         + (f", each profile cut to its first {seconds:g} s" if seconds else "")
         + "; the platoon starts in formation at the profile's first speed.",
         "",
@@ -389,10 +398,17 @@ def drive_cycles_markdown(
     if gauss:
         lines += [
             "",
-            "## On the training distribution",
+            "## On the training distribution"
+            if trained is None
+            else "## On the paper's Gaussian test episodes",
             "",
-            "The whole platoon on the training runs' own test set (Gaussian leader, "
-            "the preset's K, the paper's start state); FH-DDPG with its time-indexed actors, "
+            (
+                "The whole platoon on the training runs' own test set (Gaussian leader, "
+                if trained is None
+                else f"The whole platoon, its FH-DDPG trained behind `{trained}`, on the "
+                "paper's test set (Gaussian leader, "
+            )
+            + "the preset's K, the paper's start state); FH-DDPG with its time-indexed actors, "
             "LQR with finite-horizon gains; a row whose smallest gap fell below -100 m (or "
             "whose return is not finite) reads `diverged`.",
             "",
@@ -409,7 +425,7 @@ def drive_cycles_markdown(
             )
     lines += [
         "",
-        "## Choice of k* (Gaussian-leader episodes, mean over seeds)",
+        f"## Choice of k* ({behind} episodes, mean over seeds)",
         "",
         "| k | platoon return per 10 s |",
         "|---:|---:|",

@@ -456,6 +456,20 @@ class LeaderConfig:
             raise ValueError(f"leader.preview: H must be an integer >= 0, got {preview!r}")
         return cls(**conv)
 
+    @classmethod
+    def of(cls, leader: LeaderModel) -> LeaderConfig:
+        """The table of a model :func:`parse_leader` built (``--leader`` text -> ``[leader]``)."""
+        preview = 0
+        if isinstance(leader, PreviewLeader):
+            leader, preview = leader.base, leader.preview
+        if isinstance(leader, GaussianLeader):
+            return cls("iid", std=leader.std, mean=leader.mean, preview=preview)
+        if isinstance(leader, GaussMarkovLeader):
+            return cls("gauss-markov", std=leader.std, rho=leader.rho, preview=preview)
+        if isinstance(leader, SegmentsLeader):
+            return cls("segments", cycles=leader.cycles, steps=leader.steps, preview=preview)
+        raise TypeError(f"leader: no [leader] table for {leader!r}")
+
     def to_dict(self) -> dict[str, Any]:
         """The ``[leader]`` table: ``model``, that model's parameters and a non-zero
         ``preview`` (JSON/TOML-ready; :meth:`from_dict` reads it back)."""
