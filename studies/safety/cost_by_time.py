@@ -12,13 +12,22 @@ input reaches follower 1, each follower's the next, before they decide) brakes a
 ``u_min``, so one hard stop of the leader brakes the whole platoon at once (the first of
 the two designs docs/emergency-braking.md §8 leaves open).
 
+``--switched`` adds a filter that switches on the barrier's sign: ``cbf:brake=full`` for a
+follower whose full-braking barrier is certified now (``h >= -1e-9`` m), the default filter
+for the others. ``--dips`` prints, per follower, the lowest barrier ``cbf:brake=full``
+reaches after the follower was first certified, over a perfect channel and under the
+emergency-braking campaign's lossy one: where it dips below 0 a stateless switch hands a
+follower whose proof is still running to the weaker rule.
+
     python studies/safety/cost_by_time.py [--episodes 200] [--filters "cbf:brake=full;cbf"]
     python studies/safety/cost_by_time.py --filters "" --announce 2.6,2.4,2.2,2.0
+    python studies/safety/cost_by_time.py --filters "" --switched --dips
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -27,11 +36,16 @@ import numpy as np
 from v2xplatoon.control.lqr import lqr_controller
 from v2xplatoon.control.safety import SafetyFilter, parse_safety
 from v2xplatoon.seeds import VALIDATION_SEED
+from v2xplatoon.sim import channel as chan
+from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.evaluation import test_leader_inputs
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.params import PlatoonParams, paper_platoon
-from v2xplatoon.sim.rollout import rollout
+from v2xplatoon.sim.rollout import iterate, rollout
+from v2xplatoon.sim.state import SimState
 
+LOSSY = "delay=2,loss=0.2,burst=10"
+"""The emergency-braking campaign's lossy channel (docs/emergency-braking.md)."""
 WINDOWS = ((0, 10), (10, 30), (30, None))
 """Step windows [k0, k1) of the split; ``None``: to the horizon."""
 
@@ -59,12 +73,62 @@ class Announced:
             caps[:, j + 1] = np.where(stop, params.u_min, caps[:, j + 1])
 
 
+class Switched:
+    """``cbf:brake=full`` where a follower's barrier is certified, the default filter
+    elsewhere (module doc); an :class:`~v2xplatoon.sim.rollout.InputFilter`."""
+
+    def __init__(self) -> None:
+        self.full, self.weak = SafetyFilter(brake=math.inf), SafetyFilter()
+
+    def bounds(self, state: Any, k: int, params: PlatoonParams, leader_u: Any = None) -> Any:
+        """The full filter's caps where certified, the default's elsewhere."""
+        caps = self.full.bounds(state, k, params, leader_u)
+        weak = self.weak.bounds(state, k, params, leader_u)
+        certified = self.full.barrier(state, params) >= -1e-9
+        caps[:, 1:] = np.where(certified, caps[:, 1:], weak[:, 1:])
+        return caps
+
+    def refine(self, state: Any, k: int, params: PlatoonParams, u: Any, j: int, caps: Any) -> None:
+        """The default filter's refinement for an uncertified follower ``j + 1``."""
+        if 1 <= j < params.n_vehicles - 1:
+            trial = caps.copy()
+            self.weak.refine(state, k, params, u, j, trial)
+            certified = self.full.barrier(state, params)[:, j] >= -1e-9
+            caps[:, j + 1] = np.where(certified, caps[:, j + 1], trial[:, j + 1])
+
+
+def barrier_dips(p: PlatoonParams, ctrls: Any, u0: Any, channel: str | None) -> Any:
+    """``(N-1,)`` lowest barrier [m] of ``cbf:brake=full`` after each follower's first
+    certified step (0 if it never dips), over the paper's start and ``channel``."""
+    full = SafetyFilter(brake=math.inf)
+    initial = None
+    if channel is not None:
+        start = dynamics.initial_state(p, u0.shape[0])
+        links = chan.channel_links(p.n_vehicles, ctrls)
+        keys = chan.test_keys(0, u0.shape[0])
+        initial = SimState(
+            start, chan.init_channel(chan.parse_channel(channel), start, keys, links)
+        )
+    seen, low = None, None
+    for k, state, _, _ in iterate(p, ctrls, u0, initial, safety=full):
+        if k == p.horizon:
+            break
+        h = full.barrier(state, p)
+        seen = h >= 0 if seen is None else seen | (h >= 0)
+        dip = np.where(seen & (h < 0), h, 0.0)
+        low = dip if low is None else np.minimum(low, dip)
+    assert low is not None
+    return low.min(axis=0)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Print each filter's cost split by time window (see the module doc)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--filters", default="cbf:brake=full;cbf", help="';'-separated --safety texts")
     ap.add_argument("--announce", default="", help="','-separated stop-announcement levels")
+    ap.add_argument("--switched", action="store_true", help="the filter switched on h's sign")
+    ap.add_argument("--dips", action="store_true", help="cbf:brake=full's barrier dips")
     args = ap.parse_args(argv)
     p = paper_platoon()
     u0 = test_leader_inputs(make_leader(p, 1.0), args.episodes, p.horizon, VALIDATION_SEED)
@@ -73,6 +137,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     whole = abs(off.sum(axis=0).mean())
     filters: list[tuple[str, Any]] = [(s, parse_safety(s)) for s in args.filters.split(";") if s]
     filters += [(f"cbf+announce={a}", Announced(float(a))) for a in args.announce.split(",") if a]
+    filters += [("switched", Switched())] if args.switched else []
     for spec, safety in filters:
         traj = rollout(p, ctrls, u0, safety=safety)
         on = traj.rewards[:, :, 1:].sum(axis=2)
@@ -86,6 +151,10 @@ def main(argv: Sequence[str] | None = None) -> None:
             f"{spec}: cost {total:.2f} %, acted on {acted:.1f} % of follower-steps; "
             + ", ".join(parts)
         )
+    if args.dips:
+        for channel in (None, LOSSY):
+            low = barrier_dips(p, ctrls, u0, channel)
+            print(f"barrier dips after certification, {channel or 'perfect'}: {np.round(low, 3)}")
 
 
 if __name__ == "__main__":
