@@ -444,10 +444,19 @@ def test_a_diverged_run_is_reported_as_diverged_not_as_numbers(tmp_path):
     assert csv_row["min_gap"] == "diverged" and csv_row["collided_runs"] == "1/1"
 
 
-def test_committed_drive_cycle_results_render():
+@pytest.mark.parametrize("folder", ["drive-cycles", "drive-cycles-segments"])
+def test_committed_drive_cycle_results_render_and_regenerate(folder, tmp_path):
+    import shutil
     from pathlib import Path
 
-    md = Path(__file__).resolve().parents[1] / "docs/results/drive-cycles/drive_cycles.md"
-    if not md.exists():
+    from v2xplatoon.experiments.drive_cycles import write_markdown
+
+    results = Path(__file__).resolve().parents[1] / "docs" / "results" / folder
+    if not (results / "drive_cycles.md").exists():
         pytest.skip("no committed drive-cycle results")
-    assert table_problems(md.read_text()) == []
+    md = (results / "drive_cycles.md").read_text()
+    assert table_problems(md) == []
+    copy = tmp_path / folder
+    shutil.copytree(results, copy)
+    write_markdown(copy)  # the committed text is what its committed files render to
+    assert (copy / "drive_cycles.md").read_text() == md
