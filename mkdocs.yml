@@ -89,6 +89,7 @@ nav:
       - Channel: results/channel/channel.md
       - String stability: results/channel/string_stability.md
       - Drive cycles: results/drive-cycles/drive_cycles.md
+      - Drive cycles, segment-trained: results/drive-cycles-segments/drive_cycles.md
       - Emergency braking: results/emergency-braking/emergency_braking.md
       - Leader with memory: results/leader-memory/leader_memory.md
   - API reference:
