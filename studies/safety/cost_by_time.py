@@ -37,12 +37,10 @@ from v2xplatoon.control.lqr import lqr_controller
 from v2xplatoon.control.safety import SafetyFilter, parse_safety
 from v2xplatoon.seeds import VALIDATION_SEED
 from v2xplatoon.sim import channel as chan
-from v2xplatoon.sim import dynamics
-from v2xplatoon.sim.evaluation import test_leader_inputs
+from v2xplatoon.sim.evaluation import channel_start, test_leader_inputs
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.params import PlatoonParams, paper_platoon
 from v2xplatoon.sim.rollout import iterate, rollout
-from v2xplatoon.sim.state import SimState
 
 LOSSY = "delay=2,loss=0.2,burst=10"
 """The emergency-braking campaign's lossy channel (docs/emergency-braking.md)."""
@@ -102,13 +100,8 @@ def barrier_dips(p: PlatoonParams, ctrls: Any, u0: Any, channel: str | None) -> 
     certified step (0 if it never dips), over the paper's start and ``channel``."""
     full = SafetyFilter(brake=math.inf)
     initial = None
-    if channel is not None:
-        start = dynamics.initial_state(p, u0.shape[0])
-        links = chan.channel_links(p.n_vehicles, ctrls)
-        keys = chan.test_keys(0, u0.shape[0])
-        initial = SimState(
-            start, chan.init_channel(chan.parse_channel(channel), start, keys, links)
-        )
+    if channel is not None:  # the channel's draws from the keys of seed 0
+        initial = channel_start(p, ctrls, chan.parse_channel(channel), u0.shape[0], 0)
     seen, low = None, None
     for k, state, _, _ in iterate(p, ctrls, u0, initial, safety=full):
         if k == p.horizon:

@@ -250,19 +250,17 @@ def truncate_profile(profile: SpeedProfile, seconds: float | None) -> SpeedProfi
 def choose_k_star(
     base: PlatoonParams,
     fh: Mapping[int, Mapping[int, Any]],
-    leader: float | LeaderModel,
+    leader: LeaderModel,
     horizon: int,
     settings: Mapping[str, Any],
 ) -> tuple[int, dict[int, float], list[dict[str, Any]]]:
     """The deployed actor index ``k*``: the candidate of ``settings`` whose platoon return on
-    long episodes behind ``leader`` (the policies' training leader; a number: the Gaussian
-    leader of that std), averaged over the FH-DDPG seeds of ``fh`` (seed -> vehicle ->
-    policy of ``horizon`` actors), is best. Returns ``(k*, mean return per 10 s by k, the
-    k_selection.csv rows)``."""
+    long episodes behind ``leader`` (the policies' training leader,
+    :meth:`~v2xplatoon.runs.spec.TrainSpec.leader_model`), averaged over the FH-DDPG seeds
+    of ``fh`` (seed -> vehicle -> policy of ``horizon`` actors), is best. Returns ``(k*,
+    mean return per 10 s by k, the k_selection.csv rows)``."""
     cands = settings["k_candidates"] or sorted({0, (horizon - 1) // 2, horizon - 2})
     cands = [k for k in cands if 0 <= k <= horizon - 2]
-    if isinstance(leader, int | float):
-        leader = make_leader(base, leader)
     sel_rows: list[dict[str, Any]] = []
     for seed, pols in fh.items():
         _, k_rows = select_k_star(
@@ -375,16 +373,18 @@ def reproduce_drive_cycles(
     if platoon_dir is None:
         platoon_dir = out / "platoon"
     base = spec.platoon_params()
-    trained_behind = spec.leader_std if spec.leader is None else spec.leader.build(base)
     t0 = time.perf_counter()
     ddpg = _ddpg_policies(out, base, spec.leader_std, settings["ddpg"])
     timings["train_ddpg_s"] = time.perf_counter() - t0
 
     with one_torch_thread():  # evaluation only: small forwards (experiments.common)
-        # k*: long Gaussian-leader episodes from the paper's initial state (not the test profiles)
+        # k*: long episodes behind the training leader from the paper's initial state
+        # (not the test profiles)
         t0 = time.perf_counter()
         horizon = next(iter(next(iter(fh.values())).values())).horizon
-        k_star, mean_by_k, sel_rows = choose_k_star(base, fh, trained_behind, horizon, settings)
+        k_star, mean_by_k, sel_rows = choose_k_star(
+            base, fh, spec.leader_model(base), horizon, settings
+        )
         write_csv(
             out / "k_selection.csv", sel_rows, ["seed", "k", "platoon_return_per_10s", "min_gap"]
         )

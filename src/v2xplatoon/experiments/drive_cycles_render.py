@@ -163,12 +163,11 @@ def _transfer_sentence(
     by: Mapping[tuple[str, str], Mapping[str, Any]],
     profiles: Sequence[str],
     gauss: Sequence[Mapping[str, str]],
-    where: str = "",
+    where: str = TRAINING_DISTRIBUTION,
 ) -> str:
     """The reading's sentence on one learned controller against clipped LQR(P4); ``""``
     when the summary has no row of it beside LQR. ``where``: what ``gauss``'s episodes are
-    to it (default :data:`TRAINING_DISTRIBUTION`)."""
-    where = where or TRAINING_DISTRIBUTION
+    to it."""
     mine = {p: by[(p, learned)] for p in profiles if (p, learned) in by and (p, "LQR") in by}
     if not mine:
         return ""

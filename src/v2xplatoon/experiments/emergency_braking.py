@@ -612,7 +612,9 @@ def reproduce_emergency_braking(
     with one_torch_thread():
         t0 = time.perf_counter()
         horizon = next(iter(next(iter(fh.values())).values())).horizon
-        k_star, mean_by_k, sel_rows = choose_k_star(base, fh, spec.leader_std, horizon, drive)
+        k_star, mean_by_k, sel_rows = choose_k_star(
+            base, fh, spec.leader_model(base), horizon, drive
+        )
         columns = ["seed", "k", "platoon_return_per_10s", "min_gap"]
         write_csv(out / "k_selection.csv", sel_rows, columns)
         timings["select_k_s"] = time.perf_counter() - t0

@@ -102,9 +102,9 @@ class StepBudget:
         actions_done = self._steady[rows] >= cfg.budget_patience
         stop = {"td": td_done, "actions": actions_done, "both": td_done & actions_done}
         met = rows[stop[cfg.budget_criterion] & (self.tail_start[rows] < 0)]
-        if cfg.budget_tail > 0:
+        if cfg.budget_tail > 0:  # a tail ends at a later update (:meth:`finish`)
             self.tail_start[met] = done
-            return self.finish(done)
+            return []
         stopping = [int(m) for m in met]
         self.stop(stopping, done)
         return stopping
@@ -123,9 +123,8 @@ class StepBudget:
     def finish(self, done: int) -> list[int]:
         """Stop the :attr:`active` members whose tail has ended after ``done`` updates;
         return them."""
-        start = self.tail_start[self.active]
-        ended = [m for m, s in zip(self.active, start, strict=True) if s >= 0]
-        ended = [m for m in ended if done - self.tail_start[m] >= self.config.budget_tail]
+        tail, start = self.config.budget_tail, self.tail_start
+        ended = [m for m in self.active if start[m] >= 0 and done - start[m] >= tail]
         self.stop(ended, done)
         return ended
 

@@ -23,7 +23,7 @@ from v2xplatoon.memory import check_training_memory
 from v2xplatoon.runs.folder import RunFolder
 from v2xplatoon.scenarios import SCENARIOS, make_task, scenario_params
 from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp
-from v2xplatoon.sim.leader import LeaderConfig
+from v2xplatoon.sim.leader import LeaderConfig, LeaderModel, make_leader
 from v2xplatoon.sim.params import PlatoonParams, from_dict, reject_unknown_keys
 from v2xplatoon.sim.rollout import Controller
 from v2xplatoon.sim.ssdp import declare_ssdp, ssdp_from_dict, ssdp_to_dict
@@ -221,6 +221,15 @@ class TrainSpec:
     def platoon_params(self) -> PlatoonParams:
         """The scenario preset with ``params`` overrides applied."""
         return from_dict({**scenario_params(self.scenario).to_dict(), **self.params})
+
+    def leader_model(self, params: PlatoonParams) -> LeaderModel:
+        """The leader the run trains behind on ``params``: ``[leader]``, else the i.i.d.
+        Gaussian of ``leader_std``."""
+        return (
+            make_leader(params, self.leader_std)
+            if self.leader is None
+            else self.leader.build(params)
+        )
 
     def with_channel(self, channel: ChannelConfig | None) -> TrainSpec:
         """This spec under another channel (its record then writes ``channel.to_dict()``)."""

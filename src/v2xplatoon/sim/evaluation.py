@@ -17,7 +17,14 @@ from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.rollout import Controller, InputFilter, Trajectory, rollout
 from v2xplatoon.sim.state import SimState
 
-__all__ = ["EvalResult", "test_leader_inputs", "evaluate", "evaluate_task", "return_to_go"]
+__all__ = [
+    "EvalResult",
+    "test_leader_inputs",
+    "channel_start",
+    "evaluate",
+    "evaluate_task",
+    "return_to_go",
+]
 
 
 def test_leader_inputs(
@@ -76,14 +83,28 @@ def evaluate(
             evaluation_bytes(episodes, params.horizon, params.n_vehicles),
         )
     inputs = test_leader_inputs(leader, episodes, params.horizon, seed)
-    initial = None
-    if channel is not None:
-        vehicles = dynamics.initial_state(params, episodes)
-        links = channel_links(params.n_vehicles, controllers)
-        keys = test_keys(seed, episodes)
-        initial = SimState(vehicles, init_channel(channel, vehicles, keys, links=links))
+    initial = (
+        None if channel is None else channel_start(params, controllers, channel, episodes, seed)
+    )
     traj = rollout(params, controllers, inputs, initial, leader_preview(leader), safety)
     return EvalResult(vehicle, traj.returns(vehicle), traj, seed)
+
+
+def channel_start(
+    params: PlatoonParams,
+    controllers: Mapping[int, Controller],
+    channel: ChannelConfig,
+    episodes: int,
+    seed: int,
+) -> SimState:
+    """The paper's start state of ``episodes`` test episodes with ``channel``'s state on the
+    links ``controllers`` read, its draws from ``seed``'s child seed
+    (:func:`~.channel.test_keys`)."""
+    vehicles = dynamics.initial_state(params, episodes)
+    links = channel_links(params.n_vehicles, controllers)
+    return SimState(
+        vehicles, init_channel(channel, vehicles, test_keys(seed, episodes), links=links)
+    )
 
 
 def evaluate_task(
