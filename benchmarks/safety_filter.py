@@ -20,6 +20,7 @@ depends on how often the closed loop brakes hard).
     python benchmarks/safety_filter.py                          # clipped LQR, B = 1, 100, 10000
     python benchmarks/safety_filter.py --quick                  # B = 1, 100
     python benchmarks/safety_filter.py --controller fhddpg-paper --batches 1 100 1000
+    python benchmarks/safety_filter.py --safety cbf:latch=on    # the latched filter
 """
 
 from __future__ import annotations
@@ -77,12 +78,15 @@ def _rollout_seconds(p, ctrls, inputs, safety=None) -> tuple[float, list]:  # ty
     return time.perf_counter() - t0, steps[: p.horizon]
 
 
-def measure(batch: int, repeats: int, controller: str = "lqr") -> dict[str, float]:
-    """Median per-step seconds of the roll-out, the filtered roll-out and the filter."""
+def measure(
+    batch: int, repeats: int, controller: str = "lqr", text: str = "cbf"
+) -> dict[str, float]:
+    """Median per-step seconds of the roll-out, the filtered roll-out and the filter
+    ``text`` (``--safety`` syntax)."""
     p = paper_platoon()
     ctrls = _controllers(p, controller)
     inputs = make_leader(p).sample(np.random.default_rng(VALIDATION_SEED), batch, p.horizon)
-    safety = parse_safety("cbf")
+    safety = parse_safety(text)
     assert safety is not None
     plain, filtered, alone = [], [], []
     for _ in range(repeats):
@@ -92,10 +96,13 @@ def measure(batch: int, repeats: int, controller: str = "lqr") -> dict[str, floa
         filtered.append(sec / p.horizon)
         asked = [u.copy() for _, u in steps]  # the controllers' inputs, capped in place below
         t0 = time.perf_counter()
+        memory = None  # a latched filter's (docs/safety.md §2.4), carried as the roll-out does
         for k, ((state, _), u) in enumerate(zip(steps, asked, strict=True)):
+            state = state._replace(safety_memory=memory)
             caps = safety.bounds(state, k, p, u[:, 0])
             for j in range(1, p.n_vehicles):  # what fill_inputs adds per follower
                 rollout.cap_input(state, u, k, j, p, caps, safety.refine)
+            memory = safety.remember(state, p)
         alone.append((time.perf_counter() - t0) / p.horizon)
     return {
         "step_s": float(np.median(plain)),
@@ -110,12 +117,16 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="repeats per batch size (median)")
     ap.add_argument("--controller", choices=CONTROLLERS, default="lqr")
     ap.add_argument("--batches", type=int, nargs="+", help="batch sizes (default 1 100 10000)")
+    ap.add_argument("--safety", default="cbf", help="the filter, --safety syntax (default cbf)")
     args = ap.parse_args()
     batches = args.batches or ([1, 100] if args.quick else [1, 100, 10_000])
-    print(f"controller {args.controller}, torch threads {torch.get_num_threads()}")
+    print(
+        f"controller {args.controller}, filter {args.safety}, "
+        f"torch threads {torch.get_num_threads()}"
+    )
     print("B       roll-out step   filtered step   filter alone   filter / step   overhead")
     for b in batches:
-        m = measure(b, args.repeats, args.controller)
+        m = measure(b, args.repeats, args.controller, args.safety)
         share = 100 * m["filter_s"] / m["step_s"]
         overhead = 100 * (m["filtered_step_s"] / m["step_s"] - 1)
         print(

@@ -274,6 +274,11 @@ def _filtered(
     return dynamics.clip_input(np.minimum(asked, cap), p), asked
 
 
+def _with_memory(state: SimState, memory: Array | None) -> SimState:
+    """``state`` carrying a wrapper's filter memory (``SimState.safety_memory``)."""
+    return state if memory is None else state._replace(safety_memory=memory)
+
+
 def _as_filter(safety: SafetyFilter | str) -> SafetyFilter:
     out = parse_safety(safety) if isinstance(safety, str) else safety
     if out is None:
@@ -301,9 +306,11 @@ class SafetyWrapper(gym.Wrapper[NDArray[np.float64], NDArray[np.float32], Any, A
             raise TypeError(f"env: needs a PlatoonEnv, got {type(env.unwrapped).__name__}")
         self.safety = _as_filter(safety)
         self.interventions = 0
+        self._memory: Array | None = None  # the latched filter's, docs/safety.md §2.4
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         self.interventions = 0
+        self._memory = None
         return self.env.reset(**kwargs)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -313,7 +320,9 @@ class SafetyWrapper(gym.Wrapper[NDArray[np.float64], NDArray[np.float32], Any, A
             raise RuntimeError("step() called before reset()")
         a = _check_action(action, 1)
         lead = base.decided[:, 0]
-        applied, asked = _filtered(self.safety, base.state, base.k, base.task, a, lead)
+        state = _with_memory(base.state, self._memory)
+        applied, asked = _filtered(self.safety, state, base.k, base.task, a, lead)
+        self._memory = self.safety.remember(state, base.task.params)
         obs, r, term, trunc, info = self.env.step(applied.astype(np.float32))
         cut = float(asked[0] - applied[0])
         self.interventions += int(cut > 0)
@@ -335,15 +344,23 @@ class SafetyVectorWrapper(gym.vector.VectorWrapper):
         if not isinstance(env.unwrapped, PlatoonVectorEnv):
             raise TypeError(f"env: needs a PlatoonVectorEnv, got {type(env.unwrapped).__name__}")
         self.safety = _as_filter(safety)
+        self._memory: Array | None = None  # the latched filter's, docs/safety.md §2.4
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        self._memory = None
+        return self.env.reset(**kwargs)
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         base = self.env.unwrapped
         assert isinstance(base, PlatoonVectorEnv)
         if base.needs_reset or base.state is None:
+            self._memory = None  # the step resets the episodes
             return self.env.step(actions)
         a = _check_action(actions, base.num_envs)
         lead = base.decided[:, 0]
-        applied, asked = _filtered(self.safety, base.state, base.k, base.task, a, lead)
+        state = _with_memory(base.state, self._memory)
+        applied, asked = _filtered(self.safety, state, base.k, base.task, a, lead)
+        self._memory = self.safety.remember(state, base.task.params)
         obs, r, term, trunc, info = self.env.step(applied)
         info["safety"] = {"requested": asked, "applied": applied, "intervention": asked - applied}
         return obs, r, term, trunc, info

@@ -24,6 +24,12 @@ decelerate. ``h >= 0`` certifies that braking at ``u_min`` from now on keeps
 ``h_{k+1} >= (1 - gamma) h_k`` (a discrete-time CBF condition); where no input is, it
 brakes at ``u_min``.
 
+With ``latch`` the filter remembers, per episode and follower, whether the full-braking
+certificate (``brake=full``) has held at some step; from then on that follower is
+filtered with ``brake=full``, before it with ``brake`` and, after ``grace`` seconds, a
+steer towards certification (docs/safety.md §2.4). The memory travels in the state
+(``SimState.safety_memory``, :meth:`SafetyFilter.remember`).
+
 Gap and relative speed are on-board (radar) measurements; the predecessor's acceleration
 is a V2X field: under a channel the value held is used, lowered by the most its
 predecessor's lag can have lowered it over the message's age, and without a message the
@@ -33,7 +39,8 @@ filter assumes ``acc_min``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -49,6 +56,13 @@ __all__ = ["SafetyFilter", "parse_safety", "SAFETY_KINDS"]
 Array = NDArray[np.float64]
 
 _ACC = MESSAGE_FIELDS.index("acc")
+
+STEER_LEVEL = 0.1
+"""[m] Level above 0 the latched filter's steer drives an uncertified follower's
+full-braking barrier to: ``h_{k+1} - level >= (1 - recover) (h_k - level)``, so that
+``h`` crosses 0 in finitely many steps instead of approaching it from below."""
+CERTIFIED = -1e-9
+"""[m] Barrier value at and above which a follower counts as certified (rounding)."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +89,18 @@ class SafetyFilter:
     v2x: bool = True
     """Use the predecessor's acceleration (a V2X field; under a channel the message held,
     widened by its age). ``False``: assume it is ``acc_min`` (radar only)."""
+    latch: bool = False
+    """Latch each follower's certificate (docs/safety.md §2.4): once its full-braking
+    barrier (``brake=full``) is >= 0 at a step, the follower is filtered with
+    ``brake=full`` for the rest of the episode; until then with ``brake``, plus the
+    ``grace``/``recover`` steer. Text ``latch=on``; with ``brake=full`` nothing changes."""
+    grace: float = 2.0
+    """[s] With ``latch``: how long from the episode's start an uncertified follower is
+    left to certify on its own; >= 0."""
+    recover: float = 0.05
+    """With ``latch``, after ``grace``: the rate at which an uncertified follower's
+    full-braking barrier is steered up to :data:`STEER_LEVEL` (the CBF condition of
+    ``gamma``, for ``h - STEER_LEVEL``), in (0, 1]."""
 
     def __post_init__(self) -> None:
         for name in ("headway", "margin"):
@@ -83,16 +109,58 @@ class SafetyFilter:
                 raise ValueError(f"safety: {name} must be >= 0, got {value}")
         if not (self.brake > 0):
             raise ValueError(f"safety: brake must be > 0 [m/s^2] (or full), got {self.brake}")
-        if not (math.isfinite(self.gamma) and 0 < self.gamma <= 1):
-            raise ValueError(f"safety: gamma must be in (0, 1], got {self.gamma}")
+        if not (math.isfinite(self.grace) and self.grace >= 0):
+            raise ValueError(f"safety: grace must be >= 0 [s], got {self.grace}")
+        for name in ("gamma", "recover"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 < value <= 1):
+                raise ValueError(f"safety: {name} must be in (0, 1], got {value}")
 
     def spec(self) -> str:
         """The ``--safety`` text that rebuilds this filter."""
         brake = "full" if math.isinf(self.brake) else f"{self.brake:g}"
-        return (
+        text = (
             f"cbf:headway={self.headway:g},margin={self.margin:g},brake={brake},"
             f"gamma={self.gamma:g},v2x={'on' if self.v2x else 'off'}"
         )
+        if self.latch:
+            text += f",latch=on,grace={self.grace:g},recover={self.recover:g}"
+        return text
+
+    @property
+    def latched(self) -> bool:
+        """Whether the filter has memory (``latch`` with a finite ``brake``)."""
+        return self.latch and not math.isinf(self.brake)
+
+    @cached_property
+    def full_braking(self) -> SafetyFilter:
+        """The ``brake=full`` filter of the same margins: whose barrier :attr:`latch`
+        certifies, and a certified follower's filter."""
+        return replace(self, brake=math.inf, latch=False)
+
+    @cached_property
+    def _weak(self) -> SafetyFilter:
+        """The filter without memory: an uncertified follower's."""
+        return replace(self, latch=False)
+
+    @cached_property
+    def _steer(self) -> SafetyFilter:
+        """The full-braking CBF condition at rate ``recover`` towards ``h >= STEER_LEVEL``
+        (``h - STEER_LEVEL`` is the barrier of margin ``margin + STEER_LEVEL``)."""
+        return replace(
+            self, brake=math.inf, latch=False, gamma=self.recover, margin=self.margin + STEER_LEVEL
+        )
+
+    def certified(self, state: SimState, params: PlatoonParams) -> NDArray[np.bool_]:
+        """``(B, N-1)``: followers whose full-braking barrier holds now or held at an
+        earlier step of the episode (``state.safety_memory``)."""
+        now = self.full_braking.barrier(state, params) >= CERTIFIED
+        return now if state.safety_memory is None else now | state.safety_memory
+
+    def remember(self, state: SimState, params: PlatoonParams) -> NDArray[np.bool_] | None:
+        """What the next state carries (``SimState.safety_memory``): :meth:`certified`
+        with ``latch``, else ``None`` (no memory)."""
+        return self.certified(state, params) if self.latched else None
 
     def barrier(self, state: SimState, params: PlatoonParams) -> Array:
         """``(B, N-1)`` barrier value ``h`` [m] of every follower (column j: follower j+1);
@@ -117,6 +185,8 @@ class SafetyFilter:
         inputs already decided at step ``k`` (NaN: not yet), used the same way for every
         follower whose predecessor has decided (:meth:`refine`).
         """
+        if self.latched:
+            return self._latched_bounds(state, k, params, leader_u, applied)
         m = _Measured.of(state, params, self.v2x)
         b, dt, hold = m.b, params.dt, m.hold
         target: Array | float = 0.0
@@ -152,6 +222,23 @@ class SafetyFilter:
             bp = np.concatenate([bp[:, :1], forced], axis=1)
         return _with_leader(u_safe)
 
+    def _latched_bounds(
+        self,
+        state: SimState,
+        k: int,
+        params: PlatoonParams,
+        leader_u: Array | None,
+        applied: Array | None,
+    ) -> Array:
+        """:meth:`bounds` with ``latch``: ``brake=full``'s caps where :meth:`certified`,
+        elsewhere the filter without memory's, lowered by the steer after ``grace``."""
+        caps = self.full_braking.bounds(state, k, params, leader_u)
+        weak = self._weak.bounds(state, k, params, leader_u, applied)
+        if k * params.dt >= self.grace - 1e-12:
+            weak = np.minimum(weak, self._steer.bounds(state, k, params, leader_u))
+        caps[:, 1:] = np.where(self.certified(state, params), caps[:, 1:], weak[:, 1:])
+        return caps
+
     def refine(
         self, state: SimState, k: int, params: PlatoonParams, u: Array, j: int, caps: Array
     ) -> None:
@@ -160,11 +247,20 @@ class SafetyFilter:
         recomputed with that input as the braking assumed of the predecessor
         (docs/safety.md §2.2). The inputs of step ``k`` reach every later follower before
         it decides (paper Sec. IV-B); under a channel, where they may be late or lost, and
-        with ``v2x`` off or ``brake=full`` nothing changes.
+        with ``v2x`` off or ``brake=full`` nothing changes. With ``latch`` only an
+        uncertified follower's cap is refined.
         """
-        if state.channel is not None or not self.v2x or math.isinf(self.brake):
-            return
         if not 1 <= j < params.n_vehicles - 1:
+            return
+        if self.latched:
+            trial = caps.copy()
+            self._weak.refine(state, k, params, u, j, trial)
+            lower = trial[:, j + 1] < caps[:, j + 1]
+            if lower.any():
+                open_ = lower & ~self.certified(state, params)[:, j]
+                caps[:, j + 1] = np.where(open_, trial[:, j + 1], caps[:, j + 1])
+            return
+        if state.channel is not None or not self.v2x or math.isinf(self.brake):
             return
         rows = np.flatnonzero(-u[:, j] > self.brake)
         if rows.size == 0:
@@ -376,9 +472,9 @@ def parse_safety(text: str | None) -> SafetyFilter | None:
         if name == "brake" and raw == "full":
             values[name] = math.inf
             continue
-        if name == "v2x":
+        if name in ("v2x", "latch"):
             if raw not in ("on", "off"):
-                raise ValueError(f"safety: v2x must be on or off, got {raw!r}")
+                raise ValueError(f"safety: {name} must be on or off, got {raw!r}")
             values[name] = raw == "on"
             continue
         try:

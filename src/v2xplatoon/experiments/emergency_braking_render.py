@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from v2xplatoon.control.safety import parse_safety
 from v2xplatoon.experiments.drive_cycles_render import DIVERGED, csv_float
 from v2xplatoon.io import read_rows
 
@@ -312,7 +313,18 @@ def reading(
         )
         start = ctx.get("start_barrier", [])
         below = [(j + 1, h) for j, h in enumerate(start) if h < 0]
-        if below:
+        flt = parse_safety(ctx.get("safety"))
+        if below and flt is not None and flt.latched:
+            out.append(
+                "Those episodes start outside the full-braking certificate: at the paper's "
+                "start (each follower 1 m/s faster than its predecessor) its barrier is "
+                + ", ".join(f"h = {h:.2f} m for follower {j}" for j, h in below)
+                + f". The latched filter leaves such a follower to the rule of brake = "
+                f"{flt.brake:g} m/s² for its grace of {flt.grace:g} s and holds it to the "
+                "full-braking proof from the first step its barrier is >= 0 "
+                "(docs/safety.md §2.4)."
+            )
+        elif below:
             out.append(
                 "Those episodes start outside the filter's certified set: at the paper's "
                 "start (each follower 1 m/s faster than its predecessor) the barrier is "

@@ -43,6 +43,7 @@ __all__ = [
     "cap_input",
     "observe",
     "advance",
+    "carry_memory",
     "iterate",
     "rollout",
     "Trajectory",
@@ -76,7 +77,9 @@ class InputFilter(Protocol):
     V2X fields the state holds), so it is computed once per step for every vehicle; each
     follower then applies ``min(u_controller, cap)``, clipped to the input bounds. A filter
     may also define ``refine(state, k, params, u, j, caps)``, called after vehicle ``j``
-    has applied its input, to lower the caps of the vehicles behind it in place.
+    has applied its input, to lower the caps of the vehicles behind it in place, and
+    ``remember(state, params)``, whose ``(B, N-1)`` array the next state carries as
+    ``SimState.safety_memory`` (a filter with memory; :func:`carry_memory`).
     """
 
     def bounds(
@@ -213,6 +216,17 @@ def advance(state: SimState, u: Array, params: PlatoonParams) -> tuple[SimState,
     if state.channel is None:
         return SimState(vehicles), rewards
     return SimState(vehicles, channel.end_step(state.channel, u, vehicles)), rewards
+
+
+def carry_memory(
+    safety: InputFilter | None, state: SimState, nxt: SimState, params: PlatoonParams
+) -> SimState:
+    """``nxt`` carrying what ``safety`` remembers of step ``state`` (its optional
+    ``remember(state, params)``, :class:`InputFilter`); ``nxt`` itself for a filter
+    without memory."""
+    remember = getattr(safety, "remember", None)
+    memory = None if remember is None else remember(state, params)
+    return nxt if memory is None else nxt._replace(safety_memory=memory)
 
 
 def check_controllers(
@@ -361,6 +375,7 @@ def iterate(
                 if requested is not None:
                     requested(k, asked)
             nxt, r = advance(state, u, params)
+            nxt = carry_memory(safety, state, nxt, params)
             if counter is not None:
                 counter.update(1)
             yield k, state, u, r

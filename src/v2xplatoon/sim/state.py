@@ -34,6 +34,11 @@ class SimState(NamedTuple):
     leader_plan: Array | None = None
     """``(B, H)`` the leader's next ``H`` planned inputs ``u_0,k+1..k+H`` [m/s^2], which it
     broadcasts (``plan<h>`` SSDP columns, docs/leaders.md §4); ``None``: no preview."""
+    safety_memory: Array | None = None
+    """``(B, N-1)`` bool: what an input filter with memory keeps from step to step, here
+    the followers whose full-braking certificate a latched safety filter has seen hold at
+    some step of this episode (docs/safety.md §2.4; column j: follower j+1); ``None``:
+    nothing kept yet (every episode starts so)."""
 
     @property
     def batch(self) -> int:
