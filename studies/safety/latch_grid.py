@@ -1,4 +1,4 @@
-"""The latched filter's ``grace`` and ``recover``, chosen on the validation seed.
+"""The latched filter's ``grace``, ``recover`` and ``margin``, chosen on the validation seed.
 
 For each ``--safety`` text: the emergency-braking campaign (both platoons, both channels,
 every controller, with the filter; the lossy channel's losses drawn from the validation
@@ -9,35 +9,80 @@ filtered runs that collided per platoon and their smallest gap (docs/safety.md Â
 
     python studies/safety/latch_grid.py --platoon-dir results/platoon \\
         --filters "cbf:brake=full;cbf:latch=on;cbf:latch=on,grace=2"
+    python studies/safety/latch_grid.py --first-certified --filters "cbf:latch=on,margin=0.4"
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
+import numpy as np
+
+from v2xplatoon.control.deploy import platoon_controllers
 from v2xplatoon.control.safety import parse_safety
 from v2xplatoon.experiments.drive_cycles import trained_policies
 from v2xplatoon.experiments.emergency_braking import (
+    CHANNELS,
     EB_PRESETS,
     FILTERS,
+    _platoon_drives,
+    _start,
     gaussian_cost,
     run_campaign,
+    stack_drives,
 )
 from v2xplatoon.seeds import VALIDATION_SEED
+from v2xplatoon.sim.channel import parse_channel
+from v2xplatoon.sim.params import paper_platoon
+from v2xplatoon.sim.rollout import iterate
+
+CRUISE_SECONDS = 10.0
+"""[s] How long every campaign scenario cruises before the leader brakes."""
+
+
+def first_certified(text: str, settings: Mapping[str, Any]) -> None:
+    """Print, per platoon and channel of the campaign, the first step at which each follower
+    on clipped LQR is certified under the latched filter ``text`` (the latest over the
+    runs; -1: not within the 10 s cruise before the stop)."""
+    flt = parse_safety(text)
+    assert flt is not None and flt.latched, "--first-certified needs a latched filter"
+    for pname, p, _, drives in _platoon_drives(paper_platoon(), settings):
+        for cname, channel in CHANNELS.items():
+            cfg = parse_channel(channel)
+            batch = stack_drives(p, drives, 1 if cfg is None else int(settings["channel_episodes"]))
+            ctrls = platoon_controllers("lqr", batch.params)
+            initial = _start(batch, ctrls, cfg, VALIDATION_SEED)
+            first = np.full((batch.inputs.shape[0], p.n_vehicles - 1), -1)
+            for k, state, _, _ in iterate(batch.params, ctrls, batch.inputs, initial, safety=flt):
+                if k * p.dt >= CRUISE_SECONDS:
+                    break
+                first = np.where((first < 0) & flt.certified(state, batch.params), k, first)
+            late = np.where((first < 0).any(axis=0), -1, first.max(axis=0))
+            print(f"{text}, {pname} platoon, {cname} channel: first certified step {late}")
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Print each filter's campaign collisions and Gaussian cost (see the module doc)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--platoon-dir", required=True, help="a `reproduce platoon` folder")
+    ap.add_argument("--platoon-dir", help="a `reproduce platoon` folder (FH-DDPG)")
     ap.add_argument("--filters", default="cbf:latch=on", help="';'-separated --safety texts")
     ap.add_argument("--k-star", type=int, default=50, help="the FH-DDPG actor deployed")
     ap.add_argument("--preset", default="quick", choices=sorted(EB_PRESETS))
     ap.add_argument("--costs-only", action="store_true", help="skip the campaign")
+    ap.add_argument(
+        "--first-certified", action="store_true", help="when clipped LQR's followers certify"
+    )
     args = ap.parse_args(argv)
+    if not (args.first_certified or args.platoon_dir):
+        ap.error("--platoon-dir is needed (except with --first-certified)")
+    if args.first_certified:
+        for text in filter(None, (t.strip() for t in args.filters.split(";"))):
+            first_certified(text, EB_PRESETS[args.preset])
+        return
     spec, fh = trained_policies(Path(args.platoon_dir))
     spec = dataclasses.replace(spec, eval_seed=VALIDATION_SEED)
     base, seed = spec.platoon_params(), VALIDATION_SEED

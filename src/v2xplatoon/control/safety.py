@@ -94,7 +94,7 @@ class SafetyFilter:
     barrier (``brake=full``) is >= 0 at a step, the follower is filtered with
     ``brake=full`` for the rest of the episode; until then with ``brake``, plus the
     ``grace``/``recover`` steer. Text ``latch=on``; with ``brake=full`` nothing changes."""
-    grace: float = 2.0
+    grace: float = 1.5
     """[s] With ``latch``: how long from the episode's start an uncertified follower is
     left to certify on its own; >= 0."""
     recover: float = 0.05
