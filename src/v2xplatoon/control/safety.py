@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from v2xplatoon.sim import dynamics
 from v2xplatoon.sim.channel import MESSAGE_FIELDS, ChannelState
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.state import SimState
+from v2xplatoon.sim.state import SimState, map_arrays
 
 __all__ = ["SafetyFilter", "parse_safety", "SAFETY_KINDS"]
 
@@ -153,9 +153,18 @@ class SafetyFilter:
 
     def certified(self, state: SimState, params: PlatoonParams) -> NDArray[np.bool_]:
         """``(B, N-1)``: followers whose full-braking barrier holds now or held at an
-        earlier step of the episode (``state.safety_memory``)."""
+        earlier step of the episode (``state.safety_memory``); not to be changed in place.
+
+        A step asks this of one state up to ``N`` times (:meth:`bounds`, :meth:`refine`,
+        :meth:`remember`), so the last answer is kept, for the same state objects."""
+        key = (state.vehicles, state.channel, state.safety_memory, params)
+        memo = self.__dict__.get("_certified_memo")
+        if memo is not None and all(a is b for a, b in zip(memo[0], key, strict=True)):
+            return memo[1]
         now = self.full_braking.barrier(state, params) >= CERTIFIED
-        return now if state.safety_memory is None else now | state.safety_memory
+        out = now if state.safety_memory is None else now | state.safety_memory
+        self.__dict__["_certified_memo"] = (key, out)  # holds the keys: no id is reused
+        return out
 
     def remember(self, state: SimState, params: PlatoonParams) -> NDArray[np.bool_] | None:
         """What the next state carries (``SimState.safety_memory``): :meth:`certified`
@@ -231,12 +240,19 @@ class SafetyFilter:
         applied: Array | None,
     ) -> Array:
         """:meth:`bounds` with ``latch``: ``brake=full``'s caps where :meth:`certified`,
-        elsewhere the filter without memory's, lowered by the steer after ``grace``."""
+        elsewhere the filter without memory's, lowered by the steer after ``grace`` (each
+        computed only where some follower needs it)."""
+        certified = self.certified(state, params)
         caps = self.full_braking.bounds(state, k, params, leader_u)
-        weak = self._weak.bounds(state, k, params, leader_u, applied)
+        rows = np.flatnonzero(~certified.all(axis=1))  # episodes with an uncertified follower
+        if rows.size == 0:
+            return caps
+        sub = state if rows.size == certified.shape[0] else map_arrays(lambda x: x[rows], state)
+        lead = None if leader_u is None else np.asarray(leader_u)[rows]
+        weak = self._weak.bounds(sub, k, params, lead, None if applied is None else applied[rows])
         if k * params.dt >= self.grace - 1e-12:
-            weak = np.minimum(weak, self._steer.bounds(state, k, params, leader_u))
-        caps[:, 1:] = np.where(self.certified(state, params), caps[:, 1:], weak[:, 1:])
+            weak = np.minimum(weak, self._steer.bounds(sub, k, params, lead))
+        caps[rows, 1:] = np.where(certified[rows], caps[rows, 1:], weak[:, 1:])
         return caps
 
     def refine(
@@ -252,15 +268,17 @@ class SafetyFilter:
         """
         if not 1 <= j < params.n_vehicles - 1:
             return
+        if state.channel is not None or not self.v2x or math.isinf(self.brake):
+            return
         if self.latched:
+            if not (-u[:, j] > self.brake).any():  # the refinement below changes nothing
+                return
+            certified = self.certified(state, params)[:, j]
+            if certified.all():
+                return
             trial = caps.copy()
             self._weak.refine(state, k, params, u, j, trial)
-            lower = trial[:, j + 1] < caps[:, j + 1]
-            if lower.any():
-                open_ = lower & ~self.certified(state, params)[:, j]
-                caps[:, j + 1] = np.where(open_, trial[:, j + 1], caps[:, j + 1])
-            return
-        if state.channel is not None or not self.v2x or math.isinf(self.brake):
+            caps[:, j + 1] = np.where(certified, caps[:, j + 1], trial[:, j + 1])
             return
         rows = np.flatnonzero(-u[:, j] > self.brake)
         if rows.size == 0:
