@@ -102,7 +102,7 @@ def measure(
             caps = safety.bounds(state, k, p, u[:, 0])
             for j in range(1, p.n_vehicles):  # what fill_inputs adds per follower
                 rollout.cap_input(state, u, k, j, p, caps, safety.refine)
-            memory = safety.remember(state, p)
+            memory = safety.remember(state, k, p)
         alone.append((time.perf_counter() - t0) / p.horizon)
     return {
         "step_s": float(np.median(plain)),

@@ -191,8 +191,8 @@ def test_campaign_files_end_to_end_with_stand_in_policies(tmp_path):
     assert table_problems(md) == []
     assert "no run collided" in md and "outside their training distribution" in md
     assert "Stops from formation, paper platoon" in md and "what any controller can do" in md
-    assert "h = -1.27 m for follower 1" in md  # the paper's start is not certified
-    assert "The latched filter leaves such a follower" in md
+    assert "h = -1.37 m for follower 1" in md  # the paper's start is not certified
+    assert "The latched filter leaves every follower" in md
     assert len(summary) == 2 * 1 * 2 * 4 * 2  # platoon x scenario x channel x controller x filter
 
 

@@ -46,30 +46,28 @@ def test_memory_picks_the_full_filter_for_a_follower_once_certified():
     state = _tight_state(p)
     lead = np.zeros(4)
     h = full.barrier(state, p)
-    assert (h[:, 1] < 0).all()  # follower 2 is not certified
+    assert (h[:, 1] < 0).all() and (h[:, 2] >= 0).all()  # follower 2 is not, 3 is certified
     np.testing.assert_array_equal(f.certified(state, p), h >= -1e-9)
-    # without memory, before the grace period: the filter without memory's caps
-    np.testing.assert_array_equal(
-        f.bounds(state, 0, p, lead)[:, 2], weak.bounds(state, 0, p, lead)[:, 2]
-    )
-    # remembered as certified: brake=full's caps, although the barrier is < 0 now
     seen = np.zeros((4, p.n_vehicles - 1), dtype=bool)
     seen[:, 1] = True
     kept = state._replace(safety_memory=seen)
-    assert f.certified(kept, p)[:, 1].all()
-    np.testing.assert_array_equal(
-        f.bounds(kept, 5, p, lead)[:, 2], full.bounds(state, 5, p, lead)[:, 2]
-    )
-    # after the grace period an uncertified follower is steered up as well
-    k = int(round(f.grace / p.dt))
+    # within the grace: the filter without memory's caps, whatever is certified
+    np.testing.assert_array_equal(f.bounds(kept, 5, p, lead), weak.bounds(state, 5, p, lead))
+    assert f.remember(state, 5, p) is None
+    k = int(round(f.grace / p.dt))  # the first step after the grace
+    assert f.remember(state, k, p) is not None
+    # remembered (follower 2) or certified now (follower 3): brake=full's caps
+    caps = f.bounds(kept, k, p, lead)
+    np.testing.assert_array_equal(caps[:, 2:4], full.bounds(state, k, p, lead)[:, 2:4])
+    # uncertified and not remembered: the caps without memory lowered by the steer
     steer = SafetyFilter(brake=np.inf, gamma=f.recover, margin=f.margin + STEER_LEVEL)
     expect = np.minimum(weak.bounds(state, k, p, lead), steer.bounds(state, k, p, lead))
     np.testing.assert_array_equal(f.bounds(state, k, p, lead)[:, 2], expect[:, 2])
     # a filter without memory keeps none
-    assert weak.remember(state, p) is None
+    assert weak.remember(state, k, p) is None
     nxt = SimState(state.vehicles)
-    assert carry_memory(weak, state, nxt, p) is nxt
-    assert carry_memory(f, kept, nxt, p).safety_memory[:, 1].all()
+    assert carry_memory(weak, state, k, nxt, p) is nxt
+    assert carry_memory(f, kept, k, nxt, p).safety_memory[:, 1].all()
 
 
 def test_roll_out_carries_the_memory_and_it_only_grows():
@@ -85,6 +83,8 @@ def test_roll_out_carries_the_memory_and_it_only_grows():
             else state.safety_memory
         )
     assert seen[0].sum() == 0  # every episode starts with nothing remembered
+    grace = int(round(f.grace / p.dt))
+    assert not any(m.any() for m in seen[: grace + 1])  # nothing kept within the grace
     assert all((b >= a).all() for a, b in zip(seen[:-1], seen[1:], strict=True))
     assert seen[-1].any()
     half = map_arrays(lambda x: x[:4], state)  # the trainer's batching keeps the memory rows

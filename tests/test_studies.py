@@ -46,6 +46,7 @@ def test_the_studies_are_the_probe_folders_and_the_adaptive_budget():
         "paired_seeds.py",
         "compare.py",
         "cost_by_time.py",
+        "latch_grid.py",
         "diagnose.py",
         "values.py",
     }

@@ -625,7 +625,7 @@ def _add_reproduce(sub: Any) -> None:
         metavar="cbf[:PARAMS]",
         help="drive-cycles: also drive every controller through this safety filter (rows "
         "NAME+CBF; docs/safety.md); emergency-braking: the filter compared (default "
-        "cbf:latch=on,margin=0.4)",
+        "cbf:latch=on)",
     )
     p.add_argument(
         "--standstill",

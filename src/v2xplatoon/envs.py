@@ -322,7 +322,7 @@ class SafetyWrapper(gym.Wrapper[NDArray[np.float64], NDArray[np.float32], Any, A
         lead = base.decided[:, 0]
         state = _with_memory(base.state, self._memory)
         applied, asked = _filtered(self.safety, state, base.k, base.task, a, lead)
-        self._memory = self.safety.remember(state, base.task.params)
+        self._memory = self.safety.remember(state, base.k, base.task.params)
         obs, r, term, trunc, info = self.env.step(applied.astype(np.float32))
         cut = float(asked[0] - applied[0])
         self.interventions += int(cut > 0)
@@ -360,7 +360,7 @@ class SafetyVectorWrapper(gym.vector.VectorWrapper):
         lead = base.decided[:, 0]
         state = _with_memory(base.state, self._memory)
         applied, asked = _filtered(self.safety, state, base.k, base.task, a, lead)
-        self._memory = self.safety.remember(state, base.task.params)
+        self._memory = self.safety.remember(state, base.k, base.task.params)
         obs, r, term, trunc, info = self.env.step(applied)
         info["safety"] = {"requested": asked, "applied": applied, "intervention": asked - applied}
         return obs, r, term, trunc, info

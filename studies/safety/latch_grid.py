@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from v2xplatoon.control.deploy import platoon_controllers
+from v2xplatoon.control.lqr import default_controllers
 from v2xplatoon.control.safety import parse_safety
 from v2xplatoon.experiments.drive_cycles import trained_policies
 from v2xplatoon.experiments.emergency_braking import (
@@ -37,6 +38,8 @@ from v2xplatoon.experiments.emergency_braking import (
 )
 from v2xplatoon.seeds import VALIDATION_SEED
 from v2xplatoon.sim.channel import parse_channel
+from v2xplatoon.sim.evaluation import test_leader_inputs
+from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.params import paper_platoon
 from v2xplatoon.sim.rollout import iterate
 
@@ -47,7 +50,8 @@ CRUISE_SECONDS = 10.0
 def first_certified(text: str, settings: Mapping[str, Any]) -> None:
     """Print, per platoon and channel of the campaign, the first step at which each follower
     on clipped LQR is certified under the latched filter ``text`` (the latest over the
-    runs; -1: not within the 10 s cruise before the stop)."""
+    runs; -1: not within the 10 s cruise before the stop); then the same on 200
+    validation-seed Gaussian episodes of the paper's start (finite-horizon LQR)."""
     flt = parse_safety(text)
     assert flt is not None and flt.latched, "--first-certified needs a latched filter"
     for pname, p, _, drives in _platoon_drives(paper_platoon(), settings):
@@ -62,7 +66,20 @@ def first_certified(text: str, settings: Mapping[str, Any]) -> None:
                     break
                 first = np.where((first < 0) & flt.certified(state, batch.params), k, first)
             late = np.where((first < 0).any(axis=0), -1, first.max(axis=0))
-            print(f"{text}, {pname} platoon, {cname} channel: first certified step {late}")
+            h0 = flt.full_braking.barrier(initial, batch.params).min(axis=0)
+            print(
+                f"{text}, {pname} platoon, {cname} channel: first certified step {late} "
+                f"(lowest full-braking barrier at the start {np.round(h0, 2)} m)"
+            )
+    p = paper_platoon()  # the paper's start: 1 m/s faster than the predecessor
+    inputs = test_leader_inputs(make_leader(p, 1.0), 200, p.horizon, VALIDATION_SEED)
+    ctrls = default_controllers(p)
+    first = np.full((inputs.shape[0], p.n_vehicles - 1), -1)
+    for k, state, _, _ in iterate(p, ctrls, inputs, safety=flt):
+        if k < p.horizon:
+            first = np.where((first < 0) & flt.certified(state, p), k, first)
+    late = np.where((first < 0).any(axis=0), -1, first.max(axis=0))
+    print(f"{text}, 200 validation Gaussian episodes (LQR): first certified step {late}")
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -24,10 +24,11 @@ decelerate. ``h >= 0`` certifies that braking at ``u_min`` from now on keeps
 ``h_{k+1} >= (1 - gamma) h_k`` (a discrete-time CBF condition); where no input is, it
 brakes at ``u_min``.
 
-With ``latch`` the filter remembers, per episode and follower, whether the full-braking
-certificate (``brake=full``) has held at some step; from then on that follower is
-filtered with ``brake=full``, before it with ``brake`` and, after ``grace`` seconds, a
-steer towards certification (docs/safety.md §2.4). The memory travels in the state
+With ``latch`` every follower is left to ``brake`` for the first ``grace`` seconds; then
+the filter remembers, per episode and follower, whether the full-braking certificate
+(``brake=full``) has held at some step. From then on that follower is filtered with
+``brake=full``, before it with ``brake`` and a steer towards certification
+(docs/safety.md §2.4). The memory travels in the state
 (``SimState.safety_memory``, :meth:`SafetyFilter.remember`).
 
 Gap and relative speed are on-board (radar) measurements; the predecessor's acceleration
@@ -90,13 +91,14 @@ class SafetyFilter:
     """Use the predecessor's acceleration (a V2X field; under a channel the message held,
     widened by its age). ``False``: assume it is ``acc_min`` (radar only)."""
     latch: bool = False
-    """Latch each follower's certificate (docs/safety.md §2.4): once its full-braking
-    barrier (``brake=full``) is >= 0 at a step, the follower is filtered with
-    ``brake=full`` for the rest of the episode; until then with ``brake``, plus the
-    ``grace``/``recover`` steer. Text ``latch=on``; with ``brake=full`` nothing changes."""
+    """Latch each follower's certificate (docs/safety.md §2.4): after the first ``grace``
+    seconds of the episode (``brake`` alone), once a follower's full-braking barrier
+    (``brake=full``) is >= 0 at a step, it is filtered with ``brake=full`` for the rest of
+    the episode; until then with ``brake`` and the ``recover`` steer. Text ``latch=on``;
+    with ``brake=full`` nothing changes."""
     grace: float = 1.5
-    """[s] With ``latch``: how long from the episode's start an uncertified follower is
-    left to certify on its own; >= 0."""
+    """[s] With ``latch``: how long from the episode's start every follower is left to the
+    ``brake`` rule alone, to settle and certify on its own; >= 0."""
     recover: float = 0.05
     """With ``latch``, after ``grace``: the rate at which an uncertified follower's
     full-braking barrier is steered up to :data:`STEER_LEVEL` (the CBF condition of
@@ -166,10 +168,16 @@ class SafetyFilter:
         self.__dict__["_certified_memo"] = (key, out)  # holds the keys: no id is reused
         return out
 
-    def remember(self, state: SimState, params: PlatoonParams) -> NDArray[np.bool_] | None:
-        """What the next state carries (``SimState.safety_memory``): :meth:`certified`
-        with ``latch``, else ``None`` (no memory)."""
-        return self.certified(state, params) if self.latched else None
+    def in_grace(self, k: int, params: PlatoonParams) -> bool:
+        """Whether step ``k`` is within the first ``grace`` seconds (``brake`` alone)."""
+        return k * params.dt < self.grace - 1e-12
+
+    def remember(self, state: SimState, k: int, params: PlatoonParams) -> NDArray[np.bool_] | None:
+        """What the state after step ``k`` carries (``SimState.safety_memory``): with
+        ``latch`` and past the grace, :meth:`certified`; else ``None`` (nothing kept)."""
+        if not self.latched or self.in_grace(k, params):
+            return None
+        return self.certified(state, params)
 
     def barrier(self, state: SimState, params: PlatoonParams) -> Array:
         """``(B, N-1)`` barrier value ``h`` [m] of every follower (column j: follower j+1);
@@ -195,6 +203,8 @@ class SafetyFilter:
         follower whose predecessor has decided (:meth:`refine`).
         """
         if self.latched:
+            if self.in_grace(k, params):
+                return self._weak.bounds(state, k, params, leader_u, applied)
             return self._latched_bounds(state, k, params, leader_u, applied)
         m = _Measured.of(state, params, self.v2x)
         b, dt, hold = m.b, params.dt, m.hold
@@ -239,8 +249,8 @@ class SafetyFilter:
         leader_u: Array | None,
         applied: Array | None,
     ) -> Array:
-        """:meth:`bounds` with ``latch``: ``brake=full``'s caps where :meth:`certified`,
-        elsewhere the filter without memory's, lowered by the steer after ``grace`` (each
+        """:meth:`bounds` with ``latch`` after the grace: ``brake=full``'s caps where
+        :meth:`certified`, elsewhere the filter without memory's lowered by the steer (each
         computed only where some follower needs it)."""
         certified = self.certified(state, params)
         caps = self.full_braking.bounds(state, k, params, leader_u)
@@ -250,8 +260,7 @@ class SafetyFilter:
         sub = state if rows.size == certified.shape[0] else map_arrays(lambda x: x[rows], state)
         lead = None if leader_u is None else np.asarray(leader_u)[rows]
         weak = self._weak.bounds(sub, k, params, lead, None if applied is None else applied[rows])
-        if k * params.dt >= self.grace - 1e-12:
-            weak = np.minimum(weak, self._steer.bounds(sub, k, params, lead))
+        weak = np.minimum(weak, self._steer.bounds(sub, k, params, lead))
         caps[rows, 1:] = np.where(certified[rows], caps[rows, 1:], weak[:, 1:])
         return caps
 
@@ -269,6 +278,9 @@ class SafetyFilter:
         if not 1 <= j < params.n_vehicles - 1:
             return
         if state.channel is not None or not self.v2x or math.isinf(self.brake):
+            return
+        if self.latched and self.in_grace(k, params):
+            self._weak.refine(state, k, params, u, j, caps)
             return
         if self.latched:
             if not (-u[:, j] > self.brake).any():  # the refinement below changes nothing

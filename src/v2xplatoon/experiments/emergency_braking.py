@@ -135,12 +135,12 @@ alternate heavy (0.6-0.9 s, a loaded truck or bus) and light (0.1-0.15 s) drivel
 spread over 0.1-0.9 s instead of the paper's 0.1-0.5 s (Table 5). A slow follower behind a
 quick predecessor is the hard case of a stop."""
 
-DEFAULT_SAFETY = "cbf:latch=on,margin=0.4"
+DEFAULT_SAFETY = "cbf:latch=on"
 """The filter the campaign compares by default: the latched filter (docs/safety.md §2.4),
-which holds every follower to the full-braking proof (the hardest braking the model
-allows, the guarantee of §2.2) from the first step its certificate holds; its ``margin``
-was chosen on the validation seed (docs/safety.md §4). The leader here brakes at up to
-``u_min`` (docs/emergency-braking.md §3)."""
+which, after its grace, holds every follower to the full-braking proof (the hardest
+braking the model allows, the guarantee of §2.2) from the first step its certificate
+holds; its ``grace`` was chosen on the validation seed (docs/safety.md §4). The leader
+here brakes at up to ``u_min`` (docs/emergency-braking.md §3)."""
 
 STAND_SECONDS = 10.0
 """[s] How long the leader stands after an emergency stop (the end of the episode)."""

@@ -319,10 +319,10 @@ def reading(
                 "Those episodes start outside the full-braking certificate: at the paper's "
                 "start (each follower 1 m/s faster than its predecessor) its barrier is "
                 + ", ".join(f"h = {h:.2f} m for follower {j}" for j, h in below)
-                + f". The latched filter leaves such a follower to the rule of brake = "
-                f"{flt.brake:g} m/s² for its grace of {flt.grace:g} s and holds it to the "
-                "full-braking proof from the first step its barrier is >= 0 "
-                "(docs/safety.md §2.4)."
+                + f". The latched filter leaves every follower to the rule of brake = "
+                f"{flt.brake:g} m/s² for its grace of {flt.grace:g} s, then holds each to the "
+                "full-braking proof from the first step its barrier is >= 0 and steers the "
+                "others towards it (docs/safety.md §2.4)."
             )
         elif below:
             out.append(

@@ -78,7 +78,7 @@ class InputFilter(Protocol):
     follower then applies ``min(u_controller, cap)``, clipped to the input bounds. A filter
     may also define ``refine(state, k, params, u, j, caps)``, called after vehicle ``j``
     has applied its input, to lower the caps of the vehicles behind it in place, and
-    ``remember(state, params)``, whose ``(B, N-1)`` array the next state carries as
+    ``remember(state, k, params)``, whose ``(B, N-1)`` array the next state carries as
     ``SimState.safety_memory`` (a filter with memory; :func:`carry_memory`).
     """
 
@@ -219,13 +219,13 @@ def advance(state: SimState, u: Array, params: PlatoonParams) -> tuple[SimState,
 
 
 def carry_memory(
-    safety: InputFilter | None, state: SimState, nxt: SimState, params: PlatoonParams
+    safety: InputFilter | None, state: SimState, k: int, nxt: SimState, params: PlatoonParams
 ) -> SimState:
-    """``nxt`` carrying what ``safety`` remembers of step ``state`` (its optional
-    ``remember(state, params)``, :class:`InputFilter`); ``nxt`` itself for a filter
-    without memory."""
+    """``nxt`` carrying what ``safety`` remembers of ``state``, the state of step ``k``
+    (its optional ``remember(state, k, params)``, :class:`InputFilter`); ``nxt`` itself
+    for a filter without memory."""
     remember = getattr(safety, "remember", None)
-    memory = None if remember is None else remember(state, params)
+    memory = None if remember is None else remember(state, k, params)
     return nxt if memory is None else nxt._replace(safety_memory=memory)
 
 
@@ -375,7 +375,7 @@ def iterate(
                 if requested is not None:
                     requested(k, asked)
             nxt, r = advance(state, u, params)
-            nxt = carry_memory(safety, state, nxt, params)
+            nxt = carry_memory(safety, state, k, nxt, params)
             if counter is not None:
                 counter.update(1)
             yield k, state, u, r

@@ -163,7 +163,7 @@ class VehicleTask:
         followers = range(i + 1, p.n_vehicles)
         fill_inputs(state, u, k, self.controllers, followers, p, caps, refine=refine)
         nxt, rewards = rollout.advance(state, u, p)
-        return rollout.carry_memory(self.safety, state, nxt, p), rewards[:, i], u
+        return rollout.carry_memory(self.safety, state, k, nxt, p), rewards[:, i], u
 
     def _caps(
         self, state: SimState, u: Array, k: int, decided: int
