@@ -1,4 +1,4 @@
-"""The latched filter's ``grace``, ``recover`` and ``margin``, chosen on the validation seed.
+"""The latched filter's ``grace`` and ``recover``, chosen on the validation seed.
 
 For each ``--safety`` text: the emergency-braking campaign (both platoons, both channels,
 every controller, with the filter; the lossy channel's losses drawn from the validation
@@ -9,7 +9,7 @@ filtered runs that collided per platoon and their smallest gap (docs/safety.md Â
 
     python studies/safety/latch_grid.py --platoon-dir results/platoon \\
         --filters "cbf:brake=full;cbf:latch=on;cbf:latch=on,grace=2"
-    python studies/safety/latch_grid.py --first-certified --filters "cbf:latch=on,margin=0.4"
+    python studies/safety/latch_grid.py --first-certified --filters "cbf:latch=on"
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ from v2xplatoon.experiments.emergency_braking import (
     CHANNELS,
     EB_PRESETS,
     FILTERS,
-    _platoon_drives,
-    _start,
+    campaign_start,
     gaussian_cost,
+    platoon_drives,
     run_campaign,
     stack_drives,
 )
@@ -54,12 +54,12 @@ def first_certified(text: str, settings: Mapping[str, Any]) -> None:
     validation-seed Gaussian episodes of the paper's start (finite-horizon LQR)."""
     flt = parse_safety(text)
     assert flt is not None and flt.latched, "--first-certified needs a latched filter"
-    for pname, p, _, drives in _platoon_drives(paper_platoon(), settings):
+    for pname, p, _, drives in platoon_drives(paper_platoon(), settings):
         for cname, channel in CHANNELS.items():
             cfg = parse_channel(channel)
             batch = stack_drives(p, drives, 1 if cfg is None else int(settings["channel_episodes"]))
             ctrls = platoon_controllers("lqr", batch.params)
-            initial = _start(batch, ctrls, cfg, VALIDATION_SEED)
+            initial = campaign_start(batch, ctrls, cfg, VALIDATION_SEED)
             first = np.full((batch.inputs.shape[0], p.n_vehicles - 1), -1)
             for k, state, _, _ in iterate(batch.params, ctrls, batch.inputs, initial, safety=flt):
                 if k * p.dt >= CRUISE_SECONDS:

@@ -93,6 +93,9 @@ __all__ = [
     "wide_lag_platoon",
     "EpisodeBatch",
     "stack_drives",
+    "platoon_drives",
+    "campaign_start",
+    "FILTERS",
     "reaction_bounds",
     "run_campaign",
     "gaussian_cost",
@@ -253,12 +256,14 @@ def stack_drives(
     )
 
 
-def _start(
+def campaign_start(
     batch: EpisodeBatch,
     controllers: Mapping[int, Controller],
     channel: ChannelConfig | None,
     seed: int,
 ) -> SimState:
+    """The start state of ``batch`` (in formation), with ``channel``'s state drawn from the
+    keys of test set ``seed`` for the links ``controllers`` read (``None``: no channel)."""
     if channel is None:
         return SimState(batch.initial)
     n = batch.params.n_vehicles
@@ -274,7 +279,7 @@ def _rollout(
     seed: int,
     safety: Any,
 ) -> Trajectory:
-    initial = _start(batch, controllers, channel, seed)
+    initial = campaign_start(batch, controllers, channel, seed)
     if safety is None:
         return rollout(batch.params, controllers, batch.inputs, initial)
     return rollout(batch.params, controllers, batch.inputs, initial, safety=safety)
@@ -309,7 +314,7 @@ def _campaign_cells(
     k_star: int,
     settings: Mapping[str, Any],
 ) -> Iterator[tuple[str, str, ChannelConfig | None, EpisodeBatch, list[Any], int]]:
-    for pname, p, sc, drives in _platoon_drives(base, settings):
+    for pname, p, sc, drives in platoon_drives(base, settings):
         # built for the padded length: MPC truncates its horizon at the episode's end
         runs = _controller_runs(stack_drives(p, drives, 1).params, fh, k_star)
         for cname, text in CHANNELS.items():
@@ -318,7 +323,7 @@ def _campaign_cells(
             yield pname, cname, cfg, stack_drives(p, drives, reps), runs, len(sc)
 
 
-def _platoon_drives(
+def platoon_drives(
     base: PlatoonParams, settings: Mapping[str, Any]
 ) -> Iterator[tuple[str, PlatoonParams, list[BrakeScenario], list[LeaderDrive]]]:
     """``(platoon name, its params under hold, scenarios, their leader drives)``."""
@@ -335,7 +340,7 @@ def reaction_bounds(base: PlatoonParams, settings: Mapping[str, Any]) -> list[di
     §8): ``min_gap``, the follower it belongs to, ``min_room`` (the smallest sum of the
     gaps ahead of a follower) and ``gap_1..gap_F``."""
     rows: list[dict[str, Any]] = []
-    for pname, p, sc, drives in _platoon_drives(base, settings):
+    for pname, p, sc, drives in platoon_drives(base, settings):
         batch = stack_drives(p, drives, 1)
         bound = reaction_bound(batch.params, batch.inputs, batch.initial, batch.lengths)
         for scenario, g, room in zip(sc, bound.gap, bound.room, strict=True):
