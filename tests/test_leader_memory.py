@@ -32,7 +32,7 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
         "fit_episodes": 20,
         "platoon_ssdps": ["P4", "P5"],
         "platoon_horizon": 10,
-        "platoon_learned": {"rhos": [0.9], "ssdps": ["P4", "P5"]},
+        "platoon_learned": [{"rhos": [0.9], "ssdps": ["P4"]}, {"rhos": [0.9], "ssdps": ["P5"]}],
         "segments": True,
     }
     monkeypatch.setitem(lm.PRESETS, "tiny", settings)

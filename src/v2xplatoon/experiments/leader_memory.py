@@ -56,7 +56,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "fit_episodes": 100,
         "platoon_ssdps": ["P4", "P5"],
         "platoon_horizon": 10,
-        "platoon_learned": {"rhos": [0.9], "ssdps": ["P4", "P5"]},
+        "platoon_learned": [{"rhos": [0.9], "ssdps": ["P4", "P5"]}],
         "segments": True,
     },
     "quick": {
@@ -67,7 +67,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         # only exogenous columns (predecessors, the leader)
         "platoon_ssdps": [s for s in VEHICLE4_SSDPS if s != "P6"],
         "platoon_horizon": None,
-        "platoon_learned": {"rhos": [0.9, 0.98], "ssdps": ["P4", "P5"]},
+        "platoon_learned": [
+            {"rhos": [0.0, 0.5, 0.9, 0.98], "ssdps": ["P4", "P5"]},
+            {"rhos": [0.0, 0.5, 0.9, 0.98], "ssdps": ["PF2", "PLF", "TPF", "TPLF"]},
+        ],
         "segments": True,
     },
 }
@@ -75,8 +78,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 ``rhos``: the leader's lag-1 correlations; ``fit_episodes``: validation episodes of each
 best-linear fit; ``platoon_ssdps``: vehicle 4's SSDPs in the platoon's reference table
 (``platoon_horizon``: its ``K``, ``None``: the paper's; it must be the platoon preset
-``learner``'s); ``platoon_learned``: the ``rhos`` and ``ssdps`` under which FH-DDPG (the
-platoon preset ``learner``) trains vehicle 4 behind clipped-LQR(P4) predecessors;
+``learner``'s); ``platoon_learned``: groups of ``rhos`` and ``ssdps`` under which FH-DDPG
+(the platoon preset ``learner``) trains vehicle 4 behind clipped-LQR(P4) predecessors, one
+ensemble per group and ``rho`` (the P4 baseline in one of them);
 ``segments``: also train the two-vehicle SSDPs on drive-cycle segments of the training
 cycles and score them on the held-out ones."""
 
@@ -176,17 +180,16 @@ def segments_rows(jobs: Sequence[Job], fit_episodes: int) -> list[dict[str, Any]
     return rows
 
 
-def platoon_plan(out: Path, settings: Mapping[str, Any]) -> dict[float, Job]:
-    """``rho -> vehicle 4's FH-DDPG job`` behind clipped-LQR(P4) predecessors (the linear
-    platoon of ``reproduce platoon``, with the platoon preset's learner and seeds)."""
-    learned = settings.get("platoon_learned")
-    if not learned:
-        return {}
-    jobs: dict[float, Job] = {}
-    for rho in learned["rhos"]:
-        spec = _platoon_spec(settings, learned["ssdps"], rho)
-        name = f"platoon_rho{rho:g}_vehicle4_" + "-".join(spec.ssdps)
-        jobs[float(rho)] = train_job(name, spec, run_dir(out, name))
+def platoon_plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job]]:
+    """``rho -> vehicle 4's FH-DDPG jobs`` behind clipped-LQR(P4) predecessors (the linear
+    platoon of ``reproduce platoon``, with the platoon preset's learner and seeds), one per
+    group of ``settings["platoon_learned"]`` that names ``rho``."""
+    jobs: dict[float, list[Job]] = {}
+    for group in settings.get("platoon_learned") or []:
+        for rho in group["rhos"]:
+            spec = _platoon_spec(settings, group["ssdps"], rho)
+            name = f"platoon_rho{rho:g}_vehicle4_" + "-".join(spec.ssdps)
+            jobs.setdefault(float(rho), []).append(train_job(name, spec, run_dir(out, name)))
     return jobs
 
 
@@ -207,7 +210,8 @@ def reproduce_leader_memory(
     platoon = platoon_plan(out, settings)
     segments = segments_plan(out, settings)
     t0 = time.perf_counter()
-    every = [*platoon.values(), *(j for js in jobs.values() for j in js), *segments]
+    every = [*(j for js in platoon.values() for j in js)]
+    every += [*(j for js in jobs.values() for j in js), *segments]
     run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)  # the long ones first
     timings = {"training_s": time.perf_counter() - t0}
     return write_results(out, jobs, settings, timings, platoon, segments)
@@ -276,7 +280,7 @@ def write_results(
     jobs: Mapping[float, Sequence[Job]],
     settings: Mapping[str, Any],
     timings: dict[str, float] | None = None,
-    platoon_jobs: Mapping[float, Job] | None = None,
+    platoon_jobs: Mapping[float, Sequence[Job]] | None = None,
     segment_jobs: Sequence[Job] = (),
 ) -> list[dict[str, Any]]:
     """The tables, gains, figure and reading of the finished runs in ``jobs`` (and of
@@ -364,12 +368,13 @@ LEARNED_COLUMNS = [
 """Columns of ``platoon_reference.csv`` for the rows FH-DDPG trained."""
 
 
-def _merge_learned(rows: list[dict[str, Any]], jobs: Mapping[float, Job]) -> None:
+def _merge_learned(rows: list[dict[str, Any]], jobs: Mapping[float, Sequence[Job]]) -> None:
     """Add FH-DDPG's mean return, its gap to the best linear feedback and its gain over P4
     (paired by seed, 95 % t-interval) to the platoon rows of every trained ``rho``."""
-    for rho, job in jobs.items():
-        load_policies(Path(job.out_dir))  # a clear error if the run is unfinished
-        learned = collect_returns([Path(job.out_dir)])
+    for rho, js in jobs.items():
+        for job in js:
+            load_policies(Path(job.out_dir))  # a clear error if a run is unfinished
+        learned = collect_returns([Path(job.out_dir) for job in js])
         base = learned.get(PLATOON_BASELINE)
         for row in rows:
             if row["rho"] != rho or row["ssdp"] not in learned:
