@@ -19,11 +19,12 @@ t-interval across seeds), for the best linear feedback paired by episode. Files:
 ``leader_memory.csv`` (one row per ``rho`` and SSDP), ``leader_memory_gains.csv``,
 ``leader_memory.md`` and ``fig_value_vs_rho.png``, the runs under ``runs/``.
 
-The platoon part is the reference only (:func:`platoon_references`,
-``platoon_reference.csv``): vehicle 4 of the paper's platoon behind clipped-LQR(P4)
-predecessors, each SSDP's best linear feedback and its gain over P4. Not yet here
-(docs/leaders.md §7): FH-DDPG in the platoon under these leaders, trained predecessors,
-and the drive-cycle segments leader.
+The platoon part (:func:`platoon_references`, ``platoon_reference.csv``): vehicle 4 of
+the paper's platoon behind clipped-LQR(P4) predecessors, each SSDP's best linear feedback
+and its gain over P4, and FH-DDPG trained there under the ``platoon_learned`` groups
+(:func:`platoon_plan`). The two-vehicle SSDPs are also trained on drive-cycle segments
+(:func:`segments_plan`). Not yet here (docs/leaders.md §7): trained predecessors, and the
+platoon behind drive-cycle segments.
 """
 
 from __future__ import annotations
