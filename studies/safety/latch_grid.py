@@ -47,6 +47,19 @@ CRUISE_SECONDS = 10.0
 """[s] How long every campaign scenario cruises before the leader brakes."""
 
 
+def _latest_first_certified(
+    flt: Any, params: Any, ctrls: Any, inputs: Any, initial: Any, steps: int
+) -> Any:
+    """``(N-1,)``: per follower, the latest over the episodes of the first step ``< steps``
+    at which ``flt`` counts it certified (-1 where some episode never is)."""
+    first = np.full((inputs.shape[0], params.n_vehicles - 1), -1)
+    for k, state, _, _ in iterate(params, ctrls, inputs, initial, safety=flt):
+        if k >= steps:
+            break
+        first = np.where((first < 0) & flt.certified(state, params), k, first)
+    return np.where((first < 0).any(axis=0), -1, first.max(axis=0))
+
+
 def first_certified(text: str, settings: Mapping[str, Any]) -> None:
     """Print, per platoon and channel of the campaign, the first step at which each follower
     on clipped LQR is certified under the latched filter ``text`` (the latest over the
@@ -60,12 +73,8 @@ def first_certified(text: str, settings: Mapping[str, Any]) -> None:
             batch = stack_drives(p, drives, 1 if cfg is None else int(settings["channel_episodes"]))
             ctrls = platoon_controllers("lqr", batch.params)
             initial = campaign_start(batch, ctrls, cfg, VALIDATION_SEED)
-            first = np.full((batch.inputs.shape[0], p.n_vehicles - 1), -1)
-            for k, state, _, _ in iterate(batch.params, ctrls, batch.inputs, initial, safety=flt):
-                if k * p.dt >= CRUISE_SECONDS:
-                    break
-                first = np.where((first < 0) & flt.certified(state, batch.params), k, first)
-            late = np.where((first < 0).any(axis=0), -1, first.max(axis=0))
+            cruise = int(round(CRUISE_SECONDS / p.dt))
+            late = _latest_first_certified(flt, batch.params, ctrls, batch.inputs, initial, cruise)
             h0 = flt.full_braking.barrier(initial, batch.params).min(axis=0)
             print(
                 f"{text}, {pname} platoon, {cname} channel: first certified step {late} "
@@ -73,12 +82,7 @@ def first_certified(text: str, settings: Mapping[str, Any]) -> None:
             )
     p = paper_platoon()  # the paper's start: 1 m/s faster than the predecessor
     inputs = test_leader_inputs(make_leader(p, 1.0), 200, p.horizon, VALIDATION_SEED)
-    ctrls = default_controllers(p)
-    first = np.full((inputs.shape[0], p.n_vehicles - 1), -1)
-    for k, state, _, _ in iterate(p, ctrls, inputs, safety=flt):
-        if k < p.horizon:
-            first = np.where((first < 0) & flt.certified(state, p), k, first)
-    late = np.where((first < 0).any(axis=0), -1, first.max(axis=0))
+    late = _latest_first_certified(flt, p, default_controllers(p), inputs, None, p.horizon)
     print(f"{text}, 200 validation Gaussian episodes (LQR): first certified step {late}")
 
 

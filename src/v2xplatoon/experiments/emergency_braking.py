@@ -63,9 +63,9 @@ from v2xplatoon.io import atomic_write_json, atomic_write_text, read_json, read_
 from v2xplatoon.runs.progress import bar
 from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.sim import dynamics
-from v2xplatoon.sim.channel import ChannelConfig, channel_links, init_channel, parse_channel
-from v2xplatoon.sim.channel import test_keys as channel_test_keys
+from v2xplatoon.sim.channel import ChannelConfig, parse_channel
 from v2xplatoon.sim.dynamics import PlatoonState
+from v2xplatoon.sim.evaluation import channel_start
 from v2xplatoon.sim.leader import make_leader
 from v2xplatoon.sim.metrics import diverged, gap_series
 from v2xplatoon.sim.params import PlatoonParams
@@ -266,10 +266,8 @@ def campaign_start(
     keys of test set ``seed`` for the links ``controllers`` read (``None``: no channel)."""
     if channel is None:
         return SimState(batch.initial)
-    n = batch.params.n_vehicles
-    keys = channel_test_keys(seed, batch.inputs.shape[0])
-    links = channel_links(n, controllers)
-    return SimState(batch.initial, init_channel(channel, batch.initial, keys, links=links))
+    episodes = batch.inputs.shape[0]
+    return channel_start(batch.params, controllers, channel, episodes, seed, batch.initial)
 
 
 def _rollout(

@@ -211,8 +211,7 @@ def reproduce_leader_memory(
     platoon = platoon_plan(out, settings)
     segments = segments_plan(out, settings)
     t0 = time.perf_counter()
-    every = [*(j for js in platoon.values() for j in js)]
-    every += [*(j for js in jobs.values() for j in js), *segments]
+    every = [j for js in (*platoon.values(), *jobs.values()) for j in js] + segments
     run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)  # the long ones first
     timings = {"training_s": time.perf_counter() - t0}
     return write_results(out, jobs, settings, timings, platoon, segments)

@@ -96,11 +96,13 @@ def channel_start(
     channel: ChannelConfig,
     episodes: int,
     seed: int,
+    vehicles: dynamics.PlatoonState | None = None,
 ) -> SimState:
-    """The paper's start state of ``episodes`` test episodes with ``channel``'s state on the
-    links ``controllers`` read, its draws from ``seed``'s child seed
-    (:func:`~.channel.test_keys`)."""
-    vehicles = dynamics.initial_state(params, episodes)
+    """The start state of ``episodes`` test episodes with ``channel``'s state on the links
+    ``controllers`` read, its draws from ``seed``'s child seed (:func:`~.channel.test_keys`).
+    ``vehicles``: the physical start, fields ``(episodes, N)``; default the paper's."""
+    if vehicles is None:
+        vehicles = dynamics.initial_state(params, episodes)
     links = channel_links(params.n_vehicles, controllers)
     return SimState(
         vehicles, init_channel(channel, vehicles, test_keys(seed, episodes), links=links)
