@@ -74,7 +74,8 @@ def evaluation_bytes(episodes: int, horizon: int, n_vehicles: int) -> int:
 def channel_bytes(batch: int, n_vehicles: int, links: int, max_delay: int) -> int:
     """Bytes of a :class:`~v2xplatoon.sim.channel.ChannelState` of ``batch`` episodes and
     its per-step copy: ``L = max(max_delay, 1)`` lags of ``(B, L, N, 4)`` float64 messages
-    and ``(B, L, M)`` int8 delays."""
+    and ``(B, L, M)`` int8 delays (pass the lags kept as ``max_delay`` when a log of past
+    inputs keeps more)."""
     lags = max(int(max_delay), 1)
     per_copy = int(batch) * lags * (int(n_vehicles) * 4 * FLOAT64 + int(links))
     return 2 * per_copy

@@ -28,11 +28,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from v2xplatoon.control.cacc import PLOEG_2011, CACCGains
+from v2xplatoon.control.delayed_linear import delayed_inputs, delayed_layout, delayed_transition
 from v2xplatoon.control.linear_platoon import (
     as_linear_policy,
     initial_moments,
     leader_moments,
-    platoon_matrices,
     state_index,
 )
 from v2xplatoon.sim.params import PlatoonParams
@@ -114,61 +114,16 @@ def predictor(
 def _delayed_loop(
     params: PlatoonParams, controllers: Mapping[int, Any], delay: int
 ) -> tuple[Array, Array, int]:
-    """``(inputs (K, N, n_x), transition (K, n_z, n_x), n_z)`` of the augmented closed loop.
-
-    ``Z_k = [s_k, s_{k-1}, ..., s_{k-d}, u_{k-1}, ..., u_{k-d}]`` (``u`` all N inputs,
-    the leader's first), ``X_k = [Z_k, u_0,k]``; before the first message arrives the
-    receivers hold zeros, i.e. the history starts at zero.
-    """
-    n, horizon, d = params.n_vehicles, params.horizon, delay
-    idx = state_index(n)
-    ns = len(idx)
-    nz = ns * (d + 1) + n * d
-    nx = nz + 1
+    """``(inputs (K, N, n_x), transition (K, n_z, n_x), n_z)`` of the augmented closed loop
+    over ``X_k = [Z_k, u_0,k]`` (:mod:`~.delayed_linear`)."""
+    n, horizon = params.n_vehicles, params.horizon
     policies = {j: as_linear_policy(c, horizon) for j, c in controllers.items()}
     if set(policies) != set(range(1, n)):
         raise ValueError(f"controllers: need a linear controller for every follower 1..{n - 1}")
-
-    def s_col(lag: int, j: int, q: str) -> int:
-        return lag * ns + idx[j, q]
-
-    def u_col(lag: int, j: int) -> int:  # lag >= 1
-        return ns * (d + 1) + (lag - 1) * n + j
-
-    a, b = platoon_matrices(params)
-    inputs = np.zeros((horizon, n, nx))
-    trans = np.zeros((horizon, nz, nx))
-    for k in range(horizon):
-        rows = np.zeros((n, nx))
-        rows[0, nz] = 1.0
-        for j in range(1, n):
-            pol = policies[j]
-            cols = pol.ssdp.columns(j, n)
-            m = np.zeros((len(cols), nx))
-            for c, (jj, q) in enumerate(cols):
-                if q == "age":
-                    if np.any(pol.gains[:, c] != 0):
-                        raise ValueError(f"controllers[{j}]: non-zero gains on an age column")
-                    continue
-                if jj == j or d == 0:
-                    m[c] = rows[jj] if q == "u" else np.eye(nx)[s_col(0, jj, q)]
-                else:
-                    m[c] = np.eye(nx)[u_col(d, jj) if q == "u" else s_col(d, jj, q)]
-            rows[j] = -pol.gains[k] @ m
-        inputs[k] = rows
-        f = np.zeros((nz, nx))
-        f[:ns, :ns] = a
-        f[:ns] += b @ rows
-        for lag in range(1, d + 1):  # s_{k+1-lag} <- s_{k-(lag-1)}
-            f[lag * ns : (lag + 1) * ns, (lag - 1) * ns : lag * ns] = np.eye(ns)
-        if d:
-            f[u_col(1, 0) : u_col(1, 0) + n] = rows
-            for lag in range(2, d + 1):
-                f[u_col(lag, 0) : u_col(lag, 0) + n, u_col(lag - 1, 0) : u_col(lag - 1, 0) + n] = (
-                    np.eye(n)
-                )
-        trans[k] = f
-    return inputs, trans, nz
+    layout = delayed_layout(params, delay, {j: pol.ssdp for j, pol in policies.items()})
+    inputs = np.stack([delayed_inputs(layout, policies, k) for k in range(horizon)])
+    trans = np.stack([delayed_transition(params, layout, rows) for rows in inputs])
+    return inputs, trans, layout.n_z
 
 
 def delayed_expected_returns(

@@ -23,6 +23,11 @@ Under a leader with memory (:class:`~v2xplatoon.control.leader_process.LeaderPro
 docs/leaders.md §5) the leader's state ``l_k`` is part of the coordinates,
 ``X^_k = [1, s_k, l_k]``, and the fresh randomness is the process innovation:
 ``X^_{k+1} = F^_k X^_k + n w_k``; the same sweeps and adjoint apply.
+
+Under a fixed V2X delay ``d`` (``delay=d``), or for an SSDP reading its own past inputs
+(``act<h>`` columns), the coordinates are the delayed platoon's ``X^_k = [1, Z_k, u_0,k]``
+(:mod:`~v2xplatoon.control.delayed_linear`): the optimum over linear feedback on what the
+vehicle holds, ages (a deterministic offset) included.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize
 
+from v2xplatoon.control.delayed_linear import delayed_design
 from v2xplatoon.control.leader_process import LeaderProcess
 from v2xplatoon.control.linear_platoon import (
     as_linear_policy,
@@ -49,7 +55,7 @@ from v2xplatoon.control.linear_platoon import (
 from v2xplatoon.control.lqr import LinearController, lqr_controller
 from v2xplatoon.control.lqr_full import linear_others
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.ssdp import SSDP, get_ssdp
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp, history_depth
 
 __all__ = [
     "LinearDesignProblem",
@@ -103,6 +109,7 @@ def design_problem(
     clipped_leader: bool = True,
     initial: tuple[Array, Array] | None = None,
     process: LeaderProcess | None = None,
+    delay: int = 0,
 ) -> LinearDesignProblem:
     """Build the :class:`LinearDesignProblem` of ``vehicle`` on ``ssdp``.
 
@@ -111,7 +118,8 @@ def design_problem(
     The leader input moments are those of the clipped Gaussian when ``clipped_leader``.
     ``initial``: mean ``(n_s,)`` and covariance ``(n_s, n_s)`` of ``s_0``; default the
     paper's fixed start. ``process``: a leader with memory (the leader arguments are then
-    unused; module doc).
+    unused; module doc). ``delay``: every V2X field arrives ``delay`` steps late, nothing
+    is lost (module doc).
     """
     s = get_ssdp(ssdp)
     n = params.n_vehicles
@@ -119,6 +127,15 @@ def design_problem(
     s.columns(i, n)  # validates
     horizon = params.horizon
     pol = {j: as_linear_policy(c, horizon) for j, c in linear_others(params, i, others).items()}
+    delayed = delay or any(history_depth(x.ssdp, j, n) for j, x in pol.items())
+    if delayed or history_depth(s, i, n):
+        if process is not None:
+            raise ValueError("process: a leader with memory under a delay is not modelled")
+        dd = delayed_design(params, i, s, pol, delay, initial)
+        m, v = leader_moments(params, leader_std, leader_mean, clipped_leader)
+        return LinearDesignProblem(
+            params, i, s, dd.obs, dd.drift, dd.input_effect, dd.q, dd.second0, m, v
+        )
     if process is not None:
         return _memory_problem(params, i, s, pol, process, initial)
     a_s, b_s = platoon_matrices(params)
@@ -345,6 +362,7 @@ def optimal_linear_gains(
     init: Array | None = None,
     use_cache: bool = True,
     process: LeaderProcess | None = None,
+    delay: int = 0,
 ) -> OptimalLinearResult:
     """Gains ``(K, dim)`` maximising ``vehicle``'s exact expected return on ``ssdp``.
 
@@ -375,6 +393,7 @@ def optimal_linear_gains(
     init : ``(K, dim)`` start ``g0``; default the LQR gains on ``ssdp``'s columns.
     use_cache : reuse a result computed with the same inputs in this process.
     process : a leader with memory (docs/leaders.md §5); the leader arguments are then unused.
+    delay : every V2X field ``delay`` steps late, nothing lost (docs/channel.md §7).
     """
     if not ridge >= 0:
         raise ValueError(f"ridge: must be >= 0, got {ridge}")
@@ -399,10 +418,12 @@ def optimal_linear_gains(
     )
     if process is not None:  # keys of the i.i.d. leader stay as they were
         key = (*key, process.spec, _digest(process.cov), _digest(process.noise))
+    if delay:  # and so do the keys without a delay
+        key = (*key, "delay", delay)
     if use_cache and key in _CACHE:
         return _CACHE[key]
     prob = design_problem(
-        params, vehicle, s, others, leader_std, leader_mean, clipped_leader, initial, process
+        params, vehicle, s, others, leader_std, leader_mean, clipped_leader, initial, process, delay
     )
     g0 = lqr_controller(params, vehicle, s).gains if init is None else np.array(init, float)
     shape = g0.shape

@@ -13,6 +13,8 @@ below, and nothing registers itself when a module is imported. A factory takes
   optimal-linear): under a leader with memory lqr-full is the exact LQR of the state
   augmented with the leader's and optimal-linear the linear feedback fitted on the clipped
   problem (docs/leaders.md §5); under an i.i.d. Gaussian one (or none) both are today's;
+* ``"delay"``: ``int``, a fixed V2X delay [steps] without loss (optimal-linear under an
+  i.i.d. leader: the exact optimum under the delay, docs/channel.md §7; default 0);
 * ``"mpc_horizon"``: ``int``, prediction horizon (mpc; default 20);
 * ``"cacc_gains"``: :class:`~v2xplatoon.control.cacc.CACCGains` (cacc, cacc-plf).
 
@@ -73,7 +75,9 @@ def _optimal_linear(
     if leader is not None and not is_memoryless(leader):
         return fitted_linear_controller(params, vehicle, ssdp, leader, context.get("others"))
     leader_std = float(context.get("leader_std", 1.0))
-    return optimal_linear_controller(params, vehicle, ssdp, context.get("others"), leader_std)
+    delay = int(context.get("delay", 0))
+    others = context.get("others")
+    return optimal_linear_controller(params, vehicle, ssdp, others, leader_std, delay=delay)
 
 
 def _mpc(params: PlatoonParams, vehicle: int, ssdp: SSDP, context: Mapping[str, Any]) -> Controller:
@@ -117,7 +121,7 @@ CONTROLLERS: dict[str, tuple[ControllerFactory, str]] = {
         _optimal_linear,
         "time-varying linear feedback maximising the exact "
         "expected return on any SSDP (context 'others', "
-        "'leader_std'), clipped",
+        "'leader_std'; under a fixed delay 'delay'), clipped",
     ),
     "mpc": (
         _mpc,
@@ -173,6 +177,14 @@ def make_controller(
 
 def make_task_controller(name: str, task: Any, leader_std: float) -> Controller:
     """Controller ``name`` for the controlled follower of a VehicleTask; its context holds
-    the task's other followers, its leader model and ``leader_std``."""
-    context = {"others": dict(task.controllers), "leader_std": leader_std, "leader": task.leader}
+    the task's other followers, its leader model, ``leader_std`` and its channel's fixed
+    delay where nothing is lost."""
+    ch = task.channel
+    delay = ch.fixed_delay if ch is not None and ch.loss == 0.0 else None
+    context = {
+        "others": dict(task.controllers),
+        "leader_std": leader_std,
+        "leader": task.leader,
+        "delay": delay or 0,
+    }
     return make_controller(name, task.params, task.vehicle, task.ssdp, context)

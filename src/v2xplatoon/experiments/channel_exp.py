@@ -2,7 +2,11 @@
 
 Vehicle 4 of the paper's platoon is trained with FH-DDPG under P1 (no V2X), P4, PLF,
 TPF and P5 - and, on channels that lose messages, the age variants of the four V2X
-SSDPs - under every channel of a grid (docs/channel.md §8). Every vehicle's V2X
+SSDPs - under every channel of a grid (docs/channel.md §8). On a fixed delay ``d`` without
+loss the four V2X SSDPs are also trained with the vehicle's own last ``d`` inputs
+(``P4+act3``; a second ensemble, ``runs/<channel>_act``), beside their exact optimal linear
+feedback under the delay (``delay-optimal linear``), and ``history.csv`` pairs each with
+its SSDP without the inputs. Every vehicle's V2X
 fields go through the same channel; the other followers run clipped LQR(P4) on what
 they receive. The FH-DDPG settings are the platoon preset's (``smoke`` -> ``smoke``,
 ``quick`` and ``full`` -> ``quick``), read from :mod:`.presets` at run time.
@@ -33,8 +37,10 @@ from v2xplatoon.control.fallback import FallbackConfig
 from v2xplatoon.experiments.channel_render import (
     CHANNEL_COLUMNS,
     FALLBACK_COLUMNS,
+    HISTORY_COLUMNS,
     channel_markdown,
     fallback_markdown,
+    history_markdown,
     string_stability_markdown,
 )
 from v2xplatoon.experiments.common import run_all
@@ -46,12 +52,15 @@ from v2xplatoon.runs.spec import TrainSpec
 from v2xplatoon.runs.train import train_job
 from v2xplatoon.sim.channel import ChannelConfig, observed_ssdp
 from v2xplatoon.sim.rollout import Controller
-from v2xplatoon.sim.ssdp import get_ssdp, without_age
+from v2xplatoon.sim.ssdp import get_ssdp, with_history, without_age
 from v2xplatoon.stats import mean_interval, paired_difference
 
 __all__ = [
     "CHANNEL_PRESETS",
     "CHANNEL_SSDPS",
+    "HISTORY_SSDPS",
+    "history_ssdps",
+    "history_rows",
     "ChannelPoint",
     "channel_grid",
     "channel_jobs",
@@ -72,6 +81,9 @@ CHANNEL_SSDPS = ("P1", "P4", "PLF", "TPF", "P5")
 AGE_SSDPS = ("P4", "PLF", "TPF", "P5")
 """SSDPs also trained with the age feature on channels that lose messages (with a fixed
 delay and no loss every age is the delay itself: the feature carries nothing)."""
+HISTORY_SSDPS = ("P4", "PLF", "TPF", "P5")
+"""SSDPs also trained with the vehicle's own last ``d`` inputs on a fixed delay ``d`` without
+loss (:func:`history_ssdps`)."""
 
 
 @dataclass(frozen=True)
@@ -153,26 +165,44 @@ def _ssdps(point: ChannelPoint) -> list[str]:
     return ssdps
 
 
+def history_ssdps(point: ChannelPoint) -> list[str]:
+    """The delay-aware SSDPs of a grid point: on a fixed delay ``d >= 1`` without loss, each
+    of :data:`HISTORY_SSDPS` with the vehicle's own last ``d`` inputs (``P4+act3``,
+    :func:`~v2xplatoon.sim.ssdp.with_history`); none elsewhere."""
+    if point.delivery < 1.0 or point.delay < 1:
+        return []
+    return [with_history(s, point.delay).name for s in HISTORY_SSDPS]
+
+
+def _history_slug(point: ChannelPoint) -> str:
+    """Run-folder name of a point's delay-aware ensemble, e.g. ``q1_d3_b1_act``."""
+    return f"{point.slug}_act"
+
+
 def channel_jobs(
     out: Path, preset_name: str, overrides: Mapping[str, Any] | None = None
 ) -> list[Job]:
-    """One training job (an ensemble) per channel of the grid."""
+    """One training job (an ensemble) per channel of the grid, then one per channel with
+    delay-aware SSDPs (:func:`history_ssdps`)."""
     grid = channel_grid(preset_name)
     base = preset("platoon", grid["platoon"], overrides)["spec"]
-    jobs = []
-    for point in grid["channels"]:
+
+    def job(slug: str, ssdps: list[str], point: ChannelPoint) -> Job:
         spec = TrainSpec.from_dict(
             {
                 **base,
                 "scenario": "platoon",
                 "vehicle": 4,
                 "seeds": list(grid["seeds"]),
-                "ssdps": _ssdps(point),
+                "ssdps": ssdps,
                 "channel": point.config.to_dict(),
             }
         )
-        jobs.append(train_job(f"channel_{point.slug}", spec, run_dir(out, point.slug)))
-    return jobs
+        return train_job(f"channel_{slug}", spec, run_dir(out, slug))
+
+    points = grid["channels"]
+    jobs = [job(p.slug, _ssdps(p), p) for p in points]
+    return jobs + [job(_history_slug(p), history_ssdps(p), p) for p in points if history_ssdps(p)]
 
 
 def reproduce_channel(
@@ -189,17 +219,18 @@ def reproduce_channel(
     out.mkdir(parents=True, exist_ok=True)
     grid = channel_grid(preset_name)
     jobs = channel_jobs(out, preset_name, overrides)
-    specs = [TrainSpec.from_dict(j.spec) for j in jobs]
-    members = {j.name: len(spec.members) for j, spec in zip(jobs, specs, strict=True)}
+    all_specs = {j.name: TrainSpec.from_dict(j.spec) for j in jobs}
+    members = {name: len(spec.members) for name, spec in all_specs.items()}
     # the larger ensembles first: the pool's last job is then a short one
     run_all(
         sorted(jobs, key=lambda j: -members[j.name]), "channel FH-DDPG", backend, workers, quiet
     )
     points = list(grid["channels"])
+    specs = [all_specs[f"channel_{point.slug}"] for point in points]
     refs = [reference_returns(spec) for spec in specs]
-    for point, spec in zip(points, specs, strict=True):
-        folder = run_dir(out, point.slug)
-        atomic_write_json(folder / "safety.json", trained_safety(spec, folder))
+    for j in jobs:
+        folder = Path(j.out_dir)
+        atomic_write_json(folder / "safety.json", trained_safety(all_specs[j.name], folder))
     rows = []
     for point, (returns, summary) in zip(points, refs, strict=True):
         for name, ret in returns.items():
@@ -361,8 +392,8 @@ def reference_returns(spec: TrainSpec) -> tuple[dict[str, np.ndarray], dict[str,
     channel, on its test set; other followers on clipped LQR(P4)."""
     from v2xplatoon.control.cacc import cacc_controller
     from v2xplatoon.control.channel_refs import delayed_expected_returns, predictor
-    from v2xplatoon.control.lqr import default_controllers, lqr_controller
-    from v2xplatoon.control.optimal_linear import optimal_linear_controller
+    from v2xplatoon.control.lqr import LinearController, default_controllers, lqr_controller
+    from v2xplatoon.control.optimal_linear import optimal_linear_controller, optimal_linear_gains
     from v2xplatoon.scenarios import make_task
     from v2xplatoon.sim.evaluation import evaluate_task
 
@@ -379,6 +410,16 @@ def reference_returns(spec: TrainSpec) -> tuple[dict[str, np.ndarray], dict[str,
         "optimal-linear (P1)": ("P1", optimal_linear_controller(p, 4, "P1")),
         "optimal-linear (P4)": ("P4", optimal_linear_controller(p, 4, "P4")),
     }
+    # a fixed delay without loss: exact references (docs/channel.md section 7)
+    fixed = None if cfg is None or cfg.loss != 0.0 else cfg.fixed_delay
+    designed: dict[str, float] = {}
+    if fixed:  # the exact optimum over linear feedback under the delay
+        d = fixed
+        for s in delay_reference_ssdps(d):
+            name = f"delay-optimal linear ({s})"
+            res = optimal_linear_gains(p, 4, s, leader_std=spec.leader_std, delay=d)
+            cands[name] = (s, LinearController(get_ssdp(s), 4, res.gains, p.u_min, p.u_max))
+            designed[name] = res.expected_return
     returns: dict[str, np.ndarray] = {}
     summary: dict[str, Any] = {}
     for name, (ssdp, ctrl) in cands.items():
@@ -390,23 +431,52 @@ def reference_returns(spec: TrainSpec) -> tuple[dict[str, np.ndarray], dict[str,
             "episodes": int(res.returns.size),
             **safety(res.trajectory),
         }
-    if cfg is not None and cfg.loss == 0.0 and cfg.fixed_delay is not None:
-        exact = delayed_expected_returns(
-            p, default_controllers(p), cfg.fixed_delay, spec.leader_std
-        )
+        if name in designed:
+            summary[name]["exact"] = designed[name]
+    if fixed is not None:
+        exact = delayed_expected_returns(p, default_controllers(p), fixed, spec.leader_std)
         summary["LQR (P4)"]["exact"] = float(exact[4])
     return returns, summary
 
 
+def delay_reference_ssdps(delay: int) -> list[str]:
+    """The SSDPs whose exact optimal linear feedback under a fixed ``delay`` is a reference:
+    P1, each of :data:`HISTORY_SSDPS` without and with the own last ``delay`` inputs, and
+    P4 with ages (a deterministic offset under a fixed delay)."""
+    pairs = [s for b in HISTORY_SSDPS for s in (b, with_history(b, delay).name)]
+    return ["P1", *pairs, "P4+age"]
+
+
 def _p1_of(reference: str) -> str:
-    """The P1 reference a reference's ``Pm - P1`` is paired with: the optimal-linear one for
-    the optimal-linear family, else ``LQR (P1)``."""
-    return "optimal-linear (P1)" if reference.startswith("optimal-linear") else "LQR (P1)"
+    """The P1 reference a reference's ``Pm - P1`` is paired with: the P1 one of its family
+    (optimal-linear, delay-optimal linear), else ``LQR (P1)``."""
+    for family in ("optimal-linear", "delay-optimal linear"):
+        if reference.startswith(family):
+            return f"{family} (P1)"
+    return "LQR (P1)"
 
 
 def _label(ssdp: str) -> tuple[str, str]:
     """``(SSDP without ages, "on" / "off")`` of a member's SSDP name: its table cells."""
     return without_age(ssdp).name, "on" if get_ssdp(ssdp).age_max else "off"
+
+
+def _rank(ssdp: str) -> tuple[int, str]:
+    """Sort key of a member's SSDP: its base in :data:`CHANNEL_SSDPS` order, then the name."""
+    return CHANNEL_SSDPS.index(_label(ssdp)[0].partition("+act")[0]), ssdp
+
+
+def _trained(out: Path, point: ChannelPoint) -> tuple[dict[tuple[str, int], Any], dict[str, Any]]:
+    """``(returns (ssdp, seed) -> (episodes,), safety by member)`` of a point's ensembles, the
+    delay-aware one included."""
+    drl: dict[tuple[str, int], Any] = {}
+    evals: dict[str, Any] = {}
+    for slug in (point.slug, _history_slug(point)):
+        folder = RunFolder(run_dir(out, slug))
+        if slug == point.slug or (folder.root / "safety.json").exists():
+            drl.update(folder.read_eval_returns())
+            evals.update(read_json(folder.root / "safety.json"))
+    return drl, evals
 
 
 def channel_rows(
@@ -419,13 +489,11 @@ def channel_rows(
     rows: list[dict[str, Any]] = []
     seed_rows: list[dict[str, Any]] = []
     for point in points:
-        folder = RunFolder(run_dir(out, point.slug))
-        drl = folder.read_eval_returns()  # (ssdp, seed) -> returns
-        evals = read_json(folder.root / "safety.json")
+        drl, evals = _trained(out, point)  # (ssdp, seed) -> returns; safety by member
         by_ssdp: dict[str, list[np.ndarray]] = {}
         for (ssdp, _seed), ret in sorted(drl.items()):
             by_ssdp.setdefault(ssdp, []).append(ret)
-        order = sorted(by_ssdp, key=lambda s: (CHANNEL_SSDPS.index(_label(s)[0]), s))
+        order = sorted(by_ssdp, key=_rank)
         per_ep = {s: np.mean(by_ssdp[s], axis=0) for s in order}  # seed-averaged
         seed_rows += [
             {"channel": point.slug, "ssdp": _label(ssdp)[0], "age": _label(ssdp)[1], **d}
@@ -448,13 +516,60 @@ def channel_rows(
         summ = read_json(out / "references" / f"{point.slug}.json")
         for name, vals in refs.items():
             ret = np.array(vals)
-            base = name[name.index("(") + 1 : name.index(")")]
+            base, age = _label(name[name.index("(") + 1 : name.index(")")])
             p1_name = _p1_of(name)
             diff = paired_difference(ret, np.array(refs[p1_name])) if name != p1_name else None
-            row = _row(point, name, base, "off", mean_interval(ret), diff, [summ[name]], 1)
+            row = _row(point, name, base, age, mean_interval(ret), diff, [summ[name]], 1)
             row["exact"] = summ[name].get("exact", "")
             rows.append(row)
     return rows, seed_rows
+
+
+def history_rows(out: Path, points: Sequence[ChannelPoint]) -> list[dict[str, Any]]:
+    """``history.csv`` rows: on each delay-aware point, every SSDP of :data:`HISTORY_SSDPS`
+    with its own last ``d`` inputs minus without them. Learned: the seed-averaged returns
+    paired on the test episodes, and each seed's run paired with the same seed's run
+    (interval across seeds); optimum: the delay-optimal linear feedbacks' exact expected
+    returns (unclipped) and their clipped returns paired on the test episodes."""
+    refs: dict[tuple[str, str], list[float]] = {}
+    for r in read_rows(out / "references.csv"):
+        refs.setdefault((r["channel"], r["controller"]), []).append(float(r["return"]))
+    rows = []
+    for point in points:
+        drl, _ = _trained(out, point)
+        summ = read_json(out / "references" / f"{point.slug}.json")
+        for base, ssdp in zip(HISTORY_SSDPS, history_ssdps(point), strict=False):
+            seeds = sorted(s for (name, s) in drl if name == ssdp and (base, s) in drl)
+            if not seeds:
+                continue
+            mine = np.mean([drl[ssdp, s] for s in seeds], axis=0)
+            theirs = np.mean([drl[base, s] for s in seeds], axis=0)
+            learned = paired_difference(mine, theirs)
+            per_seed = [float(np.mean(drl[ssdp, s] - drl[base, s])) for s in seeds]
+            across = mean_interval(per_seed) if len(seeds) > 1 else None
+            opt, opt_base = f"delay-optimal linear ({ssdp})", f"delay-optimal linear ({base})"
+            deployed = paired_difference(
+                np.array(refs[point.slug, opt]), np.array(refs[point.slug, opt_base])
+            )
+            rows.append(
+                {
+                    **_point_cells(point),
+                    "ssdp": base,
+                    "history": point.delay,
+                    "runs": len(seeds),
+                    "learned": learned.mean,
+                    "learned_low": learned.low,
+                    "learned_high": learned.high,
+                    "seeds_low": "" if across is None else across.low,
+                    "seeds_high": "" if across is None else across.high,
+                    "per_seed": " ".join(f"{v:+.6f}" for v in per_seed),
+                    "exact": float(summ[opt]["exact"]) - float(summ[opt_base]["exact"]),
+                    "deployed": deployed.mean,
+                    "deployed_low": deployed.low,
+                    "deployed_high": deployed.high,
+                }
+            )
+    return rows
 
 
 def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name: str) -> Path:
@@ -467,6 +582,10 @@ def write_channel_results(out: Path, points: Sequence[ChannelPoint], preset_name
 
     fig_channel_return(out / "channel.csv", out / "fig_channel_return.png")
     text = channel_markdown(rows, preset_name, CHANNEL_SSDPS, seed_rows)
+    history = history_rows(out, points)
+    if history:
+        write_csv(out / "history.csv", history, HISTORY_COLUMNS)
+        text += "\n" + history_markdown(history)
     if fallback_points(points) and (out / "fallback.csv").exists():
         text += "\n" + fallback_markdown(read_rows(out / "fallback.csv"), CHANNEL_FALLBACK)
     atomic_write_text(out / "channel.md", text)

@@ -15,8 +15,10 @@ from v2xplatoon.stats import mean_interval
 __all__ = [
     "CHANNEL_COLUMNS",
     "FALLBACK_COLUMNS",
+    "HISTORY_COLUMNS",
     "channel_markdown",
     "fallback_markdown",
+    "history_markdown",
     "readings",
     "seeds_markdown",
     "string_stability_markdown",
@@ -67,6 +69,58 @@ FALLBACK_COLUMNS = (
 """Columns of ``fallback.csv``: ``mean`` (with ``ci_*``) is the fallback's, ``diff_hold``
 the paired difference fallback - hold-last-value; safety of vehicle 4 for both."""
 
+HISTORY_COLUMNS = (
+    *CHANNEL_COLUMNS[:4],
+    "ssdp",
+    "history",
+    "runs",
+    "learned",
+    "learned_low",
+    "learned_high",
+    "seeds_low",
+    "seeds_high",
+    "per_seed",
+    "exact",
+    "deployed",
+    "deployed_low",
+    "deployed_high",
+)
+"""Columns of ``history.csv``: with the own last ``history`` inputs minus without, learned
+(paired on the episodes; ``seeds_*``: across seeds) and at the optimum (``exact``:
+unclipped expectation; ``deployed``: clipped, paired on the episodes)."""
+
+
+def history_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The delay-aware section of ``channel.md`` (``rows``: ``history.csv`` rows)."""
+    lines = [
+        "## Own past inputs under a fixed delay",
+        "",
+        "On a fixed delay of d steps without loss, each SSDP with the vehicle's own last d "
+        "inputs (`+act<d>`) minus the same SSDP without them. Learned: FH-DDPG's "
+        "seed-averaged returns paired on the test episodes (95 % CI), and the 95 % "
+        "t-interval of the per-seed differences across seeds. Optimum: the exact optimal "
+        "linear feedback under the delay (docs/channel.md §7), its exact expected gain "
+        "(unclipped) and its clipped gain paired on the test episodes.",
+        "",
+        "| delay | SSDP | runs | learned [95 % CI] | across seeds [95 % CI] "
+        "| optimum, exact | optimum, test episodes [95 % CI] |",
+        "|---:|---|---:|---|---|---:|---|",
+    ]
+    for r in rows:
+        seeds = (
+            ""
+            if r["seeds_low"] == ""
+            else f"[{float(r['seeds_low']):+.5f}, {float(r['seeds_high']):+.5f}]"
+        )
+        lines.append(
+            f"| {int(r['delay'])} | {r['ssdp']}+act{int(r['history'])} − {r['ssdp']} "
+            f"| {r['runs']} | {float(r['learned']):+.5f} [{float(r['learned_low']):+.5f}, "
+            f"{float(r['learned_high']):+.5f}] | {seeds} | {float(r['exact']):+.6f} "
+            f"| {float(r['deployed']):+.6f} [{float(r['deployed_low']):+.6f}, "
+            f"{float(r['deployed_high']):+.6f}] |"
+        )
+    return "\n".join(lines) + "\n"
+
 
 def seeds_markdown(seed_rows: Sequence[Mapping[str, Any]]) -> list[str]:
     """The per-seed differences as lines of Markdown: one row per channel, SSDP and age."""
@@ -111,7 +165,13 @@ def readings(rows: Sequence[Mapping[str, Any]], ssdp_order: Sequence[str]) -> li
     suffix) in the order the sentences take them.
     """
     out = []
-    drl = [r for r in rows if str(r["controller"]).startswith("FH-DDPG") and r["ssdp"] != "P1"]
+    drl = [
+        r
+        for r in rows
+        if str(r["controller"]).startswith("FH-DDPG")
+        and r["ssdp"] != "P1"
+        and "+act" not in str(r["ssdp"])  # one delay each: history_markdown reads them
+    ]
     keys = sorted(
         {(r["ssdp"], r["age"]) for r in drl}, key=lambda k: (list(ssdp_order).index(k[0]), k[1])
     )
@@ -172,12 +232,14 @@ def channel_markdown(
         "channel, the other followers run clipped LQR(P4) on what they receive. Means over "
         "the test episodes of the seed-averaged return; Pm − P1 is paired on the episodes "
         "with P1 of the same kind (FH-DDPG with FH-DDPG P1, optimal-linear with "
-        "optimal-linear (P1), the other references with LQR (P1)); optimal-linear is the "
-        "exact optimum over linear feedback for the perfect channel, deployed unchanged. "
+        "optimal-linear (P1), delay-optimal linear with delay-optimal linear (P1), the other "
+        "references with LQR (P1)); optimal-linear is the exact optimum over linear feedback "
+        "for the perfect channel, deployed unchanged, delay-optimal linear the exact optimum "
+        "under the channel's fixed delay (`+act<d>`: with the own last d inputs). "
         "min gap [m] and collided episodes of vehicle 4 / of any follower, over every run; "
         "**collides** marks a row where vehicle 4 or a follower collided. exact: the "
-        "expected return of unclipped LQR(P4) under a fixed delay without loss "
-        "(docs/channel.md §7).",
+        "expected return of unclipped LQR(P4) and of the unclipped delay-optimal linear "
+        "feedback under a fixed delay without loss (docs/channel.md §7).",
         "",
         head,
         "|---:|---:|---:|---|---|---:|---|---|---|---|---:|",

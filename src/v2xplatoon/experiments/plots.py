@@ -174,8 +174,13 @@ def fig_channel_return(csv_path: str | Path, out: str | Path) -> Path:
 
     The panels share both axes; the return axis spans the trained controllers and the
     optimal-linear references (:func:`channel_focus`), and every point below it is named
-    with its value at the panel's foot."""
-    rows = read_rows(csv_path)
+    with its value at the panel's foot. The delay-aware rows (SSDPs with the own past inputs,
+    the delay-optimal references), one point per delay, are left to ``channel.md``."""
+    rows = [
+        r
+        for r in read_rows(csv_path)
+        if "+act" not in r["ssdp"] and not r["controller"].startswith("delay-optimal")
+    ]
     delays = sorted({int(r["delay"]) for r in rows})
     fig, axes = plt.subplots(
         1, len(delays), figsize=(3.9 * len(delays) + 2.2, 4.2), squeeze=False, sharey=True

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from v2xplatoon.memory import channel_bytes, check_memory
 from v2xplatoon.sim.dynamics import PlatoonState
-from v2xplatoon.sim.ssdp import SSDP, get_ssdp, with_age
+from v2xplatoon.sim.ssdp import SSDP, get_ssdp, history_depth, is_history, with_age
 
 __all__ = [
     "ChannelConfig",
@@ -43,6 +43,7 @@ __all__ = [
     "observed_ssdp",
     "channel_keys",
     "channel_links",
+    "channel_history",
     "all_links",
     "test_keys",
     "init_channel",
@@ -309,9 +310,11 @@ class ChannelState(NamedTuple):
     Only the ``M`` links sender -> receiver that some vehicle's SSDP reads are simulated
     (``link``, the same in every row; :func:`channel_links`). Their draws are indexed by
     the link itself, so a link behaves the same whichever other links are simulated.
-    ``L = max(max_delay, 1)`` lags are kept: lag 0 is the current step, lag ``l`` the
-    step ``l`` back. A message is the sender's (the same for every receiver), so it is
-    stored once per sender (``sent``). A field of :class:`~v2xplatoon.sim.state.SimState`.
+    ``L = max(max_delay, 1, history + 1)`` lags are kept: lag 0 is the current step, lag
+    ``l`` the step ``l`` back. A message is the sender's (the same for every receiver), so
+    it is stored once per sender (``sent``); a sender's log of it also gives the sender's
+    own past inputs (``act<h>`` columns, ``history``: :func:`channel_history`). A field of
+    :class:`~v2xplatoon.sim.state.SimState`.
     """
 
     key: NDArray[np.uint64]
@@ -386,6 +389,25 @@ def channel_links(
             if j != i:
                 out.add(j * n_vehicles + i)
     return tuple(sorted(out))
+
+
+def channel_history(
+    n_vehicles: int, observers: Mapping[int, Any] | Iterable[tuple[int, Any]]
+) -> int:
+    """How many past inputs of their own the SSDPs of ``observers`` read (``act<h>``
+    columns; :func:`~v2xplatoon.sim.ssdp.history_depth`): the log of sent messages keeps
+    ``L = max(max_delay, 1, history + 1)`` lags."""
+    items = observers.items() if isinstance(observers, Mapping) else observers
+    return max(
+        (history_depth(getattr(obj, "ssdp", obj), i, n_vehicles) for i, obj in items), default=0
+    )
+
+
+def _lags(cfg: ChannelConfig, history: int) -> int:
+    """``L``: the lags of sent messages kept (:class:`ChannelState`)."""
+    if not (isinstance(history, int) and history >= 0):
+        raise ValueError(f"history: must be an integer >= 0 [steps], got {history!r}")
+    return max(cfg.max_delay, 1, history + 1)
 
 
 def all_links(n_vehicles: int) -> tuple[int, ...]:
@@ -527,21 +549,24 @@ def init_channel(
     rng: np.random.Generator | None = None,
     clock: int = 0,
     links: Iterable[int] | None = None,
+    history: int = 0,
 ) -> ChannelState:
     """The channel at the start of an episode: nothing received yet (held zeros, age
     ``age_max``), the loss chain drawn from its stationary law, and the state parts of
     the first step's messages sent.
 
     ``vehicles`` fields are ``(B, N)``; ``rng`` is used only with ``cfg.randomize``;
-    ``links`` (ids ``sender * N + receiver``, :func:`channel_links`) default to all.
+    ``links`` (ids ``sender * N + receiver``, :func:`channel_links`) default to all;
+    ``history``: the own past inputs observed (:func:`channel_history`), zeros before the
+    episode's first step.
     """
     batch, n = vehicles.acc.shape
-    lags = max(cfg.max_delay, 1)
+    lags = _lags(cfg, history)
     link = _link_array(links, n, batch)
     m = link.shape[1]
     check_memory(  # before the (B, L, ...) arrays below
         f"channel of {batch} episodes with delay {cfg.max_delay}",
-        channel_bytes(batch, n, m, cfg.max_delay),
+        channel_bytes(batch, n, m, lags),
     )
     trans, cdf = _per_episode(cfg, batch, rng)
     key = np.asarray(key, dtype=np.uint64).reshape(batch)
@@ -636,6 +661,14 @@ def observe(
     positions = ch.link_positions()
     for c, (j, q) in enumerate(columns):
         if j == i:
+            if is_history(q):  # the own input of h steps back, from the log of sent messages
+                h = int(q[3:])
+                if h >= ch.sent.shape[1]:
+                    raise ValueError(
+                        f"channel: the state keeps {ch.sent.shape[1] - 1} past inputs, "
+                        f"{q} needs {h}; build it with history={h} (channel_history)"
+                    )
+                out[:, c] = ch.sent[:, h, i, _U]
             continue
         m = ch.link_index(j, i, positions)
         if q == "age":
@@ -667,6 +700,7 @@ def stationary_state(
     u_range: tuple[float, float],
     age_max: int = 0,
     links: Iterable[int] | None = None,
+    history: int = 0,
 ) -> ChannelState:
     """A channel state drawn consistently with ``cfg`` for sampled start states ``vehicles``.
 
@@ -677,11 +711,12 @@ def stationary_state(
     The current step's messages carry ``vehicles``' states; every older message held or
     in flight has its ``[e_p, e_v, acc]`` swept uniformly over
     ``sweep = (low (3, N), high (3, N))`` and its ``u`` over ``u_range``, independently
-    per link, as the start states themselves are (docs/channel.md §6).
+    per link, as the start states themselves are (docs/channel.md §6); so is every
+    sender's log of its ``history`` past inputs (:func:`init_channel`).
     """
     batch, n = vehicles.acc.shape
     d_max = cfg.max_delay
-    lags = max(d_max, 1)
+    lags = _lags(cfg, history)
     link = _link_array(links, n, batch)
     shape = link.shape
     trans, cdf = _per_episode(cfg, batch, rng)

@@ -11,7 +11,13 @@ from numpy.typing import NDArray
 
 from v2xplatoon.memory import check_memory, evaluation_bytes
 from v2xplatoon.sim import dynamics
-from v2xplatoon.sim.channel import ChannelConfig, channel_links, init_channel, test_keys
+from v2xplatoon.sim.channel import (
+    ChannelConfig,
+    channel_history,
+    channel_links,
+    init_channel,
+    test_keys,
+)
 from v2xplatoon.sim.leader import LeaderModel, leader_preview
 from v2xplatoon.sim.params import PlatoonParams
 from v2xplatoon.sim.rollout import Controller, InputFilter, Trajectory, rollout
@@ -104,9 +110,9 @@ def channel_start(
     if vehicles is None:
         vehicles = dynamics.initial_state(params, episodes)
     links = channel_links(params.n_vehicles, controllers)
-    return SimState(
-        vehicles, init_channel(channel, vehicles, test_keys(seed, episodes), links=links)
-    )
+    history = channel_history(params.n_vehicles, controllers)
+    keys = test_keys(seed, episodes)
+    return SimState(vehicles, init_channel(channel, vehicles, keys, links=links, history=history))
 
 
 def evaluate_task(

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from v2xplatoon.sim import channel, dynamics
 from v2xplatoon.sim.dynamics import PlatoonState
 from v2xplatoon.sim.params import PlatoonParams
-from v2xplatoon.sim.ssdp import SSDP
+from v2xplatoon.sim.ssdp import SSDP, history_depth
 from v2xplatoon.sim.state import SimState, as_sim_state
 
 __all__ = [
@@ -146,13 +146,20 @@ def observe(state: SimState, u: Array, ssdp: SSDP, vehicle: int) -> Array:
     """Observation ``(B, dim)`` of ``vehicle`` on ``ssdp`` given the inputs decided so far.
 
     With a channel (``state.channel``) the other vehicles' fields are the messages
-    ``vehicle`` holds and ``age`` columns their ages (docs/channel.md §4). ``plan<h>``
-    columns read ``state.leader_plan`` (:func:`with_plan`).
+    ``vehicle`` holds, ``age`` columns their ages and ``act<h>`` columns the vehicle's own
+    input ``h`` steps back, from its log of sent messages (docs/channel.md §4; no channel:
+    ``ValueError``). ``plan<h>`` columns read ``state.leader_plan`` (:func:`with_plan`).
     """
     obs = ssdp.observe(state.vehicles, u, vehicle, state.leader_plan)
+    n = state.vehicles.acc.shape[1]
     if state.channel is None:
+        if history_depth(ssdp, vehicle, n):
+            raise ValueError(
+                f"ssdp {ssdp.name}: observes its own past inputs, which the V2X channel's log "
+                "of sent messages keeps; the state carries no channel (use one, e.g. 'perfect')"
+            )
         return obs
-    cols = ssdp.columns(vehicle, state.vehicles.acc.shape[1])
+    cols = ssdp.columns(vehicle, n)
     if any(q.startswith("plan") for _, q in cols):
         raise ValueError(
             f"ssdp {ssdp.name}: the leader's plan is not carried by the V2X channel model; "

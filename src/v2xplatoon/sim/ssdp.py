@@ -15,7 +15,9 @@ appearance: the age [steps] of that vehicle's newest message under a V2X channel
 predecessors ``j < i`` (coordinated decision order, paper Sec. IV-B). A leader that
 broadcasts its plan (``--leader MODEL/preview:H``, docs/leaders.md §4) adds the quantities
 ``plan1 .. planH`` of the ``leader``: its planned input ``u_0,k+h``; :func:`with_preview`
-(name ``"P3+plan3"``) appends them to an SSDP.
+(name ``"P3+plan3"``) appends them to an SSDP. A vehicle's own past inputs are the quantities
+``act1 .. actD`` of ``self``: ``u_i,k-h``, read from its log of sent V2X messages, so they need
+a channel (docs/channel.md §4); :func:`with_history` (name ``"P4+act3"``) appends them.
 
 A user adds a topology without editing the package::
 
@@ -50,7 +52,10 @@ __all__ = [
     "with_age",
     "without_age",
     "with_preview",
+    "with_history",
     "is_plan",
+    "is_history",
+    "history_depth",
     "is_input",
     "DEFAULT_AGE_MAX",
     "BUILTIN_SSDPS",
@@ -75,14 +80,21 @@ def is_plan(quantity: str) -> bool:
     return h != quantity and h.isdigit() and int(h) >= 1 and not h.startswith("0")
 
 
+def is_history(quantity: str) -> bool:
+    """Whether ``quantity`` is ``act<h>`` (``h >= 1``): the vehicle's own input ``h`` steps
+    back."""
+    h = quantity.removeprefix("act")
+    return h != quantity and h.isdigit() and int(h) >= 1 and not h.startswith("0")
+
+
 def is_input(quantity: str) -> bool:
-    """Whether ``quantity`` is an input [m/s^2]: a vehicle's ``u`` or the leader's planned
-    ``plan<h>`` (both span ``[u_min, u_max]``)."""
-    return quantity == "u" or is_plan(quantity)
+    """Whether ``quantity`` is an input [m/s^2]: a vehicle's ``u``, the leader's planned
+    ``plan<h>`` or the vehicle's own past ``act<h>`` (all span ``[u_min, u_max]``)."""
+    return quantity == "u" or is_plan(quantity) or is_history(quantity)
 
 
 def _allowed_quantity(q: str) -> bool:
-    return q in QUANTITIES + ("state",) or is_plan(q)
+    return q in QUANTITIES + ("state",) or is_plan(q) or is_history(q)
 
 
 @dataclass(frozen=True)
@@ -103,7 +115,8 @@ class Field:
             if not _allowed_quantity(q):
                 raise ValueError(
                     f"Field.quantities: unknown quantity {q!r}; "
-                    f"allowed: {list(QUANTITIES + ('state',))} or plan1, plan2, ..."
+                    f"allowed: {list(QUANTITIES + ('state',))}, plan1, plan2, ... or "
+                    "act1, act2, ..."
                 )
 
     def resolve(self, vehicle: int, n_vehicles: int) -> list[int]:
@@ -174,7 +187,7 @@ class SSDP:
         source = {"e_p": state.spacing_error, "e_v": state.speed_error, "acc": state.acc, "u": u}
         out = np.empty((state.acc.shape[0], len(cols)))
         for c, (j, q) in enumerate(cols):  # <= 20 column copies; no (B, 4, N) temporary
-            if q == "age":
+            if q == "age" or is_history(q):  # filled from the channel's state
                 out[:, c] = 0.0
             elif q in source:
                 out[:, c] = source[q][:, j]
@@ -211,6 +224,11 @@ def _columns(ssdp: SSDP, vehicle: int, n_vehicles: int) -> tuple[tuple[int, str]
                     f"exist for vehicle = {i} (this SSDP needs vehicle >= {i - j})"
                 )
             for q in f.quantities:
+                if is_history(q) and f.vehicles != "self":
+                    raise ValueError(
+                        f"ssdp {ssdp.name}: {q} is a vehicle's own past input; only the "
+                        f"'self' selector observes it (field {f.vehicles!r})"
+                    )
                 if is_plan(q) and j != 0:
                     raise ValueError(
                         f"ssdp {ssdp.name}: {q} is the leader's plan; only the 'leader' "
@@ -269,6 +287,9 @@ def get_ssdp(name: str | SSDP) -> SSDP:
     base, sep, ahead = name.rpartition("+plan")
     if sep and is_plan("plan" + ahead) and _known(base):
         return with_preview(get_ssdp(base), int(ahead))
+    base, sep, back = name.rpartition("+act")
+    if sep and is_history("act" + back) and _known(base):
+        return with_history(get_ssdp(base), int(back))
     try:
         return SSDP_REGISTRY[name]
     except KeyError:
@@ -296,6 +317,29 @@ def with_preview(ssdp: str | SSDP, preview: int) -> SSDP:
     plan = Field("leader", tuple(f"plan{h}" for h in range(1, preview + 1)))
     text = f" + the leader's next {preview} planned inputs"
     return SSDP(f"{s.name}+plan{preview}", s.topology, (*s.fields, plan), s.description + text)
+
+
+def with_history(ssdp: str | SSDP, depth: int) -> SSDP:
+    """``ssdp`` observing also the vehicle's own last ``depth`` inputs, named
+    ``"<name>+act<D>"``: a field ``self[act1..actD]`` (``u_i,k-1 .. u_i,k-D``) after its own
+    fields, as the delay-aware state of MTCC augments the state under a late channel."""
+    s = get_ssdp(ssdp)
+    if not (isinstance(depth, int) and depth >= 1):
+        raise ValueError(f"history: D must be an integer >= 1 [steps], got {depth!r}")
+    if s.age_max:
+        raise ValueError(f"ssdp {s.name}: add the own inputs before the ages ('P4+act3+age')")
+    if any(is_history(q) for f in s.fields for q in f.quantities):
+        raise ValueError(f"ssdp {s.name}: already observes its own past inputs")
+    past = Field("self", tuple(f"act{h}" for h in range(1, depth + 1)))
+    text = f" + its own last {depth} inputs"
+    return SSDP(f"{s.name}+act{depth}", s.topology, (*s.fields, past), s.description + text)
+
+
+def history_depth(ssdp: SSDP, vehicle: int, n_vehicles: int) -> int:
+    """How many of its own past inputs ``vehicle`` observes on ``ssdp`` (the largest ``h`` of
+    its ``act<h>`` columns; 0: none)."""
+    cols = _columns(ssdp, vehicle, n_vehicles)
+    return max((int(q[3:]) for _, q in cols if is_history(q)), default=0)
 
 
 def with_age(ssdp: str | SSDP, age_max: int = DEFAULT_AGE_MAX) -> SSDP:
@@ -417,8 +461,8 @@ def _field_from_dict(where: str, data: Any) -> Field:
         or any(not (isinstance(q, str) and _allowed_quantity(q)) for q in quantities)
     ):
         raise ValueError(
-            f"{where}.quantities: needs a non-empty list of {allowed} or plan1, plan2, ..., "
-            f"got {quantities!r}"
+            f"{where}.quantities: needs a non-empty list of {allowed}, plan1, plan2, ... or "
+            f"act1, act2, ..., got {quantities!r}"
         )
     return Field(vehicles, tuple(quantities))
 

@@ -113,6 +113,12 @@ class VehicleTask:
                     f"ssdp {s.name}: vehicle {j} observes the leader's plan {ahead} steps "
                     f"ahead, but the leader broadcasts {have} (leader '.../preview:{ahead}')"
                 )
+        if self.channel is None and chan.channel_history(n, observers):
+            raise ValueError(
+                "channel: an SSDP observes a vehicle's own past inputs (act<h>), which the "
+                "V2X channel's log of sent messages keeps; give the task a channel "
+                "(e.g. 'perfect' or 'delay=3')"
+            )
 
     @property
     def preview(self) -> int:
@@ -125,6 +131,12 @@ class VehicleTask:
         (:func:`~.channel.channel_links`)."""
         observers = {**dict(self.controllers), self.vehicle: self.ssdp}
         return chan.channel_links(self.params.n_vehicles, observers)
+
+    @property
+    def channel_history(self) -> int:
+        """Own past inputs the vehicles' SSDPs read (:func:`~.channel.channel_history`)."""
+        observers = {**dict(self.controllers), self.vehicle: self.ssdp}
+        return chan.channel_history(self.params.n_vehicles, observers)
 
     @property
     def obs_dim(self) -> int:
@@ -198,7 +210,8 @@ class VehicleTask:
             keys = chan.test_keys(0 if seed is None else seed, batch)
         else:
             keys = chan.channel_keys(rng, batch)
-        ch = chan.init_channel(self.channel, vehicles, keys, rng, links=self.channel_links)
+        links, history = self.channel_links, self.channel_history
+        ch = chan.init_channel(self.channel, vehicles, keys, rng, links=links, history=history)
         return SimState(vehicles, ch)
 
     def with_channel(
@@ -206,11 +219,12 @@ class VehicleTask:
     ) -> SimState:
         """``state`` with a channel state drawn consistently with ``self.channel`` (unchanged
         without a channel). A perfect, non-randomised channel draws nothing from ``rng``;
-        otherwise :func:`~.channel.stationary_state` sweeps the messages over ``box``."""
+        otherwise (and where an SSDP reads its own past inputs, whose log is then swept over
+        the input range) :func:`~.channel.stationary_state` sweeps the messages over ``box``."""
         if self.channel is None:
             return state
-        cfg = self.channel
-        if cfg.draws_nothing:
+        cfg, history = self.channel, self.channel_history
+        if cfg.draws_nothing and not history:
             ch = chan.perfect_state(cfg, state.vehicles, self.channel_links)
             return SimState(state.vehicles, ch)
         box = box if box is not None else StartBox()
@@ -220,7 +234,7 @@ class VehicleTask:
         hi = np.array([[box.spacing_error[1]] * n, [box.speed_error[1]] * n, [acc[1]] * n])
         sweep, u_range = (lo, hi), (p.u_min, p.u_max)
         ch = chan.stationary_state(
-            cfg, state.vehicles, rng, sweep, u_range, self.ssdp.age_max, self.channel_links
+            cfg, state.vehicles, rng, sweep, u_range, self.ssdp.age_max, self.channel_links, history
         )
         return SimState(state.vehicles, ch)
 
