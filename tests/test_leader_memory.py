@@ -34,6 +34,7 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
         "platoon_horizon": 10,
         "platoon_learned": [{"rhos": [0.9], "ssdps": ["P4"]}, {"rhos": [0.9], "ssdps": ["P5"]}],
         "segments": True,
+        "platoon_segments": [["P4"], ["P5"]],  # two ensembles: the P4 baseline merged across
     }
     monkeypatch.setitem(lm.PRESETS, "tiny", settings)
     out = tmp_path / "lm"
@@ -68,13 +69,28 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
     assert [r["ssdp"] for r in seg] == ["P1", "P2", "P3"] and seg[0]["seeds"] == "5"
     assert float(seg[1]["learned_low"]) <= float(seg[1]["learned_gain"])
     assert "scored on US06 and WLTC" in md
+    with open(out / "platoon_segments.csv") as f:
+        pseg = list(csv.DictReader(f))
+    assert [r["ssdp"] for r in pseg] == ["P4", "P5"] and pseg[0]["seeds"] == "2"
+    assert pseg[0]["learned_gain"] == "" and float(pseg[1]["best_linear_low"]) <= float(
+        pseg[1]["best_linear_gain"]
+    )
+    assert float(pseg[1]["learned_low"]) <= float(pseg[1]["learned_gain"])
+    assert "## The platoon, vehicle 4: trained on UDDS and HWFET segments" in md
 
 
 def test_segments_runs_train_on_the_training_cycles_only(tmp_path):
     (job,) = lm.segments_plan(tmp_path, lm.PRESETS["quick"])
-    spec = TrainSpec.from_dict(job.spec)
-    assert spec.leader.model == "segments" and spec.leader.cycles == ("udds", "hwfet")
-    assert set(lm.SEGMENTS_TEST["cycles"]).isdisjoint(spec.leader.cycles)
+    platoon = lm.platoon_segments_plan(tmp_path, lm.PRESETS["quick"])
+    assert [TrainSpec.from_dict(j.spec).ssdps for j in platoon] == [
+        ("P4", "P5"),
+        ("PF2", "PLF", "TPF", "TPLF"),
+    ]
+    for j in (job, *platoon):
+        spec = TrainSpec.from_dict(j.spec)
+        assert spec.leader.model == "segments" and spec.leader.cycles == ("udds", "hwfet")
+        assert set(lm.SEGMENTS_TEST["cycles"]).isdisjoint(spec.leader.cycles)
+    assert TrainSpec.from_dict(platoon[0].spec).controlled == 4
 
 
 def test_cli_rejects_an_unknown_preset(tmp_path, capsys):

@@ -23,8 +23,9 @@ The platoon part (:func:`platoon_references`, ``platoon_reference.csv``): vehicl
 the paper's platoon behind clipped-LQR(P4) predecessors, each SSDP's best linear feedback
 and its gain over P4, and FH-DDPG trained there under the ``platoon_learned`` groups
 (:func:`platoon_plan`). The two-vehicle SSDPs are also trained on drive-cycle segments
-(:func:`segments_plan`). Not yet here (docs/leaders.md §7): trained predecessors, and the
-platoon behind drive-cycle segments.
+(:func:`segments_plan`), and so is vehicle 4 of the platoon under the
+``platoon_segments`` groups (``platoon_segments.csv``). Not yet here (docs/leaders.md
+§7): trained predecessors.
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "platoon_horizon": 10,
         "platoon_learned": [{"rhos": [0.9], "ssdps": ["P4", "P5"]}],
         "segments": True,
+        "platoon_segments": [["P4", "P5"]],
     },
     "quick": {
         "learner": "quick",
@@ -73,6 +75,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             {"rhos": [0.0, 0.5, 0.9, 0.98], "ssdps": ["PF2", "PLF", "TPF", "TPLF"]},
         ],
         "segments": True,
+        "platoon_segments": [["P4", "P5"], ["PF2", "PLF", "TPF", "TPLF"]],
     },
 }
 """``learner``: the two-vehicle preset whose FH-DDPG settings, seeds and test set are used;
@@ -83,7 +86,9 @@ best-linear fit; ``platoon_ssdps``: vehicle 4's SSDPs in the platoon's reference
 (the platoon preset ``learner``) trains vehicle 4 behind clipped-LQR(P4) predecessors, one
 ensemble per group and ``rho`` (the P4 baseline in one of them);
 ``segments``: also train the two-vehicle SSDPs on drive-cycle segments of the training
-cycles and score them on the held-out ones."""
+cycles and score them on the held-out ones; ``platoon_segments``: groups of vehicle 4's
+SSDPs trained so too, behind clipped-LQR(P4) predecessors (one ensemble per group, the P4
+baseline in one of them)."""
 
 PLATOON_BASELINE = "P4"
 """Vehicle 4's SSDP with its predecessor's information only (Table 6's reference point)."""
@@ -110,11 +115,15 @@ def plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job]]:
     return jobs
 
 
-def _platoon_spec(settings: Mapping[str, Any], ssdps: Sequence[str], rho: float) -> TrainSpec:
-    """Vehicle 4's spec under ``rho`` with the platoon preset ``settings["learner"]``."""
+def _platoon_spec(
+    settings: Mapping[str, Any], ssdps: Sequence[str], leader: float | Mapping[str, Any]
+) -> TrainSpec:
+    """Vehicle 4's spec behind ``leader`` (a ``rho``, or a ``[leader]`` table) with the
+    platoon preset ``settings["learner"]``."""
     base = preset("platoon", settings["learner"])["spec"]
     fields = {"scenario": "platoon", "vehicle": 4, "ssdps": list(ssdps)}
-    return TrainSpec.from_dict({**base, **fields, "leader": leader_spec_of(rho)})
+    table = leader if isinstance(leader, Mapping) else leader_spec_of(leader)
+    return TrainSpec.from_dict({**base, **fields, "leader": dict(table)})
 
 
 SEGMENTS_TRAIN = {"model": "segments", "cycles": list(TRAIN_CYCLES)}
@@ -137,11 +146,24 @@ def segments_plan(out: Path, settings: Mapping[str, Any]) -> list[Job]:
     return jobs
 
 
-def segments_rows(jobs: Sequence[Job], fit_episodes: int) -> list[dict[str, Any]]:
+def platoon_segments_plan(out: Path, settings: Mapping[str, Any]) -> list[Job]:
+    """Vehicle 4's ensembles trained on drive-cycle segments behind clipped-LQR(P4)
+    predecessors, one per group of ``settings["platoon_segments"]`` (empty without)."""
+    jobs = []
+    for ssdps in settings.get("platoon_segments") or []:
+        spec = _platoon_spec(settings, ssdps, SEGMENTS_TRAIN)
+        name = "platoon_segments_vehicle4_" + "-".join(spec.ssdps)
+        jobs.append(train_job(name, spec, run_dir(out, name)))
+    return jobs
+
+
+def segments_rows(
+    jobs: Sequence[Job], fit_episodes: int, baseline: str = BASELINE
+) -> list[dict[str, Any]]:
     """Per SSDP, on the held-out cycles' test episodes: FH-DDPG trained on the training
     cycles (every member's policy re-scored) and the best linear feedback fitted on the
-    training cycles, with the gains over P1 (FH-DDPG paired by seed, the reference by
-    episode)."""
+    training cycles, with the gains over ``baseline`` (FH-DDPG paired by seed, the
+    reference by episode)."""
     from v2xplatoon.sim.evaluation import evaluate_task
 
     learned: dict[str, dict[int, float]] = {}
@@ -160,7 +182,7 @@ def segments_rows(jobs: Sequence[Job], fit_episodes: int) -> list[dict[str, Any]
                 fit_on, score_on.leader, fit_episodes, test.eval_episodes, test.eval_seed
             )
     rows = []
-    base = np.array([v for _, v in sorted(learned.get(BASELINE, {}).items())])
+    base = np.array([v for _, v in sorted(learned.get(baseline, {}).items())])
     for ssdp, by_seed in learned.items():
         means = np.array([v for _, v in sorted(by_seed.items())])
         best = float(ref[ssdp].mean())
@@ -171,8 +193,8 @@ def segments_rows(jobs: Sequence[Job], fit_episodes: int) -> list[dict[str, Any]
             "gap_percent": 100.0 * (best - float(means.mean())) / abs(best),
             "seeds": int(means.size),
         }
-        if ssdp != BASELINE and base.size == means.size:
-            opt = paired_difference(ref[ssdp], ref[BASELINE])
+        if ssdp != baseline and base.size == means.size:
+            opt = paired_difference(ref[ssdp], ref[baseline])
             got = mean_interval(means - base)
             row.update(best_linear_gain=opt.mean, best_linear_low=opt.low)
             row.update(best_linear_high=opt.high, learned_gain=got.mean)
@@ -210,11 +232,13 @@ def reproduce_leader_memory(
     jobs = plan(out, settings)
     platoon = platoon_plan(out, settings)
     segments = segments_plan(out, settings)
+    platoon_segments = platoon_segments_plan(out, settings)
     t0 = time.perf_counter()
-    every = [j for js in (*platoon.values(), *jobs.values()) for j in js] + segments
-    run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)  # the long ones first
+    every = [j for js in (*platoon.values(), *jobs.values()) for j in js]
+    every = platoon_segments + every + segments  # the long ones first
+    run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)
     timings = {"training_s": time.perf_counter() - t0}
-    return write_results(out, jobs, settings, timings, platoon, segments)
+    return write_results(out, jobs, settings, timings, platoon, segments, platoon_segments)
 
 
 def _best_linear(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.ndarray:
@@ -282,9 +306,11 @@ def write_results(
     timings: dict[str, float] | None = None,
     platoon_jobs: Mapping[float, Sequence[Job]] | None = None,
     segment_jobs: Sequence[Job] = (),
+    platoon_segment_jobs: Sequence[Job] = (),
 ) -> list[dict[str, Any]]:
     """The tables, gains, figure and reading of the finished runs in ``jobs`` (and of
-    vehicle 4's runs ``platoon_jobs``, merged into the platoon table)."""
+    vehicle 4's runs ``platoon_jobs``, merged into the platoon table; of the segments runs
+    of both scenarios)."""
     timings = dict(timings or {})
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
@@ -334,10 +360,16 @@ def write_results(
         timings["platoon_references_s"] = time.perf_counter() - t1
         _merge_learned(platoon, platoon_jobs or {})
         t1 = time.perf_counter()
-        segments = (
-            segments_rows(segment_jobs, int(settings["fit_episodes"])) if segment_jobs else []
-        )
+        fit = int(settings["fit_episodes"])
+        segments = segments_rows(segment_jobs, fit) if segment_jobs else []
         timings["segments_s"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        psegments = (
+            segments_rows(platoon_segment_jobs, fit, PLATOON_BASELINE)
+            if platoon_segment_jobs
+            else []
+        )
+        timings["platoon_segments_s"] = time.perf_counter() - t1
     timings["references_s"] = time.perf_counter() - t0
     pcols = ["rho", "ssdp", "best_linear", "gain", "gain_low", "gain_high", "gain_percent"]
     pcols += [c for c in LEARNED_COLUMNS if any(c in r for r in platoon)]
@@ -348,11 +380,11 @@ def write_results(
     atomic_write_json(out / "timings.json", timings)
     if gains:
         fig_value_vs_rho(out / "leader_memory_gains.csv", out / "fig_value_vs_rho.png")
-    if segments:
-        write_csv(
-            out / "segments.csv", segments, list(dict.fromkeys(k for r in segments for k in r))
-        )
+    for name, seg in (("segments.csv", segments), ("platoon_segments.csv", psegments)):
+        if seg:
+            write_csv(out / name, seg, list(dict.fromkeys(k for r in seg for k in r)))
     text = _markdown(rows, gains, platoon, settings) + _segments_markdown(segments)
+    text += _segments_markdown(psegments, PLATOON_BASELINE)
     atomic_write_text(out / "leader_memory.md", text)
     return rows
 
@@ -515,10 +547,11 @@ def _learned_platoon_table(platoon: list[dict[str, Any]]) -> list[str]:
     ]
 
 
-def _segments_markdown(rows: list[dict[str, Any]]) -> str:
+def _segments_markdown(rows: list[dict[str, Any]], baseline: str = BASELINE) -> str:
     if not rows:
         return ""
-    head = ["SSDP", "best linear", "FH-DDPG", "gap", "gain over P1, best linear", "FH-DDPG"]
+    head = ["SSDP", "best linear", "FH-DDPG", "gap", f"gain over {baseline}, best linear"]
+    head.append("FH-DDPG")
     cells = [
         [
             *_compared(r, "gap_percent"),
@@ -527,14 +560,22 @@ def _segments_markdown(rows: list[dict[str, Any]]) -> str:
         ]
         for r in rows
     ]
+    platoon = baseline == PLATOON_BASELINE
+    where = "The platoon, vehicle 4" if platoon else "Drive-cycle segments"
+    who = (
+        "Vehicle 4 of the paper's platoon behind clipped-LQR(P4) predecessors, FH-DDPG with "
+        "the platoon preset's learner"
+        if platoon
+        else "The two-vehicle follower, FH-DDPG with the same learner"
+    )
     lines = [
         "",
-        "## Drive-cycle segments: trained on UDDS and HWFET, scored on US06 and WLTC",
+        f"## {where}: trained on UDDS and HWFET segments, scored on US06 and WLTC",
         "",
-        "Leader `segments`: windows of the drive-cycle leader inputs. FH-DDPG (the same "
-        "learner) and the best linear feedbacks are trained or fitted on windows of the "
-        "training cycles and scored on windows of the held-out ones (the runs' test seed); "
-        "gains over P1 paired by seed (FH-DDPG) and by episode (best linear).",
+        f"Leader `segments`: windows of the drive-cycle leader inputs. {who}. FH-DDPG and "
+        "the best linear feedbacks are trained or fitted on windows of the training cycles "
+        "and scored on windows of the held-out ones (the runs' test seed); gains over "
+        f"{baseline} paired by seed (FH-DDPG) and by episode (best linear).",
         "",
         *markdown_table(head, cells),
         "",
