@@ -74,7 +74,7 @@ def test_joint_start_states_resume_the_channel_of_their_roll_out():
         "platoon", ssdp="PLF", vehicle=2, params=p, channel=parse_channel("delay=1..2,loss=0.4")
     )
     box, k, n = StartBox(), 4, 300
-    recorded, channels = starts.record_rollouts(
+    recorded, channels, _ = starts.record_rollouts(
         task, starts.ZeroPolicy(task.ssdp), np.random.default_rng(0), 16
     )
     assert channels is not None and channels.states.held.shape[:2] == (p.horizon, 16)

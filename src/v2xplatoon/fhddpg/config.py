@@ -49,6 +49,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "rollout_centre": ("pooled", "step"),
     "rollout_others": ("box", "joint"),
     "rollout_prepass": ("zero", "uniform"),
+    "rollout_leader": ("fresh", "joint"),
     "rollout_init": ("transfer", "pass1"),
     "critic_form": ("mlp", "quadratic"),
     "critic_activation": ACTIVATIONS,
@@ -168,6 +169,15 @@ class FHDDPGConfig:
     step, from its own stream, so they move as they do behind a vehicle that acts. The
     vehicles ahead do not depend on it: their recorded states are the same either way
     (docs/fhddpg.md §14)."""
+    rollout_leader: str = "fresh"
+    """With ``rollout_others="joint"`` and a leader with memory (Gauss-Markov, drive-cycle
+    segments): where a swept step's leader input ``u_0,k`` and the next ``u_0,k+1`` come
+    from. ``"fresh"``: a two-step window of the leader's stationary law, independent of the
+    start state; ``"joint"``: the roll-out the other vehicles' states are copied from, at
+    the same step, so the leader's input is related to the platoon's state as in an episode
+    (what an SSDP does not observe of it, it can then infer from what it does). An i.i.d.
+    leader's inputs are independent of the past: no effect (the same bytes). Not with a
+    leader broadcasting a plan (docs/fhddpg.md §14)."""
     rollout_init: str = "transfer"
     """Where pass 2's step ``k`` starts: ``"transfer"``, as in pass 1 (the initial weights,
     or pass 2's step ``k+1`` with ``weight_transfer``); ``"pass1"``, pass 1's trained

@@ -301,17 +301,22 @@ class Sampler:
         plan_next = np.empty((n, r, per_ep, preview)) if preview else None
         for i, (member, rng) in enumerate(zip(ens.members, rngs, strict=True)):
             task = member.task
-            if self.start_boxes is None:
-                starts.append(task.sample_start(rng, n * per_ep, cfg.box))
+            box = None if self.start_boxes is None else self.start_boxes[i]
+            if box is not None and box.leader is not None:  # the leader of each start's roll-out
+                state, now, after = box.sample_with_leader(task, rng, n * per_ep, cfg.box, k)
+                starts.append(state)
             else:
-                starts.append(self.start_boxes[i].sample(task, rng, n * per_ep, cfg.box, k))
-            if preview:  # the step's input, its plan and the next step's, one window
-                window = task.sample_leader_window(rng, n * per_ep)
-                now, after = window[:, 0], window[:, 1]
-                starts[-1] = starts[-1]._replace(leader_plan=window[:, 1 : preview + 1])
-                plan_next[:, i] = window[:, 2:].reshape(n, per_ep, preview)  # type: ignore[index]
-            else:
-                now, after = task.sample_leader_pair(rng, n * per_ep)
+                if box is None:
+                    starts.append(task.sample_start(rng, n * per_ep, cfg.box))
+                else:
+                    starts.append(box.sample(task, rng, n * per_ep, cfg.box, k))
+                if preview:  # the step's input, its plan and the next step's, one window
+                    window = task.sample_leader_window(rng, n * per_ep)
+                    now, after = window[:, 0], window[:, 1]
+                    starts[-1] = starts[-1]._replace(leader_plan=window[:, 1 : preview + 1])
+                    plan_next[:, i] = window[:, 2:].reshape(n, per_ep, preview)  # type: ignore[index]
+                else:
+                    now, after = task.sample_leader_pair(rng, n * per_ep)
             lead[:, i], lead_next[:, i] = now.reshape(n, per_ep), after.reshape(n, per_ep)
             if cfg.paired_actions:  # drawn as unpaired, then each pair's second row copied
                 starts[-1] = map_arrays(lambda a: _paired(a, n), starts[-1])

@@ -52,6 +52,7 @@ __all__ = [
     "UniformPolicy",
     "record_states",
     "record_rollouts",
+    "Recording",
     "resume_channel",
     "RecordedChannel",
     "MessageHistory",
@@ -95,6 +96,10 @@ class RolloutBox:
     """The recorded roll-outs' channel states and inputs (widened as :attr:`others`); where
     given with :attr:`others`, a start state's channel state is the one of its roll-out and
     step (:func:`resume_channel`) instead of :meth:`VehicleTask.with_channel`'s sweep."""
+    leader: Array | None = None
+    """``(K, M)`` the recorded roll-outs' leader inputs [m/s^2]; where given with
+    :attr:`others`, a step-``k`` start state's leader inputs ``u_0,k`` and ``u_0,k+1`` are its
+    roll-out's (:meth:`sample_with_leader`; ``rollout_leader="joint"``)."""
     _messages: dict[tuple[float, float], Array] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -110,9 +115,10 @@ class RolloutBox:
         others: str = "box",
         others_widen: float = 1.0,
         channels: RecordedChannel | None = None,
+        leader: Array | None = None,
     ) -> RolloutBox:
-        """The box of recorded states ``(3, K, M, N)`` (and their ``channels``, kept with
-        ``others="joint"``).
+        """The box of recorded states ``(3, K, M, N)`` (and their ``channels`` and ``leader``
+        inputs ``(K, M)``, kept with ``others="joint"``).
 
         ``centre="pooled"``: one box, mean and std pooled over steps and roll-outs.
         ``"step"``: one box per step ``k``, centred on the roll-outs' mean at step ``k``,
@@ -123,13 +129,14 @@ class RolloutBox:
         (:func:`widen_about_step_mean`).
         """
         joint, ch = _copied(recorded, channels, others_widen) if others == "joint" else (None, None)
+        lead = leader if others == "joint" else None
         pooled = recorded.std(axis=(1, 2))
         if centre == "pooled":
             half = widen * math.sqrt(3.0) * pooled
-            return cls(recorded.mean(axis=(1, 2)), half, mix, joint, ch)
+            return cls(recorded.mean(axis=(1, 2)), half, mix, joint, ch, lead)
         mean_k = recorded.mean(axis=2).transpose(1, 0, 2)  # (K, 3, N)
         std_k = np.maximum(recorded.std(axis=2).transpose(1, 0, 2), pooled)
-        return cls(mean_k, widen * math.sqrt(3.0) * std_k, mix, joint, ch)
+        return cls(mean_k, widen * math.sqrt(3.0) * std_k, mix, joint, ch, lead)
 
     @classmethod
     def of_ranges(
@@ -138,12 +145,13 @@ class RolloutBox:
         others: Array | None = None,
         others_widen: float = 1.0,
         channels: RecordedChannel | None = None,
+        leader: Array | None = None,
     ) -> RolloutBox:
         """The box ``[lo, hi]`` of ``ranges (3, N, 2)`` (pass 1's, :func:`box_ranges`), the
-        other vehicles (and their ``channels``) from the recorded states ``others`` where
-        given, widened as in :meth:`of`."""
+        other vehicles (and their ``channels`` and ``leader`` inputs) from the recorded states
+        ``others`` where given, widened as in :meth:`of`."""
         joint, ch = (None, None) if others is None else _copied(others, channels, others_widen)
-        return cls(*_centre_half(ranges), 0.0, joint, ch)
+        return cls(*_centre_half(ranges), 0.0, joint, ch, None if others is None else leader)
 
     def sample(
         self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int = 0
@@ -154,19 +162,39 @@ class RolloutBox:
         (both candidates are drawn for every row, then one is picked: a fixed number of
         draws per call; with :attr:`others` only the controlled vehicle's columns).
         """
-        state = self._sample_box(task, rng, batch, box, k)
+        return self._sample(task, rng, batch, box, k)[0]
+
+    def sample_with_leader(
+        self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int
+    ) -> tuple[SimState, Array, Array]:
+        """``(start states, u_0,k (B,), u_0,k+1 (B,))``: :meth:`sample`'s start states of step
+        ``k < K - 1`` and the leader inputs of the roll-out each one's other vehicles are
+        copied from (needs :attr:`leader` and :attr:`others`)."""
+        if self.leader is None or self.others is None:
+            raise ValueError("RolloutBox: no recorded leader inputs (rollout_leader='joint')")
+        state, rows = self._sample(task, rng, batch, box, k)
+        assert rows is not None
+        return state, self.leader[k, rows], self.leader[k + 1, rows]
+
+    def _sample(
+        self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int
+    ) -> tuple[SimState, NDArray[np.int64] | None]:
+        """:meth:`sample` and each row's roll-out (``None`` without :attr:`others`)."""
+        state, rows = self._sample_box(task, rng, batch, box, k)
         if self.mix <= 0.0:
-            return state
+            return state, rows
         if self.others is None:
-            wide = task.sample_start(rng, batch, box)
+            wide, wrows = task.sample_start(rng, batch, box), None
         else:  # pass 1's box for the controlled vehicle, the others still from the roll-outs
-            wide = self._sample_box(task, rng, batch, box, k, _centre_half(box_ranges(task, box)))
+            at = _centre_half(box_ranges(task, box))
+            wide, wrows = self._sample_box(task, rng, batch, box, k, at)
         pick = rng.random(batch) < self.mix
 
         def choose(a: Array, b: Array) -> Array:
             return np.asarray(np.where(_rows(pick, a.ndim), b, a), dtype=a.dtype)
 
-        return map_arrays(choose, state, wide)
+        picked = None if rows is None or wrows is None else np.where(pick, wrows, rows)
+        return map_arrays(choose, state, wide), picked
 
     def at(self, k: int) -> tuple[Array, Array]:
         """``(centre, half_width)``, each ``(3, N)``, of step ``k``'s box."""
@@ -201,9 +229,10 @@ class RolloutBox:
         box: StartBox,
         k: int,
         at: tuple[Array, Array] | None = None,
-    ) -> SimState:
+    ) -> tuple[SimState, NDArray[np.int64] | None]:
         """``batch`` start states of step ``k`` from the box ``at = (centre, half_width)``
-        (default: this box's at ``k``), the other vehicles as :meth:`sample` says."""
+        (default: this box's at ``k``), the other vehicles as :meth:`sample` says; and each
+        row's roll-out (``None`` without :attr:`others`)."""
         p = task.params
         centre, half = self.at(k) if at is None else at
         e_p, e_v, acc = (
@@ -214,7 +243,7 @@ class RolloutBox:
         if self.others is None:
             acc = np.clip(acc, p.acc_min, p.acc_max)
             state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
-            return task.with_channel(state, rng, box)  # held messages drawn as in the box sweep
+            return task.with_channel(state, rng, box), None  # messages drawn as in the sweep
         rows = rng.integers(self.others.shape[2], size=batch)  # one recorded roll-out per row
         rec = self.others[:, k, rows]  # the others' states of that roll-out at step k
         rest = np.arange(p.n_vehicles) != task.vehicle
@@ -224,7 +253,7 @@ class RolloutBox:
         state = SimState(dynamics.state_from_errors(e_p, e_v, acc, p))
         cfg = task.channel
         if self.channels is None or cfg is None or cfg.draws_nothing:
-            return task.with_channel(state, rng, box)
+            return task.with_channel(state, rng, box), rows
         recorded = map_arrays(lambda a: np.take(a[k], rows, axis=0), self.channels.states)
         current = np.stack([e_p, e_v, acc])
         bounds = (p.acc_min, p.acc_max)
@@ -234,7 +263,7 @@ class RolloutBox:
             )
         past = MessageHistory(self._messages[bounds], rows, current)
         ch = resume_channel(recorded, past, chan.channel_keys(rng, batch))
-        return SimState(state.vehicles, ch)
+        return SimState(state.vehicles, ch), rows
 
 
 @dataclass(frozen=True)
@@ -404,13 +433,23 @@ def record_states(
     return record_rollouts(task, policy, rng, episodes)[0]
 
 
+class Recording(NamedTuple):
+    """Recorded roll-outs (:func:`record_rollouts`)."""
+
+    states: Array
+    """``(3, K, M, N)``: ``e_p``, ``e_v``, ``acc`` at steps ``0..K-1``."""
+    channels: RecordedChannel | None
+    """The channel's state and every vehicle's input at those steps (``None`` without a
+    channel)."""
+    leader: Array
+    """``(K, M)`` the leader's (clipped) inputs at those steps [m/s^2]."""
+
+
 def record_rollouts(
     task: VehicleTask, policy: Controller, rng: np.random.Generator, episodes: int
-) -> tuple[Array, RecordedChannel | None]:
-    """``M = episodes`` roll-outs of ``policy``: ``(states, channels)``.
+) -> Recording:
+    """``M = episodes`` roll-outs of ``policy`` (:class:`Recording`).
 
-    ``states (3, K, M, N)``: ``e_p``, ``e_v``, ``acc`` at steps ``0..K-1``; ``channels``:
-    the channel's state and every vehicle's input at those steps (``None`` without a channel).
     ``policy`` drives ``task``'s vehicle, the task's controllers the other followers;
     the leader's inputs come from ``task.leader`` and ``rng``.
     """
@@ -429,5 +468,6 @@ def record_rollouts(
             if state.channel is not None:
                 channels.append(state.channel)
     if not channels:
-        return out, None
-    return out, RecordedChannel(map_arrays(lambda *a: np.stack(a), *channels), inputs)
+        return Recording(out, None, inputs[..., 0])
+    recorded = RecordedChannel(map_arrays(lambda *a: np.stack(a), *channels), inputs)
+    return Recording(out, recorded, inputs[..., 0])

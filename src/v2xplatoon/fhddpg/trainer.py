@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 from torch import Tensor
 
 from v2xplatoon.fhddpg.budget import StepBudget
@@ -50,6 +51,7 @@ from v2xplatoon.fhddpg.networks import EnsembleActor, EnsembleCritic, draw_initi
 from v2xplatoon.fhddpg.policy import FHDDPGPolicy
 from v2xplatoon.fhddpg.sampling import Episode, Net, Sampler
 from v2xplatoon.fhddpg.starts import (
+    Recording,
     RolloutBox,
     UniformPolicy,
     ZeroPolicy,
@@ -58,6 +60,7 @@ from v2xplatoon.fhddpg.starts import (
 )
 from v2xplatoon.fhddpg.store import StepStore
 from v2xplatoon.fhddpg.update import EnsembleUpdate
+from v2xplatoon.sim.leader import GaussMarkovLeader, PreviewLeader, SegmentsLeader
 from v2xplatoon.sim.task import VehicleTask
 
 __all__ = ["StepMetrics", "FHDDPGTrainer", "ProgressFn", "EvalHook"]
@@ -210,11 +213,10 @@ class FHDDPGTrainer:
                 p = m.task.params
                 rng = prepass_action_rng(int(m.seed))
                 policy = UniformPolicy(m.task.ssdp, (p.u_min, p.u_max), rng)
-            recorded, channels = record_rollouts(
-                m.task, policy, prepass_rng(int(m.seed)), cfg.rollout_episodes
-            )
+            rec = record_rollouts(m.task, policy, prepass_rng(int(m.seed)), cfg.rollout_episodes)
             ranges = box_ranges(m.task, cfg.box)
-            boxes.append(RolloutBox.of_ranges(ranges, recorded, cfg.rollout_others_widen, channels))
+            widen, leader = cfg.rollout_others_widen, _joint_leader(m.task, cfg, rec)
+            boxes.append(RolloutBox.of_ranges(ranges, rec.states, widen, rec.channels, leader))
         return boxes
 
     def begin_second_pass(self) -> None:
@@ -232,16 +234,17 @@ class FHDDPGTrainer:
         boxes = []
         for i, m in enumerate(self.members):
             policy, rng = self.policy(i, critics=False), rollout_rng(int(m.seed))
-            recorded, channels = record_rollouts(m.task, policy, rng, cfg.rollout_episodes)
+            rec = record_rollouts(m.task, policy, rng, cfg.rollout_episodes)
             boxes.append(
                 RolloutBox.of(
-                    recorded,
+                    rec.states,
                     cfg.rollout_widen,
                     cfg.rollout_mix,
                     cfg.rollout_centre,
                     cfg.rollout_others,
                     cfg.rollout_others_widen,
-                    channels,
+                    rec.channels,
+                    _joint_leader(m.task, cfg, rec),
                 )
             )
         self._sampler.start_boxes = boxes
@@ -505,6 +508,22 @@ class FHDDPGTrainer:
             return eng.target_value(next_obs) * scale + shift
 
         return value
+
+
+def _joint_leader(
+    task: VehicleTask, cfg: FHDDPGConfig, rec: Recording
+) -> NDArray[np.float64] | None:
+    """The recorded leader inputs ``(K, M)`` a member's start box keeps: with
+    ``rollout_leader="joint"`` behind a leader with memory, else ``None`` (the leader's
+    inputs then drawn fresh, :meth:`~v2xplatoon.sim.task.VehicleTask.sample_leader_pair`)."""
+    if cfg.rollout_leader != "joint":
+        return None
+    if isinstance(task.leader, PreviewLeader):
+        raise ValueError(
+            "FHDDPGConfig.rollout_leader: 'joint' is not available behind a leader "
+            "broadcasting a plan; use 'fresh'"
+        )
+    return rec.leader if isinstance(task.leader, GaussMarkovLeader | SegmentsLeader) else None
 
 
 def _held_out_check(
