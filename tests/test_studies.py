@@ -33,6 +33,7 @@ def test_the_studies_are_the_probe_folders_and_the_adaptive_budget():
     assert [p.name for p in FOLDERS] == [
         "adaptive-budget",
         "channel-probes",
+        "leader-memory-probes",
         "paper-learner-probes",
         "platoon-probes",
         "safety",
