@@ -50,6 +50,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "rollout_others": ("box", "joint"),
     "rollout_prepass": ("zero", "uniform"),
     "rollout_leader": ("fresh", "joint"),
+    "rollout_own_log": ("rollout", "box"),
     "rollout_init": ("transfer", "pass1"),
     "critic_form": ("mlp", "quadratic"),
     "critic_activation": ACTIVATIONS,
@@ -178,6 +179,11 @@ class FHDDPGConfig:
     (what an SSDP does not observe of it, it can then infer from what it does). An i.i.d.
     leader's inputs are independent of the past: no effect (the same bytes). Not with a
     leader broadcasting a plan (docs/fhddpg.md §14)."""
+    rollout_own_log: str = "rollout"
+    """With ``rollout_others="joint"`` under a channel, for an SSDP reading the vehicle's own
+    past inputs (``+act<d>``): ``"rollout"``, the controlled vehicle's log of them is its
+    roll-out's, as every sender's messages are; ``"box"``, swept uniformly over the input
+    range, as its own state is drawn from the box (docs/channel.md §6)."""
     rollout_init: str = "transfer"
     """Where pass 2's step ``k`` starts: ``"transfer"``, as in pass 1 (the initial weights,
     or pass 2's step ``k+1`` with ``weight_transfer``); ``"pass1"``, pass 1's trained

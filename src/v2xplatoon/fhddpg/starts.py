@@ -42,7 +42,7 @@ from v2xplatoon.sim import channel as chan
 from v2xplatoon.sim import dynamics, rollout
 from v2xplatoon.sim.channel import ChannelState
 from v2xplatoon.sim.rollout import Controller
-from v2xplatoon.sim.ssdp import SSDP, is_input
+from v2xplatoon.sim.ssdp import SSDP, history_depth, is_input
 from v2xplatoon.sim.state import SimState, map_arrays
 from v2xplatoon.sim.task import StartBox, VehicleTask
 
@@ -100,6 +100,9 @@ class RolloutBox:
     """``(K, M)`` the recorded roll-outs' leader inputs [m/s^2]; where given with
     :attr:`others`, a step-``k`` start state's leader inputs ``u_0,k`` and ``u_0,k+1`` are its
     roll-out's (:meth:`sample_with_leader`; ``rollout_leader="joint"``)."""
+    sweep_own_log: bool = False
+    """Where the channel is resumed from a roll-out: sweep the controlled vehicle's log of
+    its own past inputs uniformly over the input range (``rollout_own_log="box"``)."""
     _messages: dict[tuple[float, float], Array] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -263,6 +266,13 @@ class RolloutBox:
             )
         past = MessageHistory(self._messages[bounds], rows, current)
         ch = resume_channel(recorded, past, chan.channel_keys(rng, batch))
+        depth = history_depth(task.ssdp, task.vehicle, p.n_vehicles) if self.sweep_own_log else 0
+        if depth:  # the own inputs drawn as the own state is, from the box
+            sent = ch.sent.copy()
+            sent[:, 1 : depth + 1, task.vehicle, 3] = rng.uniform(
+                p.u_min, p.u_max, size=(batch, depth)
+            )
+            ch = ch._replace(sent=sent)
         return SimState(state.vehicles, ch), rows
 
 

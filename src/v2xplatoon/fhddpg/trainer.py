@@ -22,6 +22,7 @@ box of roll-outs of the first pass's policies (:meth:`FHDDPGTrainer.begin_second
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -165,7 +166,7 @@ class FHDDPGTrainer:
         self._sampler = Sampler(self.ensemble, config, self.device)
         self._second_pass = False
         if config.rollout_others == "joint":
-            self._sampler.start_boxes = self._first_pass_boxes()
+            self._sampler.start_boxes = self._own_log(self._first_pass_boxes())
 
     # --- passes (start_states="rollout") -----------------------------------------------------
     @property
@@ -199,6 +200,13 @@ class FHDDPGTrainer:
     def _pass_lr_scale(self) -> float:
         """Factor on both learning rates in the current pass (``rollout_lr_scale`` in pass 2)."""
         return self.config.rollout_lr_scale if self._second_pass else 1.0
+
+    def _own_log(self, boxes: list[RolloutBox]) -> list[RolloutBox]:
+        """``boxes`` sweeping the controlled vehicle's own input log where
+        ``rollout_own_log="box"``."""
+        if self.config.rollout_own_log != "box":
+            return boxes
+        return [dataclasses.replace(b, sweep_own_log=True) for b in boxes]
 
     def _first_pass_boxes(self) -> list[RolloutBox]:
         """Pass 1's box with the other vehicles' states copied from roll-outs (``rollout_others
@@ -247,7 +255,7 @@ class FHDDPGTrainer:
                     _joint_leader(m.task, cfg, rec),
                 )
             )
-        self._sampler.start_boxes = boxes
+        self._sampler.start_boxes = self._own_log(boxes)
         self._store.reset_trained()
         self._store.start_from_own = cfg.rollout_init == "pass1"
         self._second_pass = True
