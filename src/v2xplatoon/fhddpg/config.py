@@ -179,11 +179,13 @@ class FHDDPGConfig:
     (what an SSDP does not observe of it, it can then infer from what it does). An i.i.d.
     leader's inputs are independent of the past: no effect (the same bytes). Not with a
     leader broadcasting a plan (docs/fhddpg.md §14)."""
-    rollout_own_log: str = "rollout"
+    rollout_own_log: str = "box"
     """With ``rollout_others="joint"`` under a channel, for an SSDP reading the vehicle's own
-    past inputs (``+act<d>``): ``"rollout"``, the controlled vehicle's log of them is its
-    roll-out's, as every sender's messages are; ``"box"``, swept uniformly over the input
-    range, as its own state is drawn from the box (docs/channel.md §6)."""
+    past inputs (``+act<d>``): ``"box"``, the controlled vehicle's log of them is swept
+    uniformly over the input range, as its own state is drawn from the box; ``"rollout"``,
+    it is its roll-out's, as every sender's messages are, and paired with a start state
+    drawn apart from them (16.8 % below the optimum against 2.4 % for P4+act3 at a delay of
+    3 steps, docs/channel.md §6). No effect on other SSDPs."""
     rollout_init: str = "transfer"
     """Where pass 2's step ``k`` starts: ``"transfer"``, as in pass 1 (the initial weights,
     or pass 2's step ``k+1`` with ``weight_transfer``); ``"pass1"``, pass 1's trained
