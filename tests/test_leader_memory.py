@@ -35,6 +35,7 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
         "platoon_learned": [{"rhos": [0.9], "ssdps": ["P4"]}, {"rhos": [0.9], "ssdps": ["P5"]}],
         "segments": True,
         "platoon_segments": [["P4"], ["P5"]],  # two ensembles: the P4 baseline merged across
+        "preview": {"horizon": 2, "rhos": [0.9]},
     }
     monkeypatch.setitem(lm.PRESETS, "tiny", settings)
     out = tmp_path / "lm"
@@ -77,6 +78,28 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
     )
     assert float(pseg[1]["learned_low"]) <= float(pseg[1]["learned_gain"])
     assert "## The platoon, vehicle 4: trained on UDDS and HWFET segments" in md
+    with open(out / "preview.csv") as f:
+        prev = list(csv.DictReader(f))
+    assert [(r["rho"], r["ssdp"]) for r in prev] == [
+        ("0.9", "P1+plan2"),
+        ("0.9", "P2+plan2"),
+        ("0.9", "P3+plan2"),
+    ]
+    for r in prev:
+        assert float(r["best_linear_low"]) <= float(r["best_linear_gain"])
+        assert float(r["learned_low"]) <= float(r["learned_gain"]) <= float(r["learned_high"])
+    assert "## The leader's plan" in md and table_problems(md) == []
+
+
+def test_preview_runs_train_behind_the_broadcasting_leader(tmp_path):
+    jobs = lm.preview_plan(tmp_path, lm.PRESETS["quick"])
+    assert list(jobs) == [0.0, 0.5, 0.9, 0.98]
+    spec = TrainSpec.from_dict(jobs[0.9][0].spec)
+    assert spec.ssdps == ("P1+plan3", "P2+plan3", "P3+plan3")
+    assert (spec.leader.model, spec.leader.rho, spec.leader.preview) == ("gauss-markov", 0.9, 3)
+    bad = {**lm.PRESETS["quick"], "preview": {"horizon": 3, "rhos": [0.7]}}
+    with pytest.raises(ValueError, match="preview.rhos"):
+        lm.preview_plan(tmp_path, bad)
 
 
 def test_segments_runs_train_on_the_training_cycles_only(tmp_path):

@@ -24,8 +24,10 @@ the paper's platoon behind clipped-LQR(P4) predecessors, each SSDP's best linear
 and its gain over P4, and FH-DDPG trained there under the ``platoon_learned`` groups
 (:func:`platoon_plan`). The two-vehicle SSDPs are also trained on drive-cycle segments
 (:func:`segments_plan`), and so is vehicle 4 of the platoon under the
-``platoon_segments`` groups (``platoon_segments.csv``). Not yet here (docs/leaders.md
-§7): trained predecessors.
+``platoon_segments`` groups (``platoon_segments.csv``). Behind the same Gauss-Markov
+leaders broadcasting their next ``H`` planned inputs, the two-vehicle SSDPs are trained
+with the plan (``P1+plan3``, :func:`preview_plan`; ``preview.csv``), each beside the same
+SSDP without it. Not yet here (docs/leaders.md §7): trained predecessors.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ from v2xplatoon.runs.folder import ensemble_run_name, run_dir
 from v2xplatoon.runs.spec import TrainSpec, load_policies
 from v2xplatoon.runs.train import train_job
 from v2xplatoon.sim.leader import TEST_CYCLES, TRAIN_CYCLES
+from v2xplatoon.sim.ssdp import with_preview
 from v2xplatoon.stats import mean_interval, paired_difference
 
 __all__ = ["PRESETS", "leader_spec_of", "plan", "reproduce_leader_memory", "write_results"]
@@ -61,6 +64,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "platoon_learned": [{"rhos": [0.9], "ssdps": ["P4", "P5"]}],
         "segments": True,
         "platoon_segments": [["P4", "P5"]],
+        "preview": {"horizon": 2, "rhos": [0.9]},
     },
     "quick": {
         "learner": "quick",
@@ -76,6 +80,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         ],
         "segments": True,
         "platoon_segments": [["P4", "P5"], ["PF2", "PLF", "TPF", "TPLF"]],
+        "preview": {"horizon": 3, "rhos": [0.0, 0.5, 0.9, 0.98]},
     },
 }
 """``learner``: the two-vehicle preset whose FH-DDPG settings, seeds and test set are used;
@@ -88,7 +93,9 @@ ensemble per group and ``rho`` (the P4 baseline in one of them);
 ``segments``: also train the two-vehicle SSDPs on drive-cycle segments of the training
 cycles and score them on the held-out ones; ``platoon_segments``: groups of vehicle 4's
 SSDPs trained so too, behind clipped-LQR(P4) predecessors (one ensemble per group, the P4
-baseline in one of them)."""
+baseline in one of them); ``preview``: the leader's plan ``horizon`` and the ``rhos`` behind
+whose broadcasting leader the two-vehicle SSDPs train with the plan (each ``rho`` must be
+in ``rhos``: the same SSDP without the plan is its run there)."""
 
 PLATOON_BASELINE = "P4"
 """Vehicle 4's SSDP with its predecessor's information only (Table 6's reference point)."""
@@ -144,6 +151,82 @@ def segments_plan(out: Path, settings: Mapping[str, Any]) -> list[Job]:
         name = "segments_" + ensemble_run_name(spec.ssdps, spec.seeds)
         jobs.append(train_job(name, spec, run_dir(out, name)))
     return jobs
+
+
+def preview_leader(rho: float, horizon: int) -> dict[str, Any]:
+    """The ``[leader]`` table of ``rho`` broadcasting its next ``horizon`` planned inputs."""
+    return {**leader_spec_of(rho), "preview": int(horizon)}
+
+
+def preview_plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job]]:
+    """``rho -> the two-vehicle ensembles with the plan`` (``P1+plan3``, ...) behind the
+    leader broadcasting it (empty without ``settings["preview"]``)."""
+    pv = settings.get("preview")
+    if not pv:
+        return {}
+    missing = sorted(set(map(float, pv["rhos"])) - set(map(float, settings["rhos"])))
+    if missing:
+        raise ValueError(f"preview.rhos: {missing} not in rhos (the runs without the plan)")
+    cfg = preset("two-vehicle", settings["learner"])
+    h = int(pv["horizon"])
+    jobs: dict[float, list[Job]] = {}
+    for rho in pv["rhos"]:
+        jobs[float(rho)] = []
+        for g in cfg["groups"]:
+            ssdps = [with_preview(s, h).name for s in g["ssdps"]]
+            leader = preview_leader(rho, h)
+            spec = TrainSpec.from_dict({**cfg["spec"], **g, "ssdps": ssdps, "leader": leader})
+            name = f"preview{h}_rho{rho:g}_" + ensemble_run_name(spec.ssdps, spec.seeds)
+            jobs[float(rho)].append(train_job(name, spec, run_dir(out, name)))
+    return jobs
+
+
+def preview_rows(
+    preview_jobs: Mapping[float, Sequence[Job]],
+    base_jobs: Mapping[float, Sequence[Job]],
+    fit_episodes: int,
+) -> list[dict[str, Any]]:
+    """Per ``rho`` and SSDP with the plan, on the broadcasting leader's test episodes: the
+    best linear feedback and FH-DDPG, and the plan's gain over the same SSDP without it. The
+    runs without the plan are re-scored behind the broadcasting leader (their SSDP ignores
+    the plan); FH-DDPG's gain is paired by seed, the best linear feedback's by episode."""
+    from v2xplatoon.sim.evaluation import evaluate_task
+    from v2xplatoon.sim.ssdp import without_preview
+
+    rows = []
+    for rho, js in preview_jobs.items():
+        test = TrainSpec.from_dict(js[0].spec)
+        n, seed = test.eval_episodes, test.eval_seed
+        learned = collect_returns([Path(j.out_dir) for j in js])  # ssdp+plan -> (seeds, eps)
+        plain: dict[str, dict[int, float]] = {}
+        for job in base_jobs[rho]:
+            for (ssdp, s), policy in sorted(load_policies(Path(job.out_dir)).items()):
+                res = evaluate_task(test.task(ssdp, s), policy, n, seed)
+                plain.setdefault(ssdp, {})[s] = float(res.returns.mean())
+        for ssdp, runs in learned.items():
+            base = without_preview(ssdp).name
+            means = runs.mean(axis=1)
+            best = _best_linear(test, ssdp, fit_episodes)
+            best_base = _best_linear(test, base, fit_episodes)
+            theirs = np.array([v for _, v in sorted(plain[base].items())])
+            opt, got = paired_difference(best, best_base), mean_interval(means - theirs)
+            rows.append(
+                {
+                    "rho": rho,
+                    "ssdp": ssdp,
+                    "best_linear": float(best.mean()),
+                    "learned": float(means.mean()),
+                    "gap_percent": 100.0 * (float(best.mean()) - means.mean()) / abs(best.mean()),
+                    "seeds": int(means.size),
+                    "best_linear_gain": opt.mean,
+                    "best_linear_low": opt.low,
+                    "best_linear_high": opt.high,
+                    "learned_gain": got.mean,
+                    "learned_low": got.low,
+                    "learned_high": got.high,
+                }
+            )
+    return rows
 
 
 def platoon_segments_plan(out: Path, settings: Mapping[str, Any]) -> list[Job]:
@@ -233,12 +316,13 @@ def reproduce_leader_memory(
     platoon = platoon_plan(out, settings)
     segments = segments_plan(out, settings)
     platoon_segments = platoon_segments_plan(out, settings)
+    preview = preview_plan(out, settings)
     t0 = time.perf_counter()
-    every = [j for js in (*platoon.values(), *jobs.values()) for j in js]
+    every = [j for js in (*platoon.values(), *jobs.values(), *preview.values()) for j in js]
     every = platoon_segments + every + segments  # the long ones first
     run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)
     timings = {"training_s": time.perf_counter() - t0}
-    return write_results(out, jobs, settings, timings, platoon, segments, platoon_segments)
+    return write_results(out, jobs, settings, timings, platoon, segments, platoon_segments, preview)
 
 
 def _best_linear(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.ndarray:
@@ -307,6 +391,7 @@ def write_results(
     platoon_jobs: Mapping[float, Sequence[Job]] | None = None,
     segment_jobs: Sequence[Job] = (),
     platoon_segment_jobs: Sequence[Job] = (),
+    preview_jobs: Mapping[float, Sequence[Job]] | None = None,
 ) -> list[dict[str, Any]]:
     """The tables, gains, figure and reading of the finished runs in ``jobs`` (and of
     vehicle 4's runs ``platoon_jobs``, merged into the platoon table; of the segments runs
@@ -370,6 +455,9 @@ def write_results(
             else []
         )
         timings["platoon_segments_s"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        previews = preview_rows(preview_jobs, jobs, fit) if preview_jobs else []
+        timings["preview_s"] = time.perf_counter() - t1
     timings["references_s"] = time.perf_counter() - t0
     pcols = ["rho", "ssdp", "best_linear", "gain", "gain_low", "gain_high", "gain_percent"]
     pcols += [c for c in LEARNED_COLUMNS if any(c in r for r in platoon)]
@@ -380,11 +468,16 @@ def write_results(
     atomic_write_json(out / "timings.json", timings)
     if gains:
         fig_value_vs_rho(out / "leader_memory_gains.csv", out / "fig_value_vs_rho.png")
-    for name, seg in (("segments.csv", segments), ("platoon_segments.csv", psegments)):
+    tables = (
+        ("segments.csv", segments),
+        ("platoon_segments.csv", psegments),
+        ("preview.csv", previews),
+    )
+    for name, seg in tables:
         if seg:
             write_csv(out / name, seg, list(dict.fromkeys(k for r in seg for k in r)))
     text = _markdown(rows, gains, platoon, settings) + _segments_markdown(segments)
-    text += _segments_markdown(psegments, PLATOON_BASELINE)
+    text += _segments_markdown(psegments, PLATOON_BASELINE) + _preview_markdown(previews)
     atomic_write_text(out / "leader_memory.md", text)
     return rows
 
@@ -576,6 +669,37 @@ def _segments_markdown(rows: list[dict[str, Any]], baseline: str = BASELINE) -> 
         "the best linear feedbacks are trained or fitted on windows of the training cycles "
         "and scored on windows of the held-out ones (the runs' test seed); gains over "
         f"{baseline} paired by seed (FH-DDPG) and by episode (best linear).",
+        "",
+        *markdown_table(head, cells),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _preview_markdown(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return ""
+    head = ["rho", "SSDP", "best linear", "FH-DDPG", "gap", "plan's gain, best linear"]
+    head.append("FH-DDPG")
+    cells = [
+        [
+            f"{r['rho']:g}",
+            *_compared(r, "gap_percent"),
+            _interval(r, "best_linear_gain", "best_linear_low", "best_linear_high"),
+            _interval(r, "learned_gain", "learned_low", "learned_high"),
+        ]
+        for r in rows
+    ]
+    lines = [
+        "",
+        "## The leader's plan: the two-vehicle SSDPs with the leader's next planned inputs",
+        "",
+        "Leader `gauss-markov:rho=R,std=1/preview:H`: it broadcasts its next H planned "
+        "inputs, which `+planH` SSDPs observe. FH-DDPG (the same learner) trained under "
+        "each, and the best linear feedbacks fitted, behind that leader; scored on its "
+        "test episodes. The plan's gain is each SSDP with the plan minus the same SSDP "
+        "without it behind the same leader (the runs above re-scored there): paired by "
+        "seed (FH-DDPG) and by episode (best linear).",
         "",
         *markdown_table(head, cells),
         "",

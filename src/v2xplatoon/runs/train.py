@@ -235,11 +235,13 @@ class _StepCurves:
                 inputs = test_leader_inputs(
                     task.leader, spec.convergence_episodes, p.horizon, spec.eval_seed + 1
                 )
-                self._runs[seed] = (inputs, ctrls, rollout(p, ctrls, inputs))
+                traj = rollout(p, ctrls, inputs, preview=task.preview)
+                self._runs[seed] = (inputs, ctrls, traj)
             inputs, ctrls, traj = self._runs[seed]
             task = self.tasks[i]
             state = traj.state_at(k)
-            lqr = float(return_to_go(task.params, ctrls, task.vehicle, inputs, k, state).mean())
+            rtg = return_to_go(task.params, ctrls, task.vehicle, inputs, k, state, task.preview)
+            lqr = float(rtg.mean())
             self._starts[seed, k] = (inputs, state, lqr)
         return self._starts[seed, k]
 
@@ -252,7 +254,9 @@ class _StepCurves:
                 inputs, state, lqr = self._start(i, k)
                 task = self.tasks[i]
                 ctrls = {**task.controllers, task.vehicle: pol}
-                perf = return_to_go(task.params, ctrls, task.vehicle, inputs, k, state)
+                perf = return_to_go(
+                    task.params, ctrls, task.vehicle, inputs, k, state, task.preview
+                )
                 self.rows.append(
                     {
                         "ssdp": ssdp,

@@ -155,13 +155,15 @@ def return_to_go(
     leader_inputs: NDArray[np.float64],
     start: int,
     state: dynamics.PlatoonState,
+    preview: int = 0,
 ) -> NDArray[np.float64]:
     """``(B,)`` scaled return of ``vehicle`` over steps ``start..K-1`` from ``state`` (fields
     ``(B, N)``, the platoon at step ``start``), the leader driving ``leader_inputs[:, start:]``
-    of its ``(B, K)`` inputs; every controller is asked at the true decision index."""
+    of its ``(B, K + preview)`` inputs (``preview``: the planned inputs it broadcasts);
+    every controller is asked at the true decision index."""
     if not 0 <= start < params.horizon:
         raise ValueError(f"start: must be a decision step in 0..{params.horizon - 1}, got {start}")
     shifted = {j: _FromStep(c, start) for j, c in controllers.items()}
     rest = np.asarray(leader_inputs, dtype=np.float64)[:, start:]
-    traj = rollout(params, shifted, rest, SimState(state))
+    traj = rollout(params, shifted, rest, SimState(state), preview)
     return traj.returns(vehicle)

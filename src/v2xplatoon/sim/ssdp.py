@@ -52,6 +52,7 @@ __all__ = [
     "with_age",
     "without_age",
     "with_preview",
+    "without_preview",
     "with_history",
     "is_plan",
     "is_history",
@@ -317,6 +318,16 @@ def with_preview(ssdp: str | SSDP, preview: int) -> SSDP:
     plan = Field("leader", tuple(f"plan{h}" for h in range(1, preview + 1)))
     text = f" + the leader's next {preview} planned inputs"
     return SSDP(f"{s.name}+plan{preview}", s.topology, (*s.fields, plan), s.description + text)
+
+
+def without_preview(ssdp: str | SSDP) -> SSDP:
+    """The SSDP that ``ssdp`` (``"<name>+plan<H>"``) is the preview variant of
+    (:func:`with_preview`'s inverse); ``ssdp`` itself when it is none."""
+    s = get_ssdp(ssdp)
+    base, sep, ahead = s.name.rpartition("+plan")
+    if sep and is_plan("plan" + ahead) and _known(base):
+        return get_ssdp(base)
+    return s
 
 
 def with_history(ssdp: str | SSDP, depth: int) -> SSDP:
