@@ -210,22 +210,8 @@ def preview_rows(
             best_base = _best_linear(test, base, fit_episodes)
             theirs = np.array([v for _, v in sorted(plain[base].items())])
             opt, got = paired_difference(best, best_base), mean_interval(means - theirs)
-            rows.append(
-                {
-                    "rho": rho,
-                    "ssdp": ssdp,
-                    "best_linear": float(best.mean()),
-                    "learned": float(means.mean()),
-                    "gap_percent": 100.0 * (float(best.mean()) - means.mean()) / abs(best.mean()),
-                    "seeds": int(means.size),
-                    "best_linear_gain": opt.mean,
-                    "best_linear_low": opt.low,
-                    "best_linear_high": opt.high,
-                    "learned_gain": got.mean,
-                    "learned_low": got.low,
-                    "learned_high": got.high,
-                }
-            )
+            cells = _compared_cells(ssdp, float(best.mean()), means)
+            rows.append({"rho": rho, **cells, **_gain_cells(opt, got)})
     return rows
 
 
@@ -268,20 +254,10 @@ def segments_rows(
     base = np.array([v for _, v in sorted(learned.get(baseline, {}).items())])
     for ssdp, by_seed in learned.items():
         means = np.array([v for _, v in sorted(by_seed.items())])
-        best = float(ref[ssdp].mean())
-        row: dict[str, Any] = {
-            "ssdp": ssdp,
-            "best_linear": best,
-            "learned": float(means.mean()),
-            "gap_percent": 100.0 * (best - float(means.mean())) / abs(best),
-            "seeds": int(means.size),
-        }
+        row = _compared_cells(ssdp, float(ref[ssdp].mean()), means)
         if ssdp != baseline and base.size == means.size:
             opt = paired_difference(ref[ssdp], ref[baseline])
-            got = mean_interval(means - base)
-            row.update(best_linear_gain=opt.mean, best_linear_low=opt.low)
-            row.update(best_linear_high=opt.high, learned_gain=got.mean)
-            row.update(learned_low=got.low, learned_high=got.high)
+            row.update(_gain_cells(opt, mean_interval(means - base)))
         rows.append(row)
     return rows
 
@@ -409,14 +385,9 @@ def write_results(
             ref = {s: _best_linear(spec, s, int(settings["fit_episodes"])) for s in learned}
             for ssdp, runs in learned.items():
                 means = runs.mean(axis=1)
-                best = float(ref[ssdp].mean())
                 row = {
                     "rho": rho,
-                    "ssdp": ssdp,
-                    "best_linear": best,
-                    "learned": float(means.mean()),
-                    "gap_percent": 100.0 * (best - float(means.mean())) / abs(best),
-                    "seeds": int(means.size),
+                    **_compared_cells(ssdp, float(ref[ssdp].mean()), means),
                     "std_seeds": float(means.std(ddof=1)) if means.size > 1 else 0.0,
                 }
                 row.update({f"run{i + 1}": float(m) for i, m in enumerate(means)})
@@ -506,9 +477,7 @@ def _merge_learned(rows: list[dict[str, Any]], jobs: Mapping[float, Sequence[Job
                 continue
             means = learned[row["ssdp"]].mean(axis=1)
             row["learned"] = float(means.mean())
-            row["learned_gap_percent"] = (
-                100.0 * (row["best_linear"] - row["learned"]) / abs(row["best_linear"])
-            )
+            row["learned_gap_percent"] = _gap_percent(row["best_linear"], row["learned"])
             row["seeds"] = int(means.size)
             if base is not None and row["ssdp"] != PLATOON_BASELINE:
                 got = mean_interval(means - base.mean(axis=1))
@@ -705,6 +674,36 @@ def _preview_markdown(rows: list[dict[str, Any]]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _gap_percent(best: float, learned: float) -> float:
+    """How far ``learned`` is below the best linear feedback ``best``, in % of it."""
+    return 100.0 * (best - learned) / abs(best)
+
+
+def _compared_cells(ssdp: str, best: float, means: np.ndarray) -> dict[str, Any]:
+    """A table row's SSDP, best linear return, FH-DDPG's seed-averaged return of the runs'
+    means ``(seeds,)``, the gap between them and the seeds."""
+    learned = float(means.mean())
+    return {
+        "ssdp": ssdp,
+        "best_linear": best,
+        "learned": learned,
+        "gap_percent": _gap_percent(best, learned),
+        "seeds": int(means.size),
+    }
+
+
+def _gain_cells(opt: Any, got: Any) -> dict[str, float]:
+    """A gain's cells: the best linear feedback's ``opt`` and FH-DDPG's ``got`` intervals."""
+    return {
+        "best_linear_gain": opt.mean,
+        "best_linear_low": opt.low,
+        "best_linear_high": opt.high,
+        "learned_gain": got.mean,
+        "learned_low": got.low,
+        "learned_high": got.high,
+    }
 
 
 def _interval(row: Mapping[str, Any], mean: str, low: str, high: str, fmt: str = "+.4f") -> str:

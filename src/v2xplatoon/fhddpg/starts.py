@@ -119,9 +119,11 @@ class RolloutBox:
         others_widen: float = 1.0,
         channels: RecordedChannel | None = None,
         leader: Array | None = None,
+        sweep_own_log: bool = False,
     ) -> RolloutBox:
         """The box of recorded states ``(3, K, M, N)`` (and their ``channels`` and ``leader``
-        inputs ``(K, M)``, kept with ``others="joint"``).
+        inputs ``(K, M)``, kept with ``others="joint"``; ``sweep_own_log``:
+        :attr:`sweep_own_log`).
 
         ``centre="pooled"``: one box, mean and std pooled over steps and roll-outs.
         ``"step"``: one box per step ``k``, centred on the roll-outs' mean at step ``k``,
@@ -136,10 +138,11 @@ class RolloutBox:
         pooled = recorded.std(axis=(1, 2))
         if centre == "pooled":
             half = widen * math.sqrt(3.0) * pooled
-            return cls(recorded.mean(axis=(1, 2)), half, mix, joint, ch, lead)
+            return cls(recorded.mean(axis=(1, 2)), half, mix, joint, ch, lead, sweep_own_log)
         mean_k = recorded.mean(axis=2).transpose(1, 0, 2)  # (K, 3, N)
         std_k = np.maximum(recorded.std(axis=2).transpose(1, 0, 2), pooled)
-        return cls(mean_k, widen * math.sqrt(3.0) * std_k, mix, joint, ch, lead)
+        half_k = widen * math.sqrt(3.0) * std_k
+        return cls(mean_k, half_k, mix, joint, ch, lead, sweep_own_log)
 
     @classmethod
     def of_ranges(
@@ -149,12 +152,14 @@ class RolloutBox:
         others_widen: float = 1.0,
         channels: RecordedChannel | None = None,
         leader: Array | None = None,
+        sweep_own_log: bool = False,
     ) -> RolloutBox:
         """The box ``[lo, hi]`` of ``ranges (3, N, 2)`` (pass 1's, :func:`box_ranges`), the
         other vehicles (and their ``channels`` and ``leader`` inputs) from the recorded states
         ``others`` where given, widened as in :meth:`of`."""
         joint, ch = (None, None) if others is None else _copied(others, channels, others_widen)
-        return cls(*_centre_half(ranges), 0.0, joint, ch, None if others is None else leader)
+        lead = None if others is None else leader
+        return cls(*_centre_half(ranges), 0.0, joint, ch, lead, sweep_own_log)
 
     def sample(
         self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int = 0

@@ -22,7 +22,6 @@ box of roll-outs of the first pass's policies (:meth:`FHDDPGTrainer.begin_second
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -61,7 +60,7 @@ from v2xplatoon.fhddpg.starts import (
 )
 from v2xplatoon.fhddpg.store import StepStore
 from v2xplatoon.fhddpg.update import EnsembleUpdate
-from v2xplatoon.sim.leader import GaussMarkovLeader, PreviewLeader, SegmentsLeader
+from v2xplatoon.sim.leader import PreviewLeader, has_memory
 from v2xplatoon.sim.task import VehicleTask
 
 __all__ = ["StepMetrics", "FHDDPGTrainer", "ProgressFn", "EvalHook"]
@@ -166,7 +165,7 @@ class FHDDPGTrainer:
         self._sampler = Sampler(self.ensemble, config, self.device)
         self._second_pass = False
         if config.rollout_others == "joint":
-            self._sampler.start_boxes = self._own_log(self._first_pass_boxes())
+            self._sampler.start_boxes = self._first_pass_boxes()
 
     # --- passes (start_states="rollout") -----------------------------------------------------
     @property
@@ -201,13 +200,6 @@ class FHDDPGTrainer:
         """Factor on both learning rates in the current pass (``rollout_lr_scale`` in pass 2)."""
         return self.config.rollout_lr_scale if self._second_pass else 1.0
 
-    def _own_log(self, boxes: list[RolloutBox]) -> list[RolloutBox]:
-        """``boxes`` sweeping the controlled vehicle's own input log where
-        ``rollout_own_log="box"``."""
-        if self.config.rollout_own_log != "box":
-            return boxes
-        return [dataclasses.replace(b, sweep_own_log=True) for b in boxes]
-
     def _first_pass_boxes(self) -> list[RolloutBox]:
         """Pass 1's box with the other vehicles' states copied from roll-outs (``rollout_others
         ="joint"``): each member records ``rollout_episodes`` roll-outs from the paper's
@@ -224,7 +216,9 @@ class FHDDPGTrainer:
             rec = record_rollouts(m.task, policy, prepass_rng(int(m.seed)), cfg.rollout_episodes)
             ranges = box_ranges(m.task, cfg.box)
             widen, leader = cfg.rollout_others_widen, _joint_leader(m.task, cfg, rec)
-            boxes.append(RolloutBox.of_ranges(ranges, rec.states, widen, rec.channels, leader))
+            sweep = cfg.rollout_own_log == "box"
+            box = RolloutBox.of_ranges(ranges, rec.states, widen, rec.channels, leader, sweep)
+            boxes.append(box)
         return boxes
 
     def begin_second_pass(self) -> None:
@@ -253,9 +247,10 @@ class FHDDPGTrainer:
                     cfg.rollout_others_widen,
                     rec.channels,
                     _joint_leader(m.task, cfg, rec),
+                    cfg.rollout_own_log == "box",
                 )
             )
-        self._sampler.start_boxes = self._own_log(boxes)
+        self._sampler.start_boxes = boxes
         self._store.reset_trained()
         self._store.start_from_own = cfg.rollout_init == "pass1"
         self._second_pass = True
@@ -531,7 +526,7 @@ def _joint_leader(
             "FHDDPGConfig.rollout_leader: 'joint' is not available behind a leader "
             "broadcasting a plan; use 'fresh'"
         )
-    return rec.leader if isinstance(task.leader, GaussMarkovLeader | SegmentsLeader) else None
+    return rec.leader if has_memory(task.leader) else None
 
 
 def _held_out_check(

@@ -42,6 +42,7 @@ __all__ = [
     "TEST_CYCLES",
     "gauss_markov_path",
     "leader_preview",
+    "has_memory",
     "leader_spec",
     "make_leader",
     "parse_leader",
@@ -68,6 +69,12 @@ class LeaderModel(Protocol):
 def leader_preview(leader: LeaderModel) -> int:
     """How many planned inputs ``H`` the leader broadcasts ahead (0 for most models)."""
     return int(getattr(leader, "preview", 0))
+
+
+def has_memory(leader: LeaderModel) -> bool:
+    """Whether the leader's next input depends on its past (Gauss-Markov, drive-cycle
+    segments); a leader broadcasting a plan is told apart by :func:`leader_preview`."""
+    return isinstance(leader, GaussMarkovLeader | SegmentsLeader)
 
 
 def leader_spec(leader: LeaderModel) -> str:

@@ -31,7 +31,7 @@ an identical SSDP already registered, :func:`ssdp_to_dict` writes it back.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -285,18 +285,25 @@ def get_ssdp(name: str | SSDP) -> SSDP:
     base, sep, age = name.partition("+age")
     if sep and (age == "" or age.isdigit()) and _known(base):
         return with_age(get_ssdp(base), int(age) if age else DEFAULT_AGE_MAX)
-    base, sep, ahead = name.rpartition("+plan")
-    if sep and is_plan("plan" + ahead) and _known(base):
-        return with_preview(get_ssdp(base), int(ahead))
-    base, sep, back = name.rpartition("+act")
-    if sep and is_history("act" + back) and _known(base):
-        return with_history(get_ssdp(base), int(back))
+    planned = _variant(name, "plan", is_plan)
+    if planned is not None:
+        return with_preview(get_ssdp(planned[0]), planned[1])
+    past = _variant(name, "act", is_history)
+    if past is not None:
+        return with_history(get_ssdp(past[0]), past[1])
     try:
         return SSDP_REGISTRY[name]
     except KeyError:
         raise ValueError(
             f"ssdp: unknown SSDP {name!r}; registered: {sorted(SSDP_REGISTRY)}"
         ) from None
+
+
+def _variant(name: str, quantity: str, test: Callable[[str], bool]) -> tuple[str, int] | None:
+    """``(base, h)`` of a name ``"<base>+<quantity><h>"`` whose base is a known SSDP (e.g.
+    ``("P3", 2)`` of ``"P3+plan2"``); ``None`` for any other name."""
+    base, sep, h = name.rpartition("+" + quantity)
+    return (base, int(h)) if sep and test(quantity + h) and _known(base) else None
 
 
 def _known(name: str) -> bool:
@@ -324,10 +331,8 @@ def without_preview(ssdp: str | SSDP) -> SSDP:
     """The SSDP that ``ssdp`` (``"<name>+plan<H>"``) is the preview variant of
     (:func:`with_preview`'s inverse); ``ssdp`` itself when it is none."""
     s = get_ssdp(ssdp)
-    base, sep, ahead = s.name.rpartition("+plan")
-    if sep and is_plan("plan" + ahead) and _known(base):
-        return get_ssdp(base)
-    return s
+    planned = _variant(s.name, "plan", is_plan)
+    return s if planned is None else get_ssdp(planned[0])
 
 
 def with_history(ssdp: str | SSDP, depth: int) -> SSDP:
@@ -346,9 +351,10 @@ def with_history(ssdp: str | SSDP, depth: int) -> SSDP:
     return SSDP(f"{s.name}+act{depth}", s.topology, (*s.fields, past), s.description + text)
 
 
+@cache
 def history_depth(ssdp: SSDP, vehicle: int, n_vehicles: int) -> int:
     """How many of its own past inputs ``vehicle`` observes on ``ssdp`` (the largest ``h`` of
-    its ``act<h>`` columns; 0: none)."""
+    its ``act<h>`` columns; 0: none). Cached, as the layout is: every observation asks."""
     cols = _columns(ssdp, vehicle, n_vehicles)
     return max((int(q[3:]) for _, q in cols if is_history(q)), default=0)
 

@@ -31,10 +31,9 @@ from v2xplatoon.sim import dynamics, rollout
 from v2xplatoon.sim.channel import ChannelConfig
 from v2xplatoon.sim.leader import (
     GaussianLeader,
-    GaussMarkovLeader,
     LeaderModel,
     PreviewLeader,
-    SegmentsLeader,
+    has_memory,
     leader_preview,
     leader_spec,
 )
@@ -256,7 +255,7 @@ class VehicleTask:
         Refused for a leader with memory or a preview: its next input depends on its state,
         which a swept start state does not carry yet (docs/leaders.md §6).
         """
-        if isinstance(self.leader, GaussMarkovLeader | SegmentsLeader | PreviewLeader):
+        if has_memory(self.leader) or isinstance(self.leader, PreviewLeader):
             raise ValueError(
                 f"leader {leader_spec(self.leader)}: has memory or a preview; draw a step's "
                 "input with the next one (sample_leader_pair, docs/leaders.md §6)"
@@ -277,7 +276,7 @@ class VehicleTask:
                 f"leader {leader_spec(self.leader)}: broadcasts a plan; draw a step's inputs "
                 "with the plans (sample_leader_window, docs/leaders.md §6)"
             )
-        if isinstance(self.leader, GaussMarkovLeader | SegmentsLeader):
+        if has_memory(self.leader):
             window = self.leader.sample(rng, batch, 2)
             return window[:, 0], window[:, 1]
         return self.sample_leader(rng, batch), self.sample_leader(rng, batch)
