@@ -138,15 +138,15 @@ def platoon_policies(
     quiet: bool,
     timings: dict[str, float],
     leader: LeaderConfig | None = None,
-) -> tuple[TrainSpec, dict[int, dict[int, Any]]]:
+) -> tuple[TrainSpec, dict[int, dict[int, Any]], Path]:
     """:func:`trained_policies` of ``platoon_dir``, or of the chain :func:`train_platoon`
     trains in ``out`` behind ``leader`` when it is ``None`` (its wall time in
-    ``timings["train_fhddpg_s"]``)."""
+    ``timings["train_fhddpg_s"]``); and the folder they were read from."""
     if platoon_dir is None:
         start = time.perf_counter()
         platoon_dir = train_platoon(out, preset_name, backend, workers, quiet, leader)
         timings["train_fhddpg_s"] = time.perf_counter() - start
-    return trained_policies(Path(platoon_dir))
+    return (*trained_policies(Path(platoon_dir)), Path(platoon_dir))
 
 
 def trained_policies(platoon_dir: Path) -> tuple[TrainSpec, dict[int, dict[int, Any]]]:
@@ -367,11 +367,9 @@ def reproduce_drive_cycles(
     start = time.perf_counter()
     if leader is not None and platoon_dir is not None:
         raise ValueError("leader: not with platoon_dir (its runs' own leader is used)")
-    spec, fh = platoon_policies(
+    spec, fh, platoon_dir = platoon_policies(
         out, platoon_dir, preset_name, backend, workers, quiet, timings, leader
     )
-    if platoon_dir is None:
-        platoon_dir = out / "platoon"
     base = spec.platoon_params()
     t0 = time.perf_counter()
     ddpg = _ddpg_policies(out, base, spec.leader_std, settings["ddpg"])
@@ -421,7 +419,7 @@ def reproduce_drive_cycles(
         context = {
             "equilibrium_input_max": equilibrium,
             "preset": preset_name,
-            "platoon_dir": relative_to(Path(platoon_dir), out),
+            "platoon_dir": relative_to(platoon_dir, out),
             "seeds": list(fh),
             "k_star": k_star,
             "k_mean": mean_by_k,

@@ -611,7 +611,9 @@ def reproduce_emergency_braking(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
-    spec, fh = platoon_policies(out, platoon_dir, preset_name, backend, workers, quiet, timings)
+    spec, fh, platoon_dir = platoon_policies(
+        out, platoon_dir, preset_name, backend, workers, quiet, timings
+    )
     base = spec.platoon_params()
 
     with one_torch_thread():
@@ -625,7 +627,7 @@ def reproduce_emergency_braking(
         timings["select_k_s"] = time.perf_counter() - t0
         context = {
             "preset": preset_name,
-            "platoon_dir": relative_to(Path(platoon_dir), out),
+            "platoon_dir": relative_to(platoon_dir, out),
             "k_mean": mean_by_k,
         }
         summary = campaign_files(out, spec, fh, k_star, settings, safety, context, timings, quiet)
