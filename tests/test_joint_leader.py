@@ -42,7 +42,8 @@ def test_start_states_take_the_leader_inputs_of_their_roll_out():
         starts.box_ranges(task, StartBox()), rec.states, 1.0, None, rec.leader
     )
     k, n = 3, 200
-    state, now, after = box.sample_with_leader(task, np.random.default_rng(1), n, StartBox(), k)
+    state, window = box.sample_with_leader(task, np.random.default_rng(1), n, StartBox(), k)
+    now, after = window.T
     v = state.vehicles
     got = np.stack([v.spacing_error, v.speed_error, v.acc])  # (3, n, N)
     rest = np.arange(task.params.n_vehicles) != task.vehicle
@@ -69,8 +70,29 @@ def test_joint_leader_changes_nothing_behind_an_iid_leader_and_trains_behind_mem
     memory = _task("gauss-markov:rho=0.98,std=1")
     c, d = _weights(memory), _weights(memory, rollout_leader="joint")
     assert not all(torch.equal(x, y) for x, y in zip(c, d, strict=True))
-    with pytest.raises(ValueError, match="broadcasting a plan"):
-        FHDDPGTrainer(
-            [(_task("iid:std=1/preview:2", "P4+plan2"), 0)],
-            preset("smoke", **{**TINY, "rollout_leader": "joint"}),
-        )
+    iid_plan = _task("iid:std=1/preview:2", "P4+plan2")  # independent inputs: no effect
+    e, f = _weights(iid_plan), _weights(iid_plan, rollout_leader="joint")
+    assert all(torch.equal(x, y) for x, y in zip(e, f, strict=True))
+
+
+def test_behind_a_plan_the_window_is_the_roll_outs_inputs_and_plans():
+    task = _task("gauss-markov:rho=0.9,std=1/preview:2", "P4+plan2")
+    h, horizon = task.preview, task.params.horizon
+    rec = starts.record_rollouts(task, starts.ZeroPolicy(task.ssdp), np.random.default_rng(0), 12)
+    assert rec.leader.shape == (horizon + h, 12)
+    # the recorded inputs are the applied ones; the last H, what it planned past step K - 1
+    again = task.leader.sample(np.random.default_rng(0), 12, horizon)
+    np.testing.assert_array_equal(rec.leader, again.T)
+    box = starts.RolloutBox.of_ranges(
+        starts.box_ranges(task, StartBox()), rec.states, 1.0, None, rec.leader
+    )
+    k, n = horizon - 2, 50  # the last swept step reads the plan past the horizon
+    state, window = box.sample_with_leader(task, np.random.default_rng(1), n, StartBox(), k, h + 2)
+    windows = rec.leader[k : k + h + 2].T  # (M, H + 2): each roll-out's window at step k
+    rows = [int(np.flatnonzero(np.all(windows == w, axis=1))[0]) for w in window]
+    v = state.vehicles
+    np.testing.assert_array_equal(v.acc[:, 0], rec.states[2, k, rows, 0])  # the leader's acc
+    with pytest.raises(ValueError, match="needs leader inputs to"):
+        box.sample_with_leader(task, np.random.default_rng(1), n, StartBox(), k + 1, h + 2)
+    trained = _weights(task, rollout_leader="joint")
+    assert not all(torch.equal(x, y) for x, y in zip(trained, _weights(task), strict=True))

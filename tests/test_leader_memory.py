@@ -20,14 +20,24 @@ def test_plan_trains_every_rho_under_its_gauss_markov_leader(tmp_path):
         assert (spec.leader.model, spec.leader.rho, spec.leader.std) == ("gauss-markov", rho, 1.0)
         assert spec.ssdps == ("P1", "P2", "P3") and spec.eval_seed == TEST_SEED
         assert job.name.startswith(f"rho{rho:g}_")
-    # the same learner as the two-vehicle table: only the leader differs
+    # the two-vehicle table's learner with the platoon learner's start states
     quick = TrainSpec.from_dict(jobs[0.9][0].spec).fhddpg_config()
     assert quick.episodes_per_step == 250 and quick.weight_transfer
+    assert (quick.start_states, quick.rollout_others, quick.rollout_leader) == (
+        "rollout",
+        "joint",
+        "joint",
+    )
+    plain = TrainSpec.from_dict(lm.segments_plan(tmp_path, lm.PRESETS["quick"])[0].spec)
+    assert plain.fhddpg_config().start_states == "box"  # the segments runs keep the box
+    with_plan = TrainSpec.from_dict(lm.preview_plan(tmp_path, lm.PRESETS["quick"])[0.9][0].spec)
+    assert with_plan.fhddpg_config() == quick
 
 
 def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
     settings = {
         "learner": "smoke",
+        "learner_fhddpg": lm.PRESETS["smoke"]["learner_fhddpg"],
         "rhos": [0.9],
         "fit_episodes": 20,
         "platoon_ssdps": ["P4", "P5"],

@@ -52,11 +52,36 @@ from v2xplatoon.sim.leader import TEST_CYCLES, TRAIN_CYCLES
 from v2xplatoon.sim.ssdp import with_preview
 from v2xplatoon.stats import mean_interval, paired_difference
 
-__all__ = ["PRESETS", "leader_spec_of", "plan", "reproduce_leader_memory", "write_results"]
+__all__ = [
+    "PRESETS",
+    "TWO_VEHICLE_STARTS",
+    "leader_spec_of",
+    "plan",
+    "reproduce_leader_memory",
+    "write_results",
+]
+
+TWO_VEHICLE_STARTS: dict[str, Any] = {
+    "start_states": "rollout",
+    "rollout_centre": "step",
+    "rollout_others": "joint",
+    "rollout_leader": "joint",
+}
+"""FH-DDPG fields the two-vehicle runs behind the Gauss-Markov leaders train with on top of
+the learner preset: the platoon learner's roll-out start states (docs/fhddpg.md §14), not
+widened. Pass 1 sweeps the preset's box for the follower, the leader's state copied from
+roll-outs recorded before training; pass 2 draws the follower's start states from a box
+per step around its pass-1 policy's roll-outs, the leader's state, inputs and plan from
+the same roll-outs. Chosen on the validation seed (studies/leader-memory-probes): behind
+``rho = 0.98`` P1, P2, P3 fall 15.4, 8.0, 4.4 % below their best linear feedback with
+the preset's box and 7.5, 2.3, 1.5 % with these; twice the updates with the box alone
+change nothing resolved; widening the follower's box 1.5x, or drawing the leader's
+inputs fresh, costs resolved ground."""
 
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
         "learner": "smoke",
+        "learner_fhddpg": {**TWO_VEHICLE_STARTS, "rollout_episodes": 16},
         "rhos": [0.0, 0.9],
         "fit_episodes": 100,
         "platoon_ssdps": ["P4", "P5"],
@@ -68,6 +93,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "quick": {
         "learner": "quick",
+        "learner_fhddpg": TWO_VEHICLE_STARTS,
         "rhos": [0.0, 0.5, 0.9, 0.98],
         "fit_episodes": 2000,
         # P6 also observes vehicle 5, which reacts to vehicle 4: the clipped fit takes
@@ -83,7 +109,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "preview": {"horizon": 3, "rhos": [0.0, 0.5, 0.9, 0.98]},
     },
 }
-"""``learner``: the two-vehicle preset whose FH-DDPG settings, seeds and test set are used;
+"""``learner``: the two-vehicle preset whose FH-DDPG settings, seeds and test set are used,
+with the FH-DDPG fields ``learner_fhddpg`` on top (:data:`TWO_VEHICLE_STARTS`);
 ``rhos``: the leader's lag-1 correlations; ``fit_episodes``: validation episodes of each
 best-linear fit; ``platoon_ssdps``: vehicle 4's SSDPs in the platoon's reference table
 (``platoon_horizon``: its ``K``, ``None``: the paper's; it must be the platoon preset
@@ -109,9 +136,16 @@ def leader_spec_of(rho: float) -> dict[str, Any]:
     return {"model": "gauss-markov", "rho": float(rho), "std": 1.0}
 
 
+def two_vehicle_learner(settings: Mapping[str, Any]) -> dict[str, Any]:
+    """The two-vehicle preset ``settings["learner"]`` with ``settings["learner_fhddpg"]``'s
+    FH-DDPG fields on top: the two-vehicle runs behind the Gauss-Markov leaders (with and
+    without the plan) train with it."""
+    return preset("two-vehicle", settings["learner"], settings.get("learner_fhddpg"))
+
+
 def plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job]]:
     """``rho -> its FH-DDPG ensemble jobs`` (one per group of the learner preset)."""
-    cfg = preset("two-vehicle", settings["learner"])
+    cfg = two_vehicle_learner(settings)
     jobs: dict[float, list[Job]] = {}
     for rho in settings["rhos"]:
         jobs[float(rho)] = []
@@ -141,10 +175,10 @@ SEGMENTS_TEST = {"model": "segments", "cycles": list(TEST_CYCLES)}
 
 def segments_plan(out: Path, settings: Mapping[str, Any]) -> list[Job]:
     """The two-vehicle ensembles trained on drive-cycle segments (empty without
-    ``settings["segments"]``)."""
+    ``settings["segments"]``), with the learner preset alone (no ``learner_fhddpg``)."""
     if not settings.get("segments"):
         return []
-    cfg = preset("two-vehicle", settings["learner"])
+    cfg = preset("two-vehicle", settings["learner"])  # the box: within 0.6 % already
     jobs = []
     for g in cfg["groups"]:
         spec = TrainSpec.from_dict({**cfg["spec"], **g, "leader": SEGMENTS_TRAIN})
@@ -167,7 +201,7 @@ def preview_plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job
     missing = sorted(set(map(float, pv["rhos"])) - set(map(float, settings["rhos"])))
     if missing:
         raise ValueError(f"preview.rhos: {missing} not in rhos (the runs without the plan)")
-    cfg = preset("two-vehicle", settings["learner"])
+    cfg = two_vehicle_learner(settings)
     h = int(pv["horizon"])
     jobs: dict[float, list[Job]] = {}
     for rho in pv["rhos"]:
@@ -542,7 +576,8 @@ def _markdown(
         "# The value of V2X information behind a leader with memory (two-vehicle)",
         "",
         f"Leader `gauss-markov:rho=R,std=1` for R in {list(settings['rhos'])}; FH-DDPG with "
-        f"the two-vehicle `{settings['learner']}` learner, trained under each leader; best "
+        f"the two-vehicle `{settings['learner']}` learner{_starts_note(settings)}, trained "
+        "under each leader; best "
         "linear = each SSDP's best time-varying linear feedback on the clipped problem, "
         f"fitted on {settings['fit_episodes']} validation-seed episodes. Both on the same "
         "test episodes (the runs' test seed). Gap = how far FH-DDPG is below the best "
@@ -582,6 +617,14 @@ def _markdown(
         *_learned_platoon_table(platoon),
     ]
     return "\n".join(lines)
+
+
+def _starts_note(settings: Mapping[str, Any]) -> str:
+    """`` and the platoon learner's start states`` where ``learner_fhddpg`` sets them."""
+    fields = settings.get("learner_fhddpg") or {}
+    if fields.get("start_states") != "rollout":
+        return ""
+    return " and the platoon learner's roll-out start states (docs/leaders.md §7)"
 
 
 def _learned_platoon_table(platoon: list[dict[str, Any]]) -> list[str]:

@@ -177,8 +177,9 @@ class FHDDPGConfig:
     start state; ``"joint"``: the roll-out the other vehicles' states are copied from, at
     the same step, so the leader's input is related to the platoon's state as in an episode
     (what an SSDP does not observe of it, it can then infer from what it does). An i.i.d.
-    leader's inputs are independent of the past: no effect (the same bytes). Not with a
-    leader broadcasting a plan (docs/fhddpg.md §14)."""
+    leader's inputs are independent of the past: no effect (the same bytes). Behind a
+    leader broadcasting a plan, its plans too: ``"joint"`` copies the roll-out's next
+    inputs (docs/fhddpg.md §14)."""
     rollout_own_log: str = "box"
     """With ``rollout_others="joint"`` under a channel, for an SSDP reading the vehicle's own
     past inputs (``+act<d>``): ``"box"``, the controlled vehicle's log of them is swept

@@ -303,20 +303,22 @@ class Sampler:
             task = member.task
             box = None if self.start_boxes is None else self.start_boxes[i]
             if box is not None and box.leader is not None:  # the leader of each start's roll-out
-                state, now, after = box.sample_with_leader(task, rng, n * per_ep, cfg.box, k)
-                starts.append(state)
+                width = preview + 2
+                state, window = box.sample_with_leader(task, rng, n * per_ep, cfg.box, k, width)
             else:
                 if box is None:
-                    starts.append(task.sample_start(rng, n * per_ep, cfg.box))
+                    state = task.sample_start(rng, n * per_ep, cfg.box)
                 else:
-                    starts.append(box.sample(task, rng, n * per_ep, cfg.box, k))
+                    state = box.sample(task, rng, n * per_ep, cfg.box, k)
                 if preview:  # the step's input, its plan and the next step's, one window
                     window = task.sample_leader_window(rng, n * per_ep)
-                    now, after = window[:, 0], window[:, 1]
-                    starts[-1] = starts[-1]._replace(leader_plan=window[:, 1 : preview + 1])
-                    plan_next[:, i] = window[:, 2:].reshape(n, per_ep, preview)  # type: ignore[index]
                 else:
-                    now, after = task.sample_leader_pair(rng, n * per_ep)
+                    window = np.stack(task.sample_leader_pair(rng, n * per_ep), axis=1)
+            now, after = window[:, 0], window[:, 1]
+            if preview:
+                state = state._replace(leader_plan=window[:, 1 : preview + 1])
+                plan_next[:, i] = window[:, 2:].reshape(n, per_ep, preview)  # type: ignore[index]
+            starts.append(state)
             lead[:, i], lead_next[:, i] = now.reshape(n, per_ep), after.reshape(n, per_ep)
             if cfg.paired_actions:  # drawn as unpaired, then each pair's second row copied
                 starts[-1] = map_arrays(lambda a: _paired(a, n), starts[-1])

@@ -97,8 +97,9 @@ class RolloutBox:
     given with :attr:`others`, a start state's channel state is the one of its roll-out and
     step (:func:`resume_channel`) instead of :meth:`VehicleTask.with_channel`'s sweep."""
     leader: Array | None = None
-    """``(K, M)`` the recorded roll-outs' leader inputs [m/s^2]; where given with
-    :attr:`others`, a step-``k`` start state's leader inputs ``u_0,k`` and ``u_0,k+1`` are its
+    """``(K + H, M)`` the recorded roll-outs' leader inputs [m/s^2] (``H``: the planned
+    inputs a leader broadcasts, 0 without a preview); where given with :attr:`others`, a
+    step-``k`` start state's leader inputs ``u_0,k``, ``u_0,k+1`` (and the plans) are its
     roll-out's (:meth:`sample_with_leader`; ``rollout_leader="joint"``)."""
     sweep_own_log: bool = False
     """Where the channel is resumed from a roll-out: sweep the controlled vehicle's log of
@@ -173,16 +174,30 @@ class RolloutBox:
         return self._sample(task, rng, batch, box, k)[0]
 
     def sample_with_leader(
-        self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int
-    ) -> tuple[SimState, Array, Array]:
-        """``(start states, u_0,k (B,), u_0,k+1 (B,))``: :meth:`sample`'s start states of step
-        ``k < K - 1`` and the leader inputs of the roll-out each one's other vehicles are
-        copied from (needs :attr:`leader` and :attr:`others`)."""
+        self,
+        task: VehicleTask,
+        rng: np.random.Generator,
+        batch: int,
+        box: StartBox,
+        k: int,
+        width: int = 2,
+    ) -> tuple[SimState, Array]:
+        """``(start states, u_0,k .. u_0,k+width-1 (B, width))``: :meth:`sample`'s start
+        states of step ``k < K - 1`` and the leader inputs of the roll-out each one's other
+        vehicles are copied from (needs :attr:`leader` and :attr:`others`). ``width = 2``:
+        the step's input and the next; ``H + 2`` behind a leader broadcasting ``H`` planned
+        inputs (the window :meth:`~v2xplatoon.sim.task.VehicleTask.sample_leader_window`
+        draws fresh)."""
         if self.leader is None or self.others is None:
             raise ValueError("RolloutBox: no recorded leader inputs (rollout_leader='joint')")
+        if k + width > self.leader.shape[0]:
+            raise ValueError(
+                f"RolloutBox: step {k} needs leader inputs to {k + width - 1}, the roll-outs "
+                f"recorded {self.leader.shape[0]}"
+            )
         state, rows = self._sample(task, rng, batch, box, k)
         assert rows is not None
-        return state, self.leader[k, rows], self.leader[k + 1, rows]
+        return state, self.leader[k : k + width, rows].T
 
     def _sample(
         self, task: VehicleTask, rng: np.random.Generator, batch: int, box: StartBox, k: int
@@ -457,7 +472,8 @@ class Recording(NamedTuple):
     """The channel's state and every vehicle's input at those steps (``None`` without a
     channel)."""
     leader: Array
-    """``(K, M)`` the leader's (clipped) inputs at those steps [m/s^2]."""
+    """``(K + H, M)`` the leader's (clipped) inputs at those steps [m/s^2] and, behind a
+    leader broadcasting ``H`` planned inputs, the ``H`` it planned past the last."""
 
 
 def record_rollouts(
@@ -482,7 +498,10 @@ def record_rollouts(
             out[:, k], inputs[k] = (v.spacing_error, v.speed_error, v.acc), u
             if state.channel is not None:
                 channels.append(state.channel)
+    lead = inputs[..., 0]
+    if task.preview:  # the plan past step K - 1 (the model's inputs, clipped by it)
+        lead = np.concatenate([lead, leader_inputs[:, p.horizon :].T])
     if not channels:
-        return Recording(out, None, inputs[..., 0])
+        return Recording(out, None, lead)
     recorded = RecordedChannel(map_arrays(lambda *a: np.stack(a), *channels), inputs)
-    return Recording(out, recorded, inputs[..., 0])
+    return Recording(out, recorded, lead)

@@ -516,17 +516,14 @@ class FHDDPGTrainer:
 def _joint_leader(
     task: VehicleTask, cfg: FHDDPGConfig, rec: Recording
 ) -> NDArray[np.float64] | None:
-    """The recorded leader inputs ``(K, M)`` a member's start box keeps: with
-    ``rollout_leader="joint"`` behind a leader with memory, else ``None`` (the leader's
-    inputs then drawn fresh, :meth:`~v2xplatoon.sim.task.VehicleTask.sample_leader_pair`)."""
+    """The recorded leader inputs ``(K + H, M)`` a member's start box keeps: with
+    ``rollout_leader="joint"`` behind a leader with memory (broadcasting ``H`` planned inputs
+    or none), else ``None`` (the leader's inputs then drawn fresh,
+    :meth:`~v2xplatoon.sim.task.VehicleTask.sample_leader_pair` or ``sample_leader_window``)."""
     if cfg.rollout_leader != "joint":
         return None
-    if isinstance(task.leader, PreviewLeader):
-        raise ValueError(
-            "FHDDPGConfig.rollout_leader: 'joint' is not available behind a leader "
-            "broadcasting a plan; use 'fresh'"
-        )
-    return rec.leader if has_memory(task.leader) else None
+    base = task.leader.base if isinstance(task.leader, PreviewLeader) else task.leader
+    return rec.leader if has_memory(base) else None
 
 
 def _held_out_check(
