@@ -1,6 +1,7 @@
 """``reproduce leader-memory``: the plan, the tables, the figure and the CLI."""
 
 import csv
+import json
 
 import pytest
 
@@ -32,12 +33,19 @@ def test_plan_trains_every_rho_under_its_gauss_markov_leader(tmp_path):
     assert plain.fhddpg_config().start_states == "box"  # the segments runs keep the box
     with_plan = TrainSpec.from_dict(lm.preview_plan(tmp_path, lm.PRESETS["quick"])[0.9][0].spec)
     assert with_plan.fhddpg_config() == quick
+    # vehicle 4 behind the Gauss-Markov leaders: the platoon preset, nothing widened
+    platoon = lm.platoon_plan(tmp_path, lm.PRESETS["quick"])[0.98][0]
+    cfg = TrainSpec.from_dict(platoon.spec).fhddpg_config()
+    assert (cfg.rollout_widen, cfg.rollout_others_widen, cfg.episodes_per_step) == (1, 1, 300)
+    seg = lm.platoon_segments_plan(tmp_path, lm.PRESETS["quick"])[0]
+    assert TrainSpec.from_dict(seg.spec).fhddpg_config().rollout_widen == 1.5
 
 
 def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
     settings = {
         "learner": "smoke",
         "learner_fhddpg": lm.PRESETS["smoke"]["learner_fhddpg"],
+        "platoon_fhddpg": lm.PLATOON_STARTS,
         "rhos": [0.9],
         "fit_episodes": 20,
         "platoon_ssdps": ["P4", "P5"],
@@ -46,6 +54,7 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
         "segments": True,
         "platoon_segments": [["P4"], ["P5"]],  # two ensembles: the P4 baseline merged across
         "preview": {"horizon": 2, "rhos": [0.9]},
+        "platoon_trained": [0.9],
     }
     monkeypatch.setitem(lm.PRESETS, "tiny", settings)
     out = tmp_path / "lm"
@@ -99,6 +108,19 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
         assert float(r["best_linear_low"]) <= float(r["best_linear_gain"])
         assert float(r["learned_low"]) <= float(r["learned_gain"]) <= float(r["learned_high"])
     assert "## The leader's plan" in md and table_problems(md) == []
+    with open(out / "platoon_trained.csv") as f:
+        trained = list(csv.DictReader(f))
+    assert [r["ssdp"] for r in trained] == ["P4", "PF2", "PLF", "TPF", "TPLF", "P5"]
+    assert trained[0]["learned_gain"] == "" and trained[0]["seeds"] == "2"
+    for r in trained[1:]:
+        assert float(r["best_linear_low"]) <= float(r["best_linear_gain"])
+        assert float(r["learned_low"]) <= float(r["learned_gain"]) <= float(r["learned_high"])
+    assert "## The platoon behind trained predecessors" in md
+    chain = out / "runs" / "trained_rho0.9" / "runs"
+    behind = TrainSpec.from_dict(
+        json.loads((chain / "vehicle3_P4" / "config.json").read_text())["spec"]
+    )
+    assert sorted(behind.others) == ["1", "2"] and behind.leader.rho == 0.9
 
 
 def test_preview_runs_train_behind_the_broadcasting_leader(tmp_path):

@@ -146,7 +146,8 @@ def fit_clipped_gains(
 
     ``init`` (``g0``): default the exact optimum of the unclipped problem where the leader
     has a linear-Gaussian law (:func:`~.optimal_linear.optimal_linear_gains` with its
-    process), else the LQR gains on ``ssdp``'s columns. ``ridge`` as in the exact
+    process; behind the paper's clipped-LQR predecessors where ``others`` holds a nonlinear
+    one, e.g. a trained policy), else the LQR gains on ``ssdp``'s columns. ``ridge`` as in the exact
     reference (it keeps gains on near-deterministic columns from growing); the result is
     never worse than ``g0`` on the fitting episodes.
     """
@@ -179,6 +180,8 @@ def _start_gains(
         process = leader_process(leader, params)
     except ValueError:  # no linear-Gaussian law (drive-cycle segments): start from LQR
         return lqr_controller(params, vehicle, ssdp).gains
+    if others and any(getattr(c, "gains", None) is None for c in others.values()):
+        others = None  # trained predecessors: start from the optimum behind linear ones
     return optimal_linear_gains(params, vehicle, ssdp, others, process=process).gains
 
 

@@ -27,7 +27,8 @@ and its gain over P4, and FH-DDPG trained there under the ``platoon_learned`` gr
 ``platoon_segments`` groups (``platoon_segments.csv``). Behind the same Gauss-Markov
 leaders broadcasting their next ``H`` planned inputs, the two-vehicle SSDPs are trained
 with the plan (``P1+plan3``, :func:`preview_plan`; ``preview.csv``), each beside the same
-SSDP without it. Not yet here (docs/leaders.md §7): trained predecessors.
+SSDP without it. Table 6 behind *trained* predecessors under the ``platoon_trained``
+leaders: :mod:`~v2xplatoon.experiments.leader_memory_trained` (``platoon_trained.csv``).
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ from v2xplatoon.sim.ssdp import with_preview
 from v2xplatoon.stats import mean_interval, paired_difference
 
 __all__ = [
+    "PLATOON_STARTS",
     "PRESETS",
     "TWO_VEHICLE_STARTS",
     "leader_spec_of",
@@ -78,10 +80,18 @@ the preset's box and 7.5, 2.3, 1.5 % with these; twice the updates with the box 
 change nothing resolved; widening the follower's box 1.5x, or drawing the leader's
 inputs fresh, costs resolved ground."""
 
+PLATOON_STARTS: dict[str, Any] = {"rollout_widen": 1.0, "rollout_others_widen": 1.0}
+"""FH-DDPG fields vehicle 4's runs behind the Gauss-Markov leaders train with on top of the
+platoon preset: pass 2's box and the copied states not widened (the preset widens both
+1.5x). Chosen on the validation seed (studies/leader-memory-probes): behind ``rho = 0.98``
+P4 and P5 fall 9.56 and 4.69 % below their best linear feedback with the preset and 2.99
+and 1.83 % with these, both resolved."""
+
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
         "learner": "smoke",
         "learner_fhddpg": {**TWO_VEHICLE_STARTS, "rollout_episodes": 16},
+        "platoon_fhddpg": PLATOON_STARTS,
         "rhos": [0.0, 0.9],
         "fit_episodes": 100,
         "platoon_ssdps": ["P4", "P5"],
@@ -90,10 +100,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "segments": True,
         "platoon_segments": [["P4", "P5"]],
         "preview": {"horizon": 2, "rhos": [0.9]},
+        "platoon_trained": [0.9],
     },
     "quick": {
         "learner": "quick",
         "learner_fhddpg": TWO_VEHICLE_STARTS,
+        "platoon_fhddpg": PLATOON_STARTS,
         "rhos": [0.0, 0.5, 0.9, 0.98],
         "fit_episodes": 2000,
         # P6 also observes vehicle 5, which reacts to vehicle 4: the clipped fit takes
@@ -115,14 +127,17 @@ with the FH-DDPG fields ``learner_fhddpg`` on top (:data:`TWO_VEHICLE_STARTS`);
 best-linear fit; ``platoon_ssdps``: vehicle 4's SSDPs in the platoon's reference table
 (``platoon_horizon``: its ``K``, ``None``: the paper's; it must be the platoon preset
 ``learner``'s); ``platoon_learned``: groups of ``rhos`` and ``ssdps`` under which FH-DDPG
-(the platoon preset ``learner``) trains vehicle 4 behind clipped-LQR(P4) predecessors, one
-ensemble per group and ``rho`` (the P4 baseline in one of them);
-``segments``: also train the two-vehicle SSDPs on drive-cycle segments of the training
-cycles and score them on the held-out ones; ``platoon_segments``: groups of vehicle 4's
+(the platoon preset ``learner``, the fields ``platoon_fhddpg`` on top: :data:`PLATOON_STARTS`)
+trains vehicle 4 behind clipped-LQR(P4) predecessors, one ensemble per group and ``rho``
+(the P4 baseline in one of them); ``segments``: also train the two-vehicle SSDPs on
+drive-cycle segments of the training cycles and score them on the held-out ones;
+``platoon_segments``: groups of vehicle 4's
 SSDPs trained so too, behind clipped-LQR(P4) predecessors (one ensemble per group, the P4
 baseline in one of them); ``preview``: the leader's plan ``horizon`` and the ``rhos`` behind
 whose broadcasting leader the two-vehicle SSDPs train with the plan (each ``rho`` must be
-in ``rhos``: the same SSDP without the plan is its run there)."""
+in ``rhos``: the same SSDP without the plan is its run there); ``platoon_trained``: the
+``rhos`` behind whose leader Table 6 is trained behind trained predecessors
+(:mod:`~v2xplatoon.experiments.leader_memory_trained`)."""
 
 PLATOON_BASELINE = "P4"
 """Vehicle 4's SSDP with its predecessor's information only (Table 6's reference point)."""
@@ -157,11 +172,14 @@ def plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job]]:
 
 
 def _platoon_spec(
-    settings: Mapping[str, Any], ssdps: Sequence[str], leader: float | Mapping[str, Any]
+    settings: Mapping[str, Any],
+    ssdps: Sequence[str],
+    leader: float | Mapping[str, Any],
+    overrides: Mapping[str, Any] | None = None,
 ) -> TrainSpec:
     """Vehicle 4's spec behind ``leader`` (a ``rho``, or a ``[leader]`` table) with the
-    platoon preset ``settings["learner"]``."""
-    base = preset("platoon", settings["learner"])["spec"]
+    platoon preset ``settings["learner"]`` (and FH-DDPG ``overrides`` on top)."""
+    base = preset("platoon", settings["learner"], overrides)["spec"]
     fields = {"scenario": "platoon", "vehicle": 4, "ssdps": list(ssdps)}
     table = leader if isinstance(leader, Mapping) else leader_spec_of(leader)
     return TrainSpec.from_dict({**base, **fields, "leader": dict(table)})
@@ -298,12 +316,13 @@ def segments_rows(
 
 def platoon_plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job]]:
     """``rho -> vehicle 4's FH-DDPG jobs`` behind clipped-LQR(P4) predecessors (the linear
-    platoon of ``reproduce platoon``, with the platoon preset's learner and seeds), one per
+    platoon of ``reproduce platoon``, with the platoon preset's learner and seeds and the
+    FH-DDPG fields ``settings["platoon_fhddpg"]`` on top, :data:`PLATOON_STARTS`), one per
     group of ``settings["platoon_learned"]`` that names ``rho``."""
     jobs: dict[float, list[Job]] = {}
     for group in settings.get("platoon_learned") or []:
         for rho in group["rhos"]:
-            spec = _platoon_spec(settings, group["ssdps"], rho)
+            spec = _platoon_spec(settings, group["ssdps"], rho, settings.get("platoon_fhddpg"))
             name = f"platoon_rho{rho:g}_vehicle4_" + "-".join(spec.ssdps)
             jobs.setdefault(float(rho), []).append(train_job(name, spec, run_dir(out, name)))
     return jobs
@@ -327,12 +346,18 @@ def reproduce_leader_memory(
     segments = segments_plan(out, settings)
     platoon_segments = platoon_segments_plan(out, settings)
     preview = preview_plan(out, settings)
+    from v2xplatoon.experiments.leader_memory_trained import trained_plan  # imports this module
+
+    trained = trained_plan(out, settings)
     t0 = time.perf_counter()
     every = [j for js in (*platoon.values(), *jobs.values(), *preview.values()) for j in js]
-    every = platoon_segments + every + segments  # the long ones first
+    chains = [j for js in trained.values() for j in js]
+    every = chains + platoon_segments + every + segments  # the long ones first
     run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)
     timings = {"training_s": time.perf_counter() - t0}
-    return write_results(out, jobs, settings, timings, platoon, segments, platoon_segments, preview)
+    return write_results(
+        out, jobs, settings, timings, platoon, segments, platoon_segments, preview, trained
+    )
 
 
 def _best_linear(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.ndarray:
@@ -402,10 +427,14 @@ def write_results(
     segment_jobs: Sequence[Job] = (),
     platoon_segment_jobs: Sequence[Job] = (),
     preview_jobs: Mapping[float, Sequence[Job]] | None = None,
+    trained_jobs: Mapping[float, Sequence[Job]] | None = None,
 ) -> list[dict[str, Any]]:
     """The tables, gains, figure and reading of the finished runs in ``jobs`` (and of
     vehicle 4's runs ``platoon_jobs``, merged into the platoon table; of the segments runs
-    of both scenarios)."""
+    of both scenarios; of the plan's runs; of the chains behind trained predecessors,
+    :mod:`~v2xplatoon.experiments.leader_memory_trained`)."""
+    from v2xplatoon.experiments.leader_memory_trained import trained_markdown, trained_rows
+
     timings = dict(timings or {})
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
@@ -463,6 +492,9 @@ def write_results(
         t1 = time.perf_counter()
         previews = preview_rows(preview_jobs, jobs, fit) if preview_jobs else []
         timings["preview_s"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        trained = trained_rows(trained_jobs, fit) if trained_jobs else []
+        timings["platoon_trained_s"] = time.perf_counter() - t1
     timings["references_s"] = time.perf_counter() - t0
     pcols = ["rho", "ssdp", "best_linear", "gain", "gain_low", "gain_high", "gain_percent"]
     pcols += [c for c in LEARNED_COLUMNS if any(c in r for r in platoon)]
@@ -477,12 +509,14 @@ def write_results(
         ("segments.csv", segments),
         ("platoon_segments.csv", psegments),
         ("preview.csv", previews),
+        ("platoon_trained.csv", trained),
     )
     for name, seg in tables:
         if seg:
             write_csv(out / name, seg, list(dict.fromkeys(k for r in seg for k in r)))
     text = _markdown(rows, gains, platoon, settings) + _segments_markdown(segments)
     text += _segments_markdown(psegments, PLATOON_BASELINE) + _preview_markdown(previews)
+    text += trained_markdown(trained)
     atomic_write_text(out / "leader_memory.md", text)
     return rows
 
