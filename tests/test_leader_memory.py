@@ -152,3 +152,28 @@ def test_cli_rejects_an_unknown_preset(tmp_path, capsys):
     code = main(["reproduce", "leader-memory", "--preset", "paper", "--out", str(tmp_path)])
     assert code != 0
     assert "preset: unknown preset 'paper'" in capsys.readouterr().err
+
+
+def test_trained_chains_follow_table_6s_protocol_behind_each_leader(tmp_path):
+    from v2xplatoon.experiments.leader_memory_trained import trained_plan
+
+    plans = trained_plan(tmp_path, {**lm.PRESETS["quick"], "platoon_trained": [0, 0.5, 0.9, 0.98]})
+    assert list(plans) == [0.0, 0.5, 0.9, 0.98]
+    jobs = plans[0.9]
+    names = [j.name for j in jobs]
+    assert names == [
+        "trained_rho0.9_vehicle1_P4",
+        "trained_rho0.9_vehicle2_P4",
+        "trained_rho0.9_vehicle3_P4",
+        "trained_rho0.9_vehicle4_P4",
+        "trained_rho0.9_vehicle4_PF2-PLF-TPF",
+        "trained_rho0.9_vehicle4_TPLF-P5",
+    ]
+    assert jobs[3].after == tuple(names[:3]) and jobs[5].after == tuple(names[:3])
+    specs = [TrainSpec.from_dict(j.spec) for j in jobs]
+    assert all(s.leader.rho == 0.9 and s.fhddpg_config().rollout_widen == 1 for s in specs)
+    assert [sorted(s.others) for s in specs[:4]] == [[], ["1"], ["1", "2"], ["1", "2", "3"]]
+    assert all(j.out_dir.startswith(str(tmp_path / "runs" / "trained_rho0.9")) for j in jobs)
+    # every rho's chain has names of its own (dependencies are resolved by name)
+    every = [j.name for js in plans.values() for j in js]
+    assert len(every) == len(set(every)) == 24

@@ -57,6 +57,10 @@ __all__ = [
     "PLATOON_STARTS",
     "PRESETS",
     "TWO_VEHICLE_STARTS",
+    "best_linear_returns",
+    "compared_cells",
+    "gain_cells",
+    "gain_table",
     "leader_spec_of",
     "plan",
     "reproduce_leader_memory",
@@ -262,8 +266,8 @@ def preview_rows(
             best_base = _best_linear(test, base, fit_episodes)
             theirs = np.array([v for _, v in sorted(plain[base].items())])
             opt, got = paired_difference(best, best_base), mean_interval(means - theirs)
-            cells = _compared_cells(ssdp, float(best.mean()), means)
-            rows.append({"rho": rho, **cells, **_gain_cells(opt, got)})
+            cells = compared_cells(ssdp, float(best.mean()), means)
+            rows.append({"rho": rho, **cells, **gain_cells(opt, got)})
     return rows
 
 
@@ -299,17 +303,17 @@ def segments_rows(
             if ssdp in ref:
                 continue
             fit_on, score_on = train.task(ssdp, seed), test.task(ssdp, seed)
-            ref[ssdp] = _best_linear_returns(
+            ref[ssdp] = best_linear_returns(
                 fit_on, score_on.leader, fit_episodes, test.eval_episodes, test.eval_seed
             )
     rows = []
     base = np.array([v for _, v in sorted(learned.get(baseline, {}).items())])
     for ssdp, by_seed in learned.items():
         means = np.array([v for _, v in sorted(by_seed.items())])
-        row = _compared_cells(ssdp, float(ref[ssdp].mean()), means)
+        row = compared_cells(ssdp, float(ref[ssdp].mean()), means)
         if ssdp != baseline and base.size == means.size:
             opt = paired_difference(ref[ssdp], ref[baseline])
-            row.update(_gain_cells(opt, mean_interval(means - base)))
+            row.update(gain_cells(opt, mean_interval(means - base)))
         rows.append(row)
     return rows
 
@@ -352,7 +356,8 @@ def reproduce_leader_memory(
     t0 = time.perf_counter()
     every = [j for js in (*platoon.values(), *jobs.values(), *preview.values()) for j in js]
     chains = [j for js in trained.values() for j in js]
-    every = chains + platoon_segments + every + segments  # the long ones first
+    # the long ones first; the chains behind trained predecessors, the longest of all, last
+    every = platoon_segments + every + segments + chains
     run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)
     timings = {"training_s": time.perf_counter() - t0}
     return write_results(
@@ -363,10 +368,10 @@ def reproduce_leader_memory(
 def _best_linear(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.ndarray:
     """``(episodes,)`` test returns of ``ssdp``'s best linear feedback under ``spec``'s leader."""
     task = spec.task(ssdp, spec.seeds[0])
-    return _best_linear_returns(task, task.leader, fit_episodes, spec.eval_episodes, spec.eval_seed)
+    return best_linear_returns(task, task.leader, fit_episodes, spec.eval_episodes, spec.eval_seed)
 
 
-def _best_linear_returns(
+def best_linear_returns(
     task: Any, test_leader: Any, fit_episodes: int, episodes: int, seed: int
 ) -> np.ndarray:
     """``(episodes,)`` returns of the best linear feedback of ``task``'s vehicle on its SSDP,
@@ -402,7 +407,7 @@ def platoon_references(settings: Mapping[str, Any], episodes: int, seed: int) ->
         for ssdp in settings["platoon_ssdps"]:
             task = VehicleTask(p, 4, ssdp, others, leader)
             n = int(settings["fit_episodes"])
-            got[ssdp] = _best_linear_returns(task, leader, n, episodes, seed)
+            got[ssdp] = best_linear_returns(task, leader, n, episodes, seed)
         base = got.get(PLATOON_BASELINE)
         for ssdp, returns in got.items():
             row = {"rho": float(rho), "ssdp": ssdp, "best_linear": float(returns.mean())}
@@ -450,7 +455,7 @@ def write_results(
                 means = runs.mean(axis=1)
                 row = {
                     "rho": rho,
-                    **_compared_cells(ssdp, float(ref[ssdp].mean()), means),
+                    **compared_cells(ssdp, float(ref[ssdp].mean()), means),
                     "std_seeds": float(means.std(ddof=1)) if means.size > 1 else 0.0,
                 }
                 row.update({f"run{i + 1}": float(m) for i, m in enumerate(means)})
@@ -725,17 +730,7 @@ def _segments_markdown(rows: list[dict[str, Any]], baseline: str = BASELINE) -> 
 def _preview_markdown(rows: list[dict[str, Any]]) -> str:
     if not rows:
         return ""
-    head = ["rho", "SSDP", "best linear", "FH-DDPG", "gap", "plan's gain, best linear"]
-    head.append("FH-DDPG")
-    cells = [
-        [
-            f"{r['rho']:g}",
-            *_compared(r, "gap_percent"),
-            _interval(r, "best_linear_gain", "best_linear_low", "best_linear_high"),
-            _interval(r, "learned_gain", "learned_low", "learned_high"),
-        ]
-        for r in rows
-    ]
+    head, cells = gain_table(rows, "plan's gain")
     lines = [
         "",
         "## The leader's plan: the two-vehicle SSDPs with the leader's next planned inputs",
@@ -753,12 +748,32 @@ def _preview_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def gain_table(
+    rows: list[dict[str, Any]], gain: str, fmt: str = "+.4f", mark: bool = False
+) -> tuple[list[str], list[list[str]]]:
+    """Header and cells of a table of ``rows`` by ``rho`` and SSDP: best linear, FH-DDPG,
+    the gap, and the ``gain`` of each (best linear's in ``fmt``; ``mark``: "not resolved"
+    after FH-DDPG's interval where the row's ``resolved`` is 0)."""
+    head = ["rho", "SSDP", "best linear", "FH-DDPG", "gap", f"{gain}, best linear", "FH-DDPG"]
+    cells = [
+        [
+            f"{r['rho']:g}",
+            *_compared(r, "gap_percent"),
+            _interval(r, "best_linear_gain", "best_linear_low", "best_linear_high", fmt),
+            _interval(r, "learned_gain", "learned_low", "learned_high")
+            + (" (not resolved)" if mark and not r.get("resolved", 1) else ""),
+        ]
+        for r in rows
+    ]
+    return head, cells
+
+
 def _gap_percent(best: float, learned: float) -> float:
     """How far ``learned`` is below the best linear feedback ``best``, in % of it."""
     return 100.0 * (best - learned) / abs(best)
 
 
-def _compared_cells(ssdp: str, best: float, means: np.ndarray) -> dict[str, Any]:
+def compared_cells(ssdp: str, best: float, means: np.ndarray) -> dict[str, Any]:
     """A table row's SSDP, best linear return, FH-DDPG's seed-averaged return of the runs'
     means ``(seeds,)``, the gap between them and the seeds."""
     learned = float(means.mean())
@@ -771,7 +786,7 @@ def _compared_cells(ssdp: str, best: float, means: np.ndarray) -> dict[str, Any]
     }
 
 
-def _gain_cells(opt: Any, got: Any) -> dict[str, float]:
+def gain_cells(opt: Any, got: Any) -> dict[str, float]:
     """A gain's cells: the best linear feedback's ``opt`` and FH-DDPG's ``got`` intervals."""
     return {
         "best_linear_gain": opt.mean,

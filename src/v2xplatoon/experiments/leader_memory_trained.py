@@ -75,11 +75,11 @@ def trained_rows(jobs: Mapping[float, Sequence[Job]], fit_episodes: int) -> list
         base = lm.PLATOON_BASELINE
         for ssdp, runs in learned.items():
             means = runs.mean(axis=1)
-            row = {"rho": rho, **lm._compared_cells(ssdp, float(ref[ssdp].mean()), means)}
+            row = {"rho": rho, **lm.compared_cells(ssdp, float(ref[ssdp].mean()), means)}
             if ssdp != base and base in learned:
                 opt = paired_difference(ref[ssdp].ravel(), ref[base].ravel())
                 got = mean_interval(means - learned[base].mean(axis=1))
-                row.update(lm._gain_cells(opt, got))
+                row.update(lm.gain_cells(opt, got))
                 row["resolved"] = int(got.low > 0 or got.high < 0)
             rows.append(row)
     return rows
@@ -92,7 +92,7 @@ def _best_linear_per_seed(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.n
     for seed in spec.seeds:
         task = spec.task(ssdp, seed)
         args = (fit_episodes, spec.eval_episodes, spec.eval_seed)
-        rows.append(lm._best_linear_returns(task, task.leader, *args))
+        rows.append(lm.best_linear_returns(task, task.leader, *args))
     return np.array(rows)
 
 
@@ -100,18 +100,7 @@ def trained_markdown(rows: list[dict[str, Any]]) -> str:
     """The section of ``leader_memory.md`` (empty without rows)."""
     if not rows:
         return ""
-    head = ["rho", "SSDP", "best linear", "FH-DDPG", "gap", "gain over P4, best linear"]
-    head.append("FH-DDPG")
-    cells = [
-        [
-            f"{r['rho']:g}",
-            *lm._compared(r, "gap_percent"),
-            lm._interval(r, "best_linear_gain", "best_linear_low", "best_linear_high", "+.5f"),
-            lm._interval(r, "learned_gain", "learned_low", "learned_high")
-            + ("" if r.get("resolved", 1) else " (not resolved)"),
-        ]
-        for r in rows
-    ]
+    head, cells = lm.gain_table(rows, "gain over P4", "+.5f", mark=True)
     return "\n".join(
         [
             "",
