@@ -33,9 +33,12 @@ def test_plan_trains_every_rho_under_its_gauss_markov_leader(tmp_path):
     assert plain.fhddpg_config().start_states == "box"  # the segments runs keep the box
     with_plan = TrainSpec.from_dict(lm.preview_plan(tmp_path, lm.PRESETS["quick"])[0.9][0].spec)
     assert with_plan.fhddpg_config() == quick
-    # vehicle 4 behind the Gauss-Markov leaders: the platoon preset, nothing widened
+    # vehicle 4 behind the Gauss-Markov leaders: the platoon preset, with PLATOON_STARTS
+    # nothing widened
     platoon = lm.platoon_plan(tmp_path, lm.PRESETS["quick"])[0.98][0]
-    cfg = TrainSpec.from_dict(platoon.spec).fhddpg_config()
+    assert TrainSpec.from_dict(platoon.spec).fhddpg_config().rollout_widen == 1.5
+    starts = {**lm.PRESETS["quick"], "platoon_fhddpg": lm.PLATOON_STARTS}
+    cfg = TrainSpec.from_dict(lm.platoon_plan(tmp_path, starts)[0.98][0].spec).fhddpg_config()
     assert (cfg.rollout_widen, cfg.rollout_others_widen, cfg.episodes_per_step) == (1, 1, 300)
     seg = lm.platoon_segments_plan(tmp_path, lm.PRESETS["quick"])[0]
     assert TrainSpec.from_dict(seg.spec).fhddpg_config().rollout_widen == 1.5
@@ -157,7 +160,9 @@ def test_cli_rejects_an_unknown_preset(tmp_path, capsys):
 def test_trained_chains_follow_table_6s_protocol_behind_each_leader(tmp_path):
     from v2xplatoon.experiments.leader_memory_trained import trained_plan
 
-    plans = trained_plan(tmp_path, {**lm.PRESETS["quick"], "platoon_trained": [0, 0.5, 0.9, 0.98]})
+    rhos = [0, 0.5, 0.9, 0.98]
+    settings = {**lm.PRESETS["quick"], "platoon_trained": rhos, "platoon_fhddpg": lm.PLATOON_STARTS}
+    plans = trained_plan(tmp_path, settings)
     assert list(plans) == [0.0, 0.5, 0.9, 0.98]
     jobs = plans[0.9]
     names = [j.name for j in jobs]

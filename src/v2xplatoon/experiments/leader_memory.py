@@ -85,11 +85,12 @@ change nothing resolved; widening the follower's box 1.5x, or drawing the leader
 inputs fresh, costs resolved ground."""
 
 PLATOON_STARTS: dict[str, Any] = {"rollout_widen": 1.0, "rollout_others_widen": 1.0}
-"""FH-DDPG fields vehicle 4's runs behind the Gauss-Markov leaders train with on top of the
-platoon preset: pass 2's box and the copied states not widened (the preset widens both
-1.5x). Chosen on the validation seed (studies/leader-memory-probes): behind ``rho = 0.98``
-P4 and P5 fall 9.56 and 4.69 % below their best linear feedback with the preset and 2.99
-and 1.83 % with these, both resolved."""
+"""FH-DDPG fields for vehicle 4's runs behind the Gauss-Markov leaders on top of the platoon
+preset (``platoon_fhddpg``): pass 2's box and the copied states not widened (the preset
+widens both 1.5x). Measured on the validation seed (studies/leader-memory-probes): behind
+``rho = 0.98`` P4 and P5 fall 9.56 and 4.69 % below their best linear feedback with the
+preset and 2.99 and 1.83 % with these, both resolved; behind ``rho = 0`` 0.59, 0.59 % and
+0.43, 0.25 %. ``smoke`` uses them; ``quick`` will once its platoon rows are retrained."""
 
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
@@ -109,7 +110,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "learner": "quick",
         "learner_fhddpg": TWO_VEHICLE_STARTS,
-        "platoon_fhddpg": PLATOON_STARTS,
+        # PLATOON_STARTS here once the platoon rows are retrained with it (docs/leaders.md §7)
         "rhos": [0.0, 0.5, 0.9, 0.98],
         "fit_episodes": 2000,
         # P6 also observes vehicle 5, which reacts to vehicle 4: the clipped fit takes
@@ -200,7 +201,7 @@ def segments_plan(out: Path, settings: Mapping[str, Any]) -> list[Job]:
     ``settings["segments"]``), with the learner preset alone (no ``learner_fhddpg``)."""
     if not settings.get("segments"):
         return []
-    cfg = preset("two-vehicle", settings["learner"])  # the box: within 0.6 % already
+    cfg = preset("two-vehicle", settings["learner"])  # the starts were not probed here
     jobs = []
     for g in cfg["groups"]:
         spec = TrainSpec.from_dict({**cfg["spec"], **g, "leader": SEGMENTS_TRAIN})
