@@ -6,9 +6,9 @@ For every ``rho`` of the preset the leader's input is Gauss-Markov,
 two-vehicle scenario, per ``rho``:
 
 * **learned**: FH-DDPG with the two-vehicle preset's learner (same fields, same seeds)
-  trains P1, P2 and P3 under that leader; model-free, it sees only observations and
-  rewards (:meth:`~v2xplatoon.sim.task.VehicleTask.sample_leader_pair` draws a swept
-  step's leader input and the next from the leader's law);
+  and roll-out start states (:data:`TWO_VEHICLE_STARTS`) trains P1, P2 and P3 under that
+  leader; model-free, it sees only observations and rewards (a swept step's leader
+  inputs are those of the roll-out its leader state is copied from);
 * **best linear**: each SSDP's best time-varying linear feedback on the clipped problem
   (:func:`~v2xplatoon.control.clipped_fit.fitted_linear_controller`), fitted on
   validation-seed episodes, never on the test set.
