@@ -36,9 +36,7 @@ def test_plan_trains_every_rho_under_its_gauss_markov_leader(tmp_path):
     # vehicle 4 behind the Gauss-Markov leaders: the platoon preset, with PLATOON_STARTS
     # nothing widened
     platoon = lm.platoon_plan(tmp_path, lm.PRESETS["quick"])[0.98][0]
-    assert TrainSpec.from_dict(platoon.spec).fhddpg_config().rollout_widen == 1.5
-    starts = {**lm.PRESETS["quick"], "platoon_fhddpg": lm.PLATOON_STARTS}
-    cfg = TrainSpec.from_dict(lm.platoon_plan(tmp_path, starts)[0.98][0].spec).fhddpg_config()
+    cfg = TrainSpec.from_dict(platoon.spec).fhddpg_config()
     assert (cfg.rollout_widen, cfg.rollout_others_widen, cfg.episodes_per_step) == (1, 1, 300)
     seg = lm.platoon_segments_plan(tmp_path, lm.PRESETS["quick"])[0]
     assert TrainSpec.from_dict(seg.spec).fhddpg_config().rollout_widen == 1.5

@@ -90,7 +90,7 @@ preset (``platoon_fhddpg``): pass 2's box and the copied states not widened (the
 widens both 1.5x). Measured on the validation seed (studies/leader-memory-probes): behind
 ``rho = 0.98`` P4 and P5 fall 9.56 and 4.69 % below their best linear feedback with the
 preset and 2.99 and 1.83 % with these, both resolved; behind ``rho = 0`` 0.59, 0.59 % and
-0.43, 0.25 %. ``smoke`` uses them; ``quick`` will once its platoon rows are retrained."""
+0.43, 0.25 %. ``smoke`` and ``quick`` use them."""
 
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
@@ -110,7 +110,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "learner": "quick",
         "learner_fhddpg": TWO_VEHICLE_STARTS,
-        # PLATOON_STARTS here once the platoon rows are retrained with it (docs/leaders.md §7)
+        "platoon_fhddpg": PLATOON_STARTS,
         "rhos": [0.0, 0.5, 0.9, 0.98],
         "fit_episodes": 2000,
         # P6 also observes vehicle 5, which reacts to vehicle 4: the clipped fit takes
@@ -357,8 +357,9 @@ def reproduce_leader_memory(
     t0 = time.perf_counter()
     every = [j for js in (*platoon.values(), *jobs.values(), *preview.values()) for j in js]
     chains = [j for js in trained.values() for j in js]
-    # the long ones first; the chains behind trained predecessors, the longest of all, last
-    every = platoon_segments + every + segments + chains
+    # behind the Gauss-Markov leaders first, then the drive-cycle segments; the chains
+    # behind trained predecessors, the longest of all, last
+    every = every + segments + platoon_segments + chains
     run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)
     timings = {"training_s": time.perf_counter() - t0}
     return write_results(
