@@ -158,9 +158,7 @@ def test_cli_rejects_an_unknown_preset(tmp_path, capsys):
 def test_trained_chains_follow_table_6s_protocol_behind_each_leader(tmp_path):
     from v2xplatoon.experiments.leader_memory_trained import trained_plan
 
-    rhos = [0, 0.5, 0.9, 0.98]
-    settings = {**lm.PRESETS["quick"], "platoon_trained": rhos, "platoon_fhddpg": lm.PLATOON_STARTS}
-    plans = trained_plan(tmp_path, settings)
+    plans = trained_plan(tmp_path, lm.PRESETS["quick"])
     assert list(plans) == [0.0, 0.5, 0.9, 0.98]
     jobs = plans[0.9]
     names = [j.name for j in jobs]

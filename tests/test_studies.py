@@ -50,6 +50,7 @@ def test_the_studies_are_the_probe_folders_and_the_adaptive_budget():
         "latch_grid.py",
         "diagnose.py",
         "values.py",
+        "segments_heldout.py",
     }
 
 
@@ -269,3 +270,46 @@ def test_no_study_uses_the_test_seed():
         and ("TEST_SEED" in p.read_text() or str(TEST_SEED) in p.read_text())
     ]
     assert not users, f"studies that name the test seed: {users}"
+
+
+TINY_SEGMENTS_RUN = """scenario = "two-vehicle"
+ssdps = ["P1", "P2"]
+seeds = [0, 1]
+eval_episodes = 4
+convergence_episodes = 2
+[fhddpg]
+episodes_per_step = 2
+actor_hidden = [4, 4]
+critic_hidden = [4, 4]
+batch_size = 4
+eval_every = 1000
+lr_actor = {lr}
+[leader]
+model = "segments"
+cycles = ["udds", "hwfet"]
+"""
+
+
+@pytest.mark.slow
+def test_segments_heldout_pairs_two_runs_on_the_held_out_cycles(tmp_path, monkeypatch, capsys):
+    from v2xplatoon.cli import main as cli
+
+    runs = []
+    for name, lr in (("a", 1e-4), ("b", 1e-3)):
+        config = tmp_path / f"{name}.toml"
+        config.write_text(TINY_SEGMENTS_RUN.format(lr=lr))
+        runs.append(str(tmp_path / name))
+        cli(["train", "--config", str(config), "--out", runs[-1], "--quiet"])
+    capsys.readouterr()
+    script = _load(STUDIES / "leader-memory-probes" / "segments_heldout.py", monkeypatch)
+    script.main([*runs, "--fit-episodes", "20"])
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split(":")[0] for line in lines] == ["P1", "P2"]
+    assert all(line.endswith("over 2 seeds") for line in lines)
+    # the members are re-scored behind the held-out cycles, not read from eval.json
+    held_out = script.held_out_returns(Path(runs[0]))[1]
+    trained_on = json.loads((Path(runs[0]) / "eval.json").read_text())
+    assert sorted(held_out) == [("P1", 0), ("P1", 1), ("P2", 0), ("P2", 1)]
+    assert held_out[("P1", 0)] != next(
+        r["mean"] for r in trained_on.values() if (r["ssdp"], r["seed"]) == ("P1", 0)
+    )

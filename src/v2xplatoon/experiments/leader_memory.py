@@ -56,6 +56,8 @@ from v2xplatoon.stats import mean_interval, paired_difference
 __all__ = [
     "PLATOON_STARTS",
     "PRESETS",
+    "SEGMENTS_TEST",
+    "SEGMENTS_TRAIN",
     "TWO_VEHICLE_STARTS",
     "best_linear_returns",
     "compared_cells",
@@ -124,6 +126,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "segments": True,
         "platoon_segments": [["P4", "P5"], ["PF2", "PLF", "TPF", "TPLF"]],
         "preview": {"horizon": 3, "rhos": [0.0, 0.5, 0.9, 0.98]},
+        "platoon_trained": [0.0, 0.5, 0.9, 0.98],
     },
 }
 """``learner``: the two-vehicle preset whose FH-DDPG settings, seeds and test set are used,
