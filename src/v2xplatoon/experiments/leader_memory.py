@@ -277,7 +277,9 @@ def preview_rows(
 
 def platoon_segments_plan(out: Path, settings: Mapping[str, Any]) -> list[Job]:
     """Vehicle 4's ensembles trained on drive-cycle segments behind clipped-LQR(P4)
-    predecessors, one per group of ``settings["platoon_segments"]`` (empty without)."""
+    predecessors, one per group of ``settings["platoon_segments"]`` (empty without), with
+    the platoon preset alone: behind segments its widened starts beat :data:`PLATOON_STARTS`
+    and a 2x widening on the validation seed (studies/leader-memory-probes)."""
     jobs = []
     for ssdps in settings.get("platoon_segments") or []:
         spec = _platoon_spec(settings, ssdps, SEGMENTS_TRAIN)
