@@ -148,11 +148,7 @@ def test_adaptive_compare_pairs_members_and_sums_updates(tmp_path, monkeypatch, 
     assert "training seconds: 3 adaptive, 3 fixed" in lines[-1]
 
 
-TINY_RUN = """scenario = "platoon"
-vehicle = {vehicle}
-ssdps = ["{ssdp}"]
-seeds = [0]
-eval_episodes = 4
+TINY_TRAINING = """eval_episodes = 4
 convergence_episodes = 2
 [fhddpg]
 episodes_per_step = 2
@@ -161,6 +157,16 @@ critic_hidden = [4, 4]
 batch_size = 4
 eval_every = 1000
 """
+"""The tiny runs' evaluation and FH-DDPG settings (their ``[fhddpg]`` table left open)."""
+
+TINY_RUN = (
+    """scenario = "platoon"
+vehicle = {vehicle}
+ssdps = ["{ssdp}"]
+seeds = [0]
+"""
+    + TINY_TRAINING
+)
 
 
 def _tiny_run(tmp_path: Path, vehicle: int, ssdp: str) -> Path:
@@ -272,22 +278,18 @@ def test_no_study_uses_the_test_seed():
     assert not users, f"studies that name the test seed: {users}"
 
 
-TINY_SEGMENTS_RUN = """scenario = "two-vehicle"
+TINY_SEGMENTS_RUN = (
+    """scenario = "two-vehicle"
 ssdps = ["P1", "P2"]
 seeds = [0, 1]
-eval_episodes = 4
-convergence_episodes = 2
-[fhddpg]
-episodes_per_step = 2
-actor_hidden = [4, 4]
-critic_hidden = [4, 4]
-batch_size = 4
-eval_every = 1000
-lr_actor = {lr}
+"""
+    + TINY_TRAINING
+    + """lr_actor = {lr}
 [leader]
 model = "segments"
 cycles = ["udds", "hwfet"]
 """
+)
 
 
 @pytest.mark.slow
