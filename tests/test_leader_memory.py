@@ -55,7 +55,7 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
         "segments": True,
         "platoon_segments": [["P4"], ["P5"]],  # two ensembles: the P4 baseline merged across
         "preview": {"horizon": 2, "rhos": [0.9]},
-        "platoon_trained": [0.9],
+        "platoon_trained": [0.9],  # leader-memory-trained's: not trained here
     }
     monkeypatch.setitem(lm.PRESETS, "tiny", settings)
     out = tmp_path / "lm"
@@ -109,6 +109,28 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
         assert float(r["best_linear_low"]) <= float(r["best_linear_gain"])
         assert float(r["learned_low"]) <= float(r["learned_gain"]) <= float(r["learned_high"])
     assert "## The leader's plan" in md and table_problems(md) == []
+    assert (
+        not (out / "platoon_trained.csv").exists()
+        and not (out / "runs" / "trained_rho0.9").exists()
+    )
+
+
+def test_trained_chains_write_table_6_under_the_leader(tmp_path, monkeypatch):
+    from v2xplatoon.experiments.leader_memory_trained import reproduce_leader_memory_trained
+
+    settings = {
+        "learner": "smoke",
+        "platoon_fhddpg": lm.PLATOON_STARTS,
+        "fit_episodes": 20,
+        "platoon_trained": [0.9],
+    }
+    monkeypatch.setitem(lm.PRESETS, "smoke", settings)
+    out = tmp_path / "trained"
+    code = main(
+        ["reproduce", "leader-memory-trained", "--preset", "smoke", "--out", str(out)]
+        + ["--backend", "serial", "--quiet"]
+    )
+    assert code == 0
     with open(out / "platoon_trained.csv") as f:
         trained = list(csv.DictReader(f))
     assert [r["ssdp"] for r in trained] == ["P4", "PF2", "PLF", "TPF", "TPLF", "P5"]
@@ -116,12 +138,21 @@ def test_smoke_writes_tables_gains_and_figure(tmp_path, monkeypatch):
     for r in trained[1:]:
         assert float(r["best_linear_low"]) <= float(r["best_linear_gain"])
         assert float(r["learned_low"]) <= float(r["learned_gain"]) <= float(r["learned_high"])
-    assert "## The platoon behind trained predecessors" in md
+    md = (out / "leader_memory_trained.md").read_text()
+    assert md.startswith("# The platoon behind trained predecessors") and table_problems(md) == []
     chain = out / "runs" / "trained_rho0.9" / "runs"
     behind = TrainSpec.from_dict(
         json.loads((chain / "vehicle3_P4" / "config.json").read_text())["spec"]
     )
     assert sorted(behind.others) == ["1", "2"] and behind.leader.rho == 0.9
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings["training_s"] > 0 and timings["references_s"] > 0
+    sessions = json.loads((out / "provenance.json").read_text())
+    assert sessions["sessions"][-1]["status"] == "finished"
+    # a preset without chains is refused by name
+    monkeypatch.setitem(lm.PRESETS, "none", {**settings, "platoon_trained": []})
+    with pytest.raises(ValueError, match="names no platoon_trained leaders"):
+        reproduce_leader_memory_trained(tmp_path / "none", "none")
 
 
 def test_preview_runs_train_behind_the_broadcasting_leader(tmp_path):

@@ -574,6 +574,7 @@ def _add_reproduce(sub: Any) -> None:
             "drive-cycles",
             "emergency-braking",
             "leader-memory",
+            "leader-memory-trained",
         ],
     )
     p.add_argument(
@@ -581,7 +582,8 @@ def _add_reproduce(sub: Any) -> None:
         default="quick",
         choices=["smoke", "quick", "paper", "full"],
         help="smoke, quick, paper (two-vehicle, platoon, platoon-ablation), smoke or paper "
-        "(paper-learner), full (channel); smoke or quick (leader-memory)",
+        "(paper-learner), full (channel); smoke or quick (leader-memory, "
+        "leader-memory-trained)",
     )
     p.add_argument("--out", required=True, help="results folder; rerun to resume")
     p.add_argument(
@@ -714,6 +716,16 @@ def _reproduce_in(args: argparse.Namespace) -> int:
         common.pop("overrides")
         reproduce_leader_memory(args.out, args.preset, **common)
         table = "leader_memory.md"
+    elif args.experiment == "leader-memory-trained":
+        from v2xplatoon.experiments.leader_memory_trained import (
+            reproduce_leader_memory_trained,
+        )
+
+        if overrides:
+            raise ValueError("--set: leader-memory-trained uses the platoon preset's learner")
+        common.pop("overrides")
+        reproduce_leader_memory_trained(args.out, args.preset, **common)
+        table = "leader_memory_trained.md"
     else:
         from v2xplatoon.experiments.ablation import reproduce_ablation
 

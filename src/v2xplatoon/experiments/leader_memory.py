@@ -28,7 +28,8 @@ and its gain over P4, and FH-DDPG trained there under the ``platoon_learned`` gr
 leaders broadcasting their next ``H`` planned inputs, the two-vehicle SSDPs are trained
 with the plan (``P1+plan3``, :func:`preview_plan`; ``preview.csv``), each beside the same
 SSDP without it. Table 6 behind *trained* predecessors under the ``platoon_trained``
-leaders: :mod:`~v2xplatoon.experiments.leader_memory_trained` (``platoon_trained.csv``).
+leaders is an experiment of its own, ``reproduce leader-memory-trained``
+(:mod:`~v2xplatoon.experiments.leader_memory_trained`), on these presets.
 """
 
 from __future__ import annotations
@@ -144,8 +145,9 @@ SSDPs trained so too, behind clipped-LQR(P4) predecessors (one ensemble per grou
 baseline in one of them); ``preview``: the leader's plan ``horizon`` and the ``rhos`` behind
 whose broadcasting leader the two-vehicle SSDPs train with the plan (each ``rho`` must be
 in ``rhos``: the same SSDP without the plan is its run there); ``platoon_trained``: the
-``rhos`` behind whose leader Table 6 is trained behind trained predecessors
-(:mod:`~v2xplatoon.experiments.leader_memory_trained`)."""
+``rhos`` behind whose leader ``reproduce leader-memory-trained`` trains Table 6 behind
+trained predecessors (:mod:`~v2xplatoon.experiments.leader_memory_trained`; ``reproduce
+leader-memory`` does not train them)."""
 
 PLATOON_BASELINE = "P4"
 """Vehicle 4's SSDP with its predecessor's information only (Table 6's reference point)."""
@@ -356,20 +358,12 @@ def reproduce_leader_memory(
     segments = segments_plan(out, settings)
     platoon_segments = platoon_segments_plan(out, settings)
     preview = preview_plan(out, settings)
-    from v2xplatoon.experiments.leader_memory_trained import trained_plan  # imports this module
-
-    trained = trained_plan(out, settings)
     t0 = time.perf_counter()
     every = [j for js in (*platoon.values(), *jobs.values(), *preview.values()) for j in js]
-    chains = [j for js in trained.values() for j in js]
-    # behind the Gauss-Markov leaders first, then the drive-cycle segments; the chains
-    # behind trained predecessors, the longest of all, last
-    every = every + segments + platoon_segments + chains
-    run_all(every, "leader-memory FH-DDPG", backend, workers, quiet)
+    # behind the Gauss-Markov leaders first, then the drive-cycle segments
+    run_all(every + segments + platoon_segments, "leader-memory FH-DDPG", backend, workers, quiet)
     timings = {"training_s": time.perf_counter() - t0}
-    return write_results(
-        out, jobs, settings, timings, platoon, segments, platoon_segments, preview, trained
-    )
+    return write_results(out, jobs, settings, timings, platoon, segments, platoon_segments, preview)
 
 
 def _best_linear(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.ndarray:
@@ -439,14 +433,10 @@ def write_results(
     segment_jobs: Sequence[Job] = (),
     platoon_segment_jobs: Sequence[Job] = (),
     preview_jobs: Mapping[float, Sequence[Job]] | None = None,
-    trained_jobs: Mapping[float, Sequence[Job]] | None = None,
 ) -> list[dict[str, Any]]:
     """The tables, gains, figure and reading of the finished runs in ``jobs`` (and of
     vehicle 4's runs ``platoon_jobs``, merged into the platoon table; of the segments runs
-    of both scenarios; of the plan's runs; of the chains behind trained predecessors,
-    :mod:`~v2xplatoon.experiments.leader_memory_trained`)."""
-    from v2xplatoon.experiments.leader_memory_trained import trained_markdown, trained_rows
-
+    of both scenarios; of the plan's runs)."""
     timings = dict(timings or {})
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
@@ -504,9 +494,6 @@ def write_results(
         t1 = time.perf_counter()
         previews = preview_rows(preview_jobs, jobs, fit) if preview_jobs else []
         timings["preview_s"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        trained = trained_rows(trained_jobs, fit) if trained_jobs else []
-        timings["platoon_trained_s"] = time.perf_counter() - t1
     timings["references_s"] = time.perf_counter() - t0
     pcols = ["rho", "ssdp", "best_linear", "gain", "gain_low", "gain_high", "gain_percent"]
     pcols += [c for c in LEARNED_COLUMNS if any(c in r for r in platoon)]
@@ -521,14 +508,12 @@ def write_results(
         ("segments.csv", segments),
         ("platoon_segments.csv", psegments),
         ("preview.csv", previews),
-        ("platoon_trained.csv", trained),
     )
     for name, seg in tables:
         if seg:
             write_csv(out / name, seg, list(dict.fromkeys(k for r in seg for k in r)))
     text = _markdown(rows, gains, platoon, settings) + _segments_markdown(segments)
     text += _segments_markdown(psegments, PLATOON_BASELINE) + _preview_markdown(previews)
-    text += trained_markdown(trained)
     atomic_write_text(out / "leader_memory.md", text)
     return rows
 

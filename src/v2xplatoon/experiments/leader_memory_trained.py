@@ -1,4 +1,4 @@
-"""``reproduce leader-memory``: Table 6 behind *trained* predecessors under each leader.
+"""``reproduce leader-memory-trained``: Table 6 behind *trained* predecessors under each leader.
 
 For every ``rho`` of ``settings["platoon_trained"]`` the chain of ``reproduce platoon``
 (:func:`~v2xplatoon.experiments.platoon.plan`) is trained behind the leader
@@ -14,12 +14,16 @@ fitted behind *that seed's* trained predecessors on validation-seed episodes
 (:func:`~v2xplatoon.control.clipped_fit.fitted_linear_controller`, which simulates the
 predecessors once, trained ones included). Both are scored on the runs' test episodes.
 Gains over P4: FH-DDPG's paired by training seed, the best linear feedback's paired by
-seed and test episode (95 % t-intervals). File: ``platoon_trained.csv``; its table is a
-section of ``leader_memory.md`` (:func:`trained_markdown`).
+seed and test episode (95 % t-intervals). Files: ``platoon_trained.csv``,
+``leader_memory_trained.md`` (:func:`trained_markdown`), ``timings.json``; the runs under
+``runs/``. The presets are ``reproduce leader-memory``'s
+(:data:`~v2xplatoon.experiments.leader_memory.PRESETS`), whose runs it does not need: it is
+an experiment of its own because its chains alone train as long as all of those.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -29,14 +33,50 @@ import numpy as np
 
 from v2xplatoon.experiments import leader_memory as lm
 from v2xplatoon.experiments import platoon
-from v2xplatoon.experiments.common import collect_returns
+from v2xplatoon.experiments.common import collect_returns, one_torch_thread, run_all
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import markdown_table
+from v2xplatoon.io import atomic_write_json, atomic_write_text, write_csv
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.spec import TrainSpec, load_policies
 from v2xplatoon.stats import mean_interval, paired_difference
 
-__all__ = ["trained_plan", "trained_rows", "trained_markdown"]
+__all__ = [
+    "reproduce_leader_memory_trained",
+    "trained_plan",
+    "trained_rows",
+    "trained_markdown",
+]
+
+
+def reproduce_leader_memory_trained(
+    out_dir: str | Path,
+    preset_name: str = "quick",
+    backend: str = "process",
+    workers: int | None = None,
+    quiet: bool = False,
+) -> list[dict[str, Any]]:
+    """Train every chain (resuming finished runs), fit the references, write the files;
+    returns the rows of ``platoon_trained.csv``."""
+    if preset_name not in lm.PRESETS:
+        raise ValueError(f"preset: unknown preset {preset_name!r}; available: {sorted(lm.PRESETS)}")
+    settings = lm.PRESETS[preset_name]
+    if not settings.get("platoon_trained"):
+        raise ValueError(f"preset: {preset_name!r} names no platoon_trained leaders")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = trained_plan(out, settings)
+    t0 = time.perf_counter()
+    run_all([j for js in jobs.values() for j in js], "chains FH-DDPG", backend, workers, quiet)
+    timings = {"training_s": time.perf_counter() - t0}
+    t0 = time.perf_counter()
+    with one_torch_thread():
+        rows = trained_rows(jobs, int(settings["fit_episodes"]))
+    timings["references_s"] = time.perf_counter() - t0
+    write_csv(out / "platoon_trained.csv", rows, list(dict.fromkeys(k for r in rows for k in r)))
+    atomic_write_json(out / "timings.json", timings)
+    atomic_write_text(out / "leader_memory_trained.md", trained_markdown(rows))
+    return rows
 
 
 def trained_plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job]]:
@@ -97,14 +137,11 @@ def _best_linear_per_seed(spec: TrainSpec, ssdp: str, fit_episodes: int) -> np.n
 
 
 def trained_markdown(rows: list[dict[str, Any]]) -> str:
-    """The section of ``leader_memory.md`` (empty without rows)."""
-    if not rows:
-        return ""
+    """``leader_memory_trained.md``: the table of ``rows`` with its reading."""
     head, cells = lm.gain_table(rows, "gain over P4", "+.5f", mark=True)
     return "\n".join(
         [
-            "",
-            "## The platoon behind trained predecessors (Table 6 under each leader)",
+            "# The platoon behind trained predecessors (Table 6 under each leader)",
             "",
             "Vehicles 1-4 trained under P4 in a chain, each behind its trained predecessors "
             "(seed s behind seed s), and vehicle 4 under the other SSDPs behind trained "
