@@ -92,6 +92,7 @@ nav:
       - Drive cycles, segment-trained: results/drive-cycles-segments/drive_cycles.md
       - Emergency braking: results/emergency-braking/emergency_braking.md
       - Leader with memory: results/leader-memory/leader_memory.md
+      - Leader with memory, trained predecessors: results/leader-memory-trained/leader_memory_trained.md
   - API reference:
       - sim: api/sim.md
       - fhddpg: api/fhddpg.md
