@@ -66,6 +66,7 @@ __all__ = [
     "gain_table",
     "leader_spec_of",
     "plan",
+    "preset_settings",
     "reproduce_leader_memory",
     "write_results",
 ]
@@ -340,6 +341,13 @@ def platoon_plan(out: Path, settings: Mapping[str, Any]) -> dict[float, list[Job
     return jobs
 
 
+def preset_settings(preset_name: str) -> Mapping[str, Any]:
+    """The settings of :data:`PRESETS` ``preset_name`` (a one-line error naming the choices)."""
+    if preset_name not in PRESETS:
+        raise ValueError(f"preset: unknown preset {preset_name!r}; available: {sorted(PRESETS)}")
+    return PRESETS[preset_name]
+
+
 def reproduce_leader_memory(
     out_dir: str | Path,
     preset_name: str = "quick",
@@ -348,9 +356,7 @@ def reproduce_leader_memory(
     quiet: bool = False,
 ) -> list[dict[str, Any]]:
     """Train every run (resuming finished ones), fit the references, write the files."""
-    if preset_name not in PRESETS:
-        raise ValueError(f"preset: unknown preset {preset_name!r}; available: {sorted(PRESETS)}")
-    settings = PRESETS[preset_name]
+    settings = preset_settings(preset_name)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     jobs = plan(out, settings)

@@ -58,9 +58,7 @@ def reproduce_leader_memory_trained(
 ) -> list[dict[str, Any]]:
     """Train every chain (resuming finished runs), fit the references, write the files;
     returns the rows of ``platoon_trained.csv``."""
-    if preset_name not in lm.PRESETS:
-        raise ValueError(f"preset: unknown preset {preset_name!r}; available: {sorted(lm.PRESETS)}")
-    settings = lm.PRESETS[preset_name]
+    settings = lm.preset_settings(preset_name)
     if not settings.get("platoon_trained"):
         raise ValueError(f"preset: {preset_name!r} names no platoon_trained leaders")
     out = Path(out_dir)
