@@ -30,6 +30,7 @@ __all__ = [
     "atomic_write_text",
     "atomic_write_json",
     "write_csv",
+    "row_columns",
     "read_json",
     "read_rows",
 ]
@@ -163,6 +164,11 @@ def write_csv(
     for row in rows:
         w.writerow(row)
     return atomic_write_text(path, buf.getvalue())
+
+
+def row_columns(rows: Iterable[Mapping[str, Any]]) -> list[str]:
+    """Every key of ``rows``, in the order first met: the header of rows that differ."""
+    return list(dict.fromkeys(k for r in rows for k in r))
 
 
 def read_rows(path: str | os.PathLike[str]) -> list[dict[str, str]]:

@@ -45,7 +45,7 @@ from v2xplatoon.experiments.common import collect_returns, one_torch_thread, run
 from v2xplatoon.experiments.optimum import VEHICLE4_SSDPS
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import markdown_table
-from v2xplatoon.io import atomic_write_json, atomic_write_text, read_rows, write_csv
+from v2xplatoon.io import atomic_write_json, atomic_write_text, read_rows, row_columns, write_csv
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.folder import ensemble_run_name, run_dir
 from v2xplatoon.runs.spec import TrainSpec, load_policies
@@ -504,7 +504,7 @@ def write_results(
     pcols = ["rho", "ssdp", "best_linear", "gain", "gain_low", "gain_high", "gain_percent"]
     pcols += [c for c in LEARNED_COLUMNS if any(c in r for r in platoon)]
     write_csv(out / "platoon_reference.csv", platoon, pcols)
-    columns = list(dict.fromkeys(k for r in rows for k in r))
+    columns = row_columns(rows)
     write_csv(out / "leader_memory.csv", rows, columns)
     write_csv(out / "leader_memory_gains.csv", gains, list(gains[0]) if gains else ["rho"])
     atomic_write_json(out / "timings.json", timings)
@@ -517,7 +517,7 @@ def write_results(
     )
     for name, seg in tables:
         if seg:
-            write_csv(out / name, seg, list(dict.fromkeys(k for r in seg for k in r)))
+            write_csv(out / name, seg, row_columns(seg))
     text = _markdown(rows, gains, platoon, settings) + _segments_markdown(segments)
     text += _segments_markdown(psegments, PLATOON_BASELINE) + _preview_markdown(previews)
     atomic_write_text(out / "leader_memory.md", text)

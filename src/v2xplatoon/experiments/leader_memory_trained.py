@@ -36,7 +36,7 @@ from v2xplatoon.experiments import platoon
 from v2xplatoon.experiments.common import collect_returns, one_torch_thread, run_all
 from v2xplatoon.experiments.presets import preset
 from v2xplatoon.experiments.tables import markdown_table
-from v2xplatoon.io import atomic_write_json, atomic_write_text, write_csv
+from v2xplatoon.io import atomic_write_json, atomic_write_text, row_columns, write_csv
 from v2xplatoon.runs.backends import Job
 from v2xplatoon.runs.spec import TrainSpec, load_policies
 from v2xplatoon.stats import mean_interval, paired_difference
@@ -71,7 +71,7 @@ def reproduce_leader_memory_trained(
     with one_torch_thread():
         rows = trained_rows(jobs, int(settings["fit_episodes"]))
     timings["references_s"] = time.perf_counter() - t0
-    write_csv(out / "platoon_trained.csv", rows, list(dict.fromkeys(k for r in rows for k in r)))
+    write_csv(out / "platoon_trained.csv", rows, row_columns(rows))
     atomic_write_json(out / "timings.json", timings)
     atomic_write_text(out / "leader_memory_trained.md", trained_markdown(rows))
     return rows
